@@ -1,0 +1,433 @@
+"""Datasets v1 (``shared/spec/dataset-v1.md``): dataclasses, reading, validation, writing.
+
+This is the one place where the file conventions are translated into the code's:
+
+- the file's ``base_T_flange`` is ROS tf ``base_link -> tool0`` (translation + quaternion
+  ``[x, y, z, w]``), i.e. already ``a_T_b`` with a = base, b = flange; we store it as a
+  (4, 4) matrix in metres (``length_unit: mm`` is converted here, nowhere else);
+- ``pixel`` is ``[u, v]`` in OpenCV pixel coordinates (origin at the centre of the top-left
+  pixel, u right, v down);
+- ``robot_sigma`` is per axis, 1 sigma, in the tangent space of ``base_T_flange`` (right
+  perturbation, flange frame); stored in rad and m.
+
+No gtsam, no rerun, no cv2 here.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import files
+from .errors import InvalidInputError
+from .geometry import QUAT_NORM_TOL, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+
+FORMAT_VERSION = 1
+MOTIONS = ("translation", "rotation", "free")
+MARKER_TYPES = ("aruco", "dot")
+
+
+class Setup(str, enum.Enum):
+    """Where the camera is: it picks the moving frame ``w_T_m[i]`` (METHOD.md)."""
+
+    EYE_IN_HAND = "eye_in_hand"
+    EYE_TO_HAND = "eye_to_hand"
+
+    @property
+    def hand_eye_frame(self) -> str:
+        return "flange_T_camera" if self is Setup.EYE_IN_HAND else "base_T_camera"
+
+    @property
+    def point_frame(self) -> str:
+        return "base" if self is Setup.EYE_IN_HAND else "flange"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Intrinsics:
+    """Pinhole intrinsics ``K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]`` in pixels."""
+
+    fx: float
+    fy: float
+    skew: float
+    cx: float
+    cy: float
+
+    NAMES = ("fx", "fy", "skew", "cx", "cy")
+
+    def vector(self) -> NDArray[np.float64]:
+        """``[fx, fy, skew, cx, cy]``: the order of every intrinsics covariance."""
+        return np.array([self.fx, self.fy, self.skew, self.cx, self.cy])
+
+    def K(self) -> NDArray[np.float64]:
+        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @classmethod
+    def from_vector(cls, v: Any) -> "Intrinsics":
+        v = [float(x) for x in v]
+        return cls(fx=v[0], fy=v[1], skew=v[2], cx=v[3], cy=v[4])
+
+    @classmethod
+    def from_K(cls, K: NDArray[np.float64]) -> "Intrinsics":
+        return cls(fx=float(K[0, 0]), fy=float(K[1, 1]), skew=float(K[0, 1]),
+                   cx=float(K[0, 2]), cy=float(K[1, 2]))
+
+    def as_dict(self) -> dict[str, float]:
+        return {n: float(getattr(self, n)) for n in self.NAMES}
+
+
+@dataclass(frozen=True, kw_only=True)
+class CameraPrior:
+    """Known intrinsics; ``sigma`` (fx, fy, skew, cx, cy std-devs, px) None = hold them fixed."""
+
+    intrinsics: Intrinsics
+    sigma: NDArray[np.float64] | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotSigma:
+    """Repeatability of the reached pose about the commanded one (1 sigma per axis)."""
+
+    rotation_rad: float
+    translation_m: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class Marker:
+    """What to detect in a station's image (the spec's ``marker`` section)."""
+
+    type: str                      # aruco | dot
+    dictionary: str | None = None  # aruco: an OpenCV predefined dictionary name
+    id: int | None = None          # aruco: the marker id
+    polarity: str = "dark"         # dot: dark | bright
+
+
+@dataclass(frozen=True, kw_only=True)
+class Station:
+    """One commanded robot pose and what the camera saw there."""
+
+    id: str
+    base_T_flange: NDArray[np.float64]        # (4, 4) commanded pose [m]
+    uv_px: NDArray[np.float64] | None = None  # (2,) observed fixed point [px]; None if none
+    image: str | None = None                  # image path, relative to the dataset file
+    motion: str | None = None                 # the file's hint: translation | rotation | free
+    corners: NDArray[np.float64] | None = None  # (k, 3) [index, u, v] for a target dataset
+
+
+@dataclass(frozen=True, kw_only=True)
+class Dataset:
+    """A validated dataset, SI units inside (metres, radians)."""
+
+    setup: Setup
+    image_size: tuple[int, int]                 # (width, height) [px]
+    stations: tuple[Station, ...]
+    pixel_sigma: float | None = None            # [px], None = estimate from the residuals
+    robot_sigma: RobotSigma | None = None       # None = commanded poses are exact
+    camera: CameraPrior | None = None
+    marker: Marker | None = None
+    length_unit: str = "m"                      # the file's unit (values here are in metres)
+    path: Path | None = None                    # where it was read from
+    target: dict[str, Any] | None = None        # the optional target section, as read
+
+    @property
+    def name(self) -> str:
+        return str(self.path) if self.path is not None else "<dataset>"
+
+    def base_T_flange(self) -> NDArray[np.float64]:
+        """(n, 4, 4) commanded poses [m]."""
+        return np.stack([s.base_T_flange for s in self.stations])
+
+    def uv_px(self) -> NDArray[np.float64]:
+        """(n, 2) observed pixels, NaN where a station has none."""
+        out = np.full((len(self.stations), 2), np.nan)
+        for i, s in enumerate(self.stations):
+            if s.uv_px is not None:
+                out[i] = s.uv_px
+        return out
+
+    def with_pixels(self, uv_px: list[NDArray[np.float64] | None]) -> "Dataset":
+        """A copy with the stations' pixels replaced (e.g. by detections)."""
+        st = tuple(replace(s, uv_px=None if uv is None else np.asarray(uv, float))
+                   for s, uv in zip(self.stations, uv_px))
+        return replace(self, stations=st)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+class _Ctx:
+    """Builds error messages that name the file, the station and the field."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def fail(self, msg: str, station: str | None = None) -> InvalidInputError:
+        where = f"{self.path}: " + (f"station {station}: " if station is not None else "")
+        return InvalidInputError(where + msg)
+
+
+def _number(ctx: _Ctx, value: Any, name: str, station: str | None = None,
+            positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ctx.fail(f"field {name}: expected a number, got {_show(value)}", station)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise ctx.fail(f"field {name}: number out of range", station) from None
+    if not math.isfinite(x):
+        raise ctx.fail(f"field {name}: {x} is not a finite number", station)
+    if positive and x <= 0:
+        raise ctx.fail(f"field {name}: expected a positive number, got {x:g}", station)
+    if nonneg and x < 0:
+        raise ctx.fail(f"field {name}: expected a non-negative number, got {x:g}", station)
+    return x
+
+
+def _vector(ctx: _Ctx, value: Any, n: int, name: str, station: str | None = None) -> NDArray[np.float64]:
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise ctx.fail(f"field {name}: expected a list of {n} numbers, got {_show(value)}", station)
+    return np.array([_number(ctx, v, f"{name}[{k}]", station) for k, v in enumerate(value)])
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _mapping(ctx: _Ctx, value: Any, name: str, station: str | None = None) -> dict:
+    if not isinstance(value, dict):
+        raise ctx.fail(f"field {name}: expected a mapping, got {_show(value)}", station)
+    return value
+
+
+def _choice(ctx: _Ctx, value: Any, name: str, options: tuple[str, ...], station: str | None = None) -> str:
+    if not isinstance(value, str) or value not in options:
+        raise ctx.fail(f"field {name}: expected one of {', '.join(options)}, got {_show(value)}", station)
+    return value
+
+
+def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
+    """Validate a parsed dataset document and build a :class:`Dataset` (SI units).
+
+    Raises
+    ------
+    InvalidInputError
+        On any field that does not follow the spec; the message names the file, the
+        station and the field.
+    """
+    ctx = _Ctx(str(path) if path is not None else "<dataset>")
+    if not isinstance(doc, dict):
+        raise ctx.fail(f"expected a mapping with the key fg_handeye, got {_show(doc)}")
+    if "fg_handeye" not in doc:
+        raise ctx.fail("field fg_handeye: missing (the format version, 1); is this a dataset?")
+    version = doc["fg_handeye"]
+    if isinstance(version, bool) or version != FORMAT_VERSION:
+        raise ctx.fail(f"field fg_handeye: unsupported format version {_show(version)}, expected 1")
+    if "setup" not in doc:
+        raise ctx.fail("field setup: missing (eye_in_hand or eye_to_hand)")
+    setup = Setup(_choice(ctx, doc["setup"], "setup", tuple(s.value for s in Setup)))
+    unit = doc.get("length_unit", "m")
+    unit = _choice(ctx, "m" if unit is None else unit, "length_unit", ("m", "mm"))
+    scale = 1.0 if unit == "m" else 1e-3
+
+    if "image_size" not in doc:
+        raise ctx.fail("field image_size: missing ([width, height] in pixels)")
+    wh = doc["image_size"]
+    if (not isinstance(wh, (list, tuple)) or len(wh) != 2
+            or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v))
+                   or float(v) != int(v) or v <= 0 for v in wh)):
+        raise ctx.fail(f"field image_size: expected [width, height], two positive integers, got {_show(wh)}")
+    image_size = (int(wh[0]), int(wh[1]))
+
+    pixel_sigma = doc.get("pixel_sigma")
+    if pixel_sigma is not None:
+        pixel_sigma = _number(ctx, pixel_sigma, "pixel_sigma", positive=True)
+
+    robot_sigma = None
+    if doc.get("robot_sigma") is not None:
+        rs = _mapping(ctx, doc["robot_sigma"], "robot_sigma")
+        for key in ("rotation_deg", "translation_mm"):
+            if key not in rs:
+                raise ctx.fail(f"field robot_sigma.{key}: missing")
+        rot = _number(ctx, rs["rotation_deg"], "robot_sigma.rotation_deg", nonneg=True)
+        tra = _number(ctx, rs["translation_mm"], "robot_sigma.translation_mm", nonneg=True)
+        if rot > 0 or tra > 0:
+            robot_sigma = RobotSigma(rotation_rad=math.radians(rot), translation_m=tra * 1e-3)
+
+    camera = None
+    if doc.get("camera") is not None:
+        cam = _mapping(ctx, doc["camera"], "camera")
+        vals = {}
+        for key in Intrinsics.NAMES:
+            if key not in cam:
+                if key == "skew":
+                    vals[key] = 0.0
+                    continue
+                raise ctx.fail(f"field camera.{key}: missing")
+            vals[key] = _number(ctx, cam[key], f"camera.{key}")
+        for key in ("fx", "fy"):
+            if vals[key] <= 0:
+                raise ctx.fail(f"field camera.{key}: expected a positive focal length, got {vals[key]:g}")
+        sigma = None
+        if cam.get("sigma") is not None:
+            sigma = _vector(ctx, cam["sigma"], 5, "camera.sigma")
+            if np.any(sigma < 0):
+                raise ctx.fail("field camera.sigma: std-devs must be non-negative")
+        camera = CameraPrior(intrinsics=Intrinsics(**vals), sigma=sigma)
+
+    marker = None
+    if doc.get("marker") is not None:
+        mk = _mapping(ctx, doc["marker"], "marker")
+        mtype = _choice(ctx, mk.get("type"), "marker.type", MARKER_TYPES)
+        if mtype == "aruco":
+            dictionary = mk.get("dictionary")
+            if not isinstance(dictionary, str) or not dictionary.startswith("DICT_"):
+                raise ctx.fail(f"field marker.dictionary: expected an OpenCV dictionary name such as "
+                               f"DICT_4X4_50, got {_show(dictionary)}")
+            mid = mk.get("id")
+            if isinstance(mid, bool) or not isinstance(mid, int) or mid < 0:
+                raise ctx.fail(f"field marker.id: expected a non-negative integer, got {_show(mid)}")
+            marker = Marker(type=mtype, dictionary=dictionary, id=mid)
+        else:
+            pol = _choice(ctx, mk.get("polarity", "dark"), "marker.polarity", ("dark", "bright"))
+            marker = Marker(type=mtype, polarity=pol)
+
+    target = doc.get("target")
+    if target is not None:
+        target = _mapping(ctx, target, "target")
+
+    raw = doc.get("stations")
+    if not isinstance(raw, list) or not raw:
+        raise ctx.fail(f"field stations: expected a non-empty list, got {_show(raw)}")
+    stations = []
+    seen: dict[str, int] = {}
+    w, h = image_size
+    for k, st in enumerate(raw):
+        label = f"#{k}"
+        if not isinstance(st, dict):
+            raise ctx.fail(f"expected a mapping, got {_show(st)}", label)
+        sid = st.get("id")
+        if isinstance(sid, bool) or not isinstance(sid, (str, int)) or str(sid) == "":
+            raise ctx.fail(f"field id: expected a non-empty string, got {_show(sid)}", label)
+        sid = str(sid)
+        if sid in seen:
+            raise ctx.fail(f"field id: duplicate station id (also station #{seen[sid]})", f"{sid} (#{k})")
+        seen[sid] = k
+        if "base_T_flange" not in st or st["base_T_flange"] is None:
+            raise ctx.fail("field base_T_flange: missing", sid)
+        pose = _mapping(ctx, st["base_T_flange"], "base_T_flange", sid)
+        for key in ("translation", "quaternion_xyzw"):
+            if key not in pose:
+                raise ctx.fail(f"field base_T_flange.{key}: missing", sid)
+        t = _vector(ctx, pose["translation"], 3, "base_T_flange.translation", sid) * scale
+        quat_xyzw = _vector(ctx, pose["quaternion_xyzw"], 4, "base_T_flange.quaternion_xyzw", sid)
+        norm = float(np.linalg.norm(quat_xyzw))
+        if abs(norm - 1.0) > QUAT_NORM_TOL:
+            raise ctx.fail(f"field base_T_flange.quaternion_xyzw: norm {norm:.6g}, expected 1 "
+                           f"(within {QUAT_NORM_TOL:g})", sid)
+        T = make_T(quat_xyzw_to_matrix(quat_xyzw), t)
+
+        motion = st.get("motion")
+        if motion is not None:
+            motion = _choice(ctx, motion, "motion", MOTIONS, sid)
+
+        uv = None
+        if st.get("pixel") is not None:
+            uv = _vector(ctx, st["pixel"], 2, "pixel", sid)
+            # a pixel centre lies in [0, w-1] x [0, h-1]; allow the half-pixel border
+            if not (-0.5 <= uv[0] <= w - 0.5 and -0.5 <= uv[1] <= h - 0.5):
+                raise ctx.fail(f"field pixel: [{uv[0]:g}, {uv[1]:g}] lies outside the "
+                               f"{w}x{h} image", sid)
+        image = st.get("image")
+        if image is not None and (not isinstance(image, str) or not image):
+            raise ctx.fail(f"field image: expected a file path, got {_show(image)}", sid)
+
+        corners = None
+        if st.get("corners") is not None:
+            c = st["corners"]
+            if not isinstance(c, list) or not c:
+                raise ctx.fail(f"field corners: expected a list of [k, u, v], got {_show(c)}", sid)
+            corners = np.stack([_vector(ctx, row, 3, f"corners[{j}]", sid) for j, row in enumerate(c)])
+
+        stations.append(Station(id=sid, base_T_flange=T, uv_px=uv, image=image, motion=motion,
+                                corners=corners))
+
+    if any(s.image is not None and s.uv_px is None for s in stations) and marker is None:
+        first = next(s for s in stations if s.image is not None and s.uv_px is None)
+        raise ctx.fail("field image: given without a pixel, but the dataset has no marker section "
+                       "saying what to detect", first.id)
+
+    return Dataset(setup=setup, image_size=image_size, stations=tuple(stations),
+                   pixel_sigma=pixel_sigma, robot_sigma=robot_sigma, camera=camera, marker=marker,
+                   length_unit=unit, path=Path(path) if path is not None else None, target=target)
+
+
+def load_dataset(path: str | os.PathLike) -> Dataset:
+    """Read and validate a v1 dataset (YAML or JSON, by extension).
+
+    Raises
+    ------
+    InvalidInputError
+        The file is missing or unreadable, or a field does not follow the spec.
+    """
+    return parse_dataset(files.read_document(path, "dataset file"), path)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _fmt(x: float) -> float:
+    return float(x)
+
+
+def dataset_to_document(ds: Dataset) -> dict[str, Any]:
+    """The v1 document of a dataset, in its ``length_unit``."""
+    scale = 1.0 if ds.length_unit == "m" else 1e3
+    doc: dict[str, Any] = {"fg_handeye": FORMAT_VERSION, "setup": ds.setup.value,
+                           "length_unit": ds.length_unit, "image_size": list(ds.image_size)}
+    if ds.pixel_sigma is not None:
+        doc["pixel_sigma"] = _fmt(ds.pixel_sigma)
+    if ds.robot_sigma is not None:
+        doc["robot_sigma"] = {"rotation_deg": math.degrees(ds.robot_sigma.rotation_rad),
+                              "translation_mm": ds.robot_sigma.translation_m * 1e3}
+    if ds.camera is not None:
+        cam: dict[str, Any] = ds.camera.intrinsics.as_dict()
+        if ds.camera.sigma is not None:
+            cam["sigma"] = [float(s) for s in ds.camera.sigma]
+        doc["camera"] = cam
+    if ds.marker is not None:
+        m = ds.marker
+        doc["marker"] = ({"type": "aruco", "dictionary": m.dictionary, "id": m.id} if m.type == "aruco"
+                         else {"type": "dot", "polarity": m.polarity})
+    if ds.target is not None:
+        doc["target"] = ds.target
+    stations = []
+    for s in ds.stations:
+        d: dict[str, Any] = {"id": s.id}
+        if s.motion is not None:
+            d["motion"] = s.motion
+        d["base_T_flange"] = {"translation": [float(v) * scale for v in s.base_T_flange[:3, 3]],
+                              "quaternion_xyzw": [float(v) for v in matrix_to_quat_xyzw(s.base_T_flange[:3, :3])]}
+        d["pixel"] = None if s.uv_px is None else [float(v) for v in s.uv_px]
+        if s.image is not None:
+            d["image"] = s.image
+        if s.corners is not None:
+            d["corners"] = [[int(r[0]), float(r[1]), float(r[2])] for r in s.corners]
+        stations.append(d)
+    doc["stations"] = stations
+    return doc
+
+
+def save_dataset(ds: Dataset, path: str | os.PathLike) -> None:
+    """Write a v1 dataset atomically (YAML or JSON by extension)."""
+    files.write_document(dataset_to_document(ds), path)
+
+
+__all__ = ["Setup", "Intrinsics", "CameraPrior", "RobotSigma", "Marker", "Station", "Dataset",
+           "load_dataset", "parse_dataset", "save_dataset", "dataset_to_document"]

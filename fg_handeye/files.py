@@ -1,0 +1,120 @@
+"""Reading and writing YAML / JSON documents: the one place that touches the file system.
+
+The format is chosen by the file's extension (``.json`` is JSON, anything else YAML).
+Writes are atomic: a temporary file in the same folder, then ``os.replace``, so a
+failed run never leaves a half-written file nor touches an existing one.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import InvalidInputError
+
+try:  # libyaml is ~10x faster on large datasets; PyYAML wheels ship it
+    _Loader: type = yaml.CSafeLoader
+    _Dumper: type = yaml.CSafeDumper
+except AttributeError:  # pragma: no cover - PyYAML built without libyaml
+    _Loader = yaml.SafeLoader
+    _Dumper = yaml.SafeDumper
+
+
+def is_json(path: str | os.PathLike) -> bool:
+    return Path(path).suffix.lower() == ".json"
+
+
+def read_document(path: str | os.PathLike, what: str = "file") -> Any:
+    """Parse a YAML or JSON file; every failure is an :class:`InvalidInputError` naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InvalidInputError(f"{path}: no such {what}") from None
+    except IsADirectoryError:
+        raise InvalidInputError(f"{path}: is a directory, expected a {what}") from None
+    except UnicodeDecodeError as e:
+        raise InvalidInputError(f"{path}: not a text file ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise InvalidInputError(f"{path}: cannot read: {e.strerror}") from None
+    if is_json(path):
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError as e:
+            raise InvalidInputError(f"{path}: invalid JSON: line {e.lineno} column {e.colno}: {e.msg}") from None
+        except RecursionError:
+            raise InvalidInputError(f"{path}: invalid JSON: nested too deeply") from None
+    try:
+        return yaml.load(text, Loader=_Loader)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise InvalidInputError(f"{path}: invalid YAML: {where}{problem}") from None
+    except (RecursionError, ValueError, TypeError, OverflowError) as e:
+        raise InvalidInputError(f"{path}: invalid YAML: {type(e).__name__}") from None
+
+
+def _clean(obj: Any) -> Any:
+    """Plain Python containers and floats (numpy scalars/arrays converted), for dumping."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return _clean(obj.tolist())
+    if isinstance(obj, bool) or obj is None or isinstance(obj, (int, str)):
+        return obj
+    if isinstance(obj, float):
+        return obj
+    raise TypeError(f"cannot serialise {type(obj).__name__}")
+
+
+def dump_document(obj: Any, path: str | os.PathLike) -> str:
+    """The text of ``obj`` as YAML or JSON, chosen by ``path``'s extension."""
+    obj = _clean(obj)
+    if is_json(path):
+        # JSON has no NaN / inf: write null (the spec's "no value")
+        def fix(o: Any) -> Any:
+            if isinstance(o, dict):
+                return {k: fix(v) for k, v in o.items()}
+            if isinstance(o, list):
+                return [fix(v) for v in o]
+            if isinstance(o, float) and not math.isfinite(o):
+                return None
+            return o
+
+        return json.dumps(fix(obj), indent=1, allow_nan=False) + "\n"
+    return yaml.dump(obj, Dumper=_Dumper, sort_keys=False, default_flow_style=None, width=100)
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (temporary file in the same folder + ``os.replace``)."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise InvalidInputError(f"{path}: folder {folder} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def write_document(obj: Any, path: str | os.PathLike) -> None:
+    """Dump ``obj`` (YAML or JSON by extension) and write it atomically."""
+    write_text_atomic(path, dump_document(obj, path))
