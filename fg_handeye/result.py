@@ -1,0 +1,290 @@
+"""Calibration results: the dataclass, results v1 (``shared/spec/dataset-v1.md``) read/write,
+and the human summary.
+
+Every covariance is in the tangent space at the estimate: the hand-eye ``[rx, ry, rz, tx, ty,
+tz]`` (rad, m; right perturbation ``T_true = T_hat Exp(xi)``, GTSAM Pose3 local coordinates),
+the intrinsics ``[fx, fy, skew, cx, cy]`` (px), the point ``[x, y, z]`` (m).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import files
+from .dataset import Intrinsics, Setup, _Ctx, _mapping, _number, _vector
+from .errors import InvalidInputError
+from .geometry import QUAT_NORM_TOL, axis_angle_deg, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+
+Array = NDArray[np.float64]
+
+RESULT_VERSION = 1
+JOINT_ORDER = ("rx", "ry", "rz", "tx", "ty", "tz", "fx", "fy", "skew", "cx", "cy", "px", "py", "pz")
+
+
+@dataclass(frozen=True, kw_only=True)
+class InitialEstimate:
+    """The closed-form estimate that started the refinement."""
+
+    m_T_camera: Array
+    intrinsics: Intrinsics
+    w_p_point: Array
+
+
+@dataclass(frozen=True, kw_only=True)
+class StationResult:
+    id: str
+    used: bool
+    residual_px: Array | None        # (2,) observed minus reprojected; None if no pixel
+    outlier: bool = False
+    note: str | None = None          # why a station was not used
+
+
+@dataclass(frozen=True, kw_only=True)
+class Calibration:
+    """A calibration: estimates, covariances (tangent at the estimate), residuals, provenance."""
+
+    setup: Setup
+    m_T_camera: Array                # (4, 4) flange_T_camera or base_T_camera [m]
+    cov_m_T_camera: Array            # (6, 6) [rad; m]
+    intrinsics: Intrinsics
+    cov_intrinsics: Array            # (5, 5) [px]
+    w_p_point: Array                 # (3,) base_p_point or flange_p_point [m]
+    cov_w_p_point: Array             # (3, 3) [m]
+    initial: InitialEstimate
+    stations: tuple[StationResult, ...]
+    pixel_sigma: float               # [px], the one the covariance assumes
+    pixel_sigma_estimated: bool      # True: estimated from the residuals
+    covariance: Array | None = None  # (14, 14) joint, order JOINT_ORDER
+    notes: tuple[str, ...] = ()
+    iterations: int | None = None
+    errors: tuple[float, ...] = ()   # graph error per LM iteration (start first)
+    dataset: str | None = None
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def residuals_px(self) -> Array:
+        """(n, 2) residuals, NaN where a station was not used or has no pixel."""
+        out = np.full((len(self.stations), 2), np.nan)
+        for i, s in enumerate(self.stations):
+            if s.used and s.residual_px is not None:
+                out[i] = s.residual_px
+        return out
+
+    @property
+    def rms_px(self) -> float:
+        """RMS of the used stations' residuals per coordinate [px]."""
+        r = self.residuals_px
+        r = r[np.all(np.isfinite(r), axis=1)]
+        return float(np.sqrt(np.mean(r**2))) if len(r) else float("nan")
+
+    @property
+    def n_used(self) -> int:
+        return sum(s.used for s in self.stations)
+
+    def std_rotation_deg(self) -> Array:
+        return np.degrees(np.sqrt(np.diag(self.cov_m_T_camera)[:3]))
+
+    def std_translation_mm(self) -> Array:
+        return 1e3 * np.sqrt(np.diag(self.cov_m_T_camera)[3:])
+
+    # ------------------------------------------------------------------ I/O
+    def to_document(self) -> dict[str, Any]:
+        """The results v1 document (plus optional extra keys the spec allows)."""
+        def pose(T: Array) -> dict[str, Any]:
+            return {"translation": [float(v) for v in T[:3, 3]],
+                    "quaternion_xyzw": [float(v) for v in matrix_to_quat_xyzw(T[:3, :3])]}
+
+        doc: dict[str, Any] = {
+            "fg_handeye_result": RESULT_VERSION,
+            "setup": self.setup.value,
+            "hand_eye": {"frame": self.setup.hand_eye_frame, **pose(self.m_T_camera),
+                         "covariance": self.cov_m_T_camera.tolist(),
+                         "std": {"rotation_deg": self.std_rotation_deg().tolist(),
+                                 "translation_mm": self.std_translation_mm().tolist()}},
+            "intrinsics": {**self.intrinsics.as_dict(), "covariance": self.cov_intrinsics.tolist()},
+            "point": {"frame": self.setup.point_frame, "position": [float(v) for v in self.w_p_point],
+                      "covariance": self.cov_w_p_point.tolist()},
+            "initial": {"hand_eye": pose(self.initial.m_T_camera),
+                        "intrinsics": self.initial.intrinsics.as_dict(),
+                        "point": [float(v) for v in self.initial.w_p_point]},
+            "residuals": {"rms_px": self.rms_px, "stations": [
+                {"id": s.id, "used": bool(s.used),
+                 "residual_px": None if s.residual_px is None else [float(v) for v in s.residual_px],
+                 "outlier": bool(s.outlier), **({"note": s.note} if s.note else {})}
+                for s in self.stations]},
+            # extra keys (allowed by the spec): how the covariance was obtained
+            "pixel_sigma": {"value": float(self.pixel_sigma), "estimated": bool(self.pixel_sigma_estimated)},
+        }
+        if self.covariance is not None:
+            doc["joint_covariance"] = {"order": list(JOINT_ORDER), "matrix": self.covariance.tolist()}
+        if self.notes:
+            doc["notes"] = list(self.notes)
+        if self.iterations is not None:
+            doc["optimizer"] = {"iterations": int(self.iterations), "errors": [float(e) for e in self.errors]}
+        if self.dataset is not None:
+            doc["dataset"] = self.dataset
+        return doc
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the result (YAML, or JSON for a ``.json`` path) atomically."""
+        files.write_document(self.to_document(), path)
+
+    def summary(self) -> str:
+        return summary(self)
+
+
+def _matrix(ctx: _Ctx, value: Any, n: int, name: str) -> Array:
+    if not isinstance(value, list) or len(value) != n:
+        raise ctx.fail(f"field {name}: expected a {n}x{n} nested list")
+    M = np.stack([_vector(ctx, row, n, f"{name}[{k}]") for k, row in enumerate(value)])
+    if not np.allclose(M, M.T, rtol=1e-6, atol=1e-15):
+        raise ctx.fail(f"field {name}: not symmetric")
+    return M
+
+
+def _pose(ctx: _Ctx, value: Any, name: str) -> Array:
+    d = _mapping(ctx, value, name)
+    for key in ("translation", "quaternion_xyzw"):
+        if key not in d:
+            raise ctx.fail(f"field {name}.{key}: missing")
+    t = _vector(ctx, d["translation"], 3, f"{name}.translation")
+    q = _vector(ctx, d["quaternion_xyzw"], 4, f"{name}.quaternion_xyzw")
+    if abs(np.linalg.norm(q) - 1) > QUAT_NORM_TOL:
+        raise ctx.fail(f"field {name}.quaternion_xyzw: norm {np.linalg.norm(q):.6g}, expected 1")
+    return make_T(quat_xyzw_to_matrix(q), t)
+
+
+def _intrinsics(ctx: _Ctx, value: Any, name: str) -> Intrinsics:
+    d = _mapping(ctx, value, name)
+    vals = []
+    for key in Intrinsics.NAMES:
+        if key not in d:
+            raise ctx.fail(f"field {name}.{key}: missing")
+        vals.append(_number(ctx, d[key], f"{name}.{key}"))
+    return Intrinsics.from_vector(vals)
+
+
+def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration:
+    """Validate a results v1 document and build a :class:`Calibration`."""
+    ctx = _Ctx(str(path) if path is not None else "<result>")
+    if not isinstance(doc, dict) or "fg_handeye_result" not in doc:
+        raise ctx.fail("field fg_handeye_result: missing; is this a result file?")
+    v = doc["fg_handeye_result"]
+    if isinstance(v, bool) or v != RESULT_VERSION:
+        raise ctx.fail(f"field fg_handeye_result: unsupported version {v!r}, expected 1")
+    setup = doc.get("setup")
+    if setup not in [s.value for s in Setup]:
+        raise ctx.fail(f"field setup: expected eye_in_hand or eye_to_hand, got {setup!r}")
+    setup = Setup(setup)
+    for key in ("hand_eye", "intrinsics", "point", "initial", "residuals"):
+        if key not in doc:
+            raise ctx.fail(f"field {key}: missing")
+    he = _mapping(ctx, doc["hand_eye"], "hand_eye")
+    T = _pose(ctx, he, "hand_eye")
+    cov_T = _matrix(ctx, he.get("covariance"), 6, "hand_eye.covariance")
+    intr = _intrinsics(ctx, doc["intrinsics"], "intrinsics")
+    cov_K = _matrix(ctx, doc["intrinsics"].get("covariance"), 5, "intrinsics.covariance")
+    pt = _mapping(ctx, doc["point"], "point")
+    p = _vector(ctx, pt.get("position"), 3, "point.position")
+    cov_p = _matrix(ctx, pt.get("covariance"), 3, "point.covariance")
+    ini = _mapping(ctx, doc["initial"], "initial")
+    initial = InitialEstimate(m_T_camera=_pose(ctx, ini.get("hand_eye"), "initial.hand_eye"),
+                              intrinsics=_intrinsics(ctx, ini.get("intrinsics"), "initial.intrinsics"),
+                              w_p_point=_vector(ctx, ini.get("point"), 3, "initial.point"))
+    res = _mapping(ctx, doc["residuals"], "residuals")
+    raw = res.get("stations")
+    if not isinstance(raw, list):
+        raise ctx.fail("field residuals.stations: expected a list")
+    stations = []
+    for k, s in enumerate(raw):
+        if not isinstance(s, dict) or not isinstance(s.get("id"), (str, int)) or isinstance(s.get("id"), bool):
+            raise ctx.fail(f"field residuals.stations[{k}]: expected a mapping with an id")
+        sid = str(s["id"])
+        used = s.get("used")
+        if not isinstance(used, bool):
+            raise ctx.fail(f"field residuals.stations[{k}].used: expected true or false", sid)
+        r = s.get("residual_px")
+        r = None if r is None else _vector(ctx, r, 2, "residual_px", sid)
+        outlier = s.get("outlier", False)
+        if not isinstance(outlier, bool):
+            raise ctx.fail("field outlier: expected true or false", sid)
+        note = s.get("note")
+        stations.append(StationResult(id=sid, used=used, residual_px=r, outlier=outlier,
+                                      note=note if isinstance(note, str) else None))
+    ps = doc.get("pixel_sigma")
+    sigma, estimated = float("nan"), False
+    if isinstance(ps, dict):
+        sigma = _number(ctx, ps.get("value"), "pixel_sigma.value", positive=True)
+        estimated = bool(ps.get("estimated", False))
+    joint = None
+    jc = doc.get("joint_covariance")
+    if isinstance(jc, dict) and jc.get("matrix") is not None:
+        joint = _matrix(ctx, jc["matrix"], 14, "joint_covariance.matrix")
+    notes = doc.get("notes") or []
+    if not isinstance(notes, list) or not all(isinstance(x, str) for x in notes):
+        raise ctx.fail("field notes: expected a list of strings")
+    opt = doc.get("optimizer") if isinstance(doc.get("optimizer"), dict) else {}
+    iters = opt.get("iterations") if isinstance(opt.get("iterations"), int) else None
+    errs = opt.get("errors") if isinstance(opt.get("errors"), list) else []
+    errs = tuple(float(e) for e in errs if isinstance(e, (int, float)) and not isinstance(e, bool))
+    return Calibration(setup=setup, m_T_camera=T, cov_m_T_camera=cov_T, intrinsics=intr, cov_intrinsics=cov_K,
+                       w_p_point=p, cov_w_p_point=cov_p, initial=initial, stations=tuple(stations),
+                       pixel_sigma=sigma, pixel_sigma_estimated=estimated, covariance=joint,
+                       notes=tuple(notes), iterations=iters, errors=errs,
+                       dataset=doc.get("dataset") if isinstance(doc.get("dataset"), str) else None)
+
+
+def load_result(path: str | os.PathLike) -> Calibration:
+    """Read and validate a results v1 file."""
+    return parse_result(files.read_document(path, "result file"), path)
+
+
+# ---------------------------------------------------------------------- summary
+
+
+def _vec(v: Array, fmt: str = "{:+.3f}") -> str:
+    return "[" + ", ".join(fmt.format(x) for x in v) + "]"
+
+
+def summary(cal: Calibration) -> str:
+    """A short human summary (what ``fg-handeye calibrate`` prints)."""
+    lines = []
+    src = f" of {cal.dataset}" if cal.dataset else ""
+    lines.append(f"fg-handeye calibration{src} ({cal.setup.value})")
+    skipped = [s for s in cal.stations if not s.used]
+    lines.append(f"stations: {cal.n_used} used, {len(skipped)} skipped")
+    for s in skipped[:10]:
+        lines.append(f"  skipped {s.id}: {s.note or ('outlier' if s.outlier else 'not used')}")
+    if len(skipped) > 10:
+        lines.append(f"  ... and {len(skipped) - 10} more (see the result file)")
+    T = cal.m_T_camera
+    axis, angle = axis_angle_deg(T[:3, :3])
+    lines.append(f"hand-eye {cal.setup.hand_eye_frame} (1 sigma):")
+    lines.append(f"  translation      {_vec(T[:3, 3] * 1e3, '{:+.2f}')} mm  "
+                 f"+- {_vec(cal.std_translation_mm(), '{:.2f}')} mm")
+    lines.append(f"  quaternion_xyzw  {_vec(matrix_to_quat_xyzw(T[:3, :3]), '{:+.6f}')}")
+    lines.append(f"  axis-angle       axis {_vec(axis, '{:+.4f}')}, angle {angle:.3f} deg")
+    lines.append(f"  rotation 1 sigma {_vec(cal.std_rotation_deg(), '{:.3f}')} deg "
+                 f"(about the x, y, z axes of {cal.setup.hand_eye_frame.split('_T_')[1]})")
+    sd = np.sqrt(np.diag(cal.cov_intrinsics))
+    lines.append("intrinsics (px, 1 sigma):")
+    lines.append("  " + "  ".join(f"{n} {v:.2f} +- {s:.2f}" for n, v, s in
+                                  zip(Intrinsics.NAMES, cal.intrinsics.vector(), sd)))
+    lines.append(f"point in {cal.setup.point_frame} (1 sigma): {_vec(cal.w_p_point * 1e3, '{:+.2f}')} mm "
+                 f"+- {_vec(1e3 * np.sqrt(np.diag(cal.cov_w_p_point)), '{:.2f}')} mm")
+    how = ("estimated from the residuals; the covariance is scaled to match"
+           if cal.pixel_sigma_estimated else "given by the dataset")
+    lines.append(f"residual RMS: {cal.rms_px:.3f} px; pixel_sigma {cal.pixel_sigma:.3f} px ({how})")
+    if cal.iterations is not None:
+        lines.append(f"refinement: {cal.iterations} LM iterations, error {cal.errors[0]:.4g} -> {cal.errors[-1]:.4g}"
+                     if cal.errors else f"refinement: {cal.iterations} LM iterations")
+    for note in cal.notes:
+        lines.append(f"note: {note}")
+    return "\n".join(lines)

@@ -1,0 +1,257 @@
+"""Synthetic captures with ground truth (the simulator).
+
+A scene is drawn in the moving-frame formulation of METHOD.md, so one code path serves both
+setups: the camera pose at station i is ``w_T_c[i] = w_T_m[i] @ m_T_c``; we choose camera poses
+that look at the fixed point ``w_p`` and derive the robot poses from them:
+
+- translation stations keep the reference camera orientation and move its centre in 3-D
+  (including along the viewing direction);
+- rotation stations view the point from other directions (10-40 deg away), at other distances
+  and rolls, so the relative rotations have varied axes.
+
+Then ``base_T_flange[i] = w_T_m[i]`` (eye-in-hand) or ``inv(w_T_m[i])`` (eye-to-hand).
+Pixels are the exact projections plus isotropic Gaussian noise of ``sigma_px``; with
+``robot_sigma`` the robot reaches ``base_T_flange[i] @ exp(xi)`` while the file keeps the
+commanded pose.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from . import files
+from .dataset import Dataset, Intrinsics, RobotSigma, Setup, Station, save_dataset
+from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
+
+Array = NDArray[np.float64]
+
+IMAGE_SIZES = ((640, 480), (800, 600), (1024, 768), (1280, 720), (1280, 1024), (1920, 1080))
+MARGIN = 0.06  # keep the point this fraction of the image size away from the border
+
+
+@dataclass(frozen=True, kw_only=True)
+class Truth:
+    """What the simulator knows: the values a calibration should recover."""
+
+    setup: Setup
+    m_T_camera: Array             # flange_T_camera or base_T_camera
+    intrinsics: Intrinsics
+    w_p_point: Array              # base_p_point or flange_p_point
+    uv_true_px: Array             # (n, 2) exact projections (from the reached poses)
+    base_T_flange_reached: Array  # (n, 4, 4) where the robot really was
+    pixel_sigma: float
+    seed: int | None = None
+
+    def to_document(self, ids: list[str]) -> dict[str, Any]:
+        return {
+            "fg_handeye_truth": 1,
+            "setup": self.setup.value,
+            "seed": self.seed,
+            "pixel_sigma": float(self.pixel_sigma),
+            "hand_eye": {"frame": self.setup.hand_eye_frame,
+                         "translation": [float(v) for v in self.m_T_camera[:3, 3]],
+                         "quaternion_xyzw": [float(v) for v in matrix_to_quat_xyzw(self.m_T_camera[:3, :3])]},
+            "intrinsics": self.intrinsics.as_dict(),
+            "point": {"frame": self.setup.point_frame, "position": [float(v) for v in self.w_p_point]},
+            "stations": [{"id": i, "pixel_true": [float(u), float(v)]}
+                         for i, (u, v) in zip(ids, self.uv_true_px)],
+        }
+
+
+def random_rotation(rng: np.random.Generator) -> Array:
+    """A uniformly distributed rotation matrix."""
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    x, y, z, w = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def project(K: Array, camera_p: Array) -> Array:
+    """Pixels (n, 2) of points (n, 3) in the camera optical frame."""
+    h = camera_p @ K.T
+    return h[:, :2] / h[:, 2:3]
+
+
+def _look_at(w_p: Array, dir_from_point: Array, dist: float, uv_target: Array, roll: float,
+             K: Array) -> Array:
+    """Camera pose ``w_T_c`` at ``w_p + dist * dir`` that sees ``w_p`` at pixel ``uv_target``."""
+    z = -dir_from_point / np.linalg.norm(dir_from_point)
+    helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    B = np.column_stack([x, np.cross(z, x), z])          # world_R_(frame with z toward the point)
+    ray = np.linalg.solve(K, np.array([uv_target[0], uv_target[1], 1.0]))
+    ray /= np.linalg.norm(ray)
+    # rotation taking the ray onto e_z
+    axis = np.cross(ray, [0, 0, 1.0])
+    s = np.linalg.norm(axis)
+    align = exp_so3(axis / s * math.atan2(s, ray[2])) if s > 1e-12 else np.eye(3)
+    w_R_c = B @ exp_so3([0, 0, roll]) @ align
+    # distance along the ray: the point sits at depth dist * ray_z ... keep the centre at dist
+    C = w_p - w_R_c @ ray * dist
+    return make_T(w_R_c, C)
+
+
+def _in_view(K: Array, image_size: tuple[int, int], c_T_w: Array, w_p: Array) -> bool:
+    c_p = c_T_w[:3, :3] @ w_p + c_T_w[:3, 3]
+    if c_p[2] < 0.1:
+        return False
+    u, v = project(K, c_p[None])[0]
+    w, h = image_size
+    return MARGIN * w <= u <= (1 - MARGIN) * w and MARGIN * h <= v <= (1 - MARGIN) * h
+
+
+def random_intrinsics(rng: np.random.Generator, image_size: tuple[int, int]) -> Intrinsics:
+    """A plausible camera: horizontal FOV 45-75 deg, principal point near the centre."""
+    w, h = image_size
+    fx = w / 2 / math.tan(math.radians(rng.uniform(45, 75)) / 2)
+    return Intrinsics(fx=fx, fy=fx * rng.uniform(0.98, 1.02), skew=rng.uniform(-1.0, 1.0),
+                      cx=w / 2 + rng.uniform(-0.04, 0.04) * w, cy=h / 2 + rng.uniform(-0.04, 0.04) * h)
+
+
+def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_translations: int = 10,
+             n_rotations: int = 10, sigma_px: float = 0.5, image_size: tuple[int, int] = (1280, 720),
+             intrinsics: Intrinsics | None = None, distance_m: float | None = None,
+             m_T_camera: Array | None = None, w_p_point: Array | None = None,
+             length_unit: str = "m", shuffle: bool = False, hints: bool = True,
+             write_pixel_sigma: bool = True, robot_sigma: RobotSigma | None = None,
+             rng: np.random.Generator | None = None) -> tuple[Dataset, Truth]:
+    """Simulate a capture: ``n_translations`` translation stations besides the reference, then
+    ``n_rotations`` rotation stations.
+
+    Parameters
+    ----------
+    setup : Setup or str
+        eye_in_hand or eye_to_hand.
+    seed : int
+        Seed of ``numpy.random.default_rng`` (ignored if ``rng`` is given).
+    sigma_px : float
+        Pixel noise, 1 sigma per coordinate [px]; written as ``pixel_sigma`` if
+        ``write_pixel_sigma``.
+    distance_m : float
+        Distance from the reference camera to the point (random in 0.3-1.5 m if None).
+    shuffle : bool
+        Stations in random order (the reference is then not the first).
+    hints : bool
+        Write the ``motion`` hints.
+
+    Returns
+    -------
+    (Dataset, Truth)
+    """
+    setup = Setup(setup)
+    rng = rng if rng is not None else np.random.default_rng(seed)
+    intr = intrinsics if intrinsics is not None else random_intrinsics(rng, image_size)
+    K = intr.K()
+    if m_T_camera is None:
+        if setup is Setup.EYE_IN_HAND:   # flange_T_camera: a camera a few cm off the flange
+            t = rng.normal(size=3)
+            m_T_camera = make_T(random_rotation(rng), t / np.linalg.norm(t) * rng.uniform(0.04, 0.15))
+        else:                            # base_T_camera: a camera about a metre from the base
+            t = rng.normal(size=3)
+            m_T_camera = make_T(random_rotation(rng), t / np.linalg.norm(t) * rng.uniform(0.6, 1.5))
+    if w_p_point is None:
+        if setup is Setup.EYE_IN_HAND:   # base_p_point: in front of the robot
+            w_p_point = np.array([0.6, 0.0, 0.0]) + rng.uniform(-0.2, 0.2, size=3)
+        else:                            # flange_p_point: a marker a few cm off the flange
+            t = rng.normal(size=3)
+            w_p_point = t / np.linalg.norm(t) * rng.uniform(0.03, 0.15)
+    w_p = np.asarray(w_p_point, dtype=np.float64)
+    d0 = distance_m if distance_m is not None else rng.uniform(0.3, 1.5)
+    w, h = image_size
+
+    def target_px(spread: float) -> Array:
+        return np.array([w / 2 + rng.uniform(-spread, spread) * w, h / 2 + rng.uniform(-spread, spread) * h])
+
+    dir0 = rng.normal(size=3)
+    dir0 /= np.linalg.norm(dir0)
+    w_T_c0 = _look_at(w_p, dir0, d0, target_px(0.1), rng.uniform(-np.pi, np.pi), K)
+    cams = [w_T_c0]
+    for _ in range(n_translations):
+        for attempt in range(1000):
+            a = 0.25 * d0 * (0.97 ** (attempt // 10))
+            T = w_T_c0.copy()
+            T[:3, 3] += rng.uniform(-a, a, size=3)
+            if _in_view(K, image_size, inv_T(T), w_p):
+                break
+        cams.append(T)
+    for _ in range(n_rotations):
+        for attempt in range(1000):
+            axis = rng.normal(size=3)
+            axis -= axis @ dir0 * dir0
+            axis /= np.linalg.norm(axis)
+            d = exp_so3(axis * math.radians(rng.uniform(10, 40))) @ dir0
+            T = _look_at(w_p, d, d0 * rng.uniform(0.8, 1.2), target_px(0.3), rng.uniform(-np.pi, np.pi), K)
+            if _in_view(K, image_size, inv_T(T), w_p):
+                break
+        cams.append(T)
+    w_T_c = np.stack(cams)
+    w_T_m = w_T_c @ inv_T(m_T_camera)
+    base_T_flange_reached = w_T_m if setup is Setup.EYE_IN_HAND else inv_T(w_T_m)
+    base_T_flange_cmd = base_T_flange_reached.copy()
+    n = len(w_T_c)
+    if robot_sigma is not None:
+        # the robot reaches cmd @ exp(xi): commanded = reached @ exp(-xi)
+        sig = np.r_[[robot_sigma.rotation_rad] * 3, [robot_sigma.translation_m] * 3]
+        for i in range(n):
+            base_T_flange_cmd[i] = base_T_flange_reached[i] @ exp_se3(-rng.normal(size=6) * sig)
+    c_T_w = inv_T(w_T_c)
+    c_p = np.einsum("nij,j->ni", c_T_w[:, :3, :3], w_p) + c_T_w[:, :3, 3]
+    uv_true = project(K, c_p)
+    uv = uv_true + rng.normal(scale=sigma_px, size=uv_true.shape) if sigma_px > 0 else uv_true.copy()
+    motions = ["translation"] * (n_translations + 1) + ["rotation"] * n_rotations
+    order = rng.permutation(n) if shuffle else np.arange(n)
+    stations = tuple(
+        Station(id=f"s{k:03d}", base_T_flange=base_T_flange_cmd[i], uv_px=uv[i],
+                motion=motions[i] if hints else None)
+        for k, i in enumerate(order))
+    ds = Dataset(setup=setup, image_size=(int(w), int(h)), stations=stations,
+                 pixel_sigma=float(sigma_px) if (write_pixel_sigma and sigma_px > 0) else None,
+                 robot_sigma=robot_sigma, length_unit=length_unit)
+    truth = Truth(setup=setup, m_T_camera=m_T_camera, intrinsics=intr, w_p_point=w_p,
+                  uv_true_px=uv_true[order], base_T_flange_reached=base_T_flange_reached[order],
+                  pixel_sigma=float(sigma_px), seed=seed)
+    return ds, truth
+
+
+def random_scene(rng: np.random.Generator, **overrides: Any) -> tuple[Dataset, Truth]:
+    """A scene with every parameter drawn at random (the accuracy benchmark's distribution):
+    image 640x480 to 1920x1080, random intrinsics and hand-eye pose, point at 0.3-1.5 m,
+    6-30 translations, 4-30 rotations, 0.2-1 px noise, either setup, sometimes shuffled
+    without hints, sometimes in millimetres, sometimes without ``pixel_sigma``."""
+    image_size = IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
+    kw: dict[str, Any] = dict(
+        setup=Setup.EYE_IN_HAND if rng.random() < 0.5 else Setup.EYE_TO_HAND,
+        n_translations=int(rng.integers(6, 31)), n_rotations=int(rng.integers(4, 31)),
+        sigma_px=float(rng.uniform(0.2, 1.0)), image_size=image_size,
+        distance_m=float(rng.uniform(0.3, 1.5)), length_unit="mm" if rng.random() < 0.25 else "m",
+        write_pixel_sigma=rng.random() < 0.5)
+    shuffled = rng.random() < 0.25
+    kw.update(shuffle=shuffled, hints=not shuffled)
+    kw.update(overrides)
+    return simulate(rng=rng, seed=None, **kw)
+
+
+def write_simulation(out_dir: str | os.PathLike, ds: Dataset, truth: Truth,
+                     dataset_name: str = "dataset.yaml") -> tuple[Path, Path]:
+    """Write ``DIR/dataset.yaml`` (v1) and ``DIR/truth.yaml``; returns both paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ds_path, truth_path = out / dataset_name, out / "truth.yaml"
+    save_dataset(replace(ds, path=ds_path), ds_path)
+    files.write_document(truth.to_document([s.id for s in ds.stations]), truth_path)
+    return ds_path, truth_path
+
+
+def load_truth(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a truth file written by :func:`write_simulation` (as a plain document)."""
+    return files.read_document(path, "truth file")
