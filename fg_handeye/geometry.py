@@ -173,3 +173,18 @@ def axis_angle_deg(R: Array) -> tuple[Array, float]:
     angle = float(np.linalg.norm(w))
     axis = w / angle if angle > 1e-15 else np.array([0.0, 0.0, 1.0])
     return axis, float(np.degrees(angle))
+
+
+def project_point(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array) -> tuple[Array, Array]:
+    """Pixels (n, 2) of the point ``w_p`` seen by the cameras ``w_T_m[i] @ m_T_c`` with
+    intrinsics ``K`` (a (3, 3) matrix or ``[fx, fy, skew, cx, cy]``), and its depth (n,) [m]."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape == (5,):
+        fx, fy, s, cx, cy = K
+    else:
+        fx, fy, s, cx, cy = K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]
+    w_T_c = np.asarray(w_T_m) @ m_T_c
+    R, t = w_T_c[:, :3, :3], w_T_c[:, :3, 3]
+    c_p = np.einsum("nji,nj->ni", R, np.asarray(w_p) - t)
+    x, y = c_p[:, 0] / c_p[:, 2], c_p[:, 1] / c_p[:, 2]
+    return np.column_stack([fx * x + s * y + cx, fy * y + cy]), c_p[:, 2]

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import DegenerateMotionError, OptimizationError
+from .geometry import project_point
 
 log = logging.getLogger(__name__)
 
@@ -123,12 +124,7 @@ def _read(values: gtsam.Values, n: int, robot_free: bool) -> Estimate:
 def reproject(w_T_m: Array, est: Estimate) -> tuple[Array, Array]:
     """Pixels (n, 2) of the point at the estimate, and its depth (n,) in each camera [m]."""
     poses = est.w_T_m if est.w_T_m is not None else w_T_m
-    w_T_c = poses @ est.m_T_c
-    R, t = w_T_c[:, :3, :3], w_T_c[:, :3, 3]
-    c_p = np.einsum("nji,nj->ni", R, est.w_p - t)
-    fx, fy, s, cx, cy = est.K
-    x, y = c_p[:, 0] / c_p[:, 2], c_p[:, 1] / c_p[:, 2]
-    return np.column_stack([fx * x + s * y + cx, fy * y + cy]), c_p[:, 2]
+    return project_point(poses, est.m_T_c, est.K, est.w_p)
 
 
 def _joint_covariance(marginals: gtsam.Marginals) -> Array:

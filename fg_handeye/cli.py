@@ -1,0 +1,136 @@
+"""The command line: argparse subcommands over the package's pure functions.
+
+Exit codes: 0 success; 2 bad input (unreadable file, wrong field, inconsistent values);
+3 data that cannot determine the answer; 1 anything else.  Errors are one line on stderr;
+no result file is written or overwritten on failure (results are written atomically, last).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from importlib import resources
+from pathlib import Path
+
+from .errors import HandEyeError, InvalidInputError
+
+log = logging.getLogger("fg_handeye")
+
+SAMPLE = "eye_in_hand/dataset.yaml"
+
+
+def sample_path(name: str = SAMPLE) -> Path:
+    """Path of a bundled sample dataset (``data/`` in the source tree, ``fg_handeye.data`` installed)."""
+    return Path(str(resources.files("fg_handeye.data").joinpath(name)))
+
+
+def _check_output(path: str | None) -> None:
+    if path is None:
+        return
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise InvalidInputError(f"{path}: cannot write the result: folder {folder} does not exist")
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .calibrate import calibrate
+    from .dataset import load_dataset
+
+    path = Path(args.dataset) if args.dataset else sample_path()
+    if not args.dataset:
+        log.info("no dataset given: calibrating the bundled sample %s", path)
+    _check_output(args.output)
+    ds = load_dataset(path)
+    cal = calibrate(ds)
+    if args.output:
+        cal.save(args.output)
+    print(cal.summary())
+    if args.output:
+        print(f"result written to {args.output}")
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .simulate import simulate, write_simulation
+
+    try:
+        w, h = (int(v) for v in args.image_size.lower().split("x"))
+    except ValueError:
+        raise InvalidInputError(f"--image-size: expected WIDTHxHEIGHT, got {args.image_size!r}") from None
+    for name in ("translations", "rotations"):
+        if getattr(args, name) < 0:
+            raise InvalidInputError(f"--{name}: expected a non-negative count")
+    if args.sigma < 0:
+        raise InvalidInputError("--sigma: expected a non-negative pixel noise")
+    ds, truth = simulate(setup=args.setup, seed=args.seed, n_translations=args.translations,
+                         n_rotations=args.rotations, sigma_px=args.sigma, image_size=(w, h),
+                         length_unit=args.unit, shuffle=args.shuffle, hints=not args.no_hints,
+                         write_pixel_sigma=not args.no_pixel_sigma, distance_m=args.distance)
+    name = "dataset.json" if args.json else "dataset.yaml"
+    ds_path, truth_path = write_simulation(args.output, ds, truth, dataset_name=name)
+    print(f"wrote {ds_path} ({len(ds.stations)} stations) and {truth_path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fg-handeye", description="Hand-eye calibration from one fixed point, "
+                                "with covariances (closed form + GTSAM factor graph).")
+    p.add_argument("-v", "--verbose", action="store_true", help="log progress (info level)")
+    p.add_argument("-q", "--quiet", action="store_true", help="log errors only")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("calibrate", help="calibrate from a dataset (default: the bundled sample)")
+    c.add_argument("dataset", nargs="?", help="dataset v1 file (YAML or JSON); default: the bundled sample")
+    c.add_argument("-o", "--output", help="write the result v1 here (YAML, or JSON for .json)")
+    c.set_defaults(func=_cmd_calibrate)
+
+    s = sub.add_parser("simulate", help="write a simulated dataset and its truth file")
+    s.add_argument("-o", "--output", required=True, help="output folder (dataset.yaml + truth.yaml)")
+    s.add_argument("--setup", choices=["eye_in_hand", "eye_to_hand"], default="eye_in_hand")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--translations", type=int, default=10, help="translation stations besides the reference")
+    s.add_argument("--rotations", type=int, default=10)
+    s.add_argument("--sigma", type=float, default=0.5, help="pixel noise, 1 sigma per coordinate [px]")
+    s.add_argument("--image-size", default="1280x720", help="WIDTHxHEIGHT")
+    s.add_argument("--distance", type=float, default=None, help="camera-point distance [m] (random 0.3-1.5)")
+    s.add_argument("--unit", choices=["m", "mm"], default="m", help="length_unit of the file")
+    s.add_argument("--shuffle", action="store_true", help="stations in random order")
+    s.add_argument("--no-hints", action="store_true", help="omit the motion hints")
+    s.add_argument("--no-pixel-sigma", action="store_true", help="omit pixel_sigma (estimated at calibration)")
+    s.add_argument("--json", action="store_true", help="write dataset.json instead of dataset.yaml")
+    s.set_defaults(func=_cmd_simulate)
+    return p
+
+
+class _OneLine(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        return f"fg-handeye: {record.levelname.lower()}: {record.getMessage()}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``fg-handeye``; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse: usage errors are bad input
+        return 0 if e.code == 0 else 2
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_OneLine())
+    log.handlers[:] = [h for h in log.handlers if not isinstance(h, logging.StreamHandler)] + [handler]
+    log.setLevel(logging.ERROR if args.quiet else logging.INFO if args.verbose else logging.WARNING)
+    log.propagate = False
+    try:
+        return args.func(args)
+    except HandEyeError as e:
+        print(f"fg-handeye: error: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("fg-handeye: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        log.removeHandler(handler)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
