@@ -1,0 +1,33 @@
+"""Shared fixtures: problems generated forward through the projection (the simulator)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fg_handeye.dataset import Setup
+from fg_handeye.geometry import pose_error
+from fg_handeye.simulate import simulate
+
+
+def make_problem(seed: int, n_trans: int = 8, n_rot: int = 8, sigma_px: float = 0.0,
+                 setup: Setup | str = Setup.EYE_IN_HAND, **kw):
+    """A simulated (Dataset, Truth); exact pixels when sigma_px = 0 (pixel_sigma then set to 0.5)."""
+    ds, truth = simulate(setup=setup, seed=seed, n_translations=n_trans, n_rotations=n_rot,
+                         sigma_px=sigma_px, **kw)
+    if sigma_px == 0 and kw.get("write_pixel_sigma", True):
+        ds = replace(ds, pixel_sigma=0.5)
+    return ds, truth
+
+
+def hand_eye_errors(m_T_camera, truth):
+    """(rotation error [rad], translation error [m]) of a hand-eye estimate."""
+    xi = pose_error(m_T_camera, truth.m_T_camera)
+    return float(np.linalg.norm(xi[:3])), float(np.linalg.norm(m_T_camera[:3, 3] - truth.m_T_camera[:3, 3]))
+
+
+@pytest.fixture(params=[Setup.EYE_IN_HAND, Setup.EYE_TO_HAND], ids=lambda s: s.value)
+def setup(request):
+    return request.param
