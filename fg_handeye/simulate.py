@@ -11,8 +11,8 @@ that look at the fixed point ``w_p`` and derive the robot poses from them:
 
 Then ``base_T_flange[i] = w_T_m[i]`` (eye-in-hand) or ``inv(w_T_m[i])`` (eye-to-hand).
 Pixels are the exact projections plus isotropic Gaussian noise of ``sigma_px``; with
-``robot_sigma`` the robot reaches ``base_T_flange[i] @ exp(xi)`` while the file keeps the
-commanded pose.
+``robot_sigma`` the robot reaches ``base_T_flange[i] @ exp(xi)`` (pixels are projected from
+there) while the file keeps the commanded pose ``base_T_flange[i]``.
 """
 
 from __future__ import annotations
@@ -194,17 +194,18 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
             if _in_view(K, image_size, inv_T(T), w_p):
                 break
         cams.append(T)
-    w_T_c = np.stack(cams)
-    w_T_m = w_T_c @ inv_T(m_T_camera)
-    base_T_flange_reached = w_T_m if setup is Setup.EYE_IN_HAND else inv_T(w_T_m)
-    base_T_flange_cmd = base_T_flange_reached.copy()
-    n = len(w_T_c)
+    w_T_c_cmd = np.stack(cams)
+    w_T_m = w_T_c_cmd @ inv_T(m_T_camera)
+    base_T_flange_cmd = w_T_m if setup is Setup.EYE_IN_HAND else inv_T(w_T_m)
+    base_T_flange_reached = base_T_flange_cmd.copy()
+    n = len(w_T_c_cmd)
     if robot_sigma is not None:
-        # the robot reaches cmd @ exp(xi): commanded = reached @ exp(-xi)
+        # the robot reaches cmd @ exp(xi), xi ~ N(0, robot_sigma^2) per axis; the file keeps cmd
         sig = np.r_[[robot_sigma.rotation_rad] * 3, [robot_sigma.translation_m] * 3]
         for i in range(n):
-            base_T_flange_cmd[i] = base_T_flange_reached[i] @ exp_se3(-rng.normal(size=6) * sig)
-    c_T_w = inv_T(w_T_c)
+            base_T_flange_reached[i] = base_T_flange_cmd[i] @ exp_se3(rng.normal(size=6) * sig)
+    w_T_m_reached = base_T_flange_reached if setup is Setup.EYE_IN_HAND else inv_T(base_T_flange_reached)
+    c_T_w = inv_T(w_T_m_reached @ m_T_camera)
     c_p = np.einsum("nij,j->ni", c_T_w[:, :3, :3], w_p) + c_T_w[:, :3, 3]
     uv_true = project(K, c_p)
     uv = uv_true + rng.normal(scale=sigma_px, size=uv_true.shape) if sigma_px > 0 else uv_true.copy()

@@ -1,0 +1,137 @@
+"""The refinement against simulator ground truth: exact data, consistency (NEES), options."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fg_handeye.calibrate import calibrate
+from fg_handeye.dataset import CameraPrior, RobotSigma, Setup
+from fg_handeye.errors import DegenerateMotionError
+from fg_handeye.geometry import exp_se3, inv_T, pose_error
+
+from conftest import hand_eye_errors, make_problem
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_exact_data_after_refinement(setup, seed):
+    ds, truth = make_problem(seed, setup=setup)
+    cal = calibrate(ds)
+    rot, tra = hand_eye_errors(cal.m_T_camera, truth)
+    assert rot < 1e-6 and tra < 1e-6
+    np.testing.assert_allclose(cal.intrinsics.vector(), truth.intrinsics.vector(), atol=1e-6)
+    np.testing.assert_allclose(cal.w_p_point, truth.w_p_point, atol=1e-6)
+    assert cal.rms_px < 1e-6
+
+
+def _nees(cal, truth):
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    dk = cal.intrinsics.vector() - truth.intrinsics.vector()
+    return (xi @ np.linalg.solve(cal.cov_m_T_camera, xi), dk @ np.linalg.solve(cal.cov_intrinsics, dk))
+
+
+@pytest.mark.parametrize("known_sigma", [True, False], ids=["pixel_sigma", "estimated"])
+def test_covariance_is_consistent(setup, known_sigma):
+    """Mean NEES over 50 noisy draws: chi-square with 6 (hand-eye) and 5 (intrinsics) dof.
+
+    The mean of 50 chi2(6) draws has std 0.49; the band [4.5, 8] allows the nonlinearity
+    of weak captures while failing a covariance off by a factor 1.4 either way."""
+    h, k = [], []
+    for seed in range(50):
+        ds, truth = make_problem(100 + seed, n_trans=12, n_rot=12, sigma_px=0.5, setup=setup,
+                                 write_pixel_sigma=known_sigma)
+        a, b = _nees(calibrate(ds), truth)
+        h.append(a)
+        k.append(b)
+    assert 4.5 < np.mean(h) < 8.0, np.mean(h)
+    assert 3.5 < np.mean(k) < 7.0, np.mean(k)
+
+
+def test_refinement_beats_the_closed_form():
+    gains = []
+    for seed in range(10):
+        ds, truth = make_problem(200 + seed, n_trans=10, n_rot=10, sigma_px=1.0)
+        cal = calibrate(ds)
+        from fg_handeye.result import InitialEstimate  # noqa: F401
+        r0, _ = hand_eye_errors(cal.initial.m_T_camera, truth)
+        r1, _ = hand_eye_errors(cal.m_T_camera, truth)
+        gains.append(r0 > r1)
+    assert sum(gains) >= 8
+
+
+def test_pixel_sigma_is_estimated_when_absent():
+    ds, truth = make_problem(5, n_trans=30, n_rot=30, sigma_px=0.8, write_pixel_sigma=False)
+    cal = calibrate(ds)
+    assert cal.pixel_sigma_estimated and abs(cal.pixel_sigma - 0.8) < 0.15
+    assert any("pixel_sigma not given" in n for n in cal.notes)
+    assert "estimated from the residuals" in cal.summary()
+
+
+def test_station_order_does_not_matter():
+    ds, _ = make_problem(6, sigma_px=0.5)
+    cal = calibrate(ds)
+    perm = np.random.default_rng(0).permutation(len(ds.stations))
+    ds2 = replace(ds, stations=tuple(ds.stations[i] for i in perm))
+    cal2 = calibrate(ds2)
+    np.testing.assert_allclose(cal2.m_T_camera, cal.m_T_camera, atol=1e-7)
+    np.testing.assert_allclose(cal2.cov_m_T_camera, cal.cov_m_T_camera, rtol=1e-4, atol=1e-14)
+
+
+def test_rebasing_keeps_the_hand_eye(setup):
+    """Eye-in-hand: moving the base by W keeps flange_T_camera and maps the point to W p.
+    Eye-to-hand: moving the flange frame keeps base_T_camera... so there re-base the base."""
+    ds, _ = make_problem(8, sigma_px=0.5, setup=setup)
+    cal = calibrate(ds)
+    W = exp_se3([0.3, -0.2, 0.5, 1.0, 2.0, -0.5])
+    st = tuple(replace(s, base_T_flange=W @ s.base_T_flange) for s in ds.stations)
+    cal2 = calibrate(replace(ds, stations=st))
+    if setup is Setup.EYE_IN_HAND:
+        np.testing.assert_allclose(cal2.m_T_camera, cal.m_T_camera, atol=1e-7)
+        np.testing.assert_allclose(cal2.w_p_point, W[:3, :3] @ cal.w_p_point + W[:3, 3], atol=1e-7)
+    else:
+        np.testing.assert_allclose(cal2.m_T_camera, W @ cal.m_T_camera, atol=1e-7)
+        np.testing.assert_allclose(cal2.w_p_point, cal.w_p_point, atol=1e-7)
+
+
+def test_camera_held_fixed_and_as_prior():
+    ds, truth = make_problem(9, sigma_px=0.5)
+    fixed = calibrate(replace(ds, camera=CameraPrior(intrinsics=truth.intrinsics)))
+    np.testing.assert_allclose(fixed.intrinsics.vector(), truth.intrinsics.vector(), atol=1e-5)
+    assert np.all(np.sqrt(np.diag(fixed.cov_intrinsics)) < 1e-6)
+    free = calibrate(ds)
+    prior = calibrate(replace(ds, camera=CameraPrior(intrinsics=truth.intrinsics, sigma=np.full(5, 2.0))))
+    sd_free = np.sqrt(np.diag(free.cov_intrinsics))
+    sd_prior = np.sqrt(np.diag(prior.cov_intrinsics))
+    assert np.all(sd_prior < sd_free) and np.all(sd_prior < 2.0)
+    # knowing the camera shrinks the hand-eye uncertainty
+    assert np.trace(fixed.cov_m_T_camera[:3, :3]) < np.trace(free.cov_m_T_camera[:3, :3])
+
+
+def test_robot_sigma_inflates_the_covariance_honestly(setup):
+    rs = RobotSigma(rotation_rad=np.radians(0.02), translation_m=0.2e-3)
+    nees = []
+    for seed in range(30):
+        ds, truth = make_problem(300 + seed, n_trans=12, n_rot=12, sigma_px=0.3, setup=setup, robot_sigma=rs)
+        cal = calibrate(ds)
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        nees.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
+        if seed == 0:
+            exact = calibrate(replace(ds, robot_sigma=None))
+            assert np.trace(cal.cov_m_T_camera) > np.trace(exact.cov_m_T_camera)
+    assert 4.0 < np.mean(nees) < 8.5, np.mean(nees)
+
+
+def test_too_few_observations_to_estimate_sigma():
+    ds, _ = make_problem(1, n_trans=5, n_rot=2, sigma_px=0.5, write_pixel_sigma=False)
+    with pytest.raises(DegenerateMotionError, match="pixel_sigma"):
+        calibrate(ds)
+
+
+def test_skipped_stations_are_named():
+    ds, truth = make_problem(10, sigma_px=0.5)
+    st = list(ds.stations)
+    st[4] = replace(st[4], uv_px=None)
+    cal = calibrate(replace(ds, stations=tuple(st)))
+    assert not cal.stations[4].used and cal.stations[4].note == "no pixel"
+    assert cal.n_used == len(st) - 1
+    assert f"skipped {st[4].id}: no pixel" in cal.summary()
