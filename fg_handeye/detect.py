@@ -290,7 +290,7 @@ def _detect_aruco(image: NDArray[np.uint8], marker: Marker) -> Detection:
             or np.any(quad[:, 1] > h - 0.5 - BORDER_PX)):
         return _fail("cut by the image border")
     n_modules = detector.getDictionary().markerSize + 2
-    fit = _refine_quad(image.astype(np.float64), quad, n_modules)
+    fit = _refine_quad(image, quad, n_modules)
     if fit is None:  # the edge fit failed: keep OpenCV's corners
         refined, quality = quad, {"edge_rms": math.nan, "contrast": math.nan, "uv_sigma_px": math.nan}
     else:
@@ -303,185 +303,183 @@ def _detect_aruco(image: NDArray[np.uint8], marker: Marker) -> Detection:
 
 def _diagonals(quad: NDArray[np.float64]) -> NDArray[np.float64]:
     """Intersection of the diagonals 0-2 and 1-3 of a quadrilateral."""
-    h = np.hstack([quad, np.ones((4, 1))])
-    x = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
-    return x[:2] / x[2]
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = quad
+    ax, ay, bx, by = x2 - x0, y2 - y0, x3 - x1, y3 - y1
+    s = ((x1 - x0) * by - (y1 - y0) * bx) / (ax * by - ay * bx)
+    return np.array([x0 + s * ax, y0 + s * ay])
 
 
-def _refine_quad(image: NDArray[np.float64], quad: NDArray[np.float64], n_modules: int):
-    """Fit the four outer edges of the black square; return (corners (4, 2), quality) or None."""
-    lines, covs, rms, contrast = [], [], [], []
+def _corners(lines: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Corner k of the quadrilateral whose edge k is the line cos(t) u + sin(t) v = d, lines[k] = (t, d)."""
+    out = np.empty((4, 2))
+    for k in range(4):  # corner k is where edge k-1 meets edge k
+        (t1, d1), (t2, d2) = lines[k - 1], lines[k]
+        c1, s1, c2, s2 = math.cos(t1), math.sin(t1), math.cos(t2), math.sin(t2)
+        det = c1 * s2 - s1 * c2
+        out[k] = ((d1 * s2 - s1 * d2) / det, (c1 * d2 - d1 * c2) / det)
+    return out
+
+
+class _EdgeBand:
+    """The pixels near one edge of the marker's black square, in coordinates about its middle."""
+
+    def __init__(self, image: NDArray[np.uint8], p0: NDArray[np.float64], p1: NDArray[np.float64],
+                 centre: NDArray[np.float64], n_modules: int) -> None:
+        h, w = image.shape
+        self.length = float(np.linalg.norm(p1 - p0))
+        e = (p1 - p0) / self.length
+        nrm = np.array([e[1], -e[0]])
+        if nrm @ (centre - p0) > 0:  # the normal points out of the square, towards the light
+            nrm = -nrm
+        module = self.length / n_modules
+        # half width across the edge: half a module keeps the neighbouring edges (the inner
+        # bits, the quiet zone's outer edge) out of the band
+        self.band = float(np.clip(0.5 * module, 1.5, 5.0))
+        self.margin = min(self.band + 1.5, 0.3 * self.length)  # clear of the corners [px]
+        self.half = 0.5 * self.length
+        self.mid = 0.5 * (p0 + p1)
+        self.theta = math.atan2(nrm[1], nrm[0])
+        self.dm = 0.0  # the line is n(theta) . (p - mid) = dm
+        lo = np.floor(np.minimum(p0, p1) - self.band - 1).astype(int)
+        hi = np.ceil(np.maximum(p0, p1) + self.band + 1).astype(int)
+        u0, v0 = max(lo[0], 0), max(lo[1], 0)
+        u1, v1 = min(hi[0], w - 1), min(hi[1], h - 1)
+        du = np.arange(u0, u1 + 1, dtype=np.float64) - self.mid[0]
+        dv = np.arange(v0, v1 + 1, dtype=np.float64) - self.mid[1]
+        self.P = np.column_stack([np.tile(du, dv.size), np.repeat(dv, du.size)])
+        self.I = image[v0:v1 + 1, u0:u1 + 1].ravel().astype(np.float64)
+
+    def select(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+                              NDArray[np.float64]]:
+        """(P, I, t, dist) of the pixels in the band around the current line; t in [-1, 1] along it."""
+        c, s = math.cos(self.theta), math.sin(self.theta)
+        dist = self.P[:, 0] * c + self.P[:, 1] * s - self.dm
+        along = self.P[:, 1] * c - self.P[:, 0] * s
+        sel = (np.abs(dist) <= self.band) & (np.abs(along) <= self.half - self.margin)
+        return self.P[sel], self.I[sel], along[sel] / self.half, dist[sel]
+
+    def line(self, theta: float, dm: float) -> tuple[float, float, NDArray[np.float64]]:
+        """(theta, d) of ``cos(theta) u + sin(theta) v = d`` and the Jacobian of (theta, d) wrt (theta, dm)."""
+        c, s = math.cos(theta), math.sin(theta)
+        A = np.array([[1.0, 0.0], [-s * self.mid[0] + c * self.mid[1], 1.0]])
+        return theta, dm + c * self.mid[0] + s * self.mid[1], A
+
+
+def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules: int):
+    """Fit the four outer edges of the black square; return (corners (4, 2), quality) or None.
+
+    The four edges are fitted in one Levenberg-Marquardt problem (their parameters do not
+    interact; joining them only saves interpreter overhead).  Each edge's band of pixels is
+    selected around its current line, and reselected after a fit that moved the line.
+    """
     centre = quad.mean(axis=0)
-    for k in range(4):
-        p0, p1 = quad[k], quad[(k + 1) % 4]
-        fit = _fit_edge(image, p0, p1, centre, n_modules)
+    if min(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)) < 6:
+        return None
+    edges = [_EdgeBand(image, quad[k], quad[(k + 1) % 4], centre, n_modules) for k in range(4)]
+    x = None
+    for _ in range(3):  # until no band moves by more than 0.1 px
+        parts = [e.select() for e in edges]
+        if any(p[1].size < 12 for p in parts):
+            return None
+        P = np.concatenate([p[0] for p in parts])
+        I = np.concatenate([p[1] for p in parts])
+        t = np.concatenate([p[2] for p in parts])
+        idx = np.repeat(np.arange(4), [p[1].size for p in parts])
+        if x is None:
+            x = np.zeros((4, 7))
+            for k, (e, (_, Ik, _, dk)) in enumerate(zip(edges, parts)):
+                inner, outer = Ik[dk < -0.5 * e.band], Ik[dk > 0.5 * e.band]
+                if inner.size == 0 or outer.size == 0 or outer.mean() - inner.mean() <= 5:
+                    return None  # no dark-to-light step here
+                x[k] = [e.theta, e.dm, inner.mean(), 0.0, outer.mean() - inner.mean(), 0.0, 0.7]
+        fit = _fit_steps(x, P, t, I, idx)
         if fit is None:
             return None
-        line, cov, r, b = fit
-        lines.append(line)
-        covs.append(cov)
-        rms.append(r)
-        contrast.append(b)
-
-    def corners_of(params: NDArray[np.float64]) -> NDArray[np.float64]:
-        out = np.empty((4, 2))
-        for k in range(4):  # corner k is where edge k-1 meets edge k
-            (t1, d1), (t2, d2) = params[(k - 1) % 4], params[k]
-            A = np.array([[math.cos(t1), math.sin(t1)], [math.cos(t2), math.sin(t2)]])
-            out[k] = np.linalg.solve(A, [d1, d2])
-        return out
-
-    params = np.array(lines)
-    corners = corners_of(params)
+        x, r, J = fit
+        moved = max(abs(x[k, 1] - e.dm) + abs(x[k, 0] - e.theta) * e.half for k, e in enumerate(edges))
+        for k, e in enumerate(edges):
+            e.theta, e.dm = float(x[k, 0]), float(x[k, 1])
+        if moved < 0.1:
+            break
+    lines = np.empty((4, 2))
+    C = np.zeros((8, 8))  # covariance of the lines' (theta, d), edge by edge
+    rms = np.empty(4)
+    for k, e in enumerate(edges):
+        rk, Jk = r[idx == k], J[idx == k][:, 7 * k:7 * k + 7]
+        sigma2 = float(rk @ rk) / max(rk.size - 7, 1)
+        try:
+            cov = np.linalg.inv(Jk.T @ Jk)[:2, :2] * sigma2
+        except np.linalg.LinAlgError:
+            return None
+        theta, d, A = e.line(x[k, 0], x[k, 1])
+        lines[k] = theta, d
+        C[2 * k:2 * k + 2, 2 * k:2 * k + 2] = A @ cov @ A.T
+        rms[k] = math.sqrt(sigma2)
+    corners = _corners(lines)
     if np.max(np.linalg.norm(corners - quad, axis=1)) > 3.0:  # the fit wandered off
         return None
     # propagate the line covariances to the centre (numerical Jacobian, 8 parameters)
     uv = _diagonals(corners)
-    J = np.zeros((2, 8))
-    flat = params.ravel()
+    Juv = np.zeros((2, 8))
     for j in range(8):
-        dp = flat.copy()
+        dp = lines.copy()
         eps = 1e-6 if j % 2 == 0 else 1e-4
-        dp[j] += eps
-        J[:, j] = (_diagonals(corners_of(dp.reshape(4, 2))) - uv) / eps
-    C = np.zeros((8, 8))
-    for k in range(4):
-        C[2 * k:2 * k + 2, 2 * k:2 * k + 2] = covs[k]
-    cov_uv = J @ C @ J.T
-    quality = {"edge_rms": float(np.sqrt(np.mean(np.square(rms)))),
-               "contrast": float(np.mean(contrast)),
+        dp[j // 2, j % 2] += eps
+        Juv[:, j] = (_diagonals(_corners(dp)) - uv) / eps
+    cov_uv = Juv @ C @ Juv.T
+    quality = {"edge_rms": float(np.sqrt(np.mean(rms ** 2))), "contrast": float(np.mean(x[:, 4])),
                "uv_sigma_px": float(math.sqrt(max(np.trace(cov_uv), 0.0) / 2))}
     return corners, quality
 
 
-def _fit_edge(image: NDArray[np.float64], p0: NDArray[np.float64], p1: NDArray[np.float64],
-              centre: NDArray[np.float64], n_modules: int):
-    """Fit a blurred step to the pixels around the edge p0-p1 of the marker's black square.
+def _step_residual(x: NDArray[np.float64], P: NDArray[np.float64], t: NDArray[np.float64],
+                   I: NDArray[np.float64], idx: NDArray[np.intp]):
+    """Residual ``model - I`` of the step models and its (n, 28) Jacobian.
 
-    Returns ``((theta, d), cov of (theta, d), rms residual, contrast)`` for the line
-    ``cos(theta) u + sin(theta) v = d`` (normal pointing out of the square), or None.
-    """
-    h, w = image.shape
-    length = float(np.linalg.norm(p1 - p0))
-    if length < 6:
-        return None
-    e = (p1 - p0) / length
-    nrm = np.array([e[1], -e[0]])
-    if nrm @ (centre - p0) > 0:
-        nrm = -nrm
-    module = length / n_modules
-    band = float(np.clip(0.5 * module, 1.5, 5.0))       # half width across the edge [px]
-    margin = min(band + 1.5, 0.3 * length)               # keep clear of the corners [px]
-    mid = 0.5 * (p0 + p1)
-    theta = math.atan2(nrm[1], nrm[0])
-    d = float(nrm @ mid)
-    # pixels in the bounding box of the band
-    lo = np.floor(np.minimum(p0, p1) - band - 1).astype(int)
-    hi = np.ceil(np.maximum(p0, p1) + band + 1).astype(int)
-    u0, v0 = max(lo[0], 0), max(lo[1], 0)
-    u1, v1 = min(hi[0], w - 1), min(hi[1], h - 1)
-    U, V = np.meshgrid(np.arange(u0, u1 + 1, dtype=np.float64), np.arange(v0, v1 + 1, dtype=np.float64))
-    P = np.column_stack([U.ravel() - mid[0], V.ravel() - mid[1]])
-    I_all = image[v0:v1 + 1, u0:u1 + 1].ravel()
-    half = 0.5 * length
-    x = None
-    for _ in range(2):  # select the band around the current line, fit, reselect, refit
-        n = np.array([math.cos(theta), math.sin(theta)])
-        t_dir = np.array([-n[1], n[0]])
-        dist = P @ n - (d - n @ mid)
-        along = P @ t_dir
-        sel = (np.abs(dist) <= band) & (np.abs(along) <= half - margin)
-        if sel.sum() < 12:
-            return None
-        Ps, I = P[sel], I_all[sel]
-        ts = along[sel] / half
-        if x is None:
-            inner = I[dist[sel] < -0.5 * band]
-            outer = I[dist[sel] > 0.5 * band]
-            if inner.size == 0 or outer.size == 0:
-                return None
-            a0 = float(np.median(inner))
-            b0 = float(np.median(outer)) - a0
-            if b0 <= 5:  # no dark-to-light step here
-                return None
-            x = np.array([theta, d - n @ mid, a0, 0.0, b0, 0.0, 0.7])
-        else:
-            x[0], x[1] = theta, d - n @ mid
-        x = _gauss_newton_edge(x, Ps, ts, I)
-        if x is None:
-            return None
-        theta, d = float(x[0]), float(x[1] + np.array([math.cos(x[0]), math.sin(x[0])]) @ mid)
-    r, J = _edge_residual(x, Ps, ts, I, jacobian=True)
-    dof = max(r.size - x.size, 1)
-    sigma2 = float(r @ r) / dof
-    try:
-        cov = np.linalg.inv(J.T @ J) * sigma2
-    except np.linalg.LinAlgError:
-        return None
-    # (theta, d_mid) -> (theta, d): d = d_mid + n(theta) . mid
-    n = np.array([math.cos(theta), math.sin(theta)])
-    A = np.array([[1.0, 0.0], [np.array([-n[1], n[0]]) @ mid, 1.0]])
-    cov_line = A @ cov[:2, :2] @ A.T
-    return (theta, d), cov_line, math.sqrt(sigma2), float(x[4])
-
-
-def _edge_residual(x: NDArray[np.float64], P: NDArray[np.float64], t: NDArray[np.float64],
-                   I: NDArray[np.float64], jacobian: bool = False):
-    """Residual ``model - I`` of the step model; x = [theta, d, a0, a1, b0, b1, s].
-
+    ``x[k] = [theta, dm, a0, a1, b0, b1, s]`` for edge k; pixel j belongs to edge ``idx[j]``.
     The step's profile is the logistic function: like the error function of a Gaussian blur it
-    is odd about the edge, which is all the edge's position depends on, and it needs no scipy.
+    is odd about the edge, which is all the edge's position depends on.
     """
-    theta, d, a0, a1, b0, b1, s = x
-    c, sn = math.cos(theta), math.sin(theta)
-    dist = P[:, 0] * c + P[:, 1] * sn - d
-    z = np.clip(dist / s, -50.0, 50.0)
+    theta, dm, a0, a1, b0, b1, s = x[idx].T
+    c, sn = np.cos(theta), np.sin(theta)
+    z = np.clip((P[:, 0] * c + P[:, 1] * sn - dm) / s, -50.0, 50.0)
     S = 1.0 / (1.0 + np.exp(-z))
-    a = a0 + a1 * t
     b = b0 + b1 * t
-    r = a + b * S - I
-    if not jacobian:
-        return r
-    dS = S * (1.0 - S)
-    J = np.empty((I.size, 7))
-    J[:, 0] = b * dS / s * (-P[:, 0] * sn + P[:, 1] * c)
-    J[:, 1] = -b * dS / s
-    J[:, 2] = 1.0
-    J[:, 3] = t
-    J[:, 4] = S
-    J[:, 5] = t * S
-    J[:, 6] = -b * dS * z / s
+    r = a0 + a1 * t + b * S - I
+    g = b * S * (1.0 - S) / s
+    cols = np.column_stack([g * (P[:, 1] * c - P[:, 0] * sn), -g, np.ones_like(t), t, S, t * S, -g * z])
+    J = np.zeros((I.size, 28))
+    rows = np.arange(I.size)[:, None]
+    J[rows, 7 * idx[:, None] + np.arange(7)] = cols
     return r, J
 
 
-def _gauss_newton_edge(x: NDArray[np.float64], P: NDArray[np.float64], t: NDArray[np.float64],
-                       I: NDArray[np.float64], iterations: int = 15):
-    """Levenberg-Marquardt on the step model; None if it does not converge to a sane edge."""
+def _fit_steps(x: NDArray[np.float64], P: NDArray[np.float64], t: NDArray[np.float64],
+               I: NDArray[np.float64], idx: NDArray[np.intp], iterations: int = 12):
+    """Levenberg-Marquardt on the step models: (x, residual, Jacobian), or None if it fails."""
     lam = 1e-3
-    r, J = _edge_residual(x, P, t, I, jacobian=True)
+    r, J = _step_residual(x, P, t, I, idx)
     cost = float(r @ r)
     for _ in range(iterations):
         A = J.T @ J
-        g = J.T @ r
         try:
-            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -(J.T @ r)).reshape(4, 7)
         except np.linalg.LinAlgError:
             return None
         x_new = x + step
-        if x_new[6] <= 0.05:
-            x_new[6] = 0.05
-        r_new, J_new = _edge_residual(x_new, P, t, I, jacobian=True)
+        x_new[:, 6] = np.maximum(x_new[:, 6], 0.05)
+        r_new, J_new = _step_residual(x_new, P, t, I, idx)
         cost_new = float(r_new @ r_new)
         if cost_new < cost:
             x, r, J, cost = x_new, r_new, J_new, cost_new
-            lam *= 0.3
-            if np.abs(step[1]) < 1e-5 and np.abs(step[0]) < 1e-7:
-                break
+            lam *= 0.1
+            if np.all(np.abs(step[:, 1]) < 1e-4) and np.all(np.abs(step[:, 0]) < 1e-6):
+                break  # every line moved by well below 0.001 px
         else:
             lam *= 10
-    if not (0.05 <= x[6] < 10 and x[4] > 0):
+    if not (np.all(x[:, 6] >= 0.05) and np.all(x[:, 6] < 10) and np.all(x[:, 4] > 0)):
         return None
-    return x
+    return x, r, J
 
 
 # --------------------------------------------------------------------------- dot

@@ -92,7 +92,12 @@ class Calibration:
         return np.degrees(np.sqrt(np.diag(self.cov_m_T_camera)[:3]))
 
     def std_translation_mm(self) -> Array:
-        return 1e3 * np.sqrt(np.diag(self.cov_m_T_camera)[3:])
+        """1-sigma of the translation as written, in the parent frame (flange or base) [mm].
+
+        The tangent's translation part is in the camera frame (``t_true = t_hat + R_hat v`` to
+        first order), so the parent-frame covariance is ``R_hat C_vv R_hat^T``."""
+        R = self.m_T_camera[:3, :3]
+        return 1e3 * np.sqrt(np.diag(R @ self.cov_m_T_camera[3:, 3:] @ R.T))
 
     # ------------------------------------------------------------------ I/O
     def to_document(self) -> dict[str, Any]:
