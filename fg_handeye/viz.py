@@ -98,6 +98,11 @@ class Paths:
         return self.camera_closed_form + "/image"
 
     @property
+    def picture(self) -> str:
+        """The station's image, under the pinhole (its own entity, so clearing it keeps the Pinhole)."""
+        return self.camera + "/image/picture"
+
+    @property
     def ray(self) -> str:
         return self.camera + "/ray"
 
@@ -269,14 +274,14 @@ def log_stations(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) ->
 
         img = _image_file(dataset, r["image"])
         if img is not None:
-            rec.log(P.image, rr.EncodedImage(path=img))
+            rec.log(P.picture, rr.EncodedImage(path=img, draw_order=-10.0))
             had_image = True
         else:
             if r["image"] is not None:
                 log.warning("station %s: image %s not found; the recording shows no image there",
                             r["id"], r["image"])
-            if had_image:
-                rec.log(P.image, rr.Clear(recursive=False))
+            if had_image:  # do not leave the previous station's image on screen
+                rec.log(P.picture, rr.Clear(recursive=False))
 
         sid = r["id"]
         status = ("outlier" if r["outlier"] else "used") if r["used"] else f"skipped: {r['note'] or 'not used'}"

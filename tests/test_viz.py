@@ -1,0 +1,286 @@
+"""viz: log to an .rrd, read it back, and check entities, archetypes and values (rerun-sdk 0.41)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rr = pytest.importorskip("rerun")
+from rerun.chunk import RrdReader  # noqa: E402
+
+from fg_handeye import calibrate, simulate, viz  # noqa: E402
+from fg_handeye.dataset import Setup  # noqa: E402
+from fg_handeye.errors import InvalidInputError  # noqa: E402
+from fg_handeye.geometry import quat_xyzw_to_matrix  # noqa: E402
+
+rr.set_strict_mode(True)  # a malformed archetype raises instead of warning
+
+SKIPPED = 2   # index of the station whose pixel we remove
+OUTLIER = 4   # index of the station we flag as an outlier
+
+
+def _scene(setup: Setup, tmp_path: Path):
+    """A small simulated capture with one skipped station, one outlier, one image and one missing image."""
+    ds, _ = simulate(setup=setup, seed=3, n_translations=6, n_rotations=6, image_size=(640, 480))
+    st = list(ds.stations)
+    st[SKIPPED] = replace(st[SKIPPED], uv_px=None)
+    img = np.full((480, 640, 3), 128, np.uint8)
+    (tmp_path / "images").mkdir(exist_ok=True)
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "images" / "s000.png"), img)
+    st[0] = replace(st[0], image="images/s000.png")
+    st[1] = replace(st[1], image="images/missing.png")      # absent: skipped gracefully
+    ds = replace(ds, stations=tuple(st), path=tmp_path / "dataset.yaml")
+    cal = calibrate(ds)
+    flagged = list(cal.stations)
+    flagged[OUTLIER] = replace(flagged[OUTLIER], outlier=True, used=True)
+    cal = replace(cal, stations=tuple(flagged))
+    return ds, cal
+
+
+def _log(tmp_path: Path, ds, cal) -> Path:
+    p = tmp_path / "v.rrd"
+    rec = rr.RecordingStream("fg_handeye_test")
+    rec.save(p, default_blueprint=viz.blueprint(ds, cal))
+    viz.log_calibration(rec, ds, cal)
+    rec.disconnect()  # the footer is written only here; flush() is not enough
+    return p
+
+
+def _columns(store) -> dict[str, list[dict]]:
+    """entity path -> list of chunks, each {column name: list of values} (log_time and row ids dropped)."""
+    out: dict[str, list[dict]] = {}
+    for ch in store.stream().to_chunks():
+        rb = ch.to_record_batch()
+        cols = {n: rb.column(n).to_pylist() for n in rb.schema.names
+                if n not in ("log_time", "rerun.controls.RowId")}
+        cols["_static"] = ch.is_static
+        out.setdefault(ch.entity_path, []).append(cols)
+    return out
+
+
+def _get(cols, entity: str, column: str, static: bool | None = None) -> list:
+    """All rows of one component column of an entity, station-ordered where temporal."""
+    rows = []
+    for c in cols[entity]:
+        if column in c and (static is None or c["_static"] == static):
+            if "station" in c:
+                rows += sorted(zip(c["station"], c[column]), key=lambda t: t[0])
+            else:
+                rows += [(None, v) for v in c[column]]
+    return rows
+
+
+@pytest.fixture(scope="module", params=[Setup.EYE_IN_HAND, Setup.EYE_TO_HAND], ids=lambda s: s.value)
+def logged(request, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp(request.param.value)
+    ds, cal = _scene(request.param, tmp)
+    p = _log(tmp, ds, cal)
+    reader = RrdReader(p)
+    store = reader.store()
+    return ds, cal, reader, store, _columns(store)
+
+
+def test_entities_and_archetypes(logged):
+    ds, cal, reader, store, cols = logged
+    P = viz.entity_paths(ds.setup)
+    schema = store.schema()
+    paths = set(schema.entity_paths())
+    expected = {P.world, P.base, P.flange, P.camera, P.image, P.image + "/observed", P.image + "/reprojected",
+                P.image + "/closed_form", P.image + "/residual", P.camera + "/translation_covariance",
+                P.camera_closed_form, P.image_closed_form, P.point, P.point_closed_form,
+                P.residual_metrics + "/norm", P.residual_metrics + "/du", P.lm_error, P.lm_error_bars,
+                P.summary, P.station_log}
+    assert expected <= paths, expected - paths
+    if ds.setup is Setup.EYE_IN_HAND:
+        assert P.camera == "/world/base/flange/camera" and P.point == "/world/base/point"
+    else:
+        assert P.camera == "/world/base/camera" and P.point == "/world/base/flange/point"
+    arch = {a.rsplit(".", 1)[-1] for a in schema.archetypes()}
+    assert {"ViewCoordinates", "Transform3D", "TransformAxes3D", "Pinhole", "EncodedImage", "Points2D",
+            "LineStrips2D", "Points3D", "Ellipsoids3D", "Scalars", "TextDocument", "TextLog",
+            "BarChart"} <= arch
+    assert [e.kind for e in reader.blueprints()] == ["blueprint"]
+
+
+def test_point_and_ellipsoid_values(logged):
+    ds, cal, _, _, cols = logged
+    P = viz.entity_paths(ds.setup)
+    (_, pos), = _get(cols, P.point, "Points3D:positions")
+    np.testing.assert_allclose(pos[0], cal.w_p_point, atol=1e-6)  # float32 storage
+    (_, pos_cf), = _get(cols, P.point_closed_form, "Points3D:positions")
+    np.testing.assert_allclose(pos_cf[0], cal.initial.w_p_point, atol=1e-6)
+    # 3 sigma ellipsoid: R diag(half / 3)^2 R^T reproduces the covariance
+    (_, half), = _get(cols, P.point, "Ellipsoids3D:half_sizes")
+    (_, quat_xyzw), = _get(cols, P.point, "Ellipsoids3D:quaternions")
+    (_, centre), = _get(cols, P.point, "Ellipsoids3D:centers")
+    R = quat_xyzw_to_matrix(np.array(quat_xyzw[0]))
+    cov = R @ np.diag((np.array(half[0]) / 3.0) ** 2) @ R.T
+    np.testing.assert_allclose(cov, cal.cov_w_p_point, rtol=1e-4, atol=1e-5 * np.abs(cal.cov_w_p_point).max())
+    np.testing.assert_allclose(centre[0], cal.w_p_point, atol=1e-6)
+    # hand-eye translation ellipsoid, in the camera entity
+    (_, half), = _get(cols, P.camera + "/translation_covariance", "Ellipsoids3D:half_sizes")
+    (_, quat_xyzw), = _get(cols, P.camera + "/translation_covariance", "Ellipsoids3D:quaternions")
+    R = quat_xyzw_to_matrix(np.array(quat_xyzw[0]))
+    C = cal.cov_m_T_camera[3:, 3:]
+    np.testing.assert_allclose(R @ np.diag((np.array(half[0]) / 3.0) ** 2) @ R.T, C, rtol=1e-4,
+                               atol=1e-5 * np.abs(C).max())
+
+
+def test_poses_and_pinhole(logged):
+    ds, cal, _, _, cols = logged
+    P = viz.entity_paths(ds.setup)
+    # hand-eye: static, translation + mat3x3 (column-major in Rerun)
+    (_, t), = _get(cols, P.camera, "Transform3D:translation")
+    (_, m), = _get(cols, P.camera, "Transform3D:mat3x3")
+    np.testing.assert_allclose(t[0], cal.m_T_camera[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(np.reshape(m[0], (3, 3), order="F"), cal.m_T_camera[:3, :3], atol=1e-6)
+    (_, t_cf), = _get(cols, P.camera_closed_form, "Transform3D:translation")
+    np.testing.assert_allclose(t_cf[0], cal.initial.m_T_camera[:3, 3], atol=1e-6)
+    # one flange pose per station, on the station timeline
+    rows = _get(cols, P.flange, "Transform3D:translation")
+    assert [s for s, _ in rows] == list(range(len(ds.stations)))
+    np.testing.assert_allclose([v[0] for _, v in rows], ds.base_T_flange()[:, :3, 3], atol=1e-6)
+    mats = _get(cols, P.flange, "Transform3D:mat3x3")
+    np.testing.assert_allclose(np.reshape(mats[5][1][0], (3, 3), order="F"), ds.stations[5].base_T_flange[:3, :3],
+                               atol=1e-6)
+    # the pinhole is the estimated K (skew included) at the image size
+    (_, K), = _get(cols, P.image, "Pinhole:image_from_camera")
+    np.testing.assert_allclose(np.reshape(K[0], (3, 3), order="F"), cal.intrinsics.K(), rtol=1e-6)
+    (_, res), = _get(cols, P.image, "Pinhole:resolution")
+    assert list(res[0]) == list(ds.image_size)
+    (_, K0), = _get(cols, P.image_closed_form, "Pinhole:image_from_camera")
+    np.testing.assert_allclose(np.reshape(K0[0], (3, 3), order="F"), cal.initial.intrinsics.K(), rtol=1e-6)
+    (_, vc), = _get(cols, P.world, "ViewCoordinates:xyz")
+    assert vc is not None
+
+
+def test_image_pixels_and_flags(logged):
+    ds, cal, _, _, cols = logged
+    P = viz.entity_paths(ds.setup)
+    n = len(ds.stations)
+    obs = dict(_get(cols, P.image + "/observed", "Points2D:positions"))
+    # the skipped station has no observation: cleared there (no position row)
+    assert sorted(s for s, v in obs.items() if v) == [i for i in range(n) if i != SKIPPED]
+    for i in (0, 5, n - 1):
+        np.testing.assert_allclose(obs[i][0], ds.stations[i].uv_px, atol=1e-3)
+    rep = dict(_get(cols, P.image + "/reprojected", "Points2D:positions"))
+    assert sorted(rep) == list(range(n))  # every station, the skipped one too
+    by_id = {s.id: s for s in cal.stations}
+    for i in (0, 5, OUTLIER):
+        r = by_id[ds.stations[i].id].residual_px
+        np.testing.assert_allclose(np.array(obs[i][0]) - np.array(rep[i][0]), r, atol=1e-3)
+    strips = dict(_get(cols, P.image + "/residual", "LineStrips2D:strips"))
+    np.testing.assert_allclose(strips[5][0], [obs[5][0], rep[5][0]], atol=1e-3)
+    cf = dict(_get(cols, P.image + "/closed_form", "Points2D:positions"))
+    assert len(cf) == n
+    # flags: the outlier is magenta and says so; the skipped station is grey and says why
+    labels = dict(_get(cols, P.image + "/observed", "Points2D:labels"))
+    assert "outlier" in labels[OUTLIER][0]
+    colors = dict(_get(cols, P.image + "/observed", "Points2D:colors"))
+    rgba = lambda c: (c >> 24 & 255, c >> 16 & 255, c >> 8 & 255, c & 255)  # noqa: E731
+    assert rgba(colors[OUTLIER][0]) == viz.C_OUTLIER
+    assert rgba(colors[0][0]) == viz.C_OBSERVED
+    rl = dict(_get(cols, P.image + "/reprojected", "Points2D:labels"))
+    assert "skipped" in rl[SKIPPED][0] and "no pixel" in rl[SKIPPED][0]
+    logs = dict(_get(cols, P.station_log, "TextLog:text"))
+    assert "skipped" in logs[SKIPPED][0] and "outlier" in logs[OUTLIER][0]
+    # images: station 0 has one, station 1's file is absent (nothing logged), then it is cleared
+    blobs = _get(cols, P.picture, "EncodedImage:blob")
+    assert [s for s, _ in blobs] == [0]
+    assert [s for s, _ in _get(cols, P.picture, "Clear:is_recursive")] == list(range(1, n))
+    assert [s for s, _ in _get(cols, P.image + "/observed", "Clear:is_recursive")] == [SKIPPED]
+    # the Pinhole is static and never cleared
+    assert all(c["_static"] for c in cols[P.image])
+
+
+def test_plots_and_summary(logged):
+    ds, cal, _, _, cols = logged
+    P = viz.entity_paths(ds.setup)
+    n = len(ds.stations)
+    norm = _get(cols, P.residual_metrics + "/norm", "Scalars:scalars")
+    assert [s for s, _ in norm] == [i for i in range(n) if i != SKIPPED]
+    r = cal.stations[5].residual_px
+    np.testing.assert_allclose(dict(norm)[5], [np.hypot(*r)], rtol=1e-9)
+    err = _get(cols, P.lm_error, "Scalars:scalars")
+    assert len(err) == len(cal.errors) > 1
+    for c in cols[P.lm_error]:
+        if "iteration" in c:
+            assert c["iteration"] == list(range(len(cal.errors)))
+            np.testing.assert_allclose(np.ravel(c["Scalars:scalars"]), cal.errors)
+    (_, bars), = _get(cols, P.lm_error_bars, "BarChart:values")
+    assert bars is not None
+    (_, text), = _get(cols, P.summary, "TextDocument:text")
+    assert text == [cal.summary()]
+
+
+def test_ellipsoid_is_a_rotation():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        A = rng.normal(size=(3, 3))
+        cov = A @ A.T
+        half, quat_xyzw = viz.covariance_ellipsoid(cov)
+        R = quat_xyzw_to_matrix(quat_xyzw)
+        np.testing.assert_allclose(R @ np.diag((half / 3) ** 2) @ R.T, cov, atol=1e-9)
+
+
+def test_record_save_is_atomic_and_has_blueprint(tmp_path):
+    ds, _ = simulate(seed=1, n_translations=6, n_rotations=6, image_size=(640, 480))
+    cal = calibrate(ds)
+    out = tmp_path / "out.rrd"
+    viz.record(ds, cal, save=str(out))
+    assert out.is_file() and [p.name for p in tmp_path.iterdir()] == ["out.rrd"]
+    reader = RrdReader(out)
+    assert reader.blueprints() and "/world/base/flange/camera" in reader.store().schema().entity_paths()
+    with pytest.raises(InvalidInputError, match="give save"):
+        viz.record(ds, cal)
+    with pytest.raises(InvalidInputError, match="does not exist"):
+        viz.record(ds, cal, save=str(tmp_path / "nope" / "x.rrd"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _rerun_cli() -> str | None:
+    exe = Path(sys.executable).with_name("rerun")
+    return str(exe) if exe.exists() else shutil.which("rerun")
+
+
+@pytest.mark.skipif(_rerun_cli() is None, reason="the rerun CLI of rerun-sdk is not on this machine")
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_record_connect_streams_to_a_viewer_server(tmp_path):
+    """--connect URL: a headless `rerun --save` server on loopback receives the recording."""
+    ds, _ = simulate(setup=Setup.EYE_TO_HAND, seed=2, n_translations=6, n_rotations=6, image_size=(640, 480))
+    cal = calibrate(ds)
+    port = _free_port()
+    got = tmp_path / "received.rrd"
+    proc = subprocess.Popen([_rerun_cli(), "--bind", "127.0.0.1", "--port", str(port), "--save", str(got)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "RERUN_ANALYTICS": "0"})
+    try:
+        deadline = time.time() + 15
+        while time.time() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            time.sleep(0.1)
+        viz.record(ds, cal, connect=f"rerun+http://127.0.0.1:{port}/proxy")
+        time.sleep(0.5)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    schema = RrdReader(got).stream().collect().schema()  # the server's file may lack a footer
+    assert "/world/base/flange/point" in schema.entity_paths()
