@@ -323,18 +323,22 @@ def _corners(lines: NDArray[np.float64]) -> NDArray[np.float64]:
 class _EdgeBand:
     """The pixels near one edge of the marker's black square, in coordinates about its middle."""
 
-    def __init__(self, image: NDArray[np.uint8], p0: NDArray[np.float64], p1: NDArray[np.float64],
-                 centre: NDArray[np.float64], n_modules: int) -> None:
+    def __init__(self, image: NDArray[np.uint8], quad: NDArray[np.float64], k: int,
+                 n_modules: int) -> None:
         h, w = image.shape
+        p0, p1 = quad[k], quad[(k + 1) % 4]
         self.length = float(np.linalg.norm(p1 - p0))
         e = (p1 - p0) / self.length
         nrm = np.array([e[1], -e[0]])
-        if nrm @ (centre - p0) > 0:  # the normal points out of the square, towards the light
+        if nrm @ (quad.mean(axis=0) - p0) > 0:  # the normal points out of the square, towards the light
             nrm = -nrm
-        module = self.length / n_modules
-        # half width across the edge: half a module keeps the neighbouring edges (the inner
-        # bits, the quiet zone's outer edge) out of the band
-        self.band = float(np.clip(0.5 * module, 1.5, 5.0))
+        # a module's width across the edge (at its narrower end: perspective): the distance
+        # to the opposite edge over the modules across
+        across = -(quad[[(k + 2) % 4, (k + 3) % 4]] - p0) @ nrm
+        module = float(across.min()) / n_modules
+        # half width of the band of pixels fitted: half a module keeps the neighbouring edges
+        # (the inner bits, the quiet zone's outer edge) out of it
+        self.band = float(np.clip(0.5 * module, 1.0, 5.0))
         self.margin = min(self.band + 1.5, 0.3 * self.length)  # clear of the corners [px]
         self.half = 0.5 * self.length
         self.mid = 0.5 * (p0 + p1)
@@ -348,15 +352,17 @@ class _EdgeBand:
         dv = np.arange(v0, v1 + 1, dtype=np.float64) - self.mid[1]
         self.P = np.column_stack([np.tile(du, dv.size), np.repeat(dv, du.size)])
         self.I = image[v0:v1 + 1, u0:u1 + 1].ravel().astype(np.float64)
+        # coordinates about the square's centre, in units of its size, for the lighting model
+        centre = quad.mean(axis=0)
+        self.Q = (self.P + self.mid - centre) / max(float(np.ptp(quad, axis=0).max()), 1.0)
 
-    def select(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
-                              NDArray[np.float64]]:
-        """(P, I, t, dist) of the pixels in the band around the current line; t in [-1, 1] along it."""
+    def select(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(P, Q, I) of the pixels in the band around the current line."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         dist = self.P[:, 0] * c + self.P[:, 1] * s - self.dm
         along = self.P[:, 1] * c - self.P[:, 0] * s
         sel = (np.abs(dist) <= self.band) & (np.abs(along) <= self.half - self.margin)
-        return self.P[sel], self.I[sel], along[sel] / self.half, dist[sel]
+        return self.P[sel], self.Q[sel], self.I[sel]
 
     def line(self, theta: float, dm: float) -> tuple[float, float, NDArray[np.float64]]:
         """(theta, d) of ``cos(theta) u + sin(theta) v = d`` and the Jacobian of (theta, d) wrt (theta, dm)."""
@@ -368,57 +374,51 @@ class _EdgeBand:
 def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules: int):
     """Fit the four outer edges of the black square; return (corners (4, 2), quality) or None.
 
-    The four edges are fitted in one Levenberg-Marquardt problem (their parameters do not
-    interact; joining them only saves interpreter overhead).  Each edge's band of pixels is
-    selected around its current line, and reselected after a fit that moved the line.
+    One Levenberg-Marquardt problem: a line per edge, and shared photometry (the black and
+    white levels, planar across the image to follow uneven lighting, and the blur), which
+    keeps a thin, foreshortened edge well determined.  Each edge's band of pixels is selected
+    around its current line, and reselected after a fit that moved the line.
     """
-    centre = quad.mean(axis=0)
     if min(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)) < 6:
         return None
-    edges = [_EdgeBand(image, quad[k], quad[(k + 1) % 4], centre, n_modules) for k in range(4)]
+    edges = [_EdgeBand(image, quad, k, n_modules) for k in range(4)]
     x = None
-    for _ in range(3):  # until no band moves by more than 0.1 px
+    for _ in range(3):  # until no band moves by more than 0.25 px
         parts = [e.select() for e in edges]
-        if any(p[1].size < 12 for p in parts):
+        if any(p[2].size < 8 for p in parts):
             return None
-        P = np.concatenate([p[0] for p in parts])
-        I = np.concatenate([p[1] for p in parts])
-        t = np.concatenate([p[2] for p in parts])
-        idx = np.repeat(np.arange(4), [p[1].size for p in parts])
+        P, Q, I = (np.concatenate([p[j] for p in parts]) for j in range(3))
+        idx = np.repeat(np.arange(4), [p[2].size for p in parts])
         if x is None:
-            x = np.zeros((4, 7))
-            for k, (e, (_, Ik, _, dk)) in enumerate(zip(edges, parts)):
-                inner, outer = Ik[dk < -0.5 * e.band], Ik[dk > 0.5 * e.band]
-                if inner.size == 0 or outer.size == 0 or outer.mean() - inner.mean() <= 5:
-                    return None  # no dark-to-light step here
-                x[k] = [e.theta, e.dm, inner.mean(), 0.0, outer.mean() - inner.mean(), 0.0, 0.7]
-        fit = _fit_steps(x, P, t, I, idx)
+            dark, light = np.percentile(I, [10, 90])
+            if light - dark <= 5:
+                return None  # no dark-to-light step here
+            x = np.zeros(_N_STEP)
+            x[:8] = [v for e in edges for v in (e.theta, e.dm)]
+            x[8], x[11], x[14] = dark, light - dark, 0.3
+        fit = _fit_steps(x, P, Q, I, idx, np.array([e.half for e in edges]))
         if fit is None:
             return None
         x, r, J = fit
-        moved = max(abs(x[k, 1] - e.dm) + abs(x[k, 0] - e.theta) * e.half for k, e in enumerate(edges))
+        moved = max(abs(x[2 * k + 1] - e.dm) + abs(x[2 * k] - e.theta) * e.half for k, e in enumerate(edges))
         for k, e in enumerate(edges):
-            e.theta, e.dm = float(x[k, 0]), float(x[k, 1])
-        if moved < 0.1:
+            e.theta, e.dm = float(x[2 * k]), float(x[2 * k + 1])
+        if moved < 0.25:
             break
+    sigma2 = float(r @ r) / max(r.size - _N_STEP, 1)
+    try:
+        cov = np.linalg.inv(J.T @ J)[:8, :8] * sigma2  # of the lines' (theta, dm)
+    except np.linalg.LinAlgError:
+        return None
     lines = np.empty((4, 2))
-    C = np.zeros((8, 8))  # covariance of the lines' (theta, d), edge by edge
-    rms = np.empty(4)
+    A = np.zeros((8, 8))  # d (theta, d) / d (theta, dm), edge by edge
     for k, e in enumerate(edges):
-        rk, Jk = r[idx == k], J[idx == k][:, 7 * k:7 * k + 7]
-        sigma2 = float(rk @ rk) / max(rk.size - 7, 1)
-        try:
-            cov = np.linalg.inv(Jk.T @ Jk)[:2, :2] * sigma2
-        except np.linalg.LinAlgError:
-            return None
-        theta, d, A = e.line(x[k, 0], x[k, 1])
+        theta, d, A[2 * k:2 * k + 2, 2 * k:2 * k + 2] = e.line(x[2 * k], x[2 * k + 1])
         lines[k] = theta, d
-        C[2 * k:2 * k + 2, 2 * k:2 * k + 2] = A @ cov @ A.T
-        rms[k] = math.sqrt(sigma2)
     corners = _corners(lines)
     if np.max(np.linalg.norm(corners - quad, axis=1)) > 3.0:  # the fit wandered off
         return None
-    # propagate the line covariances to the centre (numerical Jacobian, 8 parameters)
+    # propagate the lines' covariance to the centre (numerical Jacobian, 8 parameters)
     uv = _diagonals(corners)
     Juv = np.zeros((2, 8))
     for j in range(8):
@@ -426,58 +426,96 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
         eps = 1e-6 if j % 2 == 0 else 1e-4
         dp[j // 2, j % 2] += eps
         Juv[:, j] = (_diagonals(_corners(dp)) - uv) / eps
-    cov_uv = Juv @ C @ Juv.T
-    quality = {"edge_rms": float(np.sqrt(np.mean(rms ** 2))), "contrast": float(np.mean(x[:, 4])),
+    cov_uv = Juv @ A @ cov @ A.T @ Juv.T
+    quality = {"edge_rms": math.sqrt(sigma2), "contrast": float(x[11]),
                "uv_sigma_px": float(math.sqrt(max(np.trace(cov_uv), 0.0) / 2))}
     return corners, quality
 
 
-def _step_residual(x: NDArray[np.float64], P: NDArray[np.float64], t: NDArray[np.float64],
-                   I: NDArray[np.float64], idx: NDArray[np.intp]):
-    """Residual ``model - I`` of the step models and its (n, 28) Jacobian.
+S_MIN = 0.02  # least blur scale of the edge model [px]; 0 would divide by zero
+_N_STEP = 15  # [theta_k, dm_k] for 4 edges, then a0, a_u, a_v, b0, b_u, b_v, s
 
-    ``x[k] = [theta, dm, a0, a1, b0, b1, s]`` for edge k; pixel j belongs to edge ``idx[j]``.
-    The step's profile is the logistic function: like the error function of a Gaussian blur it
-    is odd about the edge, which is all the edge's position depends on.
+
+def _step_residual(x: NDArray[np.float64], P: NDArray[np.float64], Q: NDArray[np.float64],
+                   I: NDArray[np.float64], idx: NDArray[np.intp]):
+    """Residual ``model - I`` of the edge model and its Jacobian, (n,) and (n, 15).
+
+    Pixel j belongs to edge ``k = idx[j]``; ``P[j]`` is its position about the edge's middle,
+    ``Q[j]`` about the square's centre in units of its size.  The model is
+
+    .. math:: I = A(Q) + B(Q) \\, F\\big(n(\\theta_k) \\cdot P - d_k\\big), \\quad
+              A = a_0 + a_u Q_u + a_v Q_v, \\quad B = b_0 + b_u Q_u + b_v Q_v,
+
+    with the profile across the edge ``F`` a logistic step of scale ``s`` (the blur) averaged
+    over a pixel, taken as a 1 px box along the normal (a square pixel projects onto any
+    direction with the box's variance, 1/12 px^2):
+
+    .. math:: F(\\delta) = \\int_{-1/2}^{1/2} \\sigma\\Big(\\frac{\\delta + x}{s}\\Big) dx
+              = s \\big(\\operatorname{sp}(z_+) - \\operatorname{sp}(z_-)\\big),
+              \\quad z_\\pm = (\\delta \\pm 1/2) / s,
+
+    with the softplus ``sp(z) = log(1 + e^z)``.  For ``s -> 0`` it is the exact ramp of a sharp
+    edge, whose position a bare step could not pin down between two pixel centres.  Like the
+    error function of a Gaussian blur, F is odd about the edge, which is all the edge's
+    position depends on.
     """
-    theta, dm, a0, a1, b0, b1, s = x[idx].T
+    theta, dm = x[0:8:2][idx], x[1:8:2][idx]
+    a0, au, av, b0, bu, bv, s = x[8:]
     c, sn = np.cos(theta), np.sin(theta)
-    z = np.clip((P[:, 0] * c + P[:, 1] * sn - dm) / s, -50.0, 50.0)
-    S = 1.0 / (1.0 + np.exp(-z))
-    b = b0 + b1 * t
-    r = a0 + a1 * t + b * S - I
-    g = b * S * (1.0 - S) / s
-    cols = np.column_stack([g * (P[:, 1] * c - P[:, 0] * sn), -g, np.ones_like(t), t, S, t * S, -g * z])
-    J = np.zeros((I.size, 28))
-    rows = np.arange(I.size)[:, None]
-    J[rows, 7 * idx[:, None] + np.arange(7)] = cols
+    delta = P[:, 0] * c + P[:, 1] * sn - dm
+    zp = np.clip((delta + 0.5) / s, -60.0, 60.0)
+    zm = np.clip((delta - 0.5) / s, -60.0, 60.0)
+    sp_p, sp_m = np.logaddexp(0.0, zp), np.logaddexp(0.0, zm)
+    sg_p, sg_m = 1.0 / (1.0 + np.exp(-zp)), 1.0 / (1.0 + np.exp(-zm))
+    F = s * (sp_p - sp_m)
+    B = b0 + bu * Q[:, 0] + bv * Q[:, 1]
+    r = a0 + au * Q[:, 0] + av * Q[:, 1] + B * F - I
+    g = B * (sg_p - sg_m)  # d model / d delta
+    J = np.zeros((I.size, _N_STEP))
+    rows = np.arange(I.size)
+    J[rows, 2 * idx] = g * (P[:, 1] * c - P[:, 0] * sn)
+    J[rows, 2 * idx + 1] = -g
+    J[:, 8] = 1.0
+    J[:, 9] = Q[:, 0]
+    J[:, 10] = Q[:, 1]
+    J[:, 11] = F
+    J[:, 12] = Q[:, 0] * F
+    J[:, 13] = Q[:, 1] * F
+    J[:, 14] = B * (sp_p - sp_m - zp * sg_p + zm * sg_m)
     return r, J
 
 
-def _fit_steps(x: NDArray[np.float64], P: NDArray[np.float64], t: NDArray[np.float64],
-               I: NDArray[np.float64], idx: NDArray[np.intp], iterations: int = 12):
-    """Levenberg-Marquardt on the step models: (x, residual, Jacobian), or None if it fails."""
+def _fit_steps(x: NDArray[np.float64], P: NDArray[np.float64], Q: NDArray[np.float64],
+               I: NDArray[np.float64], idx: NDArray[np.intp], half: NDArray[np.float64],
+               iterations: int = 12):
+    """Levenberg-Marquardt on the edge model; ``half[k]`` is half the length of edge k [px].
+
+    Returns (x, residual, Jacobian), or None if it fails.
+    """
     lam = 1e-3
-    r, J = _step_residual(x, P, t, I, idx)
+    r, J = _step_residual(x, P, Q, I, idx)
     cost = float(r @ r)
     for _ in range(iterations):
         A = J.T @ J
         try:
-            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -(J.T @ r)).reshape(4, 7)
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -(J.T @ r))
         except np.linalg.LinAlgError:
             return None
         x_new = x + step
-        x_new[:, 6] = np.maximum(x_new[:, 6], 0.05)
-        r_new, J_new = _step_residual(x_new, P, t, I, idx)
+        x_new[14] = max(x_new[14], S_MIN)
+        r_new, J_new = _step_residual(x_new, P, Q, I, idx)
         cost_new = float(r_new @ r_new)
         if cost_new < cost:
             x, r, J, cost = x_new, r_new, J_new, cost_new
             lam *= 0.1
-            if np.all(np.abs(step[:, 1]) < 1e-4) and np.all(np.abs(step[:, 0]) < 1e-6):
-                break  # every line moved by well below 0.001 px
+            # every line moved by well below 0.01 px anywhere along its edge
+            if np.max(np.abs(step[1:8:2]) + np.abs(step[0:8:2]) * half) < 1e-3:
+                break
         else:
             lam *= 10
-    if not (np.all(x[:, 6] >= 0.05) and np.all(x[:, 6] < 10) and np.all(x[:, 4] > 0)):
+            if lam > 1e8:
+                break
+    if not (x[14] < 10 and x[11] > 0):
         return None
     return x, r, J
 
