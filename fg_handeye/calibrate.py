@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import logging
-import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .closed_form import ClosedForm, closed_form
-from .dataset import Dataset, Setup
+from .dataset import Dataset, Intrinsics, Setup
 from .errors import DegenerateMotionError
 from .geometry import adjoint, inv_T
 from .graph import Estimate, Params, Problem, Refinement, refine
@@ -85,7 +85,9 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     uv = uv_all[used]
     w_T_m = moving_frame(ds.setup, base_T_flange)
     used_ids = [ids[i] for i in np.flatnonzero(used)]
+    t0 = time.perf_counter()
     cf = closed_form(w_T_m, uv, ids=used_ids, hints=[ds.stations[i].motion for i in np.flatnonzero(used)])
+    timings = {"closed_form": time.perf_counter() - t0, "lm": 0.0, "covariance": 0.0}
     for note in cf.notes:
         log.warning("%s", note)
         notes.append(note)
@@ -97,6 +99,7 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
 
     if ds.pixel_sigma is not None:
         ref = refine(_problem(ds, w_T_m, uv, base_T_flange, ds.pixel_sigma), start, options.lm)
+        _add(timings, ref)
         sigma, estimated, cov = ds.pixel_sigma, False, ref.covariance
     else:
         p = 9 + (0 if (ds.camera is not None and ds.camera.sigma is None) else 5)
@@ -109,6 +112,7 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         est = start
         for _ in range(3):  # re-weigh: with a robot prior the optimum depends on sigma
             ref = refine(_problem(ds, w_T_m, uv, base_T_flange, sigma), est, options.lm)
+            _add(timings, ref)
             est = ref.estimate
             new_sigma = float(np.sqrt(np.sum(ref.residuals_px**2) / nu))
             if new_sigma <= 0 or abs(new_sigma - sigma) < 1e-3 * sigma or ds.robot_sigma is None:
@@ -124,11 +128,16 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         estimated = True
         notes.append(f"pixel_sigma not given: estimated {sigma:.3f} px from the residuals "
                      f"({nu} degrees of freedom); the covariance is scaled to it")
-    return _assemble(ds, cf, ref, cov, used, sigma, estimated, notes)
+    return _assemble(ds, cf, ref, cov, used, sigma, estimated, notes, timings)
+
+
+def _add(timings: dict[str, float], ref: Refinement) -> None:
+    for k, v in ref.timings_s.items():
+        timings[k] = timings.get(k, 0.0) + v
 
 
 def _assemble(ds: Dataset, cf: ClosedForm, ref: Refinement, cov: Array, used: NDArray[np.bool_],
-              sigma: float, estimated: bool, notes: list[str]) -> Calibration:
+              sigma: float, estimated: bool, notes: list[str], timings: dict[str, float]) -> Calibration:
     est = ref.estimate
     stations = []
     k = 0
@@ -138,7 +147,6 @@ def _assemble(ds: Dataset, cf: ClosedForm, ref: Refinement, cov: Array, used: ND
             k += 1
         else:
             stations.append(StationResult(id=s.id, used=False, residual_px=None, note="no pixel"))
-    from .dataset import Intrinsics
     return Calibration(
         setup=ds.setup, m_T_camera=est.m_T_c, cov_m_T_camera=cov[:6, :6],
         intrinsics=Intrinsics.from_vector(est.K), cov_intrinsics=cov[6:11, 6:11],
@@ -146,4 +154,4 @@ def _assemble(ds: Dataset, cf: ClosedForm, ref: Refinement, cov: Array, used: ND
         initial=InitialEstimate(m_T_camera=cf.m_T_camera, intrinsics=cf.intrinsics, w_p_point=cf.w_p_point),
         stations=tuple(stations), pixel_sigma=float(sigma), pixel_sigma_estimated=estimated,
         covariance=cov, notes=tuple(notes), iterations=ref.iterations, errors=ref.errors,
-        dataset=ds.name if ds.path is not None else None)
+        dataset=ds.name if ds.path is not None else None, timings_s=timings)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -18,12 +19,96 @@ import yaml
 
 from .errors import InvalidInputError
 
-try:  # libyaml is ~10x faster on large datasets; PyYAML wheels ship it
-    _Loader: type = yaml.CSafeLoader
+try:  # libyaml parses ~10x faster than pure Python; PyYAML wheels ship it
+    _BaseLoader: type = yaml.CSafeLoader
     _Dumper: type = yaml.CSafeDumper
 except AttributeError:  # pragma: no cover - PyYAML built without libyaml
-    _Loader = yaml.SafeLoader
+    _BaseLoader = yaml.SafeLoader
     _Dumper = yaml.SafeDumper
+
+# Plain decimal numbers, a strict subset of what YAML 1.1 (PyYAML) resolves as int / float.
+_INT = re.compile(r"[-+]?(?:0|[1-9][0-9]*)\Z")
+_FLOAT = re.compile(r"[-+]?[0-9]+\.[0-9]*(?:[eE][-+][0-9]+)?\Z")
+
+
+class _Fallback(Exception):
+    """The fast YAML builder met a feature it leaves to PyYAML (tags, anchors, merge keys)."""
+
+
+def _yaml_fast(text: str) -> Any:
+    """``yaml.safe_load`` built from libyaml's event stream, for the common case.
+
+    PyYAML's node composition and resolver run in Python per scalar and took 3.4 s on a
+    10,000-station dataset; libyaml's events take 0.6 s.  Plain scalars that are decimal
+    numbers are converted here; every other plain scalar goes through PyYAML's own resolver
+    and constructor, so the result equals ``yaml.safe_load``.  Explicit tags, anchors, aliases
+    and merge keys raise :class:`_Fallback` (the caller then uses ``yaml.load``).
+    """
+    resolver = yaml.resolver.Resolver()
+    constructor = yaml.SafeLoader("")
+    S, MS, ME, QS, QE = (yaml.ScalarEvent, yaml.MappingStartEvent, yaml.MappingEndEvent,
+                         yaml.SequenceStartEvent, yaml.SequenceEndEvent)
+    stack: list[Any] = []      # open containers
+    keys: list[Any] = []       # for mappings: the pending key (or _NO_KEY)
+    no_key = object()
+    docs = 0
+    root: Any = None
+
+    def add(value: Any) -> None:
+        nonlocal root
+        if not stack:
+            root = value
+            return
+        top = stack[-1]
+        if isinstance(top, list):
+            top.append(value)
+        elif keys[-1] is no_key:
+            if isinstance(value, (list, dict)):
+                raise _Fallback
+            keys[-1] = value
+        else:
+            top[keys[-1]] = value
+            keys[-1] = no_key
+
+    for ev in yaml.parse(text, Loader=_BaseLoader):
+        cls = ev.__class__
+        if cls is S:
+            if ev.anchor is not None:
+                raise _Fallback
+            value = ev.value
+            if value == "<<":
+                raise _Fallback
+            if not ev.style and ev.implicit[0]:  # plain (libyaml gives "" , PyYAML None)
+                if ev.tag is not None and ev.tag != "!":
+                    raise _Fallback
+                if _FLOAT.match(value):
+                    add(float(value))
+                elif _INT.match(value):
+                    add(int(value))
+                else:
+                    tag = resolver.resolve(yaml.ScalarNode, value, (True, False))
+                    add(constructor.construct_object(yaml.ScalarNode(tag, value)))
+            elif ev.implicit[1] or ev.tag in (None, "!", "tag:yaml.org,2002:str"):
+                add(value)
+            else:
+                raise _Fallback
+        elif cls is MS or cls is QS:
+            if ev.anchor is not None or (ev.tag is not None and not ev.implicit):
+                raise _Fallback
+            c: Any = {} if cls is MS else []
+            add(c)
+            stack.append(c)
+            keys.append(no_key)
+        elif cls is ME or cls is QE:
+            stack.pop()
+            keys.pop()
+        elif cls is yaml.AliasEvent:
+            raise _Fallback
+        elif cls is yaml.DocumentStartEvent:
+            docs += 1
+            if docs > 1:
+                raise _Fallback  # let PyYAML raise its "expected a single document" error
+    return root
 
 
 def is_json(path: str | os.PathLike) -> bool:
@@ -51,7 +136,10 @@ def read_document(path: str | os.PathLike, what: str = "file") -> Any:
         except RecursionError:
             raise InvalidInputError(f"{path}: invalid JSON: nested too deeply") from None
     try:
-        return yaml.load(text, Loader=_Loader)
+        try:
+            return _yaml_fast(text)
+        except _Fallback:
+            return yaml.load(text, Loader=_BaseLoader)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass, field
 
 import gtsam
@@ -89,6 +90,7 @@ class Refinement:
     errors: tuple[float, ...]         # graph error at the start and after each iteration
     iterations: int
     converged: bool
+    timings_s: dict[str, float] = field(default_factory=dict)   # "lm", "covariance" [s]
 
 
 def _build(problem: Problem, est: Estimate) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
@@ -182,6 +184,7 @@ def refine(problem: Problem, start: Estimate, params: Params = Params()) -> Refi
     if np.any(z0 <= 0):
         raise DegenerateMotionError(f"the starting estimate puts the point behind the camera at "
                                     f"{int(np.sum(z0 <= 0))} station(s)")
+    t0 = time.perf_counter()
     graph, values = _build(problem, start)
     lm_params = gtsam.LevenbergMarquardtParams()
     lm_params.setMaxIterations(params.max_iterations)
@@ -201,7 +204,10 @@ def refine(problem: Problem, start: Estimate, params: Params = Params()) -> Refi
     if np.any(z <= 0):
         raise OptimizationError(f"the refinement moved the point behind the camera at "
                                 f"{int(np.sum(z <= 0))} station(s)")
+    t1 = time.perf_counter()
     cov = _marginals(graph, result)
+    t2 = time.perf_counter()
     converged = iterations < params.max_iterations
     return Refinement(estimate=est, covariance=cov, residuals_px=problem.uv_px - uv_hat,
-                      errors=tuple(errors), iterations=iterations, converged=converged)
+                      errors=tuple(errors), iterations=iterations, converged=converged,
+                      timings_s={"lm": t1 - t0, "covariance": t2 - t1})

@@ -245,6 +245,34 @@ def _gain(width: int, height: int, lighting: float, rng: np.random.Generator) ->
     return 1.0 + lighting * (0.5 * gradient - vignette)
 
 
+def dot_image_centre(*, camera_T_marker: NDArray[np.float64], K: NDArray[np.float64],
+                     marker_size_m: float) -> NDArray[np.float64]:
+    r"""Centre of the image of a dot (an ellipse), which is not the image of the dot's centre.
+
+    The disc :math:`X^2 + Y^2 \le \rho^2` of the marker plane has the conic
+    :math:`C = \mathrm{diag}(1, 1, -\rho^2)`; its image is the conic
+    :math:`C' = H^{-T} C H^{-1}` with :math:`H = K [r_1 \; r_2 \; t]`, an ellipse whose centre
+    :math:`c` solves :math:`C'_{2\times2} \, c = -C'_{1:2, 3}`.  Under perspective it differs
+    from the projection of the disc's centre, :math:`H [0, 0, 1]^T`; the difference grows
+    with the square of the dot's size and with its tilt.
+
+    Parameters
+    ----------
+    camera_T_marker, K, marker_size_m
+        As in :func:`render_marker` (``marker_size_m`` is the dot's diameter).
+
+    Returns
+    -------
+    uv_px : array, shape (2,)
+        The centre of the dot's image ellipse [px].
+    """
+    T = _pose(camera_T_marker)
+    K = _intrinsics(K)
+    Hinv = np.linalg.inv(K @ np.column_stack([T[:3, 0], T[:3, 1], T[:3, 3]]))
+    C = Hinv.T @ np.diag([1.0, 1.0, -(0.5 * marker_size_m) ** 2]) @ Hinv
+    return np.linalg.solve(C[:2, :2], -C[:2, 2])
+
+
 # --------------------------------------------------------------------------- poses
 
 
@@ -352,4 +380,4 @@ def _size(image_size) -> tuple[int, int]:
     return width, height
 
 
-__all__ = ["render_marker", "random_camera_T_marker", "marker_extent", "BLACK", "WHITE", "BACKGROUND"]
+__all__ = ["render_marker", "dot_image_centre", "random_camera_T_marker", "marker_extent", "BLACK", "WHITE", "BACKGROUND"]

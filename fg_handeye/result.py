@@ -66,6 +66,7 @@ class Calibration:
     iterations: int | None = None
     errors: tuple[float, ...] = ()   # graph error per LM iteration (start first)
     dataset: str | None = None
+    timings_s: dict[str, float] = field(default_factory=dict)  # closed_form, lm, covariance [s]
 
     # ------------------------------------------------------------------ derived
     @property

@@ -1,0 +1,699 @@
+"""Uncertainty report: one offline HTML page (tables, plots, diagnostics) per calibration.
+
+:func:`write_report` writes ``DIR/index.html`` and the PNGs it links (relative links, inline CSS,
+no JavaScript), so the folder can be mailed, archived or opened from a file share.  Sections:
+
+1. the estimates with 1-sigma and 95 % bounds in mm, deg and px;
+2. the correlation matrix of the joint 14x14 covariance (``Calibration.covariance``);
+3. residuals: (du, dv) scatter with the ``pixel_sigma`` circle, per-station bars, outliers;
+4. where the capture is weak: the least-determined directions of the estimate, from the
+   eigen-decomposition of the information matrix in a unit-normalised parameterisation
+   (1 unit = 1 deg, 1 mm or 1 px), what they mean physically, and what to add to the capture;
+5. the closed form against the refinement.
+
+matplotlib is imported inside the functions and used through ``matplotlib.figure.Figure`` with
+the Agg canvas (``savefig``), never through pyplot: writing a report does not change the backend
+of a notebook or a GUI that imported us.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .dataset import Dataset, Setup
+from .errors import InvalidInputError
+from .geometry import axis_angle_deg, inv_T, log_so3, matrix_to_quat_xyzw, project_point
+from .result import JOINT_ORDER, Calibration
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.figure import Figure
+
+Array = NDArray[np.float64]
+
+Z95 = 1.959964    # two-sided 95 % of a normal: value +- 1.96 sigma
+K95_3D = 2.7955   # sqrt(chi2_3(0.95)): semi-axes of the 95 % ellipsoid of a 3-D Gaussian (GTSAM plot.py)
+MARKER = ".fg_handeye_report"  # marks a folder this module wrote, so that it may be replaced
+
+# unit-normalised parameterisation: 1 unit = 1 deg (rotations), 1 mm (translations), 1 px
+UNIT_SCALE = np.array([math.degrees(1.0)] * 3 + [1e3] * 3 + [1.0] * 5 + [1e3] * 3)
+UNIT_NAME = ["deg"] * 3 + ["mm"] * 3 + ["px"] * 5 + ["mm"] * 3
+
+FIGURES = {"correlation": "correlation.png", "scatter": "residuals_scatter.png",
+           "stations": "residuals_stations.png", "weak": "weak_directions.png", "coverage": "coverage.png"}
+
+
+# ---------------------------------------------------------------------- analysis (numpy only)
+
+
+def joint_covariance(cal: Calibration) -> tuple[Array, bool]:
+    """The 14x14 covariance in JOINT_ORDER, and whether it is the real joint one (else the three
+    blocks on the diagonal: a result file without ``joint_covariance``)."""
+    if cal.covariance is not None:
+        C = np.asarray(cal.covariance, dtype=np.float64)
+        return 0.5 * (C + C.T), True
+    C = np.zeros((14, 14))
+    C[:6, :6] = cal.cov_m_T_camera
+    C[6:11, 6:11] = cal.cov_intrinsics
+    C[11:, 11:] = cal.cov_w_p_point
+    return C, False
+
+
+def free_parameters(C: Array) -> NDArray[np.bool_]:
+    """Parameters with a non-zero variance (intrinsics held fixed by a prior have none)."""
+    d = np.diag(C)
+    return d > 1e-30 * max(float(d.max()), 1e-300)
+
+
+def correlation(C: Array) -> Array:
+    """Correlation matrix; NaN rows/columns for parameters with zero variance."""
+    s = np.sqrt(np.clip(np.diag(C), 0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        R = C / np.outer(s, s)
+    R[~np.isfinite(R)] = np.nan
+    return R
+
+
+def _phrases(setup: Setup) -> dict[str, str]:
+    pf = setup.point_frame
+    return {
+        "rx": "the hand-eye tilt about the camera x axis, which moves the image up/down",
+        "ry": "the hand-eye pan about the camera y axis, which moves the image sideways",
+        "rz": "the hand-eye roll about the optical axis",
+        "tx": "the hand-eye translation along the camera x axis",
+        "ty": "the hand-eye translation along the camera y axis",
+        "tz": "the hand-eye translation along the optical axis (depth)",
+        "fx": "the focal length fx", "fy": "the focal length fy", "skew": "the skew",
+        "cx": "the principal point cx", "cy": "the principal point cy",
+        "px": f"the point's x in {pf}", "py": f"the point's y in {pf}", "pz": f"the point's z in {pf}",
+    }
+
+
+@dataclass(frozen=True)
+class WeakDirection:
+    """One eigen-direction of the information matrix (unit-normalised parameters)."""
+
+    sigma: float                       # 1-sigma along the direction [normalised units]
+    vector: Array                      # (14,) unit eigenvector, NaN-free, zero for fixed parameters
+    dominant: tuple[tuple[str, float], ...]  # (name, component) carrying most of the direction
+    meaning: str                       # what it is physically, in words
+    advice: tuple[str, ...]            # what to add to the capture
+    moves: tuple[tuple[str, float], ...] = ()  # one sigma along it, per dominant parameter, in deg/mm/px
+    units: str = "pixel"               # the normalisation (see weak_directions)
+
+
+def _dominant(v: Array, names: tuple[str, ...], energy: float = 0.9, max_n: int = 4) -> list[tuple[str, float]]:
+    order = np.argsort(-np.abs(v))
+    out, acc = [], 0.0
+    for k in order:
+        if len(out) >= max_n or (acc >= energy and len(out) >= 1):
+            break
+        if v[k] ** 2 < 0.04 and out:
+            break
+        out.append((names[k], float(v[k])))
+        acc += v[k] ** 2
+    return out
+
+
+_PERP = {"tx": "y (pan) and z (roll)", "ty": "x (tilt) and z (roll)", "tz": "x (tilt) and y (pan)"}
+
+
+def explain(dominant: list[tuple[str, float]], setup: Setup) -> tuple[str, list[str]]:
+    """Words for a weak direction from its dominant components, and rule-based capture advice."""
+    ph = _phrases(setup)
+    names = [n for n, _ in dominant]
+    sign = {n: c for n, c in dominant}
+    s = set(names)
+    if len(dominant) == 1:
+        meaning = f"{ph[names[0]]} is poorly determined on its own"
+    else:
+        a, b = names[0], names[1]
+        how = "moving together" if sign[a] * sign[b] > 0 else "moving in opposite directions"
+        meaning = f"{ph[a]} is coupled with {ph[b]} ({how})"
+        if len(names) > 2:
+            meaning += ", and with " + ", ".join(ph[n] for n in names[2:])
+    why, advice = [], []
+    focal, depth = s & {"fx", "fy"}, s & {"tz", "px", "py", "pz"}
+    if focal and depth:
+        why.append("a longer focal length with the camera farther from the point gives nearly the same "
+                   "pixels: the capture has too little motion along the viewing direction")
+        advice.append("add translation stations along the viewing direction (towards and away from the "
+                      "point, by 20-30 % of the distance or more), and vary the distance of the rotation stations")
+    elif focal:
+        why.append("the focal length is fixed only by how far the point moves in the image per millimetre of "
+                   "motion")
+        advice.append("add translation stations that move the point across a large part of the image, "
+                      "and along the viewing direction")
+    if "rz" in s and s & {"cx", "cy"}:
+        why.append("a roll about the optical axis moves the image like a shift of the principal point "
+                   "when the point stays near one place in the image")
+        advice.append("place the point at many image positions, the corners included, and add rotations "
+                      "about the optical axis (roll) of 30 deg or more")
+    if ("rx" in s and "cy" in s) or ("ry" in s and "cx" in s):
+        why.append("tilting the camera moves the image like a shift of the principal point: "
+                   "the principal point and the hand-eye rotation are nearly confounded")
+        advice.append("add rotation stations about axes perpendicular to the optical axis that view the point "
+                      "from directions 30-40 deg apart, and spread the point over the whole image")
+    if s & {"rx", "ry"} and s & {"tx", "ty"}:
+        why.append("a small tilt of the camera is confused with a small sideways shift")
+        advice.append("use larger rotations and more depth variation")
+    for t in ("tx", "ty", "tz"):
+        if t in s:
+            why.append(f"the hand-eye translation along the camera {t[1]} axis is seen only through "
+                       f"rotations about the other two axes")
+            advice.append(f"add rotation stations about the camera {_PERP[t]} axes, with larger angles "
+                          f"(30 deg or more)")
+    if s & {"px", "py", "pz"} and not (focal and depth):
+        why.append("the point is triangulated from a narrow spread of viewing directions")
+        advice.append("view the point from more widely spread directions")
+    if "skew" in s:
+        why.append("skew is weakly observable from a single point")
+        advice.append("most cameras have zero skew: give a camera prior (camera: skew 0, sigma ~0.1 px)")
+    advice.append("more stations: every standard deviation falls about as 1/sqrt(number of stations)")
+    if why:
+        meaning += ": " + "; ".join(why)
+    # de-duplicate, keep order
+    seen, uniq = set(), []
+    for a in advice:
+        if a not in seen:
+            seen.add(a)
+            uniq.append(a)
+    return meaning, uniq
+
+
+def median_depth(cal: Calibration, dataset: Dataset | None) -> float | None:
+    """Median distance camera-point over the used stations [m], or None without a dataset."""
+    if dataset is None:
+        return None
+    used = {s.id for s in cal.stations if s.used}
+    b_T_f = np.stack([s.base_T_flange for s in dataset.stations if s.id in used] or
+                     [s.base_T_flange for s in dataset.stations])
+    w_T_m = b_T_f if Setup(dataset.setup) is Setup.EYE_IN_HAND else inv_T(b_T_f)
+    _, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
+    d = float(np.median(depth))
+    return d if math.isfinite(d) and d > 0 else None
+
+
+def pixel_scale(cal: Calibration, depth_m: float) -> Array:
+    """Per-parameter scale to pixel-equivalent units: how many pixels the point moves in the image
+    for a unit change, to first order: ``f`` px per rad of rotation, ``f / depth`` px per m of
+    translation (hand-eye and point), 1 for the intrinsics (f = the mean focal length)."""
+    f = 0.5 * (abs(cal.intrinsics.fx) + abs(cal.intrinsics.fy))
+    return np.array([f] * 3 + [f / depth_m] * 3 + [1.0] * 5 + [f / depth_m] * 3)
+
+
+def weak_directions(cal: Calibration, n: int = 3, *, depth_m: float | None = None,
+                    units: str = "pixel") -> list[WeakDirection]:
+    """The ``n`` least-determined directions of the estimate.
+
+    The joint covariance is expressed in unit-normalised parameters ``C' = S C S`` and the
+    information matrix ``C'^-1`` is decomposed; its smallest eigenvalues ``lambda`` are the
+    directions the data constrains least, ``1 / sqrt(lambda)`` their standard deviation.
+
+    ``units="pixel"`` (default): 1 unit of every parameter moves the point by about one pixel in the
+    image (rotations scaled by the focal length ``f``, translations by ``f / depth_m``, intrinsics
+    in px), so that a coupling between, say, a 0.3 deg rotation and a 5 px principal point shift
+    shows as the balanced pair it is.  ``units="deg_mm_px"``: 1 unit = 1 deg, 1 mm or 1 px.
+    ``depth_m`` is the typical camera-point distance (0.5 m if not given).  Fixed parameters (zero
+    variance) are left out.  The hand-eye tangent is ``[rx, ry, rz, tx, ty, tz]`` (rotation about and
+    translation along the camera's own axes; right perturbation).
+    """
+    C, _ = joint_covariance(cal)
+    free = free_parameters(C)
+    idx = np.flatnonzero(free)
+    if units == "pixel":
+        scale = pixel_scale(cal, depth_m if depth_m else 0.5)
+    elif units == "deg_mm_px":
+        scale = UNIT_SCALE
+    else:
+        raise InvalidInputError(f"weak_directions: units must be 'pixel' or 'deg_mm_px', got {units!r}")
+    S = scale[idx]
+    Cn = C[np.ix_(idx, idx)] * np.outer(S, S)
+    vals, vecs = np.linalg.eigh(0.5 * (Cn + Cn.T))
+    vals = np.clip(vals, 1e-300, None)
+    info_vals = 1.0 / vals              # eigenvalues of the information matrix, same eigenvectors
+    order = np.argsort(info_vals)       # least information first
+    names = tuple(JOINT_ORDER[k] for k in idx)
+    out = []
+    for j in order[:n]:
+        v = vecs[:, j]
+        if v[np.argmax(np.abs(v))] < 0:
+            v = -v
+        full = np.zeros(14)
+        full[idx] = v
+        sigma = float(1.0 / math.sqrt(info_vals[j]))
+        dom = _dominant(v, names)
+        meaning, advice = explain(dom, Setup(cal.setup))
+        # one sigma along the direction, back in deg / mm / px
+        moves = tuple((nm, float(c * sigma / scale[JOINT_ORDER.index(nm)] * UNIT_SCALE[JOINT_ORDER.index(nm)]))
+                      for nm, c in dom)
+        out.append(WeakDirection(sigma=sigma, vector=full, dominant=tuple(dom), meaning=meaning,
+                                 advice=tuple(advice), moves=moves, units=units))
+    return out
+
+
+def capture_diagnostics(cal: Calibration, dataset: Dataset) -> list[tuple[str, str, str | None]]:
+    """(quantity, value, warning or None) rows describing the capture geometry."""
+    setup = Setup(dataset.setup)
+    used_ids = {s.id for s in cal.stations if s.used}
+    st = [s for s in dataset.stations if s.id in used_ids and s.uv_px is not None]
+    rows: list[tuple[str, str, str | None]] = []
+    n = len(st)
+    rows.append(("stations used", f"{n} of {len(dataset.stations)}",
+                 "few stations: add more (uncertainty ~ 1/sqrt(n))" if n < 15 else None))
+    if n < 2:
+        return rows
+    b_T_f = np.stack([s.base_T_flange for s in st])
+    w_T_m = b_T_f if setup is Setup.EYE_IN_HAND else inv_T(b_T_f)
+    _, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
+    med = float(np.median(depth))
+    var = float((depth.max() - depth.min()) / med) if med > 0 else float("nan")
+    rows.append(("distance camera-point", f"{1e3 * depth.min():.0f} to {1e3 * depth.max():.0f} mm "
+                 f"(range {100 * var:.0f} % of the median)",
+                 "little depth variation: the focal length couples with depth" if var < 0.2 else None))
+    w_R_c = (w_T_m @ cal.m_T_camera)[:, :3, :3]
+    axes = w_R_c[:, :, 2]
+    ang = np.degrees(np.arccos(np.clip(axes @ axes.T, -1, 1)))
+    rows.append(("spread of viewing directions", f"up to {ang.max():.0f} deg apart",
+                 "narrow: add views from directions 30-40 deg apart" if ang.max() < 25 else None))
+    rel = [np.degrees(np.linalg.norm(log_so3(w_R_c[0].T @ R))) for R in w_R_c]
+    rows.append(("largest rotation from the first station", f"{max(rel):.0f} deg",
+                 "small rotations: the hand-eye translation is weakly determined" if max(rel) < 20 else None))
+    uv = np.stack([s.uv_px for s in st])
+    w, h = dataset.image_size
+    cover = float((np.ptp(uv[:, 0]) * np.ptp(uv[:, 1])) / (w * h))
+    rows.append(("image area covered by the point", f"{100 * cover:.0f} % (bounding box)",
+                 "the point stays near one place: the principal point couples with the rotation"
+                 if cover < 0.25 else None))
+    return rows
+
+
+# ---------------------------------------------------------------------- figures (matplotlib, Agg)
+
+
+def _figure(w: float, h: float) -> Figure:
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(w, h), dpi=110, layout="constrained")
+
+
+def _fig_correlation(R: Array, names: list[str], path: Path, joint: bool) -> None:
+    fig = _figure(7.2, 6.0)
+    ax = fig.add_subplot()
+    im = ax.imshow(np.ma.masked_invalid(R), cmap="RdBu_r", vmin=-1, vmax=1)
+    ax.set_xticks(range(len(names)), names, rotation=90)
+    ax.set_yticks(range(len(names)), names)
+    for i in range(len(names)):
+        for j in range(len(names)):
+            if np.isfinite(R[i, j]) and i != j and abs(R[i, j]) >= 0.5:
+                ax.text(j, i, f"{R[i, j]:.2f}".replace("0.", "."), ha="center", va="center", fontsize=6,
+                        color="white" if abs(R[i, j]) > 0.8 else "black")
+    for k in (6, 11):
+        ax.axhline(k - 0.5, color="k", lw=0.8)
+        ax.axvline(k - 0.5, color="k", lw=0.8)
+    ax.set_title("correlation of the estimates" + ("" if joint else " (blocks only: no joint covariance)"))
+    fig.colorbar(im, ax=ax, shrink=0.8, label="correlation")
+    fig.savefig(path)
+
+
+def _fig_scatter(res: Array, outlier: NDArray[np.bool_], sigma: float, path: Path) -> None:
+    fig = _figure(5.2, 5.0)
+    ax = fig.add_subplot()
+    ok = ~outlier
+    ax.scatter(res[ok, 0], res[ok, 1], s=18, color="#1f77b4", label="station")
+    if outlier.any():
+        ax.scatter(res[outlier, 0], res[outlier, 1], s=60, marker="x", color="#d62728", label="outlier")
+    t = np.linspace(0, 2 * np.pi, 200)
+    if math.isfinite(sigma):
+        for k, ls in ((1, "-"), (3, ":")):
+            ax.plot(k * sigma * np.cos(t), k * sigma * np.sin(t), ls, color="0.4", lw=1,
+                    label=f"{k} x pixel_sigma ({k * sigma:.2f} px)")
+    lim = max(float(np.nanmax(np.abs(res))) if res.size else 0.0, 3 * sigma if math.isfinite(sigma) else 0) * 1.15
+    lim = lim if lim > 0 else 1.0
+    ax.set_xlim(-lim, lim)
+    ax.set_ylim(lim, -lim)  # v down, as in the image
+    ax.set_aspect("equal")
+    ax.axhline(0, color="0.85", lw=0.8, zorder=0)
+    ax.axvline(0, color="0.85", lw=0.8, zorder=0)
+    ax.set_xlabel("du = observed - reprojected [px]")
+    ax.set_ylabel("dv [px] (down)")
+    ax.set_title("residuals at the final estimate")
+    ax.legend(fontsize=7, loc="upper right")
+    fig.savefig(path)
+
+
+def _fig_stations(ids: list[str], norm: Array, status: list[str], sigma: float, path: Path) -> None:
+    fig = _figure(max(6.0, 0.22 * len(ids) + 1.5), 3.4)
+    ax = fig.add_subplot()
+    colors = {"used": "#1f77b4", "outlier": "#d62728", "skipped": "#bbbbbb"}
+    x = np.arange(len(ids))
+    h = np.where(np.isfinite(norm), norm, 0.0)
+    ax.bar(x, h, color=[colors[s] for s in status])
+    top = max(float(np.nanmax(norm)) if np.isfinite(norm).any() else 0.0, 1e-9)
+    for k, s in enumerate(status):
+        if s == "skipped":
+            ax.text(k, 0.02 * top, "skipped", rotation=90, ha="center", va="bottom", fontsize=7, color="0.3")
+        elif s == "outlier":
+            ax.text(k, h[k], "outlier", rotation=90, ha="center", va="bottom", fontsize=7, color="#d62728")
+    if math.isfinite(sigma):
+        ax.axhline(sigma * math.sqrt(2), ls="--", color="0.4", lw=1, label="pixel_sigma x sqrt(2): expected RMS")
+        ax.axhline(3 * sigma * math.sqrt(2), ls=":", color="0.4", lw=1, label="3 x that")
+        ax.legend(fontsize=7, loc="upper right")
+    ax.set_xticks(x, ids, rotation=90, fontsize=7)
+    ax.set_ylabel("|residual| [px]")
+    ax.set_title("residual per station (blue used, red outlier, grey skipped)")
+    fig.savefig(path)
+
+
+def _fig_weak(dirs: list[WeakDirection], path: Path) -> None:
+    fig = _figure(7.2, 1.0 + 1.6 * len(dirs))
+    names = list(JOINT_ORDER)
+    for k, d in enumerate(dirs):
+        ax = fig.add_subplot(len(dirs), 1, k + 1)
+        ax.bar(range(14), d.vector, color=["#9467bd"] * 6 + ["#2ca02c"] * 5 + ["#ff7f0e"] * 3)
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_ylim(-1, 1)
+        ax.set_xticks(range(14), names if k == len(dirs) - 1 else [""] * 14)
+        ax.set_ylabel(f"#{k + 1}")
+        ax.set_title(f"weak direction #{k + 1}: 1 sigma = {d.sigma:.3g} px-equivalent", fontsize=9)
+    fig.suptitle("least-determined directions (components in px-equivalent units)", fontsize=10)
+    fig.savefig(path)
+
+
+def _fig_coverage(uv: Array, status: list[str], size: tuple[int, int], path: Path) -> None:
+    w, h = size
+    fig = _figure(6.0, 6.0 * h / w + 0.8)
+    ax = fig.add_subplot()
+    colors = {"used": "#1f77b4", "outlier": "#d62728", "skipped": "#bbbbbb"}
+    for s in ("used", "outlier", "skipped"):
+        m = np.array([x == s for x in status]) & np.all(np.isfinite(uv), axis=1)
+        if m.any():
+            ax.scatter(uv[m, 0], uv[m, 1], s=16, color=colors[s], label=s)
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_title(f"where the point was seen ({w} x {h} image)")
+    ax.legend(fontsize=7)
+    fig.savefig(path)
+
+
+# ---------------------------------------------------------------------- HTML
+
+
+def _esc(x: object) -> str:
+    return html.escape(str(x))
+
+
+def _table(header: list[str], rows: list[list[str]], cls: str = "") -> str:
+    out = [f'<table class="{cls}"><thead><tr>' + "".join(f"<th>{_esc(h)}</th>" for h in header) + "</tr></thead><tbody>"]
+    for r in rows:
+        out.append("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>")
+    out.append("</tbody></table>")
+    return "\n".join(out)
+
+
+def _bounds(v: float, s: float, fmt: str) -> list[str]:
+    if not math.isfinite(s) or s <= 0:
+        return [fmt.format(v), "fixed", "fixed"]
+    return [fmt.format(v), fmt.format(s), f"[{fmt.format(v - Z95 * s)}, {fmt.format(v + Z95 * s)}]"]
+
+
+def estimate_rows(cal: Calibration) -> list[list[str]]:
+    """The estimates table: quantity, unit, value, 1 sigma, 95 % interval."""
+    setup = Setup(cal.setup)
+    parent, child = setup.hand_eye_frame.split("_T_")
+    T = cal.m_T_camera
+    R = T[:3, :3]
+    rows = []
+    Ct = R @ cal.cov_m_T_camera[3:, 3:] @ R.T
+    for k, ax in enumerate("xyz"):
+        rows.append([f"hand-eye translation {ax} (in {parent})", "mm",
+                     *_bounds(1e3 * T[k, 3], 1e3 * math.sqrt(max(Ct[k, k], 0)), "{:.2f}")])
+    half = K95_3D * 1e3 * np.sqrt(np.clip(np.linalg.eigvalsh(Ct), 0, None))
+    rows.append(["hand-eye translation 95 % ellipsoid semi-axes", "mm",
+                 " / ".join(f"{x:.2f}" for x in half), "", ""])
+    axis, angle = axis_angle_deg(R)
+    q = matrix_to_quat_xyzw(R)
+    rows.append([f"hand-eye rotation {parent}_R_{child}", "deg",
+                 f"{angle:.3f} about [{axis[0]:+.4f}, {axis[1]:+.4f}, {axis[2]:+.4f}]<br>"
+                 f"<small>quaternion_xyzw [{', '.join(f'{v:+.6f}' for v in q)}]</small>", "", ""])
+    sd = cal.std_rotation_deg()
+    for k, ax in enumerate("xyz"):
+        rows.append([f"hand-eye rotation error about the camera {ax} axis", "deg",
+                     *_bounds(0.0, float(sd[k]), "{:.3f}")])
+    sK = np.sqrt(np.clip(np.diag(cal.cov_intrinsics), 0, None))
+    for name, v, s in zip(("fx", "fy", "skew", "cx", "cy"), cal.intrinsics.vector(), sK):
+        rows.append([f"intrinsics {name}", "px", *_bounds(float(v), float(s), "{:.2f}")])
+    sp = np.sqrt(np.clip(np.diag(cal.cov_w_p_point), 0, None))
+    for k, ax in enumerate("xyz"):
+        rows.append([f"point {ax} (in {setup.point_frame})", "mm", *_bounds(1e3 * cal.w_p_point[k], 1e3 * sp[k], "{:.2f}")])
+    half = K95_3D * 1e3 * np.sqrt(np.clip(np.linalg.eigvalsh(cal.cov_w_p_point), 0, None))
+    rows.append(["point 95 % ellipsoid semi-axes", "mm", " / ".join(f"{x:.3f}" for x in half), "", ""])
+    return [[_esc(r[0]), _esc(r[1]), r[2], _esc(r[3]), _esc(r[4])] for r in rows]
+
+
+def closed_form_rows(cal: Calibration) -> list[list[str]]:
+    """Refined minus closed form, in mm / deg / px and in units of the reported sigma."""
+    ini = cal.initial
+    setup = Setup(cal.setup)
+    R = cal.m_T_camera[:3, :3]
+    Ct = R @ cal.cov_m_T_camera[3:, 3:] @ R.T
+    rows = []
+
+    def row(name: str, unit: str, a: float, b: float, s: float, fmt: str = "{:.2f}") -> list[str]:
+        d = a - b
+        z = f"{d / s:+.1f}" if s > 0 and math.isfinite(s) else "-"
+        return [_esc(name), unit, fmt.format(b), fmt.format(a), f"{fmt.format(d)}", z]
+
+    for k, ax in enumerate("xyz"):
+        rows.append(row(f"hand-eye translation {ax}", "mm", 1e3 * cal.m_T_camera[k, 3], 1e3 * ini.m_T_camera[k, 3],
+                        1e3 * math.sqrt(max(Ct[k, k], 0))))
+    dt = 1e3 * np.linalg.norm(cal.m_T_camera[:3, 3] - ini.m_T_camera[:3, 3])
+    rows.append([_esc("hand-eye translation |difference|"), "mm", "", "", f"{dt:.2f}", ""])
+    w = log_so3(ini.m_T_camera[:3, :3].T @ R)   # closed form -> refined, about the camera axes
+    sd = cal.std_rotation_deg()
+    for k, ax in enumerate("xyz"):
+        rows.append([_esc(f"hand-eye rotation about camera {ax}"), "deg", "", "", f"{math.degrees(w[k]):+.3f}",
+                     f"{math.degrees(w[k]) / sd[k]:+.1f}" if sd[k] > 0 else "-"])
+    rows.append([_esc("hand-eye rotation angle between them"), "deg", "", "", f"{math.degrees(np.linalg.norm(w)):.3f}", ""])
+    sK = np.sqrt(np.clip(np.diag(cal.cov_intrinsics), 0, None))
+    for name, a, b, s in zip(("fx", "fy", "skew", "cx", "cy"), cal.intrinsics.vector(), ini.intrinsics.vector(), sK):
+        rows.append(row(name, "px", float(a), float(b), float(s)))
+    sp = np.sqrt(np.clip(np.diag(cal.cov_w_p_point), 0, None))
+    for k, ax in enumerate("xyz"):
+        rows.append(row(f"point {ax} (in {setup.point_frame})", "mm", 1e3 * cal.w_p_point[k], 1e3 * ini.w_p_point[k],
+                        1e3 * sp[k]))
+    return rows
+
+
+_CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif; margin: 2em auto;
+       max-width: 1100px; padding: 0 1em; color: #222; line-height: 1.4; }
+h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { margin-top: 1.6em; border-bottom: 1px solid #ddd; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
+th, td { border: 1px solid #ddd; padding: 3px 8px; text-align: left; vertical-align: top; }
+th { background: #f3f3f3; } td.num, table.num td:nth-child(n+3) { font-variant-numeric: tabular-nums; }
+pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.85em; }
+img { max-width: 100%; height: auto; border: 1px solid #eee; margin: 0.4em 0; }
+.warn { color: #a33; } .muted { color: #777; font-size: 0.9em; }
+.weak { border-left: 4px solid #9467bd; padding: 0.2em 0.8em; margin: 0.8em 0; background: #faf8fd; }
+.row { display: flex; flex-wrap: wrap; gap: 1em; align-items: flex-start; }
+"""
+
+
+def _img(key: str, alt: str) -> str:
+    return f'<img src="{FIGURES[key]}" alt="{_esc(alt)}">'
+
+
+def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
+                dirs: list[WeakDirection] | None = None) -> str:
+    """The page (figures named in ``figures`` are linked)."""
+    depth = median_depth(cal, dataset)
+    if dirs is None:
+        dirs = weak_directions(cal, depth_m=depth)
+    setup = Setup(cal.setup)
+    C, joint = joint_covariance(cal)
+    parts = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+             '<meta name="viewport" content="width=device-width, initial-scale=1">',
+             f"<title>fg-handeye uncertainty report ({_esc(setup.value)})</title>",
+             f"<style>{_CSS}</style></head><body>"]
+    src = f" of {_esc(cal.dataset)}" if cal.dataset else ""
+    parts.append(f"<h1>fg-handeye uncertainty report</h1><p class='muted'>Calibration{src}, {_esc(setup.value)}: "
+                 f"unknown {_esc(setup.hand_eye_frame)}, the point in {_esc(setup.point_frame)}. "
+                 f"{cal.n_used} stations used; residual RMS {cal.rms_px:.3f} px; pixel_sigma "
+                 f"{cal.pixel_sigma:.3f} px ({'estimated from the residuals' if cal.pixel_sigma_estimated else 'given by the dataset'}).</p>")
+    parts.append("<h2>Summary</h2><pre>" + _esc(cal.summary()) + "</pre>")
+
+    parts.append("<h2>Estimates</h2>")
+    parts.append("<p class='muted'>1 sigma from the factor graph's marginal covariance (tangent space at the estimate, "
+                 "right perturbation); 95 % intervals are value &plusmn; 1.96 sigma per parameter; the 95 % ellipsoid "
+                 "semi-axes use k = 2.7955 (chi-square, 3 dof). Translations are in the frame the result file "
+                 "writes them in; rotation errors are about the camera's own axes.</p>")
+    parts.append(_table(["quantity", "unit", "estimate", "1 sigma", "95 % interval"], estimate_rows(cal), "num"))
+
+    parts.append("<h2>Correlations</h2>")
+    if "correlation" in figures:
+        parts.append(_img("correlation", "correlation matrix heat map"))
+    Rc = correlation(C)
+    pairs = []
+    for i in range(14):
+        for j in range(i + 1, 14):
+            if np.isfinite(Rc[i, j]) and abs(Rc[i, j]) >= 0.8:
+                pairs.append((abs(Rc[i, j]), JOINT_ORDER[i], JOINT_ORDER[j], Rc[i, j]))
+    pairs.sort(reverse=True)
+    if pairs:
+        parts.append("<p>Strongly correlated pairs (|r| &ge; 0.8): " + ", ".join(
+            f"<b>{a}&ndash;{b}</b> {r:+.2f}" for _, a, b, r in pairs[:8]) + ".</p>")
+    if not joint:
+        parts.append("<p class='warn'>This result has no joint covariance: the blocks between hand-eye, "
+                     "intrinsics and point are shown as zero.</p>")
+    parts.append("<p class='muted'>Order: rx ry rz tx ty tz (hand-eye tangent: rotation about / translation "
+                 "along the camera axes), fx fy skew cx cy, px py pz (the point).</p>")
+
+    parts.append("<h2>Residuals</h2><div class='row'>")
+    for key, alt in (("scatter", "residual scatter"), ("coverage", "image coverage")):
+        if key in figures:
+            parts.append(_img(key, alt))
+    parts.append("</div>")
+    if "stations" in figures:
+        parts.append(_img("stations", "residual per station"))
+    flagged = [s for s in cal.stations if s.outlier or not s.used]
+    if flagged:
+        parts.append(_table(["station", "status", "note"], [
+            [_esc(s.id), "outlier" if s.outlier else "skipped", _esc(s.note or "")] for s in flagged]))
+    else:
+        parts.append("<p>No station was skipped or rejected.</p>")
+
+    parts.append("<h2>Where the capture is weak</h2>")
+    where = (f"the median camera-point distance, {1e3 * depth:.0f} mm" if depth else
+             "an assumed distance of 500 mm (no dataset given)")
+    parts.append("<p class='muted'>The least-determined directions of the estimate: eigenvectors of the "
+                 "information matrix (inverse joint covariance) with the smallest eigenvalues, in a "
+                 "unit-normalised parameterisation where one unit of every parameter moves the point by about "
+                 "one pixel in the image: rotations in units of 1/f rad (f the focal length, "
+                 f"{math.degrees(2 / (abs(cal.intrinsics.fx) + abs(cal.intrinsics.fy))):.3f} deg here), translations "
+                 f"in units of depth/f (at {where}), intrinsics in px. A direction mixes parameters that the data "
+                 "cannot tell apart; moving the estimate along it changes the reprojections least.</p>")
+    if "weak" in figures:
+        parts.append(_img("weak", "components of the weakest directions"))
+    for k, d in enumerate(dirs):
+        comp = ", ".join(f"{n} {c:+.2f}" for n, c in d.dominant)
+        moves = ", ".join(f"{n} {m:+.3g} {UNIT_NAME[JOINT_ORDER.index(n)]}" for n, m in d.moves)
+        parts.append(f"<div class='weak'><p><b>#{k + 1}</b> 1 sigma = {d.sigma:.3g} px-equivalent "
+                     f"(dominant components: {_esc(comp)}; one sigma along it moves {_esc(moves)} together).</p>"
+                     f"<p>{_esc(d.meaning[0].upper() + d.meaning[1:])}.</p><p>To fix it:</p><ul>"
+                     + "".join(f"<li>{_esc(a)}</li>" for a in d.advice) + "</ul></div>")
+    if dataset is not None:
+        parts.append("<h3>Capture geometry</h3>")
+        parts.append(_table(["quantity", "value", "comment"], [
+            [_esc(a), _esc(b), f"<span class='warn'>{_esc(c)}</span>" if c else "ok"]
+            for a, b, c in capture_diagnostics(cal, dataset)]))
+
+    parts.append("<h2>Closed form against the refinement</h2>")
+    parts.append("<p class='muted'>The closed form (METHOD.md steps 1-2) starts the refinement; the last column is "
+                 "the difference in units of the refined estimate's 1 sigma.</p>")
+    parts.append(_table(["quantity", "unit", "closed form", "refined", "refined - closed form", "in sigma"],
+                        closed_form_rows(cal), "num"))
+    if cal.errors:
+        parts.append(f"<p>Levenberg-Marquardt: {len(cal.errors) - 1} iterations, graph error "
+                     + " &rarr; ".join(f"{e:.4g}" for e in cal.errors) + ".</p>")
+    if cal.notes:
+        parts.append("<h2>Notes</h2><ul>" + "".join(f"<li>{_esc(n)}</li>" for n in cal.notes) + "</ul>")
+    parts.append("<p class='muted'>Written by fg_handeye.report.</p></body></html>")
+    return "\n".join(parts)
+
+
+def _write_figures(cal: Calibration, dataset: Dataset | None, out: Path, dirs: list[WeakDirection]) -> set[str]:
+    made = set()
+    C, joint = joint_covariance(cal)
+    _fig_correlation(correlation(C), list(JOINT_ORDER), out / FIGURES["correlation"], joint)
+    made.add("correlation")
+    ids = [s.id for s in cal.stations]
+    status = ["outlier" if s.outlier else ("used" if s.used else "skipped") for s in cal.stations]
+    res = np.array([s.residual_px if s.residual_px is not None else [np.nan, np.nan] for s in cal.stations],
+                   dtype=np.float64).reshape(-1, 2)
+    have = np.all(np.isfinite(res), axis=1) & np.array([st != "skipped" for st in status], dtype=bool)
+    if have.any():
+        outl = np.array([st == "outlier" for st in status], dtype=bool)
+        _fig_scatter(res[have], outl[have], cal.pixel_sigma, out / FIGURES["scatter"])
+        made.add("scatter")
+        norm = np.where(have, np.hypot(res[:, 0], res[:, 1]), np.nan)
+        _fig_stations(ids, norm, status, cal.pixel_sigma, out / FIGURES["stations"])
+        made.add("stations")
+    _fig_weak(dirs, out / FIGURES["weak"])
+    made.add("weak")
+    if dataset is not None:
+        by_id = {s.id: s for s in dataset.stations}
+        uv = np.array([by_id[i].uv_px if i in by_id and by_id[i].uv_px is not None else [np.nan, np.nan]
+                       for i in ids], dtype=np.float64).reshape(-1, 2)
+        _fig_coverage(uv, status, dataset.image_size, out / FIGURES["coverage"])
+        made.add("coverage")
+    return made
+
+
+def write_report(cal: Calibration, out_dir: str | os.PathLike, dataset: Dataset | None = None) -> Path:
+    """Write the uncertainty report ``out_dir/index.html`` and its PNGs; return the HTML path.
+
+    The folder is built next to ``out_dir`` under a temporary name and then moved into place, so a
+    reader never sees half a report.  An existing ``out_dir`` is replaced only if it is empty or
+    was written by this function (it holds a ``.fg_handeye_report`` marker).
+
+    Parameters
+    ----------
+    cal : Calibration
+        The calibration (``calibrate(...)`` or ``load_result(...)``).
+    out_dir : path
+        The report folder; its parent must exist.
+    dataset : Dataset, optional
+        The calibrated dataset: adds the capture geometry (depths, viewing directions, image
+        coverage) to the diagnostics.
+
+    Raises
+    ------
+    InvalidInputError
+        The parent folder does not exist, or ``out_dir`` is a file or a folder of something else.
+    """
+    out = Path(out_dir)
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise InvalidInputError(f"{out}: cannot write the report: folder {parent} does not exist")
+    if out.exists():
+        if not out.is_dir():
+            raise InvalidInputError(f"{out}: exists and is not a folder")
+        if any(out.iterdir()) and not (out / MARKER).exists():
+            raise InvalidInputError(f"{out}: folder exists and is not a report written by fg-handeye; "
+                                    f"give a new or empty folder")
+    if dataset is not None and Setup(dataset.setup) is not Setup(cal.setup):
+        raise InvalidInputError(f"{dataset.name}: the dataset is {dataset.setup.value} but the calibration is "
+                                f"{Setup(cal.setup).value}")
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
+    try:
+        dirs = weak_directions(cal, depth_m=median_depth(cal, dataset))
+        figures = _write_figures(cal, dataset, tmp, dirs)
+        (tmp / "index.html").write_text(render_html(cal, dataset, figures, dirs), encoding="utf-8")
+        (tmp / MARKER).write_text("written by fg_handeye.report.write_report\n", encoding="utf-8")
+        os.chmod(tmp, 0o755)
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=parent))
+            os.replace(out, old / "r")
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out / "index.html"
+
+
+__all__ = ["write_report", "weak_directions", "WeakDirection", "capture_diagnostics", "estimate_rows",
+           "closed_form_rows", "joint_covariance", "correlation", "explain"]
