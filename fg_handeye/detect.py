@@ -55,8 +55,9 @@ class Detection:
     quality : dict of str to float
         Diagnostics.  ArUco: ``side_px`` (mean side), ``corner_residual_px`` (RMS distance
         between OpenCV's sub-pixel corners and the edge-fit corners), ``edge_rms`` (RMS
-        residual of the edge fits [grey levels]), ``contrast`` [grey levels] and
-        ``uv_sigma_px`` (1-sigma of the centre per axis, propagated from the edge fits).
+        residual of the edge fit [grey levels]), ``contrast`` [grey levels], ``uv_sigma_px``
+        (1-sigma of the centre per axis, propagated from the edge fit) and ``edge_fit`` (1,
+        or 0 where the edge fit failed and OpenCV's corners were kept; the others are then NaN).
         Dot: ``contrast``, ``circularity`` (``4 pi area / perimeter**2`` of the outline),
         ``diameter_px`` (geometric mean of the ellipse's axes), ``axis_ratio`` and
         ``ellipse_fit_px`` (largest distance of the outline from the fitted ellipse).
@@ -250,31 +251,44 @@ class _Progress:
 
 # --------------------------------------------------------------------------- aruco
 
-_DETECTORS: dict[str, Any] = {}
+_DETECTORS: dict[tuple[str, bool], Any] = {}
 
 
-def _aruco_detector(dictionary: str):
+def _aruco_detector(dictionary: str, fast: bool):
+    """OpenCV's detector, cached per process.
+
+    ``fast`` thresholds the image with one adaptive window (13 px) instead of OpenCV's three
+    (3, 13, 23 px), which takes about half the time and finds the markers of clean images;
+    the full detector is the fallback when it finds nothing.
+    """
     import cv2
 
-    if dictionary not in _DETECTORS:
+    key = (dictionary, fast)
+    if key not in _DETECTORS:
         if not isinstance(dictionary, str) or not dictionary.startswith("DICT_") \
                 or not hasattr(cv2.aruco, dictionary):
             raise InvalidInputError(f"marker.dictionary: not an OpenCV ArUco dictionary: {dictionary!r}")
         params = cv2.aruco.DetectorParameters()
+        # the initial corners of the edge fit (which needs them within about a pixel)
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.cornerRefinementWinSize = 3
         params.minDistanceToBorder = 0  # we judge the border ourselves, to say "cut"
-        params.minMarkerPerimeterRate = 0.01  # a 20 px marker in a 1920 px image
-        _DETECTORS[dictionary] = cv2.aruco.ArucoDetector(
+        params.minMarkerPerimeterRate = 0.01  # 4 x 20 px in a 1280 px image is 0.06
+        if fast:
+            params.adaptiveThreshWinSizeMin = params.adaptiveThreshWinSizeMax = 13
+        _DETECTORS[key] = cv2.aruco.ArucoDetector(
             cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)), params)
-    return _DETECTORS[dictionary]
+    return _DETECTORS[key]
 
 
 def _detect_aruco(image: NDArray[np.uint8], marker: Marker) -> Detection:
     if isinstance(marker.id, bool) or not isinstance(marker.id, int) or marker.id < 0:
         raise InvalidInputError(f"marker.id: expected a non-negative integer, got {marker.id!r}")
-    detector = _aruco_detector(marker.dictionary)
+    detector = _aruco_detector(marker.dictionary, fast=True)
     corners, ids, _ = detector.detectMarkers(image)
+    if ids is None or marker.id not in ids:
+        detector = _aruco_detector(marker.dictionary, fast=False)
+        corners, ids, _ = detector.detectMarkers(image)
     if ids is None or len(ids) == 0:
         return _fail("no marker")
     ids = ids.ravel()
@@ -292,9 +306,11 @@ def _detect_aruco(image: NDArray[np.uint8], marker: Marker) -> Detection:
     n_modules = detector.getDictionary().markerSize + 2
     fit = _refine_quad(image, quad, n_modules)
     if fit is None:  # the edge fit failed: keep OpenCV's corners
-        refined, quality = quad, {"edge_rms": math.nan, "contrast": math.nan, "uv_sigma_px": math.nan}
+        refined, quality = quad, {"edge_fit": 0.0, "edge_rms": math.nan, "contrast": math.nan,
+                                  "uv_sigma_px": math.nan}
     else:
         refined, quality = fit
+        quality["edge_fit"] = 1.0
     uv = _diagonals(refined)
     quality["side_px"] = float(np.mean(np.linalg.norm(refined - np.roll(refined, -1, axis=0), axis=1)))
     quality["corner_residual_px"] = float(np.sqrt(np.mean(np.sum((refined - quad) ** 2, axis=1))))
@@ -528,15 +544,20 @@ def _detect_dot(image: NDArray[np.uint8]) -> Detection:
     import cv2
 
     h, w = image.shape
-    thresh, dark = cv2.threshold(image, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
-    contours, hierarchy = cv2.findContours(dark, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
-    if hierarchy is None:
-        return _fail("no marker")
+    # Otsu on a lightly smoothed copy: noise near the threshold would leave thousands of
+    # specks; the centre itself is measured on the raw image
+    smooth = cv2.GaussianBlur(image, (5, 5), 1.0)
+    thresh, dark = cv2.threshold(smooth, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(dark, connectivity=8)
     candidates = []
-    for contour, (_, _, _, parent) in zip(contours, hierarchy[0]):
-        if parent != -1:  # a hole in a dark region
+    for lab in range(1, n):
+        x, y, bw, bh, area = stats[lab]
+        if area < 12 or bw > 0.9 * w or bh > 0.9 * h:
             continue
-        cand = _dot_candidate(image, contour.reshape(-1, 2), thresh)
+        blob = (labels[y:y + bh, x:x + bw] == lab).astype(np.uint8)
+        contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        pts = max(contours, key=len).reshape(-1, 2) + [x, y]
+        cand = _dot_candidate(image, pts, thresh, int(area))
         if cand is not None:
             candidates.append(cand)
     if not candidates:
@@ -550,15 +571,15 @@ def _detect_dot(image: NDArray[np.uint8]) -> Detection:
     return _dot_centre(image, cand)
 
 
-def _dot_candidate(image: NDArray[np.uint8], pts: NDArray[np.int32], thresh: float):
-    """The blob outlined by ``pts`` if it is a plausible dot, else None."""
+def _dot_candidate(image: NDArray[np.uint8], pts: NDArray[np.int32], thresh: float, n_pixels: int):
+    """The blob of ``n_pixels`` outlined by ``pts`` if it is a plausible dot, else None."""
     import cv2
 
     h, w = image.shape
     if len(pts) < 8:
         return None
     area = cv2.contourArea(pts)
-    if area < 12:
+    if area < 12 or n_pixels < 0.9 * area:  # too small, or with holes (a ring)
         return None
     hull_area = cv2.contourArea(cv2.convexHull(pts))
     if hull_area <= 0 or area / hull_area < 0.9:
@@ -613,25 +634,32 @@ def _dot_centre(image: NDArray[np.uint8], cand: dict) -> Detection:
     hh, ww = roi.shape
     V, U = np.mgrid[0:hh, 0:ww].astype(np.float64)
     ring = cand["ring"]
-    # light level: a plane through the ring (uneven lighting); dark level: the blob's core
-    A = np.column_stack([np.ones(ring.sum()), U[ring], V[ring]])
-    coef, *_ = np.linalg.lstsq(A, roi[ring], rcond=None)
-    light = coef[0] + coef[1] * U + coef[2] * V
+    # light and dark levels: planes through the ring and through the blob's core, which
+    # follow uneven lighting whether it scales the image or offsets it
     core = cv2.erode(cand["mask"], cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
-    if core.sum() < 3:
+    if core.sum() < 6:
         core = cand["mask"] > 0
-    ratio = float(np.median(roi[core] / light[core]))  # dark / light under a multiplicative gain
-    if not ratio < 0.9:
+    light, dark = _plane(U, V, roi, ring), _plane(U, V, roi, core)
+    contrast = float(np.median(light[core] - dark[core]))
+    if not contrast > 10:
         return _fail("no marker", **cand["quality"])
     win = cand["grown"]
-    wts = (light[win] - roi[win]) / (light[win] * (1.0 - ratio))
+    wts = (light[win] - roi[win]) / np.maximum(light[win] - dark[win], 0.5 * contrast)
     total = wts.sum()
     if total <= 0:
         return _fail("no marker", **cand["quality"])
     uv = np.array([(wts * U[win]).sum() / total + rx0, (wts * V[win]).sum() / total + ry0])
     quality = dict(cand["quality"])
-    quality["contrast"] = float(np.median(light[core]) * (1.0 - ratio))
+    quality["contrast"] = contrast
     return Detection(uv_px=uv, status="ok", quality=quality)
+
+
+def _plane(U: NDArray[np.float64], V: NDArray[np.float64], values: NDArray[np.float64],
+           mask: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Least-squares plane ``c0 + c1 u + c2 v`` through ``values[mask]``, evaluated everywhere."""
+    A = np.column_stack([np.ones(int(mask.sum())), U[mask], V[mask]])
+    coef, *_ = np.linalg.lstsq(A, values[mask], rcond=None)
+    return coef[0] + coef[1] * U + coef[2] * V
 
 
 __all__ = ["Detection", "detect_marker", "detect_images", "read_image"]
