@@ -252,6 +252,7 @@ class _Progress:
 # --------------------------------------------------------------------------- aruco
 
 _DETECTORS: dict[tuple[str, bool], Any] = {}
+_PAD_PX = 8  # white frame of the fallback pass [px]
 
 
 def _aruco_detector(dictionary: str, fast: bool):
@@ -284,11 +285,18 @@ def _aruco_detector(dictionary: str, fast: bool):
 def _detect_aruco(image: NDArray[np.uint8], marker: Marker) -> Detection:
     if isinstance(marker.id, bool) or not isinstance(marker.id, int) or marker.id < 0:
         raise InvalidInputError(f"marker.id: expected a non-negative integer, got {marker.id!r}")
+    import cv2
+
     detector = _aruco_detector(marker.dictionary, fast=True)
     corners, ids, _ = detector.detectMarkers(image)
     if ids is None or marker.id not in ids:
+        # the full detector, on the image framed in white: a marker that runs off the image
+        # then still has a closed outline, and is reported as cut rather than missing
         detector = _aruco_detector(marker.dictionary, fast=False)
-        corners, ids, _ = detector.detectMarkers(image)
+        pad = _PAD_PX
+        framed = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+        corners, ids, _ = detector.detectMarkers(framed)
+        corners = [np.asarray(c, np.float64) - pad for c in corners]
     if ids is None or len(ids) == 0:
         return _fail("no marker")
     ids = ids.ravel()
