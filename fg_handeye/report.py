@@ -68,18 +68,25 @@ def joint_covariance(cal: Calibration) -> tuple[Array, bool]:
     return C, False
 
 
+#: a std-dev below this (rad, m or px) means "held fixed": graph.py holds a variable with a prior
+#: of 1e-8, and no estimate of this problem is known to 1e-7 rad, 0.1 um or 1e-7 px
+FIXED_STD = 1e-7
+
+
 def free_parameters(C: Array) -> NDArray[np.bool_]:
-    """Parameters with a non-zero variance (intrinsics held fixed by a prior have none)."""
-    d = np.diag(C)
-    return d > 1e-30 * max(float(d.max()), 1e-300)
+    """Parameters that were estimated (intrinsics held fixed by a tight prior are not)."""
+    return np.sqrt(np.clip(np.diag(C), 0, None)) > FIXED_STD
 
 
 def correlation(C: Array) -> Array:
-    """Correlation matrix; NaN rows/columns for parameters with zero variance."""
+    """Correlation matrix; NaN rows/columns for parameters held fixed."""
     s = np.sqrt(np.clip(np.diag(C), 0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
         R = C / np.outer(s, s)
     R[~np.isfinite(R)] = np.nan
+    fixed = ~free_parameters(C)
+    R[fixed, :] = np.nan
+    R[:, fixed] = np.nan
     return R
 
 
@@ -375,14 +382,14 @@ def _fig_stations(ids: list[str], norm: Array, status: list[str], sigma: float, 
 
 
 def _fig_weak(dirs: list[WeakDirection], path: Path) -> None:
-    fig = _figure(7.2, 1.0 + 1.6 * len(dirs))
+    fig = _figure(7.2, 0.6 + 1.5 * len(dirs))
     names = list(JOINT_ORDER)
     for k, d in enumerate(dirs):
         ax = fig.add_subplot(len(dirs), 1, k + 1)
         ax.bar(range(14), d.vector, color=["#9467bd"] * 6 + ["#2ca02c"] * 5 + ["#ff7f0e"] * 3)
         ax.axhline(0, color="k", lw=0.6)
         ax.set_ylim(-1, 1)
-        ax.set_xticks(range(14), names if k == len(dirs) - 1 else [""] * 14)
+        ax.set_xticks(range(14), names, fontsize=7)
         ax.set_ylabel(f"#{k + 1}")
         ax.set_title(f"weak direction #{k + 1}: 1 sigma = {d.sigma:.3g} px-equivalent", fontsize=9)
     fig.suptitle("least-determined directions (components in px-equivalent units)", fontsize=10)
@@ -421,8 +428,8 @@ def _table(header: list[str], rows: list[list[str]], cls: str = "") -> str:
     return "\n".join(out)
 
 
-def _bounds(v: float, s: float, fmt: str) -> list[str]:
-    if not math.isfinite(s) or s <= 0:
+def _bounds(v: float, s: float, fmt: str, fixed: bool = False) -> list[str]:
+    if fixed or not math.isfinite(s) or s <= 0:
         return [fmt.format(v), "fixed", "fixed"]
     return [fmt.format(v), fmt.format(s), f"[{fmt.format(v - Z95 * s)}, {fmt.format(v + Z95 * s)}]"]
 
@@ -448,11 +455,12 @@ def estimate_rows(cal: Calibration) -> list[list[str]]:
                  f"<small>quaternion_xyzw [{', '.join(f'{v:+.6f}' for v in q)}]</small>", "", ""])
     sd = cal.std_rotation_deg()
     for k, ax in enumerate("xyz"):
-        rows.append([f"hand-eye rotation error about the camera {ax} axis", "deg",
-                     *_bounds(0.0, float(sd[k]), "{:.3f}")])
+        rows.append([f"hand-eye rotation error about the camera {ax} axis", "deg", "(tangent)",
+                     f"{sd[k]:.3f}", f"+-{Z95 * sd[k]:.3f}"])
     sK = np.sqrt(np.clip(np.diag(cal.cov_intrinsics), 0, None))
-    for name, v, s in zip(("fx", "fy", "skew", "cx", "cy"), cal.intrinsics.vector(), sK):
-        rows.append([f"intrinsics {name}", "px", *_bounds(float(v), float(s), "{:.2f}")])
+    fixed = sK <= FIXED_STD
+    for name, v, s, f in zip(("fx", "fy", "skew", "cx", "cy"), cal.intrinsics.vector(), sK, fixed):
+        rows.append([f"intrinsics {name}", "px", *_bounds(float(v), float(s), "{:.2f}", bool(f))])
     sp = np.sqrt(np.clip(np.diag(cal.cov_w_p_point), 0, None))
     for k, ax in enumerate("xyz"):
         rows.append([f"point {ax} (in {setup.point_frame})", "mm", *_bounds(1e3 * cal.w_p_point[k], 1e3 * sp[k], "{:.2f}")])
@@ -471,7 +479,7 @@ def closed_form_rows(cal: Calibration) -> list[list[str]]:
 
     def row(name: str, unit: str, a: float, b: float, s: float, fmt: str = "{:.2f}") -> list[str]:
         d = a - b
-        z = f"{d / s:+.1f}" if s > 0 and math.isfinite(s) else "-"
+        z = f"{d / s:+.1f}" if s > FIXED_STD and math.isfinite(s) else "-"
         return [_esc(name), unit, fmt.format(b), fmt.format(a), f"{fmt.format(d)}", z]
 
     for k, ax in enumerate("xyz"):
@@ -507,6 +515,7 @@ img { max-width: 100%; height: auto; border: 1px solid #eee; margin: 0.4em 0; }
 .warn { color: #a33; } .muted { color: #777; font-size: 0.9em; }
 .weak { border-left: 4px solid #9467bd; padding: 0.2em 0.8em; margin: 0.8em 0; background: #faf8fd; }
 .row { display: flex; flex-wrap: wrap; gap: 1em; align-items: flex-start; }
+.row img { max-width: calc(50% - 1em); }
 """
 
 

@@ -1,0 +1,207 @@
+"""report: the offline HTML uncertainty report, its numbers, and the weak-direction analysis."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("matplotlib")
+
+from fg_handeye import calibrate, load_result, simulate  # noqa: E402
+from fg_handeye.dataset import CameraPrior, Setup, Station  # noqa: E402
+from fg_handeye.errors import InvalidInputError  # noqa: E402
+from fg_handeye.geometry import inv_T, project_point  # noqa: E402
+from fg_handeye.report import (capture_diagnostics, median_depth, weak_directions,  # noqa: E402
+                               write_report)
+
+ROOT = Path(__file__).resolve().parents[1]
+CHECKER = ROOT / "scripts" / "check_report_browser.py"
+
+
+def _img_srcs(text: str) -> list[str]:
+    return re.findall(r'<img[^>]*src="([^"]+)"', text)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    ds, _ = simulate(setup=Setup.EYE_IN_HAND, seed=5, n_translations=8, n_rotations=8, image_size=(800, 600))
+    st = list(ds.stations)
+    st[3] = replace(st[3], uv_px=None)           # skipped: no pixel
+    ds = replace(ds, stations=tuple(st))
+    cal = calibrate(ds)
+    flagged = list(cal.stations)
+    flagged[6] = replace(flagged[6], outlier=True)
+    return ds, replace(cal, stations=tuple(flagged))
+
+
+@pytest.fixture(scope="module")
+def report(scene, tmp_path_factory):
+    ds, cal = scene
+    out = tmp_path_factory.mktemp("rep") / "report"
+    return write_report(cal, out, ds)
+
+
+def test_files_exist_and_links_resolve(report):
+    assert report.name == "index.html" and report.is_file()
+    text = report.read_text(encoding="utf-8")
+    srcs = _img_srcs(text)
+    assert {"correlation.png", "residuals_scatter.png", "residuals_stations.png", "weak_directions.png",
+            "coverage.png"} <= set(srcs)
+    for s in srcs:
+        assert "/" not in s and not s.startswith(("http:", "https:", "file:", "data:"))
+        p = report.parent / s
+        assert p.is_file() and p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", s
+    # offline: nothing external, no scripts, CSS inline
+    assert "<script" not in text and "<link" not in text
+    assert not re.search(r'(src|href)="(https?:)?//', text)
+    # nothing left over from the atomic write
+    assert [p.name for p in report.parent.parent.iterdir()] == ["report"]
+
+
+def test_table_has_the_numbers(report, scene):
+    ds, cal = scene
+    text = report.read_text(encoding="utf-8")
+    K = cal.intrinsics
+    sd = np.sqrt(np.diag(cal.cov_intrinsics))
+    for v in (K.fx, K.fy, K.cx, K.cy):
+        assert f"<td>{v:.2f}</td>" in text
+    assert f"<td>{sd[0]:.2f}</td>" in text
+    lo, hi = K.fx - 1.959964 * sd[0], K.fx + 1.959964 * sd[0]
+    assert f"[{lo:.2f}, {hi:.2f}]" in text
+    for k in range(3):
+        assert f"<td>{1e3 * cal.m_T_camera[k, 3]:.2f}</td>" in text
+        assert f"<td>{1e3 * cal.w_p_point[k]:.2f}</td>" in text
+    std_t = cal.std_translation_mm()
+    assert f"<td>{std_t[2]:.2f}</td>" in text
+    assert f"<td>{cal.std_rotation_deg()[0]:.3f}</td>" in text
+    # the summary, the flagged stations, the closed form comparison
+    assert cal.summary().splitlines()[2] in text.replace("&#x27;", "'")
+    assert "<td>s003</td><td>skipped</td><td>no pixel</td>" in text
+    assert "<td>s006</td><td>outlier</td>" in text
+    assert "Closed form against the refinement" in text
+    assert f"{cal.initial.intrinsics.fx:.2f}" in text
+    assert "Capture geometry" in text
+
+
+def test_rewrite_replaces_a_report_but_not_other_folders(scene, tmp_path):
+    ds, cal = scene
+    out = tmp_path / "r"
+    write_report(cal, out)
+    (out / "stale.png").write_bytes(b"x")
+    p = write_report(cal, out)                    # replaces its own earlier report
+    assert p.is_file() and not (out / "stale.png").exists()
+    assert "coverage.png" not in _img_srcs(p.read_text())   # no dataset: no coverage plot
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "thesis.tex").write_text("keep me")
+    with pytest.raises(InvalidInputError, match="not a report"):
+        write_report(cal, other)
+    assert (other / "thesis.tex").read_text() == "keep me"
+    with pytest.raises(InvalidInputError, match="does not exist"):
+        write_report(cal, tmp_path / "no" / "such")
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["mine", "r"]
+
+
+def test_from_a_result_file_and_without_joint_covariance(scene, tmp_path):
+    ds, cal = scene
+    cal.save(tmp_path / "result.yaml")
+    back = load_result(tmp_path / "result.yaml")
+    assert back.covariance is not None
+    p = write_report(back, tmp_path / "a", ds)
+    assert f"{back.intrinsics.fx:.2f}" in p.read_text()
+    p = write_report(replace(back, covariance=None), tmp_path / "b")
+    assert "no joint covariance" in p.read_text()
+
+
+def test_fixed_intrinsics(tmp_path):
+    ds, truth = simulate(seed=8, n_translations=7, n_rotations=7, image_size=(640, 480))
+    cal = calibrate(replace(ds, camera=CameraPrior(intrinsics=truth.intrinsics)))
+    p = write_report(cal, tmp_path / "r", ds)
+    assert "<td>fixed</td>" in p.read_text()
+    assert all(not ({"fx", "fy", "cx", "cy", "skew"} & {n for n, _ in d.dominant})
+               for d in weak_directions(cal))
+
+
+def flat_scene(seed: int, setup: Setup, depth_frac: float = 0.01, n_t: int = 10, n_r: int = 10):
+    """Translations in the image plane only (+-1 % of the distance along the view) and rotation
+    stations all at the reference distance: the focal length cannot be told from the depth."""
+    ds, truth = simulate(setup=setup, seed=seed, n_translations=n_t, n_rotations=n_r, sigma_px=0.5,
+                         distance_m=0.6, image_size=(1280, 720))
+    rng = np.random.default_rng(seed + 100)
+    m_T_c, K, p = truth.m_T_camera, truth.intrinsics.vector(), truth.w_p_point
+    b_T_f = truth.base_T_flange_reached
+    w_T_c = (b_T_f if setup is Setup.EYE_IN_HAND else inv_T(b_T_f)) @ m_T_c
+    c0 = w_T_c[0]
+    d0 = np.linalg.norm(c0[:3, 3] - p)
+    cams = [c0]
+    for _ in range(n_t):
+        T = c0.copy()
+        T[:3, 3] += c0[:3, :3] @ (np.array([rng.uniform(-.15, .15), rng.uniform(-.1, .1),
+                                            rng.uniform(-depth_frac, depth_frac)]) * d0)
+        cams.append(T)
+    for T in w_T_c[n_t + 1:]:
+        T = T.copy()
+        T[:3, 3] = p + (T[:3, 3] - p) * d0 / np.linalg.norm(T[:3, 3] - p)
+        cams.append(T)
+    w_T_m = np.stack(cams) @ inv_T(m_T_c)
+    uv, _ = project_point(w_T_m, m_T_c, K, p)
+    uv = uv + rng.normal(scale=0.5, size=uv.shape)
+    b_T_f2 = w_T_m if setup is Setup.EYE_IN_HAND else inv_T(w_T_m)
+    st = tuple(Station(id=f"s{i:03d}", base_T_flange=b_T_f2[i], uv_px=uv[i],
+                       motion="translation" if i <= n_t else "rotation") for i in range(len(cams)))
+    return replace(ds, stations=st)
+
+
+@pytest.mark.parametrize("setup", [Setup.EYE_IN_HAND, Setup.EYE_TO_HAND], ids=lambda s: s.value)
+def test_weak_direction_on_small_depth_variation(setup, tmp_path):
+    ds = flat_scene(1, setup)
+    cal = calibrate(ds)
+    weakest = weak_directions(cal, depth_m=median_depth(cal, ds))[0]
+    names = {n for n, _ in weakest.dominant}
+    assert {"fx", "fy"} <= names and "tz" in names, weakest.dominant
+    assert "focal length" in weakest.meaning and "viewing direction" in weakest.meaning
+    assert any("along the viewing direction" in a for a in weakest.advice)
+    diag = {q: (v, w) for q, v, w in capture_diagnostics(cal, ds)}
+    assert diag["distance camera-point"][1] is not None          # flagged
+    text = write_report(cal, tmp_path / "r", ds).read_text()
+    assert "add translation stations along the viewing direction" in text
+    assert "little depth variation" in text
+
+
+def test_weak_direction_names_rotation_principal_point_coupling(scene):
+    """The sample-like capture's weakest directions include the known rx-cy / ry-cx confound (METHOD.md)."""
+    ds, cal = scene
+    dirs = weak_directions(cal, depth_m=median_depth(cal, ds))
+    pairs = [{n for n, _ in d.dominant} for d in dirs]
+    assert any(({"rx", "cy"} <= s) or ({"ry", "cx"} <= s) for s in pairs), pairs
+    assert all(d.sigma > 0 and np.isclose(np.linalg.norm(d.vector), 1.0) for d in dirs)
+    assert dirs[0].sigma >= dirs[1].sigma >= dirs[2].sigma
+
+
+@pytest.mark.skipif(not Path("/usr/bin/chromium").exists(),
+                    reason="/usr/bin/chromium is absent (apt-get install -y chromium)")
+def test_renders_in_headless_chromium(report, tmp_path):
+    shot = tmp_path / "shot.png"
+    cp = subprocess.run([sys.executable, str(CHECKER), str(report), "--screenshot", str(shot)],
+                        capture_output=True, text=True, timeout=180)
+    info = json.loads(cp.stdout.strip().splitlines()[-1])
+    assert cp.returncode == 0 and info["ok"], info
+    assert info["dom"]["images_ok"] == info["dom"]["images_total"] == len(_img_srcs(report.read_text()))
+    assert shot.is_file() and not info["screenshot"]["blank"]
+    # and it does notice a missing image
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    for f in report.parent.iterdir():
+        if f.name != "weak_directions.png":
+            (broken / f.name).write_bytes(f.read_bytes())
+    cp = subprocess.run([sys.executable, str(CHECKER), str(broken / "index.html")],
+                        capture_output=True, text=True, timeout=180)
+    info = json.loads(cp.stdout.strip().splitlines()[-1])
+    assert cp.returncode == 1 and info["dom"]["broken"] == ["weak_directions.png"]
