@@ -76,7 +76,7 @@ def render_marker(*, camera_T_marker: NDArray[np.float64], K: NDArray[np.float64
         Standard deviation of additive Gaussian noise [grey levels], 0 for none.
     lighting : float
         Relative amplitude of a smooth uneven gain (a linear gradient in a random direction plus
-        a radial vignette): the gain varies within ``[1 - lighting, 1 + lighting / 2]``.
+        a radial vignette): the gain varies within ``[1 - lighting, 1 + lighting]``.
     rng : numpy.random.Generator, optional
         Source of the noise and of the lighting direction; a fresh unseeded one if omitted.
     supersample : int
@@ -234,7 +234,7 @@ def _shade(X: NDArray[np.float64], Y: NDArray[np.float64], front: NDArray[np.boo
 
 
 def _gain(width: int, height: int, lighting: float, rng: np.random.Generator) -> NDArray[np.float64]:
-    """Smooth multiplicative gain: ``1 + lighting * (0.5 * gradient - vignette)``."""
+    """Smooth multiplicative gain ``1 + lighting * (0.5 + 0.5 * gradient - vignette)``, in [1 - lighting, 1 + lighting]."""
     angle = rng.uniform(0, 2 * np.pi)
     u = np.arange(width) - 0.5 * (width - 1)
     v = np.arange(height) - 0.5 * (height - 1)
@@ -242,7 +242,7 @@ def _gain(width: int, height: int, lighting: float, rng: np.random.Generator) ->
     radius = 0.5 * math.hypot(width, height)
     gradient = (np.cos(angle) * U + np.sin(angle) * V) / radius  # in [-1, 1]
     vignette = (U ** 2 + V ** 2) / radius ** 2                    # in [0, 1]
-    return 1.0 + lighting * (0.5 * gradient - vignette)
+    return 1.0 + lighting * (0.5 + 0.5 * gradient - vignette)
 
 
 def dot_image_centre(*, camera_T_marker: NDArray[np.float64], K: NDArray[np.float64],
