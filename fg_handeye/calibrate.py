@@ -1,4 +1,9 @@
-"""The pipeline, a pure function under the CLI: stations -> closed form -> graph -> Calibration."""
+"""The pipeline, a pure function under the CLI: stations -> closed form -> graph -> Calibration.
+
+With ``Options.robust`` (the default): a consensus start, a Cauchy-loss refinement over every
+station, rejection at the chi-square bound, and a final plain least-squares refinement on the
+inliers, repeated until the inliers are stable (``robust.py``).
+"""
 
 from __future__ import annotations
 
@@ -9,16 +14,25 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .closed_form import ClosedForm, closed_form
+from .closed_form import (MIN_ROTATIONS, MIN_TRANSLATIONS, ClosedForm, Motions, _list, check_motions,
+                          classify_motions, solve)
 from .dataset import Dataset, Intrinsics, Setup
 from .errors import DegenerateMotionError
-from .geometry import adjoint, inv_T
+from .geometry import adjoint, inv_T, project_point
 from .graph import Estimate, Params, Problem, Refinement, refine
 from .result import Calibration, InitialEstimate, StationResult
+from .robust import CAUCHY_K, CHI2_2DOF_BOUND, chi2_inliers, consensus_start, robust_sigma
 
 log = logging.getLogger(__name__)
 
 Array = NDArray[np.float64]
+
+#: the consensus start's inlier bound: max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma)
+START_THRESHOLD_PX = 8.0
+START_THRESHOLD_SIGMAS = 8.0
+MAX_REJECTION_ROUNDS = 5
+#: outliers are only judged where the residuals have at least this many degrees of freedom
+MIN_DOF_FOR_REJECTION = 10
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -26,6 +40,7 @@ class Options:
     """How to calibrate."""
 
     lm: Params = field(default_factory=Params)
+    robust: bool = True           # consensus start + robust refinement + outlier rejection
 
 
 def moving_frame(setup: Setup, base_T_flange: Array) -> Array:
@@ -45,28 +60,115 @@ def robot_covariance(ds: Dataset, base_T_flange: Array) -> Array | None:
     sig = np.diag(np.r_[[max(rs.rotation_rad, 1e-12) ** 2] * 3, [max(rs.translation_m, 1e-12) ** 2] * 3])
     if ds.setup is Setup.EYE_IN_HAND:
         return np.broadcast_to(sig, (len(base_T_flange), 6, 6)).copy()
-    out = np.empty((len(base_T_flange), 6, 6))
-    for i, T in enumerate(base_T_flange):
-        Ad = adjoint(T)
-        out[i] = Ad @ sig @ Ad.T
-    return out
+    Ad = np.stack([adjoint(T) for T in base_T_flange])
+    return Ad @ sig @ np.swapaxes(Ad, 1, 2)
 
 
-def _problem(ds: Dataset, w_T_m: Array, uv: Array, base_T_flange: Array, sigma: float) -> Problem:
-    cam = ds.camera
-    return Problem(w_T_m=w_T_m, uv_px=uv, pixel_sigma=sigma, cov_w_T_m=robot_covariance(ds, base_T_flange),
-                   camera_prior=None if cam is None else cam.intrinsics.vector(),
-                   camera_prior_sigma=None if cam is None else cam.sigma)
+class _Capture:
+    """The used stations of a dataset, in the moving-frame formulation."""
+
+    def __init__(self, ds: Dataset, used: NDArray[np.bool_]) -> None:
+        self.ds = ds
+        self.index = np.flatnonzero(used)                 # dataset index of each used station
+        self.ids = [ds.stations[i].id for i in self.index]
+        self.base_T_flange = ds.base_T_flange()[used]
+        self.uv = ds.uv_px()[used]
+        self.w_T_m = moving_frame(ds.setup, self.base_T_flange)
+        self.cov_w_T_m = robot_covariance(ds, self.base_T_flange)
+
+    def problem(self, mask: NDArray[np.bool_], sigma: float, robust_k: float | None = None) -> Problem:
+        cam = self.ds.camera
+        return Problem(w_T_m=self.w_T_m[mask], uv_px=self.uv[mask], pixel_sigma=sigma,
+                       cov_w_T_m=None if self.cov_w_T_m is None else self.cov_w_T_m[mask],
+                       camera_prior=None if cam is None else cam.intrinsics.vector(),
+                       camera_prior_sigma=None if cam is None else cam.sigma, robust_k=robust_k)
+
+    def residuals(self, est: Estimate, mask: NDArray[np.bool_]) -> Array:
+        """Observed minus reprojected at every used station (refined poses where estimated)."""
+        poses = self.w_T_m.copy()
+        if est.w_T_m is not None:
+            poses[mask] = est.w_T_m
+        uv_hat, _ = project_point(poses, est.m_T_c, est.K, est.w_p)
+        return self.uv - uv_hat
+
+    @property
+    def intrinsics_fixed(self) -> bool:
+        return self.ds.camera is not None and self.ds.camera.sigma is None
+
+    def dof(self, mask: NDArray[np.bool_]) -> int:
+        """Degrees of freedom of the residuals of the stations ``mask``; checked where the pixel
+        noise must be estimated from them."""
+        n = int(mask.sum())
+        nu = 2 * n - (9 if self.intrinsics_fixed else 14)
+        if nu <= 2 and self.ds.pixel_sigma is None:
+            raise DegenerateMotionError(
+                f"{self.ds.name}: {n} stations leave {nu} degrees of freedom, too few to estimate the "
+                f"pixel noise; give pixel_sigma in the dataset or add stations")
+        return nu
+
+
+@dataclass
+class _Final:
+    ref: Refinement
+    cov: Array
+    sigma: float
+    estimated: bool
+    note: str | None
+
+
+def _timed(timings: dict[str, float], ref: Refinement) -> Refinement:
+    for k, v in ref.timings_s.items():
+        timings[k] = timings.get(k, 0.0) + v
+    return ref
+
+
+def _least_squares(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, options: Options,
+                   timings: dict[str, float]) -> _Final:
+    """Plain least squares on the stations ``mask``, with an honest covariance.
+
+    Where the dataset gives no ``pixel_sigma``, it is estimated from the residuals,
+    ``s^2 = sum r^2 / nu`` with ``nu = 2 n - p`` degrees of freedom (p = 9 unknowns, + 5 when
+    the intrinsics are free), and the covariance is that of the Student-t predictive of the
+    estimate: scaled by ``s^2 nu / (nu - 2)``, so that its NEES averages the number of dof
+    however few stations there are.
+    """
+    ds = cap.ds
+    if ds.pixel_sigma is not None:
+        ref = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma), start, options.lm))
+        return _Final(ref=ref, cov=ref.covariance, sigma=ds.pixel_sigma, estimated=False, note=None)
+    nu = cap.dof(mask)
+    sigma, est = 1.0, start
+    for _ in range(3):  # re-weigh: with a robot prior the optimum depends on sigma
+        ref = _timed(timings, refine(cap.problem(mask, sigma), est, options.lm))
+        est = ref.estimate
+        new_sigma = max(float(np.sqrt(np.sum(ref.residuals_px**2) / nu)), 1e-9)
+        done = ds.robot_sigma is None or abs(new_sigma - sigma) < 1e-3 * sigma
+        # the optimum without a robot prior does not depend on sigma: the covariance scales
+        cov = ref.covariance * (new_sigma / sigma) ** 2
+        sigma = new_sigma
+        if done:
+            break
+    cov = cov * (nu / (nu - 2))
+    note = (f"pixel_sigma not given: estimated {sigma:.3f} px from the residuals ({nu} degrees of "
+            f"freedom); the covariance is scaled to it")
+    return _Final(ref=ref, cov=cov, sigma=sigma, estimated=True, note=note)
+
+
+def _check_enough(cap: _Capture, motions: Motions, mask: NDArray[np.bool_]) -> None:
+    n_t = int((motions.is_translation & mask).sum()) - 1
+    n_r = int((motions.is_rotation & mask).sum())
+    if n_t < MIN_TRANSLATIONS or n_r < MIN_ROTATIONS:
+        out = [cap.ids[i] for i in np.flatnonzero(~mask)]
+        raise DegenerateMotionError(
+            f"after rejecting {len(out)} outlier(s) ({_list(out)}), {n_t} translation and {n_r} "
+            f"rotation stations remain; at least {MIN_TRANSLATIONS} and {MIN_ROTATIONS} are needed")
 
 
 def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
-    """Calibrate: closed form, then the factor graph, then covariances.
+    """Calibrate: closed form (robust: consensus), the factor graph, covariances.
 
-    Stations without a pixel are skipped and named in the result.  Where the dataset gives no
-    ``pixel_sigma``, it is estimated from the residuals, ``s^2 = sum r^2 / nu`` with
-    ``nu = 2 n - p`` degrees of freedom (p = 9 unknowns, + 5 when the intrinsics are free), and
-    the covariance is that of the Student-t predictive of the estimate: scaled by
-    ``s^2 nu / (nu - 2)``, so that its NEES averages the number of dof however few stations.
+    Stations without a pixel are skipped and named in the result; with ``options.robust``,
+    outliers are rejected and flagged.
 
     Raises
     ------
@@ -74,84 +176,94 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         The data cannot determine the answer.
     """
     ds = dataset
-    ids = [s.id for s in ds.stations]
     uv_all = ds.uv_px()
     used = np.all(np.isfinite(uv_all), axis=1)
-    notes: list[str] = []
-    skipped = [ids[i] for i in np.flatnonzero(~used)]
+    skipped = [s.id for s, u in zip(ds.stations, used) if not u]
     if skipped:
-        log.warning("skipped %d station(s) without a pixel: %s", len(skipped), ", ".join(skipped[:10]))
-    base_T_flange = ds.base_T_flange()[used]
-    uv = uv_all[used]
-    w_T_m = moving_frame(ds.setup, base_T_flange)
-    used_ids = [ids[i] for i in np.flatnonzero(used)]
+        log.warning("skipped %d station(s) without a pixel: %s", len(skipped), _list(skipped, 10))
+    cap = _Capture(ds, used)
+    notes: list[str] = []
+    timings: dict[str, float] = {"closed_form": 0.0, "lm": 0.0, "covariance": 0.0}
+
     t0 = time.perf_counter()
-    cf = closed_form(w_T_m, uv, ids=used_ids, hints=[ds.stations[i].motion for i in np.flatnonzero(used)])
-    timings = {"closed_form": time.perf_counter() - t0, "lm": 0.0, "covariance": 0.0}
-    for note in cf.notes:
+    motions = classify_motions(cap.w_T_m[:, :3, :3], [ds.stations[i].motion for i in cap.index], cap.ids)
+    for note in motions.notes:
         log.warning("%s", note)
         notes.append(note)
+    check_motions(cap.w_T_m, motions)
+    n = len(cap.uv)
+    everyone = np.ones(n, dtype=bool)
+    if options.robust:
+        sigma_hint = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
+        cons = consensus_start(cap.w_T_m, cap.uv, motions,
+                               threshold_px=max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint))
+        cf = cons.start
+    else:
+        cf = solve(cap.w_T_m, cap.uv, motions, cap.ids)
+    timings["closed_form"] = time.perf_counter() - t0
 
-    K0 = cf.intrinsics.vector()
-    if ds.camera is not None:
-        K0 = ds.camera.intrinsics.vector()
+    K0 = ds.camera.intrinsics.vector() if ds.camera is not None else cf.intrinsics.vector()
     start = Estimate(m_T_c=cf.m_T_camera, K=K0, w_p=cf.w_p_point)
 
-    if ds.pixel_sigma is not None:
-        ref = refine(_problem(ds, w_T_m, uv, base_T_flange, ds.pixel_sigma), start, options.lm)
-        _add(timings, ref)
-        sigma, estimated, cov = ds.pixel_sigma, False, ref.covariance
+    nu = cap.dof(everyone)
+    robust = options.robust and nu >= MIN_DOF_FOR_REJECTION
+    if options.robust and not robust:
+        notes.append(f"only {n} stations: too little redundancy ({nu} degrees of freedom) to judge "
+                     f"outliers; none rejected")
+    if not robust:
+        mask = everyone
+        fin = _least_squares(cap, mask, start, options, timings)
     else:
-        p = 9 + (0 if (ds.camera is not None and ds.camera.sigma is None) else 5)
-        nu = 2 * len(uv) - p
-        if nu <= 2:
-            raise DegenerateMotionError(
-                f"{ds.name}: {len(uv)} stations leave {nu} degrees of freedom, too few to estimate the "
-                f"pixel noise; give pixel_sigma in the dataset or add stations")
-        sigma = 1.0
-        est = start
-        for _ in range(3):  # re-weigh: with a robot prior the optimum depends on sigma
-            ref = refine(_problem(ds, w_T_m, uv, base_T_flange, sigma), est, options.lm)
-            _add(timings, ref)
-            est = ref.estimate
-            new_sigma = float(np.sqrt(np.sum(ref.residuals_px**2) / nu))
-            if new_sigma <= 0 or abs(new_sigma - sigma) < 1e-3 * sigma or ds.robot_sigma is None:
-                # without a robot prior the optimum does not depend on sigma: scale and stop
-                cov = ref.covariance * (new_sigma / sigma) ** 2
-                sigma = new_sigma
+        # robust refinement over every station, from the consensus start
+        r0 = cap.residuals(start, everyone)
+        sigma = ds.pixel_sigma if ds.pixel_sigma is not None else max(robust_sigma(r0[cons.inliers]), 1e-3)
+        rob = _timed(timings, refine(cap.problem(everyone, sigma, CAUCHY_K), start, options.lm, covariance=False))
+        if ds.pixel_sigma is None:
+            # residuals at an optimum shrink by about sqrt(nu / 2n): undo it
+            sigma = max(robust_sigma(rob.residuals_px) * np.sqrt(2 * n / nu), 1e-3)
+        mask = chi2_inliers(rob.residuals_px, sigma)
+        est = rob.estimate
+        for _ in range(MAX_REJECTION_ROUNDS):
+            _check_enough(cap, motions, mask)
+            fin = _least_squares(cap, mask, Estimate(m_T_c=est.m_T_c, K=est.K, w_p=est.w_p), options, timings)
+            est = fin.ref.estimate
+            new_mask = chi2_inliers(cap.residuals(est, mask), fin.sigma)
+            if np.array_equal(new_mask, mask):
                 break
-            sigma = new_sigma
-        else:
-            cov = ref.covariance
-        sigma = max(sigma, 1e-12)
-        cov = cov * (nu / (nu - 2))
-        estimated = True
-        notes.append(f"pixel_sigma not given: estimated {sigma:.3f} px from the residuals "
-                     f"({nu} degrees of freedom); the covariance is scaled to it")
-    return _assemble(ds, cf, ref, cov, used, sigma, estimated, notes, timings)
+            mask = new_mask
+        rejected = [cap.ids[i] for i in np.flatnonzero(~mask)]
+        if rejected:
+            msg = (f"rejected {len(rejected)} outlier station(s) beyond the chi-square bound "
+                   f"({np.sqrt(CHI2_2DOF_BOUND):.2f} sigma = {np.sqrt(CHI2_2DOF_BOUND) * fin.sigma:.2f} px): {_list(rejected, 10)}")
+            log.warning("%s", msg)
+            notes.append(msg)
+    if fin.note:
+        notes.append(fin.note)
+    return _assemble(cap, cf, fin, mask, notes, timings)
 
 
-def _add(timings: dict[str, float], ref: Refinement) -> None:
-    for k, v in ref.timings_s.items():
-        timings[k] = timings.get(k, 0.0) + v
-
-
-def _assemble(ds: Dataset, cf: ClosedForm, ref: Refinement, cov: Array, used: NDArray[np.bool_],
-              sigma: float, estimated: bool, notes: list[str], timings: dict[str, float]) -> Calibration:
-    est = ref.estimate
+def _assemble(cap: _Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_], notes: list[str],
+              timings: dict[str, float]) -> Calibration:
+    ds, est, cov = cap.ds, fin.ref.estimate, fin.cov
+    r_all = cap.residuals(est, mask)
+    pos = {int(i): k for k, i in enumerate(cap.index)}
+    bound = np.sqrt(CHI2_2DOF_BOUND) * fin.sigma
     stations = []
-    k = 0
     for i, s in enumerate(ds.stations):
-        if used[i]:
-            stations.append(StationResult(id=s.id, used=True, residual_px=ref.residuals_px[k]))
-            k += 1
-        else:
+        k = pos.get(i)
+        if k is None:
             stations.append(StationResult(id=s.id, used=False, residual_px=None, note="no pixel"))
+        elif mask[k]:
+            stations.append(StationResult(id=s.id, used=True, residual_px=r_all[k]))
+        else:
+            stations.append(StationResult(
+                id=s.id, used=False, residual_px=r_all[k], outlier=True,
+                note=f"rejected as an outlier: residual {np.linalg.norm(r_all[k]):.2f} px > {bound:.2f} px"))
     return Calibration(
         setup=ds.setup, m_T_camera=est.m_T_c, cov_m_T_camera=cov[:6, :6],
         intrinsics=Intrinsics.from_vector(est.K), cov_intrinsics=cov[6:11, 6:11],
         w_p_point=est.w_p, cov_w_p_point=cov[11:14, 11:14],
         initial=InitialEstimate(m_T_camera=cf.m_T_camera, intrinsics=cf.intrinsics, w_p_point=cf.w_p_point),
-        stations=tuple(stations), pixel_sigma=float(sigma), pixel_sigma_estimated=estimated,
-        covariance=cov, notes=tuple(notes), iterations=ref.iterations, errors=ref.errors,
+        stations=tuple(stations), pixel_sigma=float(fin.sigma), pixel_sigma_estimated=fin.estimated,
+        covariance=cov, notes=tuple(notes), iterations=fin.ref.iterations, errors=fin.ref.errors,
         dataset=ds.name if ds.path is not None else None, timings_s=timings)

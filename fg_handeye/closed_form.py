@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from .dataset import Intrinsics
 from .errors import DegenerateMotionError, InvalidInputError
-from .geometry import make_T, project_to_so3, rotation_angle
+from .geometry import make_T, project_to_so3
 
 log = logging.getLogger(__name__)
 
@@ -269,17 +269,59 @@ def closed_form(w_T_m: Array, uv_px: Array, *, ids: list[str] | None = None,
         raise InvalidInputError("closed_form: pixels must be finite (pass only the used stations)")
     ids = ids if ids is not None else [f"#{i}" for i in range(len(w_T_m))]
     motions = classify_motions(w_T_m[:, :3, :3], hints, ids, tol_rad=translation_tol_rad)
+    return solve(w_T_m, uv_px, motions, ids)
+
+
+def check_motions(w_T_m: Array, motions: Motions) -> float:
+    """Check, from the poses alone, that the motions can determine every unknown.
+
+    Returns the rotation axes' spread (see :func:`axis_spread`).
+
+    Raises
+    ------
+    DegenerateMotionError
+        Fewer than 5 translations besides the reference, translations in one plane, fewer than 2
+        rotations, or rotations all about one axis; the message says which motion is missing.
+    """
+    n_t = int(motions.is_translation.sum()) - 1
+    if n_t < MIN_TRANSLATIONS:
+        raise DegenerateMotionError(
+            f"only {n_t} translation stations besides the reference, at least "
+            f"{MIN_TRANSLATIONS} are needed (stations with the reference's flange orientation): "
+            f"add pure translations of the flange")
+    ref = motions.reference
+    idx = np.flatnonzero(motions.is_translation)
+    b = w_T_m[idx, :3, 3] - w_T_m[ref, :3, 3]
+    sv = np.linalg.svd(b, compute_uv=False)
+    if sv[0] <= 0 or sv[2] / sv[0] < MIN_TRANSLATION_SPAN:
+        raise DegenerateMotionError(
+            f"the {n_t} translations lie in one plane (or a line): they must span 3-D, including "
+            f"motion along the viewing direction (singular values {sv[0]:.3g}, {sv[1]:.3g}, "
+            f"{sv[2]:.3g} m)")
     n_rot = int(motions.is_rotation.sum())
     if n_rot < MIN_ROTATIONS:
         raise DegenerateMotionError(
             f"only {n_rot} rotation station(s), at least {MIN_ROTATIONS} are needed, about "
             f"non-parallel axes (rotations of at least {np.degrees(MIN_ROTATION_RAD):g} deg "
             f"from the reference orientation)")
-    spread = axis_spread(w_T_m[:, :3, :3], motions.reference, motions.is_rotation)
+    spread = axis_spread(w_T_m[:, :3, :3], ref, motions.is_rotation)
     if spread < MIN_AXIS_SPREAD:
         raise DegenerateMotionError(
             f"the {n_rot} rotations are all about one axis: rotate about at least two non-parallel "
             f"axes (the hand-eye translation along a single axis is undetermined)")
+    return spread
+
+
+def solve(w_T_m: Array, uv_px: Array, motions: Motions, ids: list[str] | None = None) -> ClosedForm:
+    """Steps 1 and 2 for already classified stations (the consensus start calls it on subsets).
+
+    Raises
+    ------
+    DegenerateMotionError
+        As :func:`closed_form`.
+    """
+    ids = ids if ids is not None else [f"#{i}" for i in range(len(w_T_m))]
+    spread = check_motions(w_T_m, motions)
     M, m_R_c, span = step1_intrinsics_rotation(w_T_m, uv_px, motions.reference, motions.is_translation)
     m_t_c, w_p, z = step2_translation_point(w_T_m, uv_px, M, m_R_c)
     behind = np.flatnonzero(z <= 0)

@@ -64,6 +64,7 @@ class Problem:
     cov_w_T_m: Array | None = None    # (n, 6, 6) tangent of w_T_m[i]; None = held fixed
     camera_prior: Array | None = None         # (5,) known intrinsics
     camera_prior_sigma: Array | None = None   # (5,) their std-devs; None = held fixed
+    robust_k: float | None = None     # Cauchy loss of this width (in sigmas); None = least squares
 
     @property
     def intrinsics_fixed(self) -> bool:
@@ -98,6 +99,8 @@ def _build(problem: Problem, est: Estimate) -> tuple[gtsam.NonlinearFactorGraph,
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     pix = gtsam.noiseModel.Isotropic.Sigma(2, problem.pixel_sigma)
+    if problem.robust_k is not None:
+        pix = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust_k), pix)
     fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
     start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
     for i in range(n):
@@ -168,8 +171,10 @@ def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> Array
     return cov
 
 
-def refine(problem: Problem, start: Estimate, params: Params = Params()) -> Refinement:
-    """Levenberg-Marquardt from ``start``, then ``gtsam.Marginals`` at the optimum.
+def refine(problem: Problem, start: Estimate, params: Params = Params(), *,
+           covariance: bool = True) -> Refinement:
+    """Levenberg-Marquardt from ``start``, then (if ``covariance``) ``gtsam.Marginals`` at the
+    optimum; without it ``Refinement.covariance`` is NaN.
 
     Raises
     ------
@@ -205,7 +210,7 @@ def refine(problem: Problem, start: Estimate, params: Params = Params()) -> Refi
         raise OptimizationError(f"the refinement moved the point behind the camera at "
                                 f"{int(np.sum(z <= 0))} station(s)")
     t1 = time.perf_counter()
-    cov = _marginals(graph, result)
+    cov = _marginals(graph, result) if covariance else np.full((14, 14), np.nan)
     t2 = time.perf_counter()
     converged = iterations < params.max_iterations
     return Refinement(estimate=est, covariance=cov, residuals_px=problem.uv_px - uv_hat,
