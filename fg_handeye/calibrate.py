@@ -14,8 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .closed_form import (MIN_ROTATIONS, MIN_TRANSLATIONS, ClosedForm, Motions, _list, check_motions,
-                          classify_motions, solve)
+from .closed_form import ClosedForm, _list, check_motions, classify_motions, solve
 from .dataset import Dataset, Intrinsics, Setup
 from .errors import DegenerateMotionError
 from .geometry import adjoint, inv_T, project_point
@@ -32,7 +31,8 @@ START_THRESHOLD_PX = 8.0
 START_THRESHOLD_SIGMAS = 8.0
 MAX_REJECTION_ROUNDS = 5
 #: outliers are only judged where the residuals have at least this many degrees of freedom
-MIN_DOF_FOR_REJECTION = 10
+#: (with pixel_sigma given; to estimate it robustly as well, twice as many)
+MIN_DOF_FOR_REJECTION = 5
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -154,14 +154,13 @@ def _least_squares(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, opti
     return _Final(ref=ref, cov=cov, sigma=sigma, estimated=True, note=note)
 
 
-def _check_enough(cap: _Capture, motions: Motions, mask: NDArray[np.bool_]) -> None:
-    n_t = int((motions.is_translation & mask).sum()) - 1
-    n_r = int((motions.is_rotation & mask).sum())
-    if n_t < MIN_TRANSLATIONS or n_r < MIN_ROTATIONS:
+def _check_enough(cap: _Capture, mask: NDArray[np.bool_]) -> None:
+    """After rejection the inliers must still over-determine the 14 unknowns."""
+    if 2 * int(mask.sum()) - (9 if cap.intrinsics_fixed else 14) < 1:
         out = [cap.ids[i] for i in np.flatnonzero(~mask)]
         raise DegenerateMotionError(
-            f"after rejecting {len(out)} outlier(s) ({_list(out)}), {n_t} translation and {n_r} "
-            f"rotation stations remain; at least {MIN_TRANSLATIONS} and {MIN_ROTATIONS} are needed")
+            f"after rejecting {len(out)} outlier(s) ({_list(out)}) only {int(mask.sum())} stations "
+            f"remain, too few to determine the calibration")
 
 
 def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
@@ -198,6 +197,7 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         cons = consensus_start(cap.w_T_m, cap.uv, motions,
                                threshold_px=max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint))
         cf = cons.start
+        front = cf.depths_m > 0
     else:
         cf = solve(cap.w_T_m, cap.uv, motions, cap.ids)
     timings["closed_form"] = time.perf_counter() - t0
@@ -206,7 +206,7 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     start = Estimate(m_T_c=cf.m_T_camera, K=K0, w_p=cf.w_p_point)
 
     nu = cap.dof(everyone)
-    robust = options.robust and nu >= MIN_DOF_FOR_REJECTION
+    robust = options.robust and nu >= MIN_DOF_FOR_REJECTION * (1 if ds.pixel_sigma is not None else 2)
     if options.robust and not robust:
         notes.append(f"only {n} stations: too little redundancy ({nu} degrees of freedom) to judge "
                      f"outliers; none rejected")
@@ -214,17 +214,18 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         mask = everyone
         fin = _least_squares(cap, mask, start, options, timings)
     else:
-        # robust refinement over every station, from the consensus start
+        # robust refinement from the consensus start, over every station the start sees in front
         r0 = cap.residuals(start, everyone)
         sigma = ds.pixel_sigma if ds.pixel_sigma is not None else max(robust_sigma(r0[cons.inliers]), 1e-3)
-        rob = _timed(timings, refine(cap.problem(everyone, sigma, CAUCHY_K), start, options.lm, covariance=False))
+        rob = _timed(timings, refine(cap.problem(front, sigma, CAUCHY_K), start, options.lm, covariance=False))
+        est = rob.estimate
+        r1 = cap.residuals(est, front)
         if ds.pixel_sigma is None:
             # residuals at an optimum shrink by about sqrt(nu / 2n): undo it
-            sigma = max(robust_sigma(rob.residuals_px) * np.sqrt(2 * n / nu), 1e-3)
-        mask = chi2_inliers(rob.residuals_px, sigma)
-        est = rob.estimate
+            sigma = max(robust_sigma(r1[front]) * np.sqrt(2 * n / nu), 1e-3)
+        mask = chi2_inliers(r1, sigma) & front
         for _ in range(MAX_REJECTION_ROUNDS):
-            _check_enough(cap, motions, mask)
+            _check_enough(cap, mask)
             fin = _least_squares(cap, mask, Estimate(m_T_c=est.m_T_c, K=est.K, w_p=est.w_p), options, timings)
             est = fin.ref.estimate
             new_mask = chi2_inliers(cap.residuals(est, mask), fin.sigma)

@@ -151,8 +151,8 @@ def consensus_start(w_T_m: Array, uv: Array, motions: Motions, *, threshold_px: 
             p_clean = w**sample_size
             if p_clean >= 1.0:
                 needed = tried
-            elif p_clean > 0:
-                needed = min(max_hypotheses, int(math.ceil(math.log(1 - confidence) / math.log(1 - p_clean))))
+            elif p_clean > 1e-12:
+                needed = min(max_hypotheses, int(math.ceil(math.log(1 - confidence) / math.log1p(-p_clean))))
     if best is None:
         raise DegenerateMotionError("no subset of the stations gives a consistent closed form: "
                                     "the data are inconsistent with the setup")

@@ -48,6 +48,7 @@ class Truth:
     base_T_flange_reached: Array  # (n, 4, 4) where the robot really was
     pixel_sigma: float
     seed: int | None = None
+    outliers: NDArray[np.bool_] | None = None  # (n,) stations whose pixel was replaced by a gross error
 
     def to_document(self, ids: list[str]) -> dict[str, Any]:
         return {
@@ -60,8 +61,9 @@ class Truth:
                          "quaternion_xyzw": [float(v) for v in matrix_to_quat_xyzw(self.m_T_camera[:3, :3])]},
             "intrinsics": self.intrinsics.as_dict(),
             "point": {"frame": self.setup.point_frame, "position": [float(v) for v in self.w_p_point]},
-            "stations": [{"id": i, "pixel_true": [float(u), float(v)]}
-                         for i, (u, v) in zip(ids, self.uv_true_px)],
+            "stations": [{"id": i, "pixel_true": [float(u), float(v)],
+                          **({"outlier": True} if self.outliers is not None and self.outliers[k] else {})}
+                         for k, (i, (u, v)) in enumerate(zip(ids, self.uv_true_px))],
         }
 
 
@@ -124,6 +126,7 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
              m_T_camera: Array | None = None, w_p_point: Array | None = None,
              length_unit: str = "m", shuffle: bool = False, hints: bool = True,
              write_pixel_sigma: bool = True, robot_sigma: RobotSigma | None = None,
+             outlier_fraction: float = 0.0, outlier_px: tuple[float, float] = (15.0, 60.0),
              rng: np.random.Generator | None = None) -> tuple[Dataset, Truth]:
     """Simulate a capture: ``n_translations`` translation stations besides the reference, then
     ``n_rotations`` rotation stations.
@@ -139,6 +142,9 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
         ``write_pixel_sigma``.
     distance_m : float
         Distance from the reference camera to the point (random in 0.3-1.5 m if None).
+    outlier_fraction : float
+        Fraction of the stations (at least one where > 0) whose pixel is moved by a gross error
+        of ``outlier_px`` (min, max) pixels in a random direction (kept inside the image).
     shuffle : bool
         Stations in random order (the reference is then not the first).
     hints : bool
@@ -209,6 +215,17 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
     c_p = np.einsum("nij,j->ni", c_T_w[:, :3, :3], w_p) + c_T_w[:, :3, 3]
     uv_true = project(K, c_p)
     uv = uv_true + rng.normal(scale=sigma_px, size=uv_true.shape) if sigma_px > 0 else uv_true.copy()
+    outliers = np.zeros(n, dtype=bool)
+    if outlier_fraction > 0:
+        k = max(1, int(round(outlier_fraction * n)))
+        for i in rng.choice(n, size=k, replace=False):
+            for _ in range(100):
+                ang, mag = rng.uniform(0, 2 * np.pi), rng.uniform(*outlier_px)
+                cand = uv[i] + mag * np.array([np.cos(ang), np.sin(ang)])
+                if 0 <= cand[0] <= w - 1 and 0 <= cand[1] <= h - 1:
+                    break
+            uv[i] = cand
+            outliers[i] = True
     motions = ["translation"] * (n_translations + 1) + ["rotation"] * n_rotations
     order = rng.permutation(n) if shuffle else np.arange(n)
     stations = tuple(
@@ -220,7 +237,7 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
                  robot_sigma=robot_sigma, length_unit=length_unit)
     truth = Truth(setup=setup, m_T_camera=m_T_camera, intrinsics=intr, w_p_point=w_p,
                   uv_true_px=uv_true[order], base_T_flange_reached=base_T_flange_reached[order],
-                  pixel_sigma=float(sigma_px), seed=seed)
+                  pixel_sigma=float(sigma_px), seed=seed, outliers=outliers[order])
     return ds, truth
 
 
