@@ -282,21 +282,39 @@ def _aruco_detector(dictionary: str, fast: bool):
     return _DETECTORS[key]
 
 
+def _find_aruco(image: NDArray[np.uint8], marker: Marker) -> tuple[list[NDArray[np.float64]], Any]:
+    """OpenCV's markers (corners (1, 4, 2) in this image's pixels, ids) by up to three passes.
+
+    1. the fast detector;
+    2. if it misses ``marker.id``: the full detector on the image framed in white, so that a
+       marker that runs off the image still has a closed outline and is reported as cut
+       rather than missing;
+    3. if that misses it too: the full detector on the framed image enlarged twice, which
+       decodes small (about 20 px), blurred, tilted markers that the others miss.
+    """
+    import cv2
+
+    corners, ids, _ = _aruco_detector(marker.dictionary, fast=True).detectMarkers(image)
+    if ids is not None and marker.id in ids:
+        return list(corners), ids
+    detector = _aruco_detector(marker.dictionary, fast=False)
+    pad = _PAD_PX
+    framed = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
+    corners, ids, _ = detector.detectMarkers(framed)
+    if ids is not None and marker.id in ids:
+        return [np.asarray(c, np.float64) - pad for c in corners], ids
+    big = cv2.resize(framed, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
+    corners_big, ids_big, _ = detector.detectMarkers(big)
+    if ids_big is not None and marker.id in ids_big:
+        # OpenCV's resize maps pixel x of the enlarged image to (x + 0.5) / 2 - 0.5
+        return [(np.asarray(c, np.float64) + 0.5) / 2 - 0.5 - pad for c in corners_big], ids_big
+    return [np.asarray(c, np.float64) - pad for c in corners], ids
+
+
 def _detect_aruco(image: NDArray[np.uint8], marker: Marker) -> Detection:
     if isinstance(marker.id, bool) or not isinstance(marker.id, int) or marker.id < 0:
         raise InvalidInputError(f"marker.id: expected a non-negative integer, got {marker.id!r}")
-    import cv2
-
-    detector = _aruco_detector(marker.dictionary, fast=True)
-    corners, ids, _ = detector.detectMarkers(image)
-    if ids is None or marker.id not in ids:
-        # the full detector, on the image framed in white: a marker that runs off the image
-        # then still has a closed outline, and is reported as cut rather than missing
-        detector = _aruco_detector(marker.dictionary, fast=False)
-        pad = _PAD_PX
-        framed = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=255)
-        corners, ids, _ = detector.detectMarkers(framed)
-        corners = [np.asarray(c, np.float64) - pad for c in corners]
+    corners, ids = _find_aruco(image, marker)
     if ids is None or len(ids) == 0:
         return _fail("no marker")
     ids = ids.ravel()
@@ -311,7 +329,7 @@ def _detect_aruco(image: NDArray[np.uint8], marker: Marker) -> Detection:
     if (quad.min() + 0.5 < BORDER_PX or np.any(quad[:, 0] > w - 0.5 - BORDER_PX)
             or np.any(quad[:, 1] > h - 0.5 - BORDER_PX)):
         return _fail("cut by the image border")
-    n_modules = detector.getDictionary().markerSize + 2
+    n_modules = _aruco_detector(marker.dictionary, fast=True).getDictionary().markerSize + 2
     fit = _refine_quad(image, quad, n_modules)
     if fit is None:  # the edge fit failed: keep OpenCV's corners
         refined, quality = quad, {"edge_fit": 0.0, "edge_rms": math.nan, "contrast": math.nan,
@@ -368,8 +386,8 @@ class _EdgeBand:
         self.mid = 0.5 * (p0 + p1)
         self.theta = math.atan2(nrm[1], nrm[0])
         self.dm = 0.0  # the line is n(theta) . (p - mid) = dm
-        lo = np.floor(np.minimum(p0, p1) - self.band - 1).astype(int)
-        hi = np.ceil(np.maximum(p0, p1) + self.band + 1).astype(int)
+        lo = np.floor(np.minimum(p0, p1) - WIDE_BAND_PX - 1).astype(int)
+        hi = np.ceil(np.maximum(p0, p1) + WIDE_BAND_PX + 1).astype(int)
         u0, v0 = max(lo[0], 0), max(lo[1], 0)
         u1, v1 = min(hi[0], w - 1), min(hi[1], h - 1)
         du = np.arange(u0, u1 + 1, dtype=np.float64) - self.mid[0]
@@ -380,12 +398,12 @@ class _EdgeBand:
         centre = quad.mean(axis=0)
         self.Q = (self.P + self.mid - centre) / max(float(np.ptp(quad, axis=0).max()), 1.0)
 
-    def select(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """(P, Q, I) of the pixels in the band around the current line."""
+    def select(self, band: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(P, Q, I) of the pixels within ``band`` px of the current line."""
         c, s = math.cos(self.theta), math.sin(self.theta)
         dist = self.P[:, 0] * c + self.P[:, 1] * s - self.dm
         along = self.P[:, 1] * c - self.P[:, 0] * s
-        sel = (np.abs(dist) <= self.band) & (np.abs(along) <= self.half - self.margin)
+        sel = (np.abs(dist) <= band) & (np.abs(along) <= self.half - self.margin)
         return self.P[sel], self.Q[sel], self.I[sel]
 
     def line(self, theta: float, dm: float) -> tuple[float, float, NDArray[np.float64]]:
@@ -407,8 +425,10 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
         return None
     edges = [_EdgeBand(image, quad, k, n_modules) for k in range(4)]
     x = None
-    for _ in range(3):  # until no band moves by more than 0.25 px
-        parts = [e.select() for e in edges]
+    for it in range(4):  # until no band moves by more than 0.25 px
+        # a first, coarse fit on wider bands brings OpenCV's corners (up to ~2 px off for
+        # small markers) close enough for the narrow bands
+        parts = [e.select(max(e.band, WIDE_BAND_PX) if it == 0 else e.band) for e in edges]
         if any(p[2].size < 8 for p in parts):
             return None
         P, Q, I = (np.concatenate([p[j] for p in parts]) for j in range(3))
@@ -427,7 +447,9 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
         moved = max(abs(x[2 * k + 1] - e.dm) + abs(x[2 * k] - e.theta) * e.half for k, e in enumerate(edges))
         for k, e in enumerate(edges):
             e.theta, e.dm = float(x[2 * k]), float(x[2 * k + 1])
-        if moved < 0.25:
+        if moved > 3.0:  # the fit wandered off
+            return None
+        if moved < 0.25 and it > 0:
             break
     sigma2 = float(r @ r) / max(r.size - _N_STEP, 1)
     try:
@@ -456,6 +478,7 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
     return corners, quality
 
 
+WIDE_BAND_PX = 2.5  # half width of the bands of the first, coarse edge fit [px]
 S_MIN = 0.02  # least blur scale of the edge model [px]; 0 would divide by zero
 _N_STEP = 15  # [theta_k, dm_k] for 4 edges, then a0, a_u, a_v, b0, b_u, b_v, s
 

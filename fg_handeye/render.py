@@ -6,7 +6,7 @@ the printed image and z out of the print, towards a camera that sees it: a camer
 marker's *front* when its centre has z > 0 in the marker frame.  For a marker facing the
 camera squarely, ``camera_R_marker = diag(1, -1, -1)``.
 
-Rendering inverse-maps ``supersample x supersample`` sample points per output pixel through
+Rendering inverse-maps ``supersample**2`` jittered sample points per output pixel through
 the plane-to-image homography
 
 .. math:: H = K \\, [r_1 \\; r_2 \\; t], \\qquad \\lambda \\, [u, v, 1]^T = H \\, [X, Y, 1]^T
@@ -32,6 +32,7 @@ BLACK = 20.0
 WHITE = 235.0
 BACKGROUND = 128.0
 
+_JITTER_SEED = 20240601  # seed of the sample positions within the pixels (any fixed number)
 QUIET_ZONE_MODULES = 1  # white margin around an ArUco marker, in modules (bits)
 DOT_SQUARE_RATIO = 2.0  # side of the contrasting square around a dot / the dot's diameter
 
@@ -191,21 +192,26 @@ def _draw_marker(image: NDArray[np.float64], H: NDArray[np.float64], marker: Mar
         u0, v0, u1, v1 = 0, 0, width - 1, height - 1
     Hinv = np.linalg.inv(H)
     pattern = _pattern(marker) if marker.type == "aruco" else None
-    for r0 in range(v0, v1 + 1, 64):  # row bands bound the memory of the sample grid
-        r1 = min(r0 + 64, v1 + 1)
-        # sample points: pixel centre + ((k + 0.5) / f - 0.5), k = 0..f-1
-        offs = (np.arange(f) + 0.5) / f - 0.5
-        us = (np.arange(u0, u1 + 1)[:, None] + offs).ravel()
-        vs = (np.arange(r0, r1)[:, None] + offs).ravel()
-        U, V = np.meshgrid(us, vs)
-        w = Hinv[2, 0] * U + Hinv[2, 1] * V + Hinv[2, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            X = (Hinv[0, 0] * U + Hinv[0, 1] * V + Hinv[0, 2]) / w
-            Y = (Hinv[1, 0] * U + Hinv[1, 1] * V + Hinv[1, 2]) / w
-        front = w > 0  # the ray meets the plane in front of the camera
-        values = _shade(X, Y, front, marker, marker_size_m, half, pattern)
-        block = values.reshape(r1 - r0, f, u1 - u0 + 1, f).mean(axis=(1, 3))
-        image[r0:r1, u0:u1 + 1] = block
+    U, V = np.meshgrid(np.arange(u0, u1 + 1, dtype=np.float64), np.arange(v0, v1 + 1, dtype=np.float64))
+    total = np.zeros(U.shape)
+    # jittered (stratified) sampling: one sample at a random place in each of the f x f cells
+    # of every pixel.  A regular grid would quantise the coverage of a pixel into f + 1 levels
+    # along an axis-aligned edge and shift the rendered edge by up to 1 / (2 f) px, the same
+    # for every pixel along it; jitter turns that into independent noise, which an edge fit
+    # averages away.  The jitter has its own fixed seed: the images are reproducible and
+    # independent of the noise's ``rng``.
+    jitter = np.random.default_rng(_JITTER_SEED)
+    for i in range(f):
+        for j in range(f):
+            Us = U + (i + jitter.random(U.shape)) / f - 0.5
+            Vs = V + (j + jitter.random(U.shape)) / f - 0.5
+            w = Hinv[2, 0] * Us + Hinv[2, 1] * Vs + Hinv[2, 2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                X = (Hinv[0, 0] * Us + Hinv[0, 1] * Vs + Hinv[0, 2]) / w
+                Y = (Hinv[1, 0] * Us + Hinv[1, 1] * Vs + Hinv[1, 2]) / w
+            front = w > 0  # the ray meets the plane in front of the camera
+            total += _shade(X, Y, front, marker, marker_size_m, half, pattern)
+    image[v0:v1 + 1, u0:u1 + 1] = total / f ** 2
 
 
 def _shade(X: NDArray[np.float64], Y: NDArray[np.float64], front: NDArray[np.bool_],
