@@ -224,6 +224,15 @@ def log_static_scene(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration
     K = cal.intrinsics.K()
     rec.log(P.image, rr.Pinhole(image_from_camera=K, resolution=[w, h], camera_xyz=rr.ViewCoordinates.RDF,
                                 image_plane_distance=0.25 * depth, color=C_REFINED), static=True)
+    # the image's border and every station's observation, for context in the image view
+    rec.log(P.image + "/border", rr.LineStrips2D([[[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5],
+                                                   [-0.5, -0.5]]], colors=[C_SKIPPED], radii=[-1.0],
+                                                 draw_order=1.0), static=True)
+    uv_all = dataset.uv_px()
+    uv_all = uv_all[np.all(np.isfinite(uv_all), axis=1)]
+    if len(uv_all):
+        rec.log(P.image + "/all_observed", rr.Points2D(uv_all, colors=[(150, 150, 150, 150)], radii=[-2.5],
+                                                       draw_order=5.0), static=True)
     ini = cal.initial
     log_pose(rec, P.camera_closed_form, ini.m_T_camera, static=True, axis_length=0.03)
     rec.log(P.image_closed_form, rr.Pinhole(image_from_camera=ini.intrinsics.K(), resolution=[w, h],
@@ -233,18 +242,18 @@ def log_static_scene(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration
 
     # the fixed point: refined with its 3 sigma ellipsoid, and the closed form
     half, _ = covariance_ellipsoid(cal.cov_w_p_point)
-    rec.log(P.point, rr.Points3D([cal.w_p_point], colors=[C_POINT], radii=[0.004],
-                                 labels=[f"point ({dataset.setup.point_frame})"], show_labels=False),
+    rec.log(P.point, rr.Points3D([cal.w_p_point], colors=[C_POINT], radii=[0.008],
+                                 labels=[f"point ({dataset.setup.point_frame})"], show_labels=True),
             static=True)
     log_ellipsoid(rec, P.point, cal.w_p_point, cal.cov_w_p_point, color=C_ELLIPSOID,
                   label=f"point 3 sigma: {_fmt_mm(half)}")
-    rec.log(P.point_closed_form, rr.Points3D([ini.w_p_point], colors=[C_CLOSED_FORM], radii=[0.003],
+    rec.log(P.point_closed_form, rr.Points3D([ini.w_p_point], colors=[C_CLOSED_FORM], radii=[0.005],
                                              labels=["point (closed form)"], show_labels=False),
             static=True)
 
     # where the flange went, for orientation in the 3-D view
     o = dataset.base_T_flange()[:, :3, 3]
-    rec.log(P.flange_origins, rr.Points3D(o, radii=[0.003], colors=[C_SKIPPED],
+    rec.log(P.flange_origins, rr.Points3D(o, radii=[0.002], colors=[(150, 150, 150, 120)],
                                           labels=[s.id for s in dataset.stations], show_labels=False),
             static=True)
 
@@ -266,11 +275,11 @@ def log_stations(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) ->
             static=True)
     had_image = False
     for r in rows:
-        i = r["index"]
+        i, sid = r["index"], r["id"]
         rec.set_time(STATION_TIMELINE, sequence=i)
         log_pose(rec, P.flange, base_T_flange[i], axis_length=0.05)
-        rec.log(P.ray, rr.LineStrips3D([[np.zeros(3), r["camera_p_point"]]], colors=[C_SKIPPED],
-                                       radii=[0.0005]))
+        rec.log(P.ray, rr.LineStrips3D([[np.zeros(3), r["camera_p_point"]]], colors=[C_RESIDUAL],
+                                       radii=[0.001], labels=[f"{sid} ray to the point"], show_labels=False))
 
         img = _image_file(dataset, r["image"])
         if img is not None:
@@ -283,31 +292,33 @@ def log_stations(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) ->
             if had_image:  # do not leave the previous station's image on screen
                 rec.log(P.picture, rr.Clear(recursive=False))
 
-        sid = r["id"]
         status = ("outlier" if r["outlier"] else "used") if r["used"] else f"skipped: {r['note'] or 'not used'}"
         flagged = r["outlier"] or not r["used"]
         mark = C_OUTLIER if r["outlier"] else (C_SKIPPED if not r["used"] else C_OBSERVED)
         uv_obs = r["uv_obs"]
         if uv_obs is not None:
-            rec.log(P.image + "/observed", rr.Points2D([uv_obs], colors=[mark], radii=[5.0 if flagged else 3.0],
+            rec.log(P.image + "/observed", rr.Points2D([uv_obs], colors=[mark], radii=[-7.0 if flagged else -5.0],
                                                        labels=[f"{sid} observed" + ("" if not flagged else f" ({status})")],
                                                        show_labels=flagged, draw_order=[30.0]))
             res = [[uv_obs, r["uv_ref"]]]
             big = [[uv_obs, uv_obs + RESIDUAL_MAGNIFICATION * (r["uv_ref"] - uv_obs)]]
-            rec.log(P.image + "/residual", rr.LineStrips2D(res, colors=[C_RESIDUAL], radii=[0.5],
-                                                           labels=[f"{sid} residual"], draw_order=25.0))
+            rec.log(P.image + "/residual", rr.LineStrips2D(res, colors=[C_RESIDUAL], radii=[-1.0],
+                                                           labels=[f"{sid} residual"], show_labels=False,
+                                                           draw_order=25.0))
             rec.log(P.image + "/residual_x20", rr.LineStrips2D(big, colors=[C_OUTLIER if r["outlier"] else C_RESIDUAL],
-                                                               radii=[1.0], draw_order=24.0,
-                                                               labels=[f"residual x{RESIDUAL_MAGNIFICATION:g}"]))
+                                                               radii=[-1.5], draw_order=24.0,
+                                                               labels=[f"residual x{RESIDUAL_MAGNIFICATION:g}"],
+                                                               show_labels=False))
         else:
             for sub in ("/observed", "/residual", "/residual_x20"):
                 rec.log(P.image + sub, rr.Clear(recursive=False))
         rec.log(P.image + "/reprojected", rr.Points2D([r["uv_ref"]], colors=[C_SKIPPED if not r["used"] else C_REFINED],
-                                                      radii=[3.0], draw_order=20.0,
+                                                      radii=[-4.0], draw_order=20.0,
                                                       labels=[f"{sid} reprojected" + ("" if r["used"] else f" ({status})")],
                                                       show_labels=not r["used"]))
-        rec.log(P.image + "/closed_form", rr.Points2D([r["uv_cf"]], colors=[C_CLOSED_FORM], radii=[3.0],
-                                                      draw_order=15.0, labels=[f"{sid} closed form"]))
+        rec.log(P.image + "/closed_form", rr.Points2D([r["uv_cf"]], colors=[C_CLOSED_FORM], radii=[-3.5],
+                                                      draw_order=15.0, labels=[f"{sid} closed form"],
+                                                      show_labels=False))
 
         if r["used"] and r["residual_px"] is not None:
             du, dv = (float(x) for x in r["residual_px"])
@@ -373,7 +384,8 @@ def blueprint(dataset: Dataset, cal: Calibration) -> rrb.Blueprint:
                 rrb.Spatial2DView(origin=P.image, name="camera image: observed / reprojected",
                                   visual_bounds=rrb.VisualBounds2D(x_range=[-0.5, w - 0.5], y_range=[-0.5, h - 0.5])),
                 rrb.Tabs(
-                    rrb.TimeSeriesView(origin=P.residual_metrics, name="residual per station [px]"),
+                    rrb.TimeSeriesView(origin=P.residual_metrics, name="residual per station [px]",
+                                       plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop)),
                     rrb.BarChartView(origin=P.lm_error_bars, name="LM error per iteration"),
                     rrb.TimeSeriesView(origin=P.lm_error, name="LM error (iteration timeline)"),
                 ),
@@ -438,6 +450,9 @@ def record(dataset: Dataset, cal: Calibration, *, save: str | os.PathLike | None
         log_calibration(rec, dataset, cal)
         rec.disconnect()  # flushes, and writes the file's footer
         if tmp is not None:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)  # mkstemp made it 0600; give it a normal file's mode
             os.replace(tmp, save)  # type: ignore[arg-type]
             tmp = None
     finally:

@@ -100,7 +100,7 @@ def test_entities_and_archetypes(logged):
                 P.image + "/closed_form", P.image + "/residual", P.camera + "/translation_covariance",
                 P.camera_closed_form, P.image_closed_form, P.point, P.point_closed_form,
                 P.residual_metrics + "/norm", P.residual_metrics + "/du", P.lm_error, P.lm_error_bars,
-                P.summary, P.station_log}
+                P.summary, P.station_log, P.picture, P.ray, P.image + "/border", P.image + "/all_observed"}
     assert expected <= paths, expected - paths
     if ds.setup is Setup.EYE_IN_HAND:
         assert P.camera == "/world/base/flange/camera" and P.point == "/world/base/point"
@@ -240,6 +240,7 @@ def test_record_save_is_atomic_and_has_blueprint(tmp_path):
     out = tmp_path / "out.rrd"
     viz.record(ds, cal, save=str(out))
     assert out.is_file() and [p.name for p in tmp_path.iterdir()] == ["out.rrd"]
+    assert out.stat().st_mode & 0o044  # not mkstemp's 0600
     reader = RrdReader(out)
     assert reader.blueprints() and "/world/base/flange/camera" in reader.store().schema().entity_paths()
     with pytest.raises(InvalidInputError, match="give save"):
