@@ -20,6 +20,11 @@ eye_to_hand (camera fixed in base, point on the flange)::
     /world/base/flange                       Transform3D(base_T_flange[i])              "station"
     /world/base/flange/point                 Points3D + Ellipsoids3D (3 sigma)          static
 
+plus the image overlays under ``.../camera/image`` (picture, observed, reprojected, closed_form,
+residual, residual_x20, border, all_observed), the closed-form camera and point beside the refined
+ones, ``/metrics/residual_px/*`` and ``/optim/error`` plots, ``/stations`` (TextLog) and
+``/summary`` (TextDocument).  docs/rerun.md has the full table.
+
 rerun is imported inside the functions, so importing this module is cheap.
 """
 
@@ -344,7 +349,7 @@ def log_optimizer(rec: rr.RecordingStream, cal: Calibration) -> None:
     if not cal.errors:
         return
     errors = np.asarray(cal.errors, dtype=np.float64)
-    rec.log(P.lm_error, rr.SeriesLines(names=["graph error (0.5 sum of whitened squares)"]), static=True)
+    rec.log(P.lm_error, rr.SeriesLines(names=["graph error (GTSAM: 0.5 x sum of whitened squared residuals)"]), static=True)
     rec.send_columns(P.lm_error, indexes=[rr.TimeColumn(ITERATION_TIMELINE, sequence=np.arange(len(errors)))],
                      columns=rr.Scalars.columns(scalars=errors))
     rec.log(P.lm_error_bars, rr.BarChart(errors, color=C_REFINED), static=True)
