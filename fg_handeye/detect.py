@@ -188,15 +188,12 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
                 bar.step(1)
     else:
         import concurrent.futures as cf
-        import multiprocessing as mp
 
         # chunks amortise the inter-process traffic; several per worker balance the load
         chunk = max(1, min(32, n // (4 * workers)))
         chunks = [paths[i:i + chunk] for i in range(0, n, chunk)]
         results: list[list[Detection] | None] = [None] * len(chunks)
-        method = "fork" if "fork" in mp.get_all_start_methods() else None
-        with cf.ProcessPoolExecutor(max_workers=min(workers, len(chunks)),
-                                    mp_context=mp.get_context(method),
+        with cf.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=_mp_context(),
                                     initializer=_worker_init) as pool:
             futures = {pool.submit(_detect_chunk, c, marker, size): k for k, c in enumerate(chunks)}
             for fut in cf.as_completed(futures):
@@ -208,6 +205,22 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
     if bar:
         bar.close()
     return out
+
+
+def _mp_context():
+    """The start method of the workers: never a bare fork.
+
+    Forking a process whose OpenCV thread pool has run deadlocks the children (the pool's
+    locks are copied held), so the workers come from a fork server that has imported cv2
+    but run nothing (where there is one, i.e. POSIX), else they are spawned.
+    """
+    import multiprocessing as mp
+
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["cv2", "numpy", "fg_handeye.detect"])
+        return ctx
+    return mp.get_context("spawn")
 
 
 def _worker_init() -> None:
