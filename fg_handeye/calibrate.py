@@ -9,16 +9,17 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .closed_form import ClosedForm, _list, check_motions, classify_motions, solve
+from .closed_form import MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_motions, classify_motions, solve
 from .dataset import Dataset, Intrinsics, Setup
 from .errors import DegenerateMotionError
 from .geometry import adjoint, inv_T, project_point
 from .graph import Estimate, Params, Problem, Refinement, refine
+from .observability import information, least_determined, weak_directions
 from .result import Calibration, InitialEstimate, StationResult
 from .robust import CAUCHY_K, CHI2_2DOF_BOUND, chi2_inliers, consensus_start, robust_sigma
 
@@ -30,6 +31,8 @@ Array = NDArray[np.float64]
 START_THRESHOLD_PX = 8.0
 START_THRESHOLD_SIGMAS = 8.0
 MAX_REJECTION_ROUNDS = 5
+#: rotations all below this angle are reported as weak
+SMALL_ROTATION_RAD = np.radians(5.0)
 #: outliers are only judged where the residuals have at least this many degrees of freedom
 #: (with pixel_sigma given; to estimate it robustly as well, twice as many)
 MIN_DOF_FOR_REJECTION = 5
@@ -154,6 +157,18 @@ def _least_squares(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, opti
     return _Final(ref=ref, cov=cov, sigma=sigma, estimated=True, note=note)
 
 
+def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):  # noqa: ANN001, ANN202
+    """Run ``solve_it``; where the information matrix is singular, name the missing direction."""
+    try:
+        return solve_it()
+    except DegenerateMotionError as e:
+        H = information(cap.w_T_m[mask], est.m_T_c, est.K, est.w_p, 1.0)
+        raise DegenerateMotionError(
+            f"{cap.ds.name}: the capture does not determine every unknown: the least-determined "
+            f"direction is {least_determined(H)} (the information matrix is singular or too poorly "
+            f"conditioned); add motions that change it") from e
+
+
 def _check_enough(cap: _Capture, mask: NDArray[np.bool_]) -> None:
     """After rejection the inliers must still over-determine the 14 unknowns."""
     if 2 * int(mask.sum()) - (9 if cap.intrinsics_fixed else 14) < 1:
@@ -190,6 +205,9 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         log.warning("%s", note)
         notes.append(note)
     check_motions(cap.w_T_m, motions)
+    for note in _motion_notes(motions, cap.ids):
+        log.warning("%s", note)
+        notes.append(note)
     n = len(cap.uv)
     everyone = np.ones(n, dtype=bool)
     if options.robust:
@@ -212,7 +230,7 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
                      f"outliers; none rejected")
     if not robust:
         mask = everyone
-        fin = _least_squares(cap, mask, start, options, timings)
+        fin = _explained(cap, mask, start, lambda: _least_squares(cap, mask, start, options, timings))
     else:
         # robust refinement from the consensus start, over every station the start sees in front
         r0 = cap.residuals(start, everyone)
@@ -226,7 +244,8 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         mask = chi2_inliers(r1, sigma) & front
         for _ in range(MAX_REJECTION_ROUNDS):
             _check_enough(cap, mask)
-            fin = _least_squares(cap, mask, Estimate(m_T_c=est.m_T_c, K=est.K, w_p=est.w_p), options, timings)
+            est = Estimate(m_T_c=est.m_T_c, K=est.K, w_p=est.w_p)
+            fin = _explained(cap, mask, est, lambda: _least_squares(cap, mask, est, options, timings))
             est = fin.ref.estimate
             new_mask = chi2_inliers(cap.residuals(est, mask), fin.sigma)
             if np.array_equal(new_mask, mask):
@@ -240,7 +259,36 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
             notes.append(msg)
     if fin.note:
         notes.append(fin.note)
-    return _assemble(cap, cf, fin, mask, notes, timings)
+    cal = _assemble(cap, cf, fin, mask, notes, timings)
+    return _judge(cal, ds)
+
+
+def _motion_notes(motions: Motions, ids: list[str]) -> list[str]:
+    """Warnings about motions that count for little (before solving)."""
+    notes = []
+    tiny = np.flatnonzero(~motions.is_translation & ~motions.is_rotation)
+    if len(tiny):
+        notes.append(f"{len(tiny)} station(s) rotate less than {np.degrees(MIN_ROTATION_RAD):g} deg from the "
+                     f"reference ({_list([ids[i] for i in tiny])}): they count neither as translations nor as "
+                     f"rotations for the closed form")
+    rot = motions.angle_rad[motions.is_rotation]
+    if len(rot) and np.max(rot) < SMALL_ROTATION_RAD:
+        notes.append(f"the rotations are small (at most {np.degrees(np.max(rot)):.2f} deg): the hand-eye "
+                     f"translation and the point are weakly determined; rotate by 20-40 deg")
+    return notes
+
+
+def _judge(cal: Calibration, ds: Dataset) -> Calibration:
+    """Weak directions become warnings; an undetermined one an error (exit code 3)."""
+    notes = list(cal.notes)
+    for d in weak_directions(cal, ds.image_size):
+        if d.undetermined:
+            raise DegenerateMotionError(f"{ds.name}: the capture does not determine {d.description} "
+                                        f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
+        if d.weak:
+            log.warning("%s", d.message())
+            notes.append(d.message())
+    return replace(cal, notes=tuple(notes))
 
 
 def _assemble(cap: _Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_], notes: list[str],

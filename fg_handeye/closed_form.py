@@ -300,10 +300,13 @@ def check_motions(w_T_m: Array, motions: Motions) -> float:
             f"{sv[2]:.3g} m)")
     n_rot = int(motions.is_rotation.sum())
     if n_rot < MIN_ROTATIONS:
+        n_tiny = int((~motions.is_translation & ~motions.is_rotation).sum())
+        tiny = (f"; {n_tiny} station(s) rotate by less than that and do not count: rotate by 20-40 deg"
+                if n_tiny else "")
         raise DegenerateMotionError(
             f"only {n_rot} rotation station(s), at least {MIN_ROTATIONS} are needed, about "
             f"non-parallel axes (rotations of at least {np.degrees(MIN_ROTATION_RAD):g} deg "
-            f"from the reference orientation)")
+            f"from the reference orientation){tiny}")
     spread = axis_spread(w_T_m[:, :3, :3], ref, motions.is_rotation)
     if spread < MIN_AXIS_SPREAD:
         raise DegenerateMotionError(

@@ -163,8 +163,9 @@ def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> Array
         marginals = gtsam.Marginals(graph, values)
         cov = _joint_covariance(marginals)
     except (RuntimeError, IndexError) as e:  # "Indeterminate linear system" on a singular graph
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise DegenerateMotionError(
-            f"the capture does not determine every unknown (singular information matrix: {e})") from e
+            f"the capture does not determine every unknown (singular information matrix: {first})") from e
     if not np.all(np.isfinite(cov)) or np.any(np.linalg.eigvalsh(cov) <= 0):
         raise DegenerateMotionError("the capture does not determine every unknown "
                                     "(the covariance is not positive definite)")

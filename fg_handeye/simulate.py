@@ -127,7 +127,10 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
              length_unit: str = "m", shuffle: bool = False, hints: bool = True,
              write_pixel_sigma: bool = True, robot_sigma: RobotSigma | None = None,
              outlier_fraction: float = 0.0, outlier_px: tuple[float, float] = (15.0, 60.0),
-             rng: np.random.Generator | None = None) -> tuple[Dataset, Truth]:
+             translation_extent: tuple[float, float, float] = (0.25, 0.25, 0.25),
+             rotation_deg: tuple[float, float] = (10.0, 40.0), rotation_axis: Array | None = None,
+             roll_deg: float = 180.0, view_spread: float = 0.3,
+             distance_range: tuple[float, float] = (0.8, 1.2), rng: np.random.Generator | None = None) -> tuple[Dataset, Truth]:
     """Simulate a capture: ``n_translations`` translation stations besides the reference, then
     ``n_rotations`` rotation stations.
 
@@ -145,6 +148,21 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
     outlier_fraction : float
         Fraction of the stations (at least one where > 0) whose pixel is moved by a gross error
         of ``outlier_px`` (min, max) pixels in a random direction (kept inside the image).
+    translation_extent : (3,) floats
+        Half-size of the translations' box along the reference camera's x, y, z (z = viewing
+        direction), as fractions of the distance.
+    rotation_deg : (lo, hi)
+        Angle range of the rotation stations' viewing directions from the reference's.
+    roll_deg : float
+        Largest roll about the optical axis of a rotation station relative to the reference.
+    view_spread : float
+        Where the point appears at rotation stations: the reference's pixel plus up to this
+        fraction of the image size (0 = the same pixel as the reference).
+    distance_range : (lo, hi)
+        Distance of the rotation stations as multiples of the reference's.
+    rotation_axis : (3,) or None
+        If given, every rotation station turns the camera about this one axis (reference camera
+        frame) through the point: a degenerate capture.
     shuffle : bool
         Stations in random order (the reference is then not the first).
     hints : bool
@@ -180,23 +198,36 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
 
     dir0 = rng.normal(size=3)
     dir0 /= np.linalg.norm(dir0)
-    w_T_c0 = _look_at(w_p, dir0, d0, target_px(0.1), rng.uniform(-np.pi, np.pi), K)
+    roll0 = rng.uniform(-np.pi, np.pi)
+    uv0 = target_px(0.1)
+    w_T_c0 = _look_at(w_p, dir0, d0, uv0, roll0, K)
     cams = [w_T_c0]
+    extent = np.asarray(translation_extent, dtype=np.float64) * d0
     for _ in range(n_translations):
         for attempt in range(1000):
-            a = 0.25 * d0 * (0.97 ** (attempt // 10))
-            T = w_T_c0.copy()
-            T[:3, 3] += rng.uniform(-a, a, size=3)
+            shrink = 0.97 ** (attempt // 10)
+            T = w_T_c0.copy()   # a box in the reference camera's frame (z = the viewing direction)
+            T[:3, 3] += w_T_c0[:3, :3] @ (rng.uniform(-1, 1, size=3) * extent * shrink)
             if _in_view(K, image_size, inv_T(T), w_p):
                 break
         cams.append(T)
+    lo_deg, hi_deg = rotation_deg
     for _ in range(n_rotations):
         for attempt in range(1000):
-            axis = rng.normal(size=3)
-            axis -= axis @ dir0 * dir0
-            axis /= np.linalg.norm(axis)
-            d = exp_so3(axis * math.radians(rng.uniform(10, 40))) @ dir0
-            T = _look_at(w_p, d, d0 * rng.uniform(0.8, 1.2), target_px(0.3), rng.uniform(-np.pi, np.pi), K)
+            angle = math.radians(rng.uniform(lo_deg, hi_deg)) * rng.choice([-1.0, 1.0])
+            if rotation_axis is not None:
+                # every rotation about one axis (given in the reference camera frame) through the point
+                a = w_T_c0[:3, :3] @ (np.asarray(rotation_axis, float) / np.linalg.norm(rotation_axis))
+                Rw = exp_so3(a * angle)
+                T = make_T(Rw @ w_T_c0[:3, :3], w_p + Rw @ (w_T_c0[:3, 3] - w_p))
+            else:
+                axis = rng.normal(size=3)
+                axis -= axis @ dir0 * dir0
+                axis /= np.linalg.norm(axis)
+                d = exp_so3(axis * angle) @ dir0
+                uv_i = uv0 + (target_px(view_spread) - [w / 2, h / 2])
+                T = _look_at(w_p, d, d0 * rng.uniform(*distance_range), uv_i,
+                             roll0 + math.radians(rng.uniform(-roll_deg, roll_deg)), K)
             if _in_view(K, image_size, inv_T(T), w_p):
                 break
         cams.append(T)
