@@ -439,8 +439,8 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
     edges = [_EdgeBand(image, quad, k, n_modules) for k in range(4)]
     x = None
     for it in range(4):  # until no band moves by more than 0.25 px
-        # a first, coarse fit on wider bands brings OpenCV's corners (up to ~2 px off for
-        # small markers) close enough for the narrow bands
+        # a first, coarse fit on wider bands brings OpenCV's corners (up to ~3 px off for
+        # small blurred markers) close enough for the narrow bands
         parts = [e.select(max(e.band, WIDE_BAND_PX) if it == 0 else e.band) for e in edges]
         if any(p[2].size < 8 for p in parts):
             return None
@@ -453,20 +453,21 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
             x = np.zeros(_N_STEP)
             x[:8] = [v for e in edges for v in (e.theta, e.dm)]
             x[8], x[11], x[14] = dark, light - dark, 0.3
-        fit = _fit_steps(x, P, Q, I, idx, np.array([e.half for e in edges]))
+            prior = _edge_prior(x, float(np.ptp(quad, axis=0).max()) / max(image.shape))
+        fit = _fit_steps(x, P, Q, I, idx, np.array([e.half for e in edges]), prior)
         if fit is None:
             return None
         x, r, J = fit
         moved = max(abs(x[2 * k + 1] - e.dm) + abs(x[2 * k] - e.theta) * e.half for k, e in enumerate(edges))
         for k, e in enumerate(edges):
             e.theta, e.dm = float(x[2 * k]), float(x[2 * k + 1])
-        if moved > 3.0:  # the fit wandered off
+        if moved > MAX_SHIFT_PX:  # the fit wandered off
             return None
         if moved < 0.25 and it > 0:
             break
     sigma2 = float(r @ r) / max(r.size - _N_STEP, 1)
     try:
-        cov = np.linalg.inv(J.T @ J)[:8, :8] * sigma2  # of the lines' (theta, dm)
+        cov = np.linalg.inv(J.T @ J + prior[1])[:8, :8] * sigma2  # of the lines' (theta, dm)
     except np.linalg.LinAlgError:
         return None
     lines = np.empty((4, 2))
@@ -475,7 +476,7 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
         theta, d, A[2 * k:2 * k + 2, 2 * k:2 * k + 2] = e.line(x[2 * k], x[2 * k + 1])
         lines[k] = theta, d
     corners = _corners(lines)
-    if np.max(np.linalg.norm(corners - quad, axis=1)) > 3.0:  # the fit wandered off
+    if np.max(np.linalg.norm(corners - quad, axis=1)) > MAX_SHIFT_PX:  # the fit wandered off
         return None
     # propagate the lines' covariance to the centre (numerical Jacobian, 8 parameters)
     uv = _diagonals(corners)
@@ -491,9 +492,38 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
     return corners, quality
 
 
-WIDE_BAND_PX = 2.5  # half width of the bands of the first, coarse edge fit [px]
+WIDE_BAND_PX = 3.0  # half width of the bands of the first, coarse edge fit [px]
+MAX_SHIFT_PX = 5.0  # farther than this from OpenCV's corners, the edge fit is deemed lost [px]
 S_MIN = 0.02  # least blur scale of the edge model [px]; 0 would divide by zero
 _N_STEP = 15  # [theta_k, dm_k] for 4 edges, then a0, a_u, a_v, b0, b_u, b_v, s
+LIGHTING_VARIATION = 0.3  # relative change of the contrast across the image, 1 sigma
+BLUR_PRIOR = (0.5, 0.5)  # the edge's logistic scale s [px]: mean, sigma (s = 0.55 for a 1 px Gaussian)
+_RESIDUAL_GREY = 5.0  # a typical residual [grey levels]: the unit of the priors' weights
+
+
+def _edge_prior(x0: NDArray[np.float64], share: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Mean and information of a weak prior on the edge model's parameters.
+
+    The data of a large marker swamp it.  It matters for a tiny, blurred one, whose edges are
+    a few dozen pixels of nearly linear ramp (the bands are half a module wide): there the
+    fit could trade the edges' places for a change of the grey levels, the blur or a lighting
+    gradient.  The prior holds
+      - the lighting slopes a_u, a_v, b_u, b_v [grey levels per marker size] at 0 +- a
+        ``LIGHTING_VARIATION`` change of the contrast across the image, scaled to the
+        marker's ``share`` of the image (lighting varies smoothly across a scene, so over a
+        small marker it is nearly flat);
+      - the levels a0, b0 at their initial estimates (``x0``) +- half the contrast;
+      - the blur s at ``BLUR_PRIOR``.
+    """
+    contrast = float(x0[11])
+    sigma = np.full(_N_STEP, np.inf)
+    sigma[[9, 10, 12, 13]] = max(LIGHTING_VARIATION * contrast * share, 0.5)
+    sigma[[8, 11]] = 0.5 * contrast
+    sigma[14] = BLUR_PRIOR[1]
+    mu = x0.copy()
+    mu[[9, 10, 12, 13]] = 0.0
+    mu[14] = BLUR_PRIOR[0]
+    return mu, np.diag((_RESIDUAL_GREY / sigma) ** 2)
 
 
 def _step_residual(x: NDArray[np.float64], P: NDArray[np.float64], Q: NDArray[np.float64],
@@ -547,24 +577,27 @@ def _step_residual(x: NDArray[np.float64], P: NDArray[np.float64], Q: NDArray[np
 
 def _fit_steps(x: NDArray[np.float64], P: NDArray[np.float64], Q: NDArray[np.float64],
                I: NDArray[np.float64], idx: NDArray[np.intp], half: NDArray[np.float64],
-               iterations: int = 12):
+               prior: tuple[NDArray[np.float64], NDArray[np.float64]], iterations: int = 12):
     """Levenberg-Marquardt on the edge model; ``half[k]`` is half the length of edge k [px].
 
+    ``prior = (mean, information)``, (15,) and (15, 15), of a Gaussian prior on x.
     Returns (x, residual, Jacobian), or None if it fails.
     """
+    mu, info = prior
     lam = 1e-3
     r, J = _step_residual(x, P, Q, I, idx)
-    cost = float(r @ r)
+    cost = float(r @ r) + float((x - mu) @ info @ (x - mu))
     for _ in range(iterations):
-        A = J.T @ J
+        A = J.T @ J + info
+        g = J.T @ r + info @ (x - mu)
         try:
-            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -(J.T @ r))
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
         except np.linalg.LinAlgError:
             return None
         x_new = x + step
         x_new[14] = max(x_new[14], S_MIN)
         r_new, J_new = _step_residual(x_new, P, Q, I, idx)
-        cost_new = float(r_new @ r_new)
+        cost_new = float(r_new @ r_new) + float((x_new - mu) @ info @ (x_new - mu))
         if cost_new < cost:
             x, r, J, cost = x_new, r_new, J_new, cost_new
             lam *= 0.1
