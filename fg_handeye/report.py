@@ -359,7 +359,7 @@ def _fig_scatter(res: Array, outlier: NDArray[np.bool_], sigma: float, path: Pat
 
 
 def _fig_stations(ids: list[str], norm: Array, status: list[str], sigma: float, path: Path) -> None:
-    fig = _figure(max(6.0, 0.22 * len(ids) + 1.5), 3.4)
+    fig = _figure(min(max(6.0, 0.22 * len(ids) + 1.5), 12.0), 3.4)
     ax = fig.add_subplot()
     colors = {"used": "#1f77b4", "outlier": "#d62728", "skipped": "#bbbbbb"}
     x = np.arange(len(ids))
@@ -368,14 +368,16 @@ def _fig_stations(ids: list[str], norm: Array, status: list[str], sigma: float, 
     top = max(float(np.nanmax(norm)) if np.isfinite(norm).any() else 0.0, 1e-9)
     for k, s in enumerate(status):
         if s == "skipped":
-            ax.text(k, 0.02 * top, "skipped", rotation=90, ha="center", va="bottom", fontsize=7, color="0.3")
+            if len(ids) <= 60:
+                ax.text(k, 0.02 * top, "skipped", rotation=90, ha="center", va="bottom", fontsize=7, color="0.3")
         elif s == "outlier":
             ax.text(k, h[k], "outlier", rotation=90, ha="center", va="bottom", fontsize=7, color="#d62728")
     if math.isfinite(sigma):
         ax.axhline(sigma * math.sqrt(2), ls="--", color="0.4", lw=1, label="pixel_sigma x sqrt(2): expected RMS")
         ax.axhline(3 * sigma * math.sqrt(2), ls=":", color="0.4", lw=1, label="3 x that")
         ax.legend(fontsize=7, loc="upper right")
-    ax.set_xticks(x, ids, rotation=90, fontsize=7)
+    step = max(1, math.ceil(len(ids) / 50))  # at most ~50 readable station labels
+    ax.set_xticks(x[::step], ids[::step], rotation=90, fontsize=7)
     ax.set_ylabel("|residual| [px]")
     ax.set_title("residual per station (blue used, red outlier, grey skipped)")
     fig.savefig(path)
