@@ -412,11 +412,20 @@ class _EdgeBand:
         self.Q = (self.P + self.mid - centre) / max(float(np.ptp(quad, axis=0).max()), 1.0)
 
     def select(self, band: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-        """(P, Q, I) of the pixels within ``band`` px of the current line."""
+        """(P, Q, I) of the pixels within ``band`` px of the current line.
+
+        At most about ``MAX_EDGE_PIXELS``: a long edge keeps whole cross-sections, the pixels
+        of every k-th 1 px slice along it (thinning in raster order would keep pixels at
+        the same places across the edge, row after row, and bias its position).
+        """
         c, s = math.cos(self.theta), math.sin(self.theta)
         dist = self.P[:, 0] * c + self.P[:, 1] * s - self.dm
         along = self.P[:, 1] * c - self.P[:, 0] * s
         sel = (np.abs(dist) <= band) & (np.abs(along) <= self.half - self.margin)
+        n = int(sel.sum())
+        if n > MAX_EDGE_PIXELS:
+            k = -(-n // MAX_EDGE_PIXELS)
+            sel &= np.floor(along).astype(np.int64) % k == 0
         return self.P[sel], self.Q[sel], self.I[sel]
 
     def line(self, theta: float, dm: float) -> tuple[float, float, NDArray[np.float64]]:
@@ -454,7 +463,8 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
             x[:8] = [v for e in edges for v in (e.theta, e.dm)]
             x[8], x[11], x[14] = dark, light - dark, 0.3
             prior = _edge_prior(x, float(np.ptp(quad, axis=0).max()) / max(image.shape))
-        fit = _fit_steps(x, P, Q, I, idx, np.array([e.half for e in edges]), prior)
+        fit = _fit_steps(x, P, Q, I, idx, np.array([e.half for e in edges]), prior,
+                         iterations=4 if it == 0 else 12)  # the coarse fit need not converge
         if fit is None:
             return None
         x, r, J = fit
@@ -493,6 +503,10 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
 
 
 WIDE_BAND_PX = 3.0  # half width of the bands of the first, coarse edge fit [px]
+# Pixels fitted per edge and pass, at most.  An edge's place is known to about
+# noise / (contrast sqrt(n)) px; with n = 300, noise 3 and contrast 200 that is ~0.001 px,
+# far below the other errors, while the fit's time grows with n.
+MAX_EDGE_PIXELS = 300
 MAX_SHIFT_PX = 5.0  # farther than this from OpenCV's corners, the edge fit is deemed lost [px]
 S_MIN = 0.02  # least blur scale of the edge model [px]; 0 would divide by zero
 _N_STEP = 15  # [theta_k, dm_k] for 4 edges, then a0, a_u, a_v, b0, b_u, b_v, s
@@ -549,14 +563,14 @@ def _step_residual(x: NDArray[np.float64], P: NDArray[np.float64], Q: NDArray[np
     error function of a Gaussian blur, F is odd about the edge, which is all the edge's
     position depends on.
     """
-    theta, dm = x[0:8:2][idx], x[1:8:2][idx]
+    cos4, sin4 = np.cos(x[0:8:2]), np.sin(x[0:8:2])
+    c, sn, dm = cos4[idx], sin4[idx], x[1:8:2][idx]
     a0, au, av, b0, bu, bv, s = x[8:]
-    c, sn = np.cos(theta), np.sin(theta)
     delta = P[:, 0] * c + P[:, 1] * sn - dm
-    zp = np.clip((delta + 0.5) / s, -60.0, 60.0)
-    zm = np.clip((delta - 0.5) / s, -60.0, 60.0)
-    sp_p, sp_m = np.logaddexp(0.0, zp), np.logaddexp(0.0, zm)
-    sg_p, sg_m = 1.0 / (1.0 + np.exp(-zp)), 1.0 / (1.0 + np.exp(-zm))
+    zp = (delta + 0.5) / s
+    zm = (delta - 0.5) / s
+    sp_p, sg_p = _softplus_sigmoid(zp)
+    sp_m, sg_m = _softplus_sigmoid(zm)
     F = s * (sp_p - sp_m)
     B = b0 + bu * Q[:, 0] + bv * Q[:, 1]
     r = a0 + au * Q[:, 0] + av * Q[:, 1] + B * F - I
@@ -573,6 +587,13 @@ def _step_residual(x: NDArray[np.float64], P: NDArray[np.float64], Q: NDArray[np
     J[:, 13] = Q[:, 1] * F
     J[:, 14] = B * (sp_p - sp_m - zp * sg_p + zm * sg_m)
     return r, J
+
+
+def _softplus_sigmoid(z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``log(1 + e^z)`` and ``1 / (1 + e^-z)``, stable for any z, from one exponential."""
+    e = np.exp(-np.abs(z))
+    inv = 1.0 / (1.0 + e)
+    return np.maximum(z, 0.0) + np.log1p(e), np.where(z >= 0, inv, e * inv)
 
 
 def _fit_steps(x: NDArray[np.float64], P: NDArray[np.float64], Q: NDArray[np.float64],
