@@ -399,14 +399,22 @@ class _EdgeBand:
         self.mid = 0.5 * (p0 + p1)
         self.theta = math.atan2(nrm[1], nrm[0])
         self.dm = 0.0  # the line is n(theta) . (p - mid) = dm
-        lo = np.floor(np.minimum(p0, p1) - WIDE_BAND_PX - 1).astype(int)
-        hi = np.ceil(np.maximum(p0, p1) + WIDE_BAND_PX + 1).astype(int)
-        u0, v0 = max(lo[0], 0), max(lo[1], 0)
-        u1, v1 = min(hi[0], w - 1), min(hi[1], h - 1)
-        du = np.arange(u0, u1 + 1, dtype=np.float64) - self.mid[0]
-        dv = np.arange(v0, v1 + 1, dtype=np.float64) - self.mid[1]
-        self.P = np.column_stack([np.tile(du, dv.size), np.repeat(dv, du.size)])
-        self.I = image[v0:v1 + 1, u0:u1 + 1].ravel().astype(np.float64)
+        # the pixels that any band can reach: within the coarse band of the line, once it
+        # has moved as far as it may (a rotated rectangle, rasterised by OpenCV)
+        import cv2
+
+        reach = WIDE_BAND_PX + MAX_SHIFT_PX
+        t_dir = np.array([-nrm[1], nrm[0]])
+        rect = np.array([self.mid + a * self.half * t_dir + b * reach * nrm
+                         for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+        u0, v0 = np.maximum(np.floor(rect.min(axis=0)).astype(int), 0)
+        u1, v1 = np.minimum(np.ceil(rect.max(axis=0)).astype(int), [w - 1, h - 1])
+        mask = np.zeros((max(v1 - v0 + 1, 0), max(u1 - u0 + 1, 0)), np.uint8)
+        if mask.size:
+            cv2.fillConvexPoly(mask, np.round((rect - [u0, v0]) * 16).astype(np.int32), 1, shift=4)
+        vs, us = np.nonzero(mask)
+        self.P = np.column_stack([us + (u0 - self.mid[0]), vs + (v0 - self.mid[1])])
+        self.I = image[vs + v0, us + u0].astype(np.float64)
         # coordinates about the square's centre, in units of its size, for the lighting model
         centre = quad.mean(axis=0)
         self.Q = (self.P + self.mid - centre) / max(float(np.ptp(quad, axis=0).max()), 1.0)
@@ -504,9 +512,9 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
 
 WIDE_BAND_PX = 3.0  # half width of the bands of the first, coarse edge fit [px]
 # Pixels fitted per edge and pass, at most.  An edge's place is known to about
-# noise / (contrast sqrt(n)) px; with n = 300, noise 3 and contrast 200 that is ~0.001 px,
+# noise / (contrast sqrt(n)) px; with n = 200, noise 3 and contrast 200 that is ~0.001 px,
 # far below the other errors, while the fit's time grows with n.
-MAX_EDGE_PIXELS = 300
+MAX_EDGE_PIXELS = 200
 MAX_SHIFT_PX = 5.0  # farther than this from OpenCV's corners, the edge fit is deemed lost [px]
 S_MIN = 0.02  # least blur scale of the edge model [px]; 0 would divide by zero
 _N_STEP = 15  # [theta_k, dm_k] for 4 edges, then a0, a_u, a_v, b0, b_u, b_v, s
