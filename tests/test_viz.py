@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -256,7 +256,13 @@ def _free_port() -> int:
 
 
 def _rerun_cli() -> str | None:
-    exe = Path(sys.executable).with_name("rerun")
+    """The rerun binary itself (rerun_cli/rerun), not the Python wrapper script that would leave
+    the binary running when terminated."""
+    try:
+        import rerun_cli
+    except ImportError:
+        return shutil.which("rerun")
+    exe = Path(rerun_cli.__file__).with_name("rerun")
     return str(exe) if exe.exists() else shutil.which("rerun")
 
 
@@ -270,7 +276,7 @@ def test_record_connect_streams_to_a_viewer_server(tmp_path):
     got = tmp_path / "received.rrd"
     proc = subprocess.Popen([_rerun_cli(), "--bind", "127.0.0.1", "--port", str(port), "--save", str(got)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env={**os.environ, "RERUN_ANALYTICS": "0"})
+                            env={**os.environ, "RERUN_ANALYTICS": "0"}, start_new_session=True)
     try:
         deadline = time.time() + 15
         while time.time() < deadline:
@@ -280,8 +286,12 @@ def test_record_connect_streams_to_a_viewer_server(tmp_path):
             time.sleep(0.1)
         viz.record(ds, cal, connect=f"rerun+http://127.0.0.1:{port}/proxy")
         time.sleep(0.5)
-    finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+    finally:  # stop the server and anything it started (its own process group)
+        try:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(timeout=10)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
     schema = RrdReader(got).stream().collect().schema()  # the server's file may lack a footer
     assert "/world/base/flange/point" in schema.entity_paths()
