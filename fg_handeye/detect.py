@@ -24,6 +24,7 @@ Pixel coordinates follow OpenCV: integer coordinates are pixel centres.
 
 from __future__ import annotations
 
+import logging
 import math
 import os
 import sys
@@ -36,6 +37,8 @@ from numpy.typing import NDArray
 
 from .dataset import Marker
 from .errors import InvalidInputError
+
+_log = logging.getLogger(__name__)
 
 BORDER_PX = 2.0  # a marker with a corner (or a dot with a pixel) this close to the image edge is "cut"
 
@@ -165,7 +168,11 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
         The expected ``(width, height)``; an image of another size gets status
         ``"wrong image size WxH, expected W0xH0"``.
     workers : int
-        Worker processes; 1 (or 0) detects in this process.
+        Worker processes; 1 (or 0) detects in this process.  The workers are started by a
+        fork server (POSIX) or spawned, never bare-forked from this process (a fork after
+        OpenCV's thread pool has run deadlocks), so, as with any such pool, a script must
+        call this under ``if __name__ == "__main__":``.  Should the workers die, the rest is
+        detected in this process, with a logged warning.
     progress : bool
         Show a progress line on stderr.
 
@@ -180,31 +187,36 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
     size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
     n = len(paths)
     bar = _Progress(n) if progress else None
-    if workers <= 1 or n <= 1:
-        out = []
-        for p in paths:
-            out.append(_detect_file(p, marker, size))
-            if bar:
-                bar.step(1)
-    else:
+    # chunks amortise the inter-process traffic; several per worker balance the load
+    chunk = max(1, min(32, n // (4 * max(workers, 1))))
+    chunks = [paths[i:i + chunk] for i in range(0, n, chunk)]
+    results: list[list[Detection] | None] = [None] * len(chunks)
+    if workers > 1 and len(chunks) > 1:
         import concurrent.futures as cf
+        from concurrent.futures.process import BrokenProcessPool
 
-        # chunks amortise the inter-process traffic; several per worker balance the load
-        chunk = max(1, min(32, n // (4 * workers)))
-        chunks = [paths[i:i + chunk] for i in range(0, n, chunk)]
-        results: list[list[Detection] | None] = [None] * len(chunks)
-        with cf.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=_mp_context(),
-                                    initializer=_worker_init) as pool:
-            futures = {pool.submit(_detect_chunk, c, marker, size): k for k, c in enumerate(chunks)}
-            for fut in cf.as_completed(futures):
-                k = futures[fut]
-                results[k] = fut.result()
-                if bar:
-                    bar.step(len(chunks[k]))
-        out = [d for r in results for d in r]  # type: ignore[union-attr]
+        try:
+            with cf.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=_mp_context(),
+                                        initializer=_worker_init) as pool:
+                futures = {pool.submit(_detect_chunk, c, marker, size): k for k, c in enumerate(chunks)}
+                for fut in cf.as_completed(futures):
+                    k = futures[fut]
+                    results[k] = fut.result()
+                    if bar:
+                        bar.step(len(chunks[k]))
+        except BrokenProcessPool as e:
+            # a worker died: typically a script that calls this at import time, without
+            # ``if __name__ == "__main__":``, which a fork-server worker re-runs
+            _log.warning("detection workers failed (%s); detecting the remaining %d images in "
+                         "this process. A script that calls detect_images must do so under "
+                         "'if __name__ == \"__main__\":'", e,
+                         sum(len(c) for c, r in zip(chunks, results) if r is None))
+    for k, c in enumerate(chunks):
+        if results[k] is None:
+            results[k] = _detect_chunk(c, marker, size, bar)
     if bar:
         bar.close()
-    return out
+    return [d for r in results for d in r]  # type: ignore[union-attr]
 
 
 def _mp_context():
@@ -229,8 +241,14 @@ def _worker_init() -> None:
     cv2.setNumThreads(1)  # one process per core already
 
 
-def _detect_chunk(paths: list[str], marker: Marker, size: tuple[int, int] | None) -> list[Detection]:
-    return [_detect_file(p, marker, size) for p in paths]
+def _detect_chunk(paths: list[str], marker: Marker, size: tuple[int, int] | None,
+                  bar: _Progress | None = None) -> list[Detection]:
+    out = []
+    for p in paths:
+        out.append(_detect_file(p, marker, size))
+        if bar:
+            bar.step(1)
+    return out
 
 
 def _detect_file(path: str, marker: Marker, size: tuple[int, int] | None) -> Detection:
@@ -419,10 +437,11 @@ class _EdgeBand:
         centre = quad.mean(axis=0)
         self.Q = (self.P + self.mid - centre) / max(float(np.ptp(quad, axis=0).max()), 1.0)
 
-    def select(self, band: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    def select(self, band: float, max_pixels: int) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                           NDArray[np.float64]]:
         """(P, Q, I) of the pixels within ``band`` px of the current line.
 
-        At most about ``MAX_EDGE_PIXELS``: a long edge keeps whole cross-sections, the pixels
+        At most about ``max_pixels``: a long edge keeps whole cross-sections, the pixels
         of every k-th 1 px slice along it (thinning in raster order would keep pixels at
         the same places across the edge, row after row, and bias its position).
         """
@@ -431,8 +450,8 @@ class _EdgeBand:
         along = self.P[:, 1] * c - self.P[:, 0] * s
         sel = (np.abs(dist) <= band) & (np.abs(along) <= self.half - self.margin)
         n = int(sel.sum())
-        if n > MAX_EDGE_PIXELS:
-            k = -(-n // MAX_EDGE_PIXELS)
+        if n > max_pixels:
+            k = -(-n // max_pixels)
             sel &= np.floor(along).astype(np.int64) % k == 0
         return self.P[sel], self.Q[sel], self.I[sel]
 
@@ -458,7 +477,8 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
     for it in range(4):  # until no band moves by more than 0.25 px
         # a first, coarse fit on wider bands brings OpenCV's corners (up to ~3 px off for
         # small blurred markers) close enough for the narrow bands
-        parts = [e.select(max(e.band, WIDE_BAND_PX) if it == 0 else e.band) for e in edges]
+        parts = [e.select(max(e.band, WIDE_BAND_PX), COARSE_EDGE_PIXELS) if it == 0
+                 else e.select(e.band, MAX_EDGE_PIXELS) for e in edges]
         if any(p[2].size < 8 for p in parts):
             return None
         P, Q, I = (np.concatenate([p[j] for p in parts]) for j in range(3))
@@ -472,7 +492,7 @@ def _refine_quad(image: NDArray[np.uint8], quad: NDArray[np.float64], n_modules:
             x[8], x[11], x[14] = dark, light - dark, 0.3
             prior = _edge_prior(x, float(np.ptp(quad, axis=0).max()) / max(image.shape))
         fit = _fit_steps(x, P, Q, I, idx, np.array([e.half for e in edges]), prior,
-                         iterations=4 if it == 0 else 12)  # the coarse fit need not converge
+                         iterations=3 if it == 0 else 12)  # the coarse fit need not converge
         if fit is None:
             return None
         x, r, J = fit
@@ -515,6 +535,7 @@ WIDE_BAND_PX = 3.0  # half width of the bands of the first, coarse edge fit [px]
 # noise / (contrast sqrt(n)) px; with n = 200, noise 3 and contrast 200 that is ~0.001 px,
 # far below the other errors, while the fit's time grows with n.
 MAX_EDGE_PIXELS = 200
+COARSE_EDGE_PIXELS = 80  # the same for the coarse fit, which only has to come within a band
 MAX_SHIFT_PX = 5.0  # farther than this from OpenCV's corners, the edge fit is deemed lost [px]
 S_MIN = 0.02  # least blur scale of the edge model [px]; 0 would divide by zero
 _N_STEP = 15  # [theta_k, dm_k] for 4 edges, then a0, a_u, a_v, b0, b_u, b_v, s
