@@ -50,7 +50,6 @@ DARK = Marker(type="dot", polarity="dark")
 BRIGHT = Marker(type="dot", polarity="bright")
 MARKER_M = 0.04  # the marker's size [m]; only its size in pixels matters
 SIZE_BINS = [(20, 40), (40, 80), (80, 200.001)]
-TILT_BINS = [(0, 30), (30, 45), (45, 60.001)]
 
 
 def intrinsics(size: tuple[int, int]) -> np.ndarray:
@@ -90,13 +89,32 @@ def by_bin(err, key, bins, label) -> list[str]:
     return out
 
 
+def opencv_centre(img: np.ndarray, method: str) -> np.ndarray | None:
+    """The centre from OpenCV's own corners (diagonals), with one of its corner refinements."""
+    import cv2
+
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = getattr(cv2.aruco, f"CORNER_REFINE_{method}")
+    det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50), params)
+    corners, ids, _ = det.detectMarkers(img)
+    if ids is None or ARUCO.id not in ids.ravel():
+        return None
+    q = np.asarray(corners[list(ids.ravel()).index(ARUCO.id)], float).reshape(4, 2)
+    h = np.hstack([q, np.ones((4, 1))])
+    x = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
+    return x[:2] / x[2]
+
+
 def accuracy(rng: np.random.Generator, n: int) -> None:
     print("1. ArUco DICT_4X4_50: |detected - projected marker centre|")
     scenes = [scene(rng, ARUCO, SIZES[k % 3]) for k in range(n)]
+    methods = ("NONE", "SUBPIX", "CONTOUR", "APRILTAG")
     for name, kw in [("clean, supersample 8", dict(supersample=8)),
                      ("clean, supersample 4 (render sampling noise included)", dict(supersample=4)),
                      ("blur 1 px + noise 3, supersample 8", dict(supersample=8, blur_sigma_px=1.0, noise_sigma=3.0))]:
+        compare = "supersample 4" not in name
         err, side, fails = [], [], []
+        err_cv: dict[str, list[float]] = {m: [] for m in methods}
         for sc in scenes:
             img, uv = render(sc, rng, **kw)
             d = detect_marker(img, ARUCO)
@@ -105,22 +123,30 @@ def accuracy(rng: np.random.Generator, n: int) -> None:
                 side.append(sc["side_px"])
             else:
                 fails.append(d.status)
+            for m in methods if compare else ():
+                c = opencv_centre(img, m)
+                if c is not None:
+                    err_cv[m].append(np.linalg.norm(c - uv))
         print(f"   {name}: {stats(err)}  failed {len(fails)}/{n} {sorted(set(fails))}")
         for line in by_bin(err, side, SIZE_BINS, "side"):
             print(line)
+        for m in methods if compare else ():
+            print(f"      OpenCV's corners alone, CORNER_REFINE_{m:8s}: {stats(err_cv[m])}  found {len(err_cv[m])}/{n}")
 
     print("2. Dots (dark and bright alternately): detector error = |detected - ellipse centre|;")
     print("   perspective bias = |ellipse centre - projected disc centre| (what the detector cannot see)")
     scenes = [scene(rng, DARK if k % 2 == 0 else BRIGHT, SIZES[k % 3]) for k in range(n)]
-    bias, bias_vec_rel, tilt, side = [], [], [], []
+    bias, k_bias, phi, side = [], [], [], []
     for sc in scenes:
         c = dot_image_centre(camera_T_marker=sc["T"], K=sc["K"], marker_size_m=MARKER_M)
         p = sc["K"] @ sc["T"][:3, 3]
-        b = c - p[:2] / p[2]
-        bias.append(np.linalg.norm(b))
-        # the bias relative to the dot's radius in px
-        bias_vec_rel.append(np.linalg.norm(b) / (0.5 * sc["side_px"]))
-        tilt.append(sc["tilt_deg"])
+        b = np.linalg.norm(c - p[:2] / p[2])
+        f = sc["K"][0, 0]
+        r_px = 0.5 * f * MARKER_M / np.linalg.norm(sc["T"][:3, 3])  # the dot's radius seen squarely
+        bias.append(b)
+        k_bias.append(b * f / r_px ** 2)
+        # angle between the dot's plane and the image plane
+        phi.append(math.degrees(math.acos(min(abs(sc["T"][2, 2]), 1.0))))
         side.append(sc["side_px"])
     for name, kw in [("clean, supersample 8", dict(supersample=8)),
                      ("blur 1 px + noise 3, supersample 8", dict(supersample=8, blur_sigma_px=1.0, noise_sigma=3.0))]:
@@ -138,21 +164,25 @@ def accuracy(rng: np.random.Generator, n: int) -> None:
         print(f"      against the projected centre (detector error + bias): {stats(err_proj)}")
     bias = np.array(bias)
     print(f"   perspective bias: mean {bias.mean():.4f}  {stats(bias)}")
-    print(f"      relative to the dot's radius in px: mean {np.mean(bias_vec_rel):.5f}, max {np.max(bias_vec_rel):.5f}")
     for line in by_bin(bias, side, SIZE_BINS, "side"):
         print(line)
-    for line in by_bin(bias, tilt, TILT_BINS, "tilt"):
-        print(line)
+    print("      k = bias f / r^2 (r the dot's radius in px, f the focal length in px), by the angle")
+    print("      phi between the dot's plane and the image plane:")
+    k_bias, phi = np.array(k_bias), np.array(phi)
+    for lo, hi in [(0, 15), (15, 30), (30, 45), (45, 60), (60, 90)]:
+        sel = (phi >= lo) & (phi < hi)
+        if sel.any():
+            print(f"      phi {lo:2d}-{hi:2d} deg: n={sel.sum():3d}  k mean {k_bias[sel].mean():.3f}  "
+                  f"max {k_bias[sel].max():.3f}  (sin phi at the bin's middle {math.sin(math.radians((lo + hi) / 2)):.3f})")
 
 
 def varied(rng: np.random.Generator, n: int) -> None:
     print(f"3. Varied set: {n} images, sizes {', '.join(f'{w}x{h}' for w, h in SIZES)}, "
           "blur 0-1 px, noise 0-3, lighting 0-0.2")
-    markers = [ARUCO, DARK, BRIGHT]
     err = {"aruco": [], "dot": []}
     fails = []
     for k in range(n):
-        marker = markers[k % 3] if k % 2 else ARUCO  # half ArUco, half dots
+        marker = [ARUCO, ARUCO, DARK, BRIGHT][k % 4]  # half ArUco, half dots
         sc = scene(rng, marker, SIZES[rng.integers(3)])
         img, uv = render(sc, rng, supersample=8, blur_sigma_px=rng.uniform(0, 1), noise_sigma=rng.uniform(0, 3),
                          lighting=rng.uniform(0, 0.2))

@@ -249,3 +249,25 @@ def test_detect_images_workers_agree_with_one_process(files):
     # without image_size, any size is detected
     assert detect_images([d / "small.png"], ARUCO)[0].status != "wrong image size"
     assert detect_images([], ARUCO) == []
+
+
+def test_detect_images_survives_a_script_without_main_guard(files, tmp_path):
+    # fork-server workers re-run an unguarded script, which then fails in them; the pool
+    # breaks and detect_images finishes in the calling process, with a warning
+    import subprocess
+    import sys
+
+    d, _, _ = files
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "import logging\n"
+        "from fg_handeye.dataset import Marker\n"
+        "from fg_handeye.detect import detect_images\n"
+        "logging.basicConfig()\n"
+        f"out = detect_images([{str(d / 'grey.png')!r}] * 4 + [{str(d / 'empty.png')!r}],\n"
+        "                    Marker(type='aruco', dictionary='DICT_4X4_50', id=7), workers=2)\n"
+        "print([o.status for o in out])\n")
+    run = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip().splitlines()[-1].startswith("['ok', 'ok', 'ok', 'ok', 'unreadable image:")
+    assert "detecting the remaining" in run.stderr
