@@ -1,21 +1,25 @@
 """Sub-pixel detection of the fixed point (an ArUco marker's or a dot's centre) in images.
 
 ArUco
-    OpenCV's ``ArucoDetector`` finds and decodes the marker.  Each of the four outer edges of
-    its black square is then refined by fitting a blurred step,
+    OpenCV's ``ArucoDetector`` finds and decodes the marker (a fast pass, then fuller ones if
+    it is missed: see ``_find_aruco``).  The four outer edges of its black square are then
+    fitted together to the pixels of a band around each edge, by Levenberg-Marquardt, with
+    the model (``_step_residual``)
 
-    .. math:: I(p) = a(t) + b(t) \\, \\sigma\\big((n_\\theta \\cdot p - d) / s\\big),
+    .. math:: I(p) = A(p) + B(p) \\, F\\big(n(\\theta_k) \\cdot p - d_k\\big),
 
-    with the logistic step :math:`\\sigma`, to the pixels of a band around the edge (Levenberg-Marquardt; ``a``, ``b`` linear along the edge
-    ``t`` to follow uneven lighting), and adjacent edge lines are intersected.  The fixed point
-    is the intersection of the diagonals of the four corners, which is exactly the image of
-    the square's centre under perspective.
+    a line :math:`(\\theta_k, d_k)` per edge; the black level ``A`` and the contrast ``B``
+    planar across the marker (uneven lighting) and shared by the edges; ``F`` a logistic step
+    of scale ``s`` (the blur) integrated over a pixel.  Weak priors on the photometry keep
+    tiny, blurred markers well posed (``_edge_prior``).  Adjacent lines meet at the corners,
+    and the fixed point is the intersection of the diagonals, which is exactly the image of
+    the square's centre under perspective.  The fit's covariance gives the centre's 1-sigma.
 Dot
     Otsu's threshold gives dark blobs (the image is inverted for ``polarity="bright"``); a
     candidate is a convex blob whose outline fits an ellipse and which is ringed by light
     pixels.  Its centre is the centroid of the dot's coverage, ``w = (L - I) / (L - D)``,
-    over a window around the blob, with the light level ``L`` a plane fitted to a ring around
-    the dot.  That is the centre of the dot's image (an ellipse), which under perspective is
+    over a window around the blob, with the light and dark levels ``L`` and ``D`` planes
+    fitted to a ring around the dot and to its core.  That is the centre of the dot's image (an ellipse), which under perspective is
     *not* the projection of the disc's centre; see ``docs/detection.md`` for the size of
     that bias.
 
@@ -398,6 +402,8 @@ class _EdgeBand:
 
     def __init__(self, image: NDArray[np.uint8], quad: NDArray[np.float64], k: int,
                  n_modules: int) -> None:
+        import cv2
+
         h, w = image.shape
         p0, p1 = quad[k], quad[(k + 1) % 4]
         self.length = float(np.linalg.norm(p1 - p0))
@@ -419,8 +425,6 @@ class _EdgeBand:
         self.dm = 0.0  # the line is n(theta) . (p - mid) = dm
         # the pixels that any band can reach: within the coarse band of the line, once it
         # has moved as far as it may (a rotated rectangle, rasterised by OpenCV)
-        import cv2
-
         reach = WIDE_BAND_PX + MAX_SHIFT_PX
         t_dir = np.array([-nrm[1], nrm[0]])
         rect = np.array([self.mid + a * self.half * t_dir + b * reach * nrm
