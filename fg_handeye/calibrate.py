@@ -16,12 +16,13 @@ from numpy.typing import NDArray
 
 from .closed_form import MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_motions, classify_motions, solve
 from .dataset import Dataset, Intrinsics, Setup
-from .errors import DegenerateMotionError
+from .consistency import explain_misfit
+from .errors import DegenerateMotionError, HandEyeError, InvalidInputError
 from .geometry import adjoint, inv_T, project_point
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .observability import information, least_determined, weak_directions
+from .observability import information, jacobian, least_determined, weak_directions
 from .result import Calibration, InitialEstimate, StationResult
-from .robust import CAUCHY_K, CHI2_2DOF_BOUND, chi2_inliers, consensus_start, robust_sigma
+from .robust import _fit, CAUCHY_K, CHI2_2DOF_BOUND, chi2_inliers, consensus_start, deleted_residual_inliers, robust_sigma
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +32,12 @@ Array = NDArray[np.float64]
 START_THRESHOLD_PX = 8.0
 START_THRESHOLD_SIGMAS = 8.0
 MAX_REJECTION_ROUNDS = 5
+#: where the consensus explains fewer stations than this, look for a better reading of the file
+SUSPICIOUS_SHARE = 0.6
+#: where the rejection removes more than this share of the stations, look too
+SUSPICIOUS_REJECTED = 0.2
+#: captures larger than this refine only the best consensus hypothesis
+LARGE_CAPTURE = 200
 #: rotations all below this angle are reported as weak
 SMALL_ROTATION_RAD = np.radians(5.0)
 #: outliers are only judged where the residuals have at least this many degrees of freedom
@@ -98,6 +105,22 @@ class _Capture:
     def intrinsics_fixed(self) -> bool:
         return self.ds.camera is not None and self.ds.camera.sigma is None
 
+    def inlier_test(self, est: Estimate, mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """Deleted-residual outlier test of every used station at a fit on ``mask``."""
+        poses = self.w_T_m.copy()
+        if est.w_T_m is not None:
+            poses[mask] = est.w_T_m
+        J = jacobian(poses, est.m_T_c, est.K, est.w_p)
+        cam = self.ds.camera
+        prior = None
+        if self.intrinsics_fixed:
+            J = J[:, :, [0, 1, 2, 3, 4, 5, 11, 12, 13]]
+        elif cam is not None and cam.sigma is not None:
+            s = self.ds.pixel_sigma or 1.0
+            prior = np.zeros((14, 14))
+            prior[6:11, 6:11] = np.diag(s**2 / np.maximum(cam.sigma, 1e-9) ** 2)
+        return deleted_residual_inliers(J, self.residuals(est, mask), mask, J.shape[2], self.ds.pixel_sigma, prior)
+
     def dof(self, mask: NDArray[np.bool_]) -> int:
         """Degrees of freedom of the residuals of the stations ``mask``; checked where the pixel
         noise must be estimated from them."""
@@ -157,6 +180,69 @@ def _least_squares(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, opti
     return _Final(ref=ref, cov=cov, sigma=sigma, estimated=True, note=note)
 
 
+def _polisher(cap: _Capture, options: Options):  # noqa: ANN202
+    """Least squares on a hypothesis' own stations (the consensus start's polish step)."""
+    sigma = cap.ds.pixel_sigma or 1.0
+    fixed_K = cap.ds.camera.intrinsics.vector() if cap.intrinsics_fixed else None
+
+    def polish(idx: NDArray[np.intp], cf: ClosedForm) -> ClosedForm | None:
+        mask = np.zeros(len(cap.uv), dtype=bool)
+        mask[idx] = True
+        est = Estimate(m_T_c=cf.m_T_camera, K=fixed_K if fixed_K is not None else cf.intrinsics.vector(),
+                       w_p=cf.w_p_point)
+        try:
+            ref = refine(cap.problem(mask, sigma), est, options.lm, covariance=False)
+        except HandEyeError:
+            return None
+        e = ref.estimate
+        return replace(cf, m_T_camera=e.m_T_c, intrinsics=Intrinsics.from_vector(e.K), w_p_point=e.w_p)
+
+    return polish
+
+
+def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: Array, nu: int,
+                      options: Options, timings: dict[str, float]) -> tuple[tuple[int, float], NDArray[np.bool_], _Final, ClosedForm]:
+    """One consensus hypothesis through the robust refinement; returns (score, inliers, final, start)."""
+    ds = cap.ds
+    n = len(cap.uv)
+    front = cand.depths_m > 0
+    r0 = cap.residuals(Estimate(m_T_c=cand.m_T_camera, K=cand.intrinsics.vector(), w_p=cand.w_p_point), front)
+    mask = front & (np.linalg.norm(r0, axis=1) < threshold_px)
+    _check_enough(cap, mask)
+    est = Estimate(m_T_c=cand.m_T_camera, K=K0 if ds.camera is not None else cand.intrinsics.vector(),
+                   w_p=cand.w_p_point)
+    # least squares on the consensus set: a start close enough for the robust loss
+    ls = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma or 1.0), est, options.lm, covariance=False))
+    est = Estimate(m_T_c=ls.estimate.m_T_c, K=ls.estimate.K, w_p=ls.estimate.w_p)
+    r1 = cap.residuals(est, mask)
+    sigma = ds.pixel_sigma
+    if sigma is None:  # residuals at an optimum shrink by about sqrt(nu / 2n): undo it
+        sigma = max(robust_sigma(r1[mask]) * np.sqrt(2 * mask.sum() / max(cap.dof(mask), 1)), 1e-3)
+    _, z = project_point(cap.w_T_m, est.m_T_c, est.K, est.w_p)
+    front = z > 0
+    rob = _timed(timings, refine(cap.problem(front, sigma, CAUCHY_K), est, options.lm, covariance=False))
+    est = Estimate(m_T_c=rob.estimate.m_T_c, K=rob.estimate.K, w_p=rob.estimate.w_p)
+    r2 = cap.residuals(est, front)
+    if ds.pixel_sigma is None:
+        sigma = max(robust_sigma(r2[front]) * np.sqrt(2 * n / nu), 1e-3)
+    mask = chi2_inliers(r2, sigma) & front
+    seen: set[bytes] = set()
+    for _ in range(MAX_REJECTION_ROUNDS):
+        _check_enough(cap, mask)
+        seen.add(mask.tobytes())
+        fin = _explained(cap, mask, est, lambda: _least_squares(cap, mask, est, options, timings))
+        est = Estimate(m_T_c=fin.ref.estimate.m_T_c, K=fin.ref.estimate.K, w_p=fin.ref.estimate.w_p)
+        new_mask = cap.inlier_test(fin.ref.estimate, mask) & front
+        if new_mask.tobytes() in seen:   # stable (or cycling: keep the last fit)
+            break
+        mask = new_mask
+    chi2 = float(np.sum(fin.ref.residuals_px**2) / fin.sigma**2)
+    cal = _assemble(cap, cand, fin, mask, [], timings)
+    if any(d.undetermined for d in weak_directions(cal, ds.image_size)):
+        raise DegenerateMotionError(f"{ds.name}: the inliers of this start do not determine the calibration")
+    return (int(mask.sum()), -chi2), mask, fin, cand
+
+
 def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):  # noqa: ANN001, ANN202
     """Run ``solve_it``; where the information matrix is singular, name the missing direction."""
     try:
@@ -212,10 +298,15 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     everyone = np.ones(n, dtype=bool)
     if options.robust:
         sigma_hint = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
-        cons = consensus_start(cap.w_T_m, cap.uv, motions,
-                               threshold_px=max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint))
+        threshold = max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint)
+        cons = consensus_start(cap.w_T_m, cap.uv, motions, threshold_px=threshold,
+                               polish=_polisher(cap, options) if len(cap.uv) <= LARGE_CAPTURE else None)
+        share = float(np.mean(cons.inliers))
+        if share < SUSPICIOUS_SHARE:
+            why = explain_misfit(ds, used, share, threshold)
+            if why:
+                raise InvalidInputError(why)
         cf = cons.start
-        front = cf.depths_m > 0
     else:
         cf = solve(cap.w_T_m, cap.uv, motions, cap.ids)
     timings["closed_form"] = time.perf_counter() - t0
@@ -232,26 +323,39 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         mask = everyone
         fin = _explained(cap, mask, start, lambda: _least_squares(cap, mask, start, options, timings))
     else:
-        # robust refinement from the consensus start, over every station the start sees in front
-        r0 = cap.residuals(start, everyone)
-        sigma = ds.pixel_sigma if ds.pixel_sigma is not None else max(robust_sigma(r0[cons.inliers]), 1e-3)
-        rob = _timed(timings, refine(cap.problem(front, sigma, CAUCHY_K), start, options.lm, covariance=False))
-        est = rob.estimate
-        r1 = cap.residuals(est, front)
-        if ds.pixel_sigma is None:
-            # residuals at an optimum shrink by about sqrt(nu / 2n): undo it
-            sigma = max(robust_sigma(r1[front]) * np.sqrt(2 * n / nu), 1e-3)
-        mask = chi2_inliers(r1, sigma) & front
-        for _ in range(MAX_REJECTION_ROUNDS):
-            _check_enough(cap, mask)
-            est = Estimate(m_T_c=est.m_T_c, K=est.K, w_p=est.w_p)
-            fin = _explained(cap, mask, est, lambda: _least_squares(cap, mask, est, options, timings))
-            est = fin.ref.estimate
-            new_mask = chi2_inliers(cap.residuals(est, mask), fin.sigma)
-            if np.array_equal(new_mask, mask):
-                break
-            mask = new_mask
+        # from each of the best few consensus hypotheses (one on large captures, whose closed
+        # form is accurate): least squares on its consensus set, a Cauchy-loss refinement over
+        # every station, chi-square rejection and least squares until the inliers are stable;
+        # keep the candidate with the most inliers (then the lowest chi-square)
+        best = None
+        failure: HandEyeError | None = None
+        for cand in cons.starts[:None if n <= LARGE_CAPTURE else 1]:
+            try:
+                got = _robust_candidate(cap, cand, cons.threshold_px, K0, nu, options, timings)
+            except HandEyeError as e:
+                failure = failure or e
+                continue
+            if best is None or got[0] > best[0]:
+                best = got
+        if best is None:
+            raise failure if failure is not None else DegenerateMotionError(
+                f"{ds.name}: no consistent start: the data are inconsistent with the setup")
+        _, mask, fin, cf = best
+        # the result's "initial" is the plain closed form on the final inliers (the consensus
+        # hypothesis may have been polished by least squares on its subset)
+        refs = [i for i in np.flatnonzero(mask & motions.is_translation)]
+        if refs:
+            ref = motions.reference if mask[motions.reference] else refs[0]
+            cf = _fit(cap.w_T_m, cap.uv, motions, np.flatnonzero(mask), ref) or cf
         rejected = [cap.ids[i] for i in np.flatnonzero(~mask)]
+        if len(rejected) > SUSPICIOUS_REJECTED * n:
+            why = explain_misfit(ds, used, 1.0 - len(rejected) / n, threshold)
+            if why:
+                raise InvalidInputError(why)
+            msg = (f"{len(rejected)} of {n} stations ({100 * len(rejected) / n:.0f} %) are inconsistent with the "
+                   f"rest: check the capture (poses, units, setup, detections)")
+            log.warning("%s", msg)
+            notes.append(msg)
         if rejected:
             msg = (f"rejected {len(rejected)} outlier station(s) beyond the chi-square bound "
                    f"({np.sqrt(CHI2_2DOF_BOUND):.2f} sigma = {np.sqrt(CHI2_2DOF_BOUND) * fin.sigma:.2f} px): {_list(rejected, 10)}")

@@ -34,7 +34,7 @@ def _check_output(path: str | None) -> None:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibrate import calibrate
+    from .calibrate import Options, calibrate
     from .dataset import load_dataset
 
     path = Path(args.dataset) if args.dataset else sample_path()
@@ -42,7 +42,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         log.info("no dataset given: calibrating the bundled sample %s", path)
     _check_output(args.output)
     ds = load_dataset(path)
-    cal = calibrate(ds)
+    cal = calibrate(ds, Options(robust=not args.no_robust))
     if args.output:
         cal.save(args.output)
     print(cal.summary())
@@ -83,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="calibrate from a dataset (default: the bundled sample)")
     c.add_argument("dataset", nargs="?", help="dataset v1 file (YAML or JSON); default: the bundled sample")
     c.add_argument("-o", "--output", help="write the result v1 here (YAML, or JSON for .json)")
+    c.add_argument("--no-robust", action="store_true",
+                   help="plain least squares: no consensus start, no outlier rejection")
     c.set_defaults(func=_cmd_calibrate)
 
     s = sub.add_parser("simulate", help="write a simulated dataset and its truth file")

@@ -32,6 +32,10 @@ from .geometry import QUAT_NORM_TOL, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 FORMAT_VERSION = 1
 MOTIONS = ("translation", "rotation", "free")
 MARKER_TYPES = ("aruco", "dot")
+#: no robot arm reaches this far (m): translations beyond it are millimetres labelled metres
+MAX_REACH_M = 20.0
+#: every flange pose within this distance of the base (mm) means metres labelled millimetres
+MIN_REACH_MM = 10.0
 
 
 class Setup(str, enum.Enum):
@@ -363,6 +367,15 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
             corners = np.stack([_vector(ctx, row, 3, f"corners[{j}]", sid) for j, row in enumerate(c)])
         fields.append((sid, motion, uv, image, corners))
 
+    # units that contradict length_unit: a flange pose metres away (or within a centimetre)
+    reach = float(np.max(np.linalg.norm(t_all, axis=1)))
+    if unit == "m" and reach > MAX_REACH_M:
+        far = fields[int(np.argmax(np.linalg.norm(t_all, axis=1)))][0]
+        raise ctx.fail(f"field length_unit: the translations reach {reach:.4g} m (station {far}), which "
+                       f"looks like millimetres: set length_unit: mm")
+    if unit == "mm" and reach < MIN_REACH_MM:
+        raise ctx.fail(f"field length_unit: every translation is within {reach:.3g} mm of the base, "
+                       f"which looks like metres: set length_unit: m")
     # one vectorised conversion for all poses (10,000 stations: 20 ms instead of 200)
     T_all = np.zeros((n, 4, 4))
     T_all[:, :3, :3] = quat_xyzw_to_matrix(q_all)

@@ -137,9 +137,9 @@ def weak_directions(cal: Calibration, image_size: tuple[int, int]) -> list[Direc
 _USER_UNIT = np.r_[[np.radians(1.0)] * 3, [1e-3] * 3, [1.0] * 5, [1e-3] * 3]
 
 
-def information(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, sigma_px: float) -> Array:
-    """Information matrix (14, 14) of [hand-eye (right tangent), intrinsics, point] with the station
-    poses held fixed, from numerical Jacobians of the projection (numpy only, O(n))."""
+def jacobian(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array) -> Array:
+    """(n, 2, 14) Jacobian of each station's pixel by [hand-eye (right tangent), intrinsics,
+    point], station poses held fixed; central differences (numpy only, O(n))."""
     def residual(x: Array) -> Array:
         uv, _ = project_point(w_T_m, m_T_c @ exp_se3(x[:6]), K + x[6:11], w_p + x[11:14])
         return uv.ravel()
@@ -151,6 +151,12 @@ def information(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, sigma_px: floa
         e = np.zeros(14)
         e[j] = h
         J[:, j] = (residual(x0 + e) - residual(x0 - e)) / (2 * h)
+    return J.reshape(len(w_T_m), 2, 14)
+
+
+def information(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, sigma_px: float) -> Array:
+    """Information matrix (14, 14) of [hand-eye, intrinsics, point], station poses held fixed."""
+    J = jacobian(w_T_m, m_T_c, K, w_p).reshape(-1, 14)
     return J.T @ J / sigma_px**2
 
 
