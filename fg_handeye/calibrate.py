@@ -38,6 +38,9 @@ SUSPICIOUS_SHARE = 0.6
 SUSPICIOUS_REJECTED = 0.2
 #: captures larger than this refine only the best consensus hypothesis
 LARGE_CAPTURE = 200
+#: hypotheses of the consensus start where each is polished by least squares (small captures);
+#: enough for 99.99 % confidence of one clean subset of 10 at 30 % outliers... up to 25 %
+MAX_POLISHED_HYPOTHESES = 150
 #: rotations all below this angle are reported as weak
 SMALL_ROTATION_RAD = np.radians(5.0)
 #: outliers are only judged where the residuals have at least this many degrees of freedom
@@ -299,8 +302,10 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     if options.robust:
         sigma_hint = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
         threshold = max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint)
+        small = len(cap.uv) <= LARGE_CAPTURE
         cons = consensus_start(cap.w_T_m, cap.uv, motions, threshold_px=threshold,
-                               polish=_polisher(cap, options) if len(cap.uv) <= LARGE_CAPTURE else None)
+                               polish=_polisher(cap, options) if small else None,
+                               max_hypotheses=MAX_POLISHED_HYPOTHESES if small else 500)
         share = float(np.mean(cons.inliers))
         if share < SUSPICIOUS_SHARE:
             why = explain_misfit(ds, used, share, threshold)

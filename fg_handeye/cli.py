@@ -30,7 +30,7 @@ def _check_output(path: str | None) -> None:
         return
     folder = Path(path).parent
     if not folder.is_dir():
-        raise InvalidInputError(f"{path}: cannot write the result: folder {folder} does not exist")
+        raise InvalidInputError(f"{path}: cannot write: folder {folder} does not exist")
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -41,6 +41,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if not args.dataset:
         log.info("no dataset given: calibrating the bundled sample %s", path)
     _check_output(args.output)
+    _check_output(args.rerun)
+    _check_output(args.report)
     ds = load_dataset(path)
     cal = calibrate(ds, Options(robust=not args.no_robust))
     if args.output:
@@ -48,6 +50,28 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     print(cal.summary())
     if args.output:
         print(f"result written to {args.output}")
+    if args.rerun or args.spawn or args.connect:
+        from .viz import record
+
+        record(ds, cal, save=args.rerun, spawn=args.spawn, connect=args.connect)
+        if args.rerun:
+            print(f"recording written to {args.rerun}")
+    if args.report:
+        from .report import write_report
+
+        print(f"report written to {write_report(cal, args.report, ds)}")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from .dataset import load_dataset
+    from .report import write_report
+    from .result import load_result
+
+    _check_output(args.output)
+    cal = load_result(args.result)
+    ds = load_dataset(args.dataset) if args.dataset else None
+    print(f"report written to {write_report(cal, args.output, ds)}")
     return 0
 
 
@@ -85,7 +109,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-o", "--output", help="write the result v1 here (YAML, or JSON for .json)")
     c.add_argument("--no-robust", action="store_true",
                    help="plain least squares: no consensus start, no outlier rejection")
+    c.add_argument("--rerun", metavar="OUT.rrd", help="save a Rerun recording")
+    c.add_argument("--spawn", action="store_true", help="open a Rerun viewer with the recording")
+    c.add_argument("--connect", metavar="URL", nargs="?", const="rerun+http://127.0.0.1:9876/proxy",
+                   help="stream the recording to a running Rerun viewer (default URL: the local one)")
+    c.add_argument("--report", metavar="DIR", help="write the HTML uncertainty report into DIR")
     c.set_defaults(func=_cmd_calibrate)
+
+    r = sub.add_parser("report", help="write the HTML uncertainty report of a result file")
+    r.add_argument("result", help="result v1 file (YAML or JSON)")
+    r.add_argument("--dataset", help="the dataset it came from (adds the capture's geometry)")
+    r.add_argument("-o", "--output", required=True, help="output folder (index.html + PNGs)")
+    r.set_defaults(func=_cmd_report)
 
     s = sub.add_parser("simulate", help="write a simulated dataset and its truth file")
     s.add_argument("-o", "--output", required=True, help="output folder (dataset.yaml + truth.yaml)")

@@ -339,7 +339,7 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
                 raise ctx.fail(f"field base_T_flange.{key}: missing", sid)
         t_all[k] = _vector(ctx, pose["translation"], 3, "base_T_flange.translation", sid)
         q_all[k] = quat_xyzw = _vector(ctx, pose["quaternion_xyzw"], 4, "base_T_flange.quaternion_xyzw", sid)
-        norm = math.sqrt(float(quat_xyzw @ quat_xyzw))
+        norm = float(np.hypot.reduce(quat_xyzw))  # no overflow for huge entries
         if abs(norm - 1.0) > QUAT_NORM_TOL:
             raise ctx.fail(f"field base_T_flange.quaternion_xyzw: norm {norm:.6g}, expected 1 "
                            f"(within {QUAT_NORM_TOL:g})", sid)
@@ -368,7 +368,8 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
         fields.append((sid, motion, uv, image, corners))
 
     # units that contradict length_unit: a flange pose metres away (or within a centimetre)
-    reach = float(np.max(np.linalg.norm(t_all, axis=1)))
+    with np.errstate(over="ignore"):
+        reach = float(np.max(np.linalg.norm(t_all, axis=1)))
     if unit == "m" and reach > MAX_REACH_M:
         far = fields[int(np.argmax(np.linalg.norm(t_all, axis=1)))][0]
         raise ctx.fail(f"field length_unit: the translations reach {reach:.4g} m (station {far}), which "

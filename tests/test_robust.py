@@ -1,0 +1,135 @@
+"""Outliers, suspicious input, determinism: against the simulator's ground truth."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from fg_handeye import cli
+from fg_handeye.calibrate import Options, calibrate
+from fg_handeye.dataset import save_dataset
+from fg_handeye.geometry import pose_error
+from fg_handeye.robust import CHI2_2DOF_BOUND, deleted_residual_inliers, f2_bound
+
+from conftest import hand_eye_errors, make_problem
+
+
+@pytest.mark.parametrize("frac", [0.05, 0.15])
+def test_outliers_are_flagged_and_do_not_move_the_answer(setup, frac):
+    planted = flagged = false = 0
+    nees = []
+    for seed in range(8):
+        ds, truth = make_problem(400 + seed, n_trans=15, n_rot=15, sigma_px=0.5, setup=setup,
+                                 outlier_fraction=frac, write_pixel_sigma=seed % 2 == 0)
+        cal = calibrate(ds)
+        flags = np.array([s.outlier for s in cal.stations])
+        planted += truth.outliers.sum()
+        flagged += (flags & truth.outliers).sum()
+        false += (flags & ~truth.outliers).sum()
+        assert all(not s.used for s, f in zip(cal.stations, flags) if f)
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        nees.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
+    assert flagged == planted and false <= 2
+    assert np.mean(nees) < 12   # 8 draws of chi2(6): mean 6, std 1.2
+
+
+def test_without_robust_an_outlier_moves_the_answer():
+    ds, truth = make_problem(7, n_trans=12, n_rot=12, sigma_px=0.5, outlier_fraction=0.1)
+    robust = calibrate(ds)
+    plain = calibrate(ds, Options(robust=False))
+    assert not any(s.outlier for s in plain.stations)
+    r_robust, _ = hand_eye_errors(robust.m_T_camera, truth)
+    r_plain, _ = hand_eye_errors(plain.m_T_camera, truth)
+    assert r_plain > 3 * r_robust
+
+
+def test_no_outliers_no_rejections_and_same_answer_as_plain():
+    ds, _ = make_problem(8, n_trans=12, n_rot=12, sigma_px=0.5)
+    robust, plain = calibrate(ds), calibrate(ds, Options(robust=False))
+    np.testing.assert_allclose(robust.m_T_camera, plain.m_T_camera, atol=1e-8)
+    assert not any(s.outlier for s in robust.stations)
+
+
+def test_rejected_station_reports_its_residual(tmp_path, capsys):
+    ds, truth = make_problem(9, n_trans=12, n_rot=12, sigma_px=0.5, outlier_fraction=0.05)
+    p = tmp_path / "d.yaml"
+    save_dataset(ds, p)
+    assert cli.main(["calibrate", str(p), "-o", str(tmp_path / "r.yaml")]) == 0
+    out, err = capsys.readouterr()
+    bad = [s.id for s, o in zip(ds.stations, truth.outliers) if o]
+    assert "rejected" in err and all(b in err for b in bad)
+    doc = yaml.safe_load((tmp_path / "r.yaml").read_text())
+    for st in doc["residuals"]["stations"]:
+        if st["id"] in bad:
+            assert st["outlier"] is True and st["used"] is False and np.hypot(*st["residual_px"]) > 10
+    assert cli.main(["calibrate", str(p), "--no-robust"]) == 0
+
+
+def test_same_input_same_output_bit_for_bit(tmp_path):
+    ds, _ = make_problem(10, n_trans=10, n_rot=10, sigma_px=0.7, outlier_fraction=0.1)
+    p = tmp_path / "d.yaml"
+    save_dataset(ds, p)
+    for k in range(2):
+        assert cli.main(["calibrate", str(p), "-o", str(tmp_path / f"r{k}.json")]) == 0
+    a, b = (tmp_path / "r0.json").read_bytes(), (tmp_path / "r1.json").read_bytes()
+    assert a == b
+
+
+def test_deleted_residual_test_matches_chi2_for_a_linear_model():
+    """A linear model y = J x + e: the false-alarm rate of the test is its nominal 1e-3."""
+    rng = np.random.default_rng(0)
+    n, p = 40, 6
+    J = rng.normal(size=(n, 2, p))
+    flagged = 0
+    trials = 400
+    for _ in range(trials):
+        y = rng.normal(size=(n, 2))
+        A = J.reshape(-1, p)
+        x = np.linalg.lstsq(A, y.ravel(), rcond=None)[0]
+        r = y - (A @ x).reshape(n, 2)
+        flagged += (~deleted_residual_inliers(J, r, np.ones(n, bool), p, 1.0)).sum()
+    rate = flagged / (trials * n)
+    assert rate < 3e-3
+    assert abs(f2_bound(1e6) * 2 - CHI2_2DOF_BOUND) < 1e-3   # F(2, inf) * 2 = chi2(2)
+
+
+def test_quaternions_in_wxyz_order_are_named(tmp_path, capsys, setup):
+    ds, _ = make_problem(5, sigma_px=0.5, setup=setup)
+    p = tmp_path / "d.yaml"
+    save_dataset(ds, p)
+    doc = yaml.safe_load(p.read_text())
+    for st in doc["stations"]:
+        x, y, z, w = st["base_T_flange"]["quaternion_xyzw"]
+        st["base_T_flange"]["quaternion_xyzw"] = [w, x, y, z]
+    p.write_text(yaml.safe_dump(doc))
+    assert cli.main(["calibrate", str(p)]) == 2
+    assert "quaternions look like [w, x, y, z]" in capsys.readouterr().err
+
+
+def test_wrong_setup_is_named(tmp_path, capsys):
+    ds, _ = make_problem(5, sigma_px=0.5)
+    p = tmp_path / "d.yaml"
+    save_dataset(ds, p)
+    doc = yaml.safe_load(p.read_text())
+    doc["setup"] = "eye_to_hand"
+    p.write_text(yaml.safe_dump(doc))
+    assert cli.main(["calibrate", str(p)]) == 2
+    assert "the data fit setup eye_in_hand, not eye_to_hand" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("unit,scale,message", [("m", 1000.0, "looks like millimetres"),
+                                                ("mm", 1e-3, "looks like metres")])
+def test_units_that_contradict_length_unit(tmp_path, capsys, unit, scale, message):
+    ds, _ = make_problem(5, sigma_px=0.5, length_unit="m" if unit == "m" else "mm")
+    p = tmp_path / "d.yaml"
+    save_dataset(ds, p)
+    doc = yaml.safe_load(p.read_text())
+    for st in doc["stations"]:
+        st["base_T_flange"]["translation"] = [v * scale for v in st["base_T_flange"]["translation"]]
+    p.write_text(yaml.safe_dump(doc))
+    assert cli.main(["calibrate", str(p)]) == 2
+    assert message in capsys.readouterr().err
