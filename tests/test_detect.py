@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fg_handeye.dataset import Marker
 from fg_handeye.detect import Detection, detect_images, detect_marker, read_image
@@ -271,3 +273,27 @@ def test_detect_images_survives_a_script_without_main_guard(files, tmp_path):
     assert run.returncode == 0, run.stderr
     assert run.stdout.strip().splitlines()[-1].startswith("['ok', 'ok', 'ok', 'ok', 'unreadable image:")
     assert "detecting the remaining" in run.stderr
+
+
+@settings(max_examples=40, deadline=None)
+@given(data=st.binary(max_size=2000))
+def test_read_image_fuzz_never_crashes(tmp_path_factory, data):
+    # any bytes: a grey uint8 image or an InvalidInputError naming the file, nothing else
+    p = tmp_path_factory.mktemp("fuzz") / "x.png"
+    p.write_bytes(b"\x89PNG\r\n\x1a\n" + data if data[:1] == b"\x00" else data)
+    try:
+        img = read_image(p)
+    except InvalidInputError as e:
+        assert str(p) in str(e)
+    else:
+        assert img.dtype == np.uint8 and img.ndim == 2
+    assert detect_images([p], ARUCO)[0].status != ""
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), h=st.integers(1, 64), w=st.integers(1, 64))
+def test_detect_marker_fuzz_arrays(seed, h, w):
+    img = np.random.default_rng(seed).integers(0, 256, (h, w), dtype=np.uint8)
+    for marker in (ARUCO, DOT, BRIGHT):
+        d = detect_marker(img, marker)
+        assert (d.uv_px is None) == (d.status != "ok")
