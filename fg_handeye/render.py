@@ -192,6 +192,7 @@ def _draw_marker(image: NDArray[np.float64], H: NDArray[np.float64], marker: Mar
         u0, v0, u1, v1 = 0, 0, width - 1, height - 1
     Hinv = np.linalg.inv(H)
     pattern = _pattern(marker) if marker.type == "aruco" else None
+    module = marker_size_m / _aruco_modules(marker) if marker.type == "aruco" else 0.0
     U, V = np.meshgrid(np.arange(u0, u1 + 1, dtype=np.float64), np.arange(v0, v1 + 1, dtype=np.float64))
     total = np.zeros(U.shape)
     # jittered (stratified) sampling: one sample at a random place in each of the f x f cells
@@ -210,21 +211,21 @@ def _draw_marker(image: NDArray[np.float64], H: NDArray[np.float64], marker: Mar
                 X = (Hinv[0, 0] * Us + Hinv[0, 1] * Vs + Hinv[0, 2]) / w
                 Y = (Hinv[1, 0] * Us + Hinv[1, 1] * Vs + Hinv[1, 2]) / w
             front = w > 0  # the ray meets the plane in front of the camera
-            total += _shade(X, Y, front, marker, marker_size_m, half, pattern)
+            total += _shade(X, Y, front, marker, marker_size_m, half, pattern, module)
     image[v0:v1 + 1, u0:u1 + 1] = total / f ** 2
 
 
 def _shade(X: NDArray[np.float64], Y: NDArray[np.float64], front: NDArray[np.bool_],
            marker: Marker, marker_size_m: float, half: float,
-           pattern: NDArray[np.float64] | None) -> NDArray[np.float64]:
+           pattern: NDArray[np.float64] | None, module: float) -> NDArray[np.float64]:
     """Grey level of the marker plane at the points (X, Y) [m] (background off the square).
 
-    ``pattern`` is the ArUco marker of :func:`_pattern` (None for a dot).
+    ``pattern`` is the ArUco marker of :func:`_pattern` and ``module`` its module's side [m]
+    (None and 0 for a dot).
     """
     inside = front & (np.abs(X) < half) & (np.abs(Y) < half)
     out = np.full(X.shape, BACKGROUND)
     if marker.type == "aruco":
-        module = marker_size_m / _aruco_modules(marker)
         cols = np.floor((X[inside] + half) / module).astype(int)
         rows = np.floor((half - Y[inside]) / module).astype(int)
         n = pattern.shape[0]
@@ -240,7 +241,11 @@ def _shade(X: NDArray[np.float64], Y: NDArray[np.float64], front: NDArray[np.boo
 
 
 def _gain(width: int, height: int, lighting: float, rng: np.random.Generator) -> NDArray[np.float64]:
-    """Smooth multiplicative gain ``1 + lighting * (0.5 + 0.5 * gradient - vignette)``, in [1 - lighting, 1 + lighting]."""
+    """Smooth multiplicative gain ``1 + lighting * (0.5 + 0.5 gradient - vignette)``.
+
+    Within [1 - lighting, 1 + lighting]: the gradient (random direction) and the radial
+    vignette are in [-1, 1] and [0, 1] over the image.
+    """
     angle = rng.uniform(0, 2 * np.pi)
     u = np.arange(width) - 0.5 * (width - 1)
     v = np.arange(height) - 0.5 * (height - 1)
