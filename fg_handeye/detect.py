@@ -750,7 +750,7 @@ def _dot_candidate(image: NDArray[np.uint8], pts: NDArray[np.int32], thresh: flo
         return None
     perimeter = cv2.arcLength(pts.reshape(-1, 1, 2), closed=True)
     return {"bbox": (int(x0), int(y0), int(x1), int(y1)), "offset": (rx0, ry0), "mask": mask,
-            "grown": grown > 0, "ring": ring, "roi": roi, "pad": pad,
+            "grown": grown > 0, "ring": ring, "roi": roi,
             "quality": {"circularity": float(4 * math.pi * area / perimeter ** 2) if perimeter > 0 else 0.0,
                         "diameter_px": float(2 * math.sqrt(a * b)), "axis_ratio": float(b / a),
                         "ellipse_fit_px": dev}}
