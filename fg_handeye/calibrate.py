@@ -214,9 +214,11 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
     _check_enough(cap, mask)
     est = Estimate(m_T_c=cand.m_T_camera, K=K0 if ds.camera is not None else cand.intrinsics.vector(),
                    w_p=cand.w_p_point)
-    # least squares on the consensus set: a start close enough for the robust loss
-    ls = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma or 1.0), est, options.lm, covariance=False))
-    est = Estimate(m_T_c=ls.estimate.m_T_c, K=ls.estimate.K, w_p=ls.estimate.w_p)
+    if n <= LARGE_CAPTURE:
+        # least squares on the consensus set: a start close enough for the robust loss (a large
+        # capture's closed form already is)
+        ls = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma or 1.0), est, options.lm, covariance=False))
+        est = Estimate(m_T_c=ls.estimate.m_T_c, K=ls.estimate.K, w_p=ls.estimate.w_p)
     r1 = cap.residuals(est, mask)
     sigma = ds.pixel_sigma
     if sigma is None:  # residuals at an optimum shrink by about sqrt(nu / 2n): undo it
