@@ -223,18 +223,24 @@ def throughput(rng: np.random.Generator, n: int, workers: int, repeats: int) -> 
         t_detect = (time.perf_counter() - t) / 50
         print(f"   per image, one process: PNG decode {1e3 * t_read:.1f} ms ({size_mb:.2f} MB files), "
               f"detection {1e3 * t_detect:.1f} ms")
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         out = detect_images(paths, ARUCO, image_size=(1280, 720), workers=1)
         rate1 = n / (time.perf_counter() - t)
-        print(f"   workers=1: {rate1:.0f} images/s ({sum(not d.ok for d in out)} not detected)")
+        cpu_per_image = (time.process_time() - cpu) / n
+        print(f"   workers=1: {rate1:.0f} images/s ({sum(not d.ok for d in out)} not detected), "
+              f"{1e3 * cpu_per_image:.1f} ms CPU per image: {workers} idle cores could do at most "
+              f"{workers / cpu_per_image:.0f} images/s")
+        print(f"   load average before the parallel runs: {os.getloadavg()[0]:.2f} (other processes "
+              "compete for the cores)")
         for r in range(repeats):
             t = time.perf_counter()
             out2 = detect_images(paths, ARUCO, image_size=(1280, 720), workers=workers)
             rate = n / (time.perf_counter() - t)
             same = all(a.status == b.status and (a.uv_px is None or np.array_equal(a.uv_px, b.uv_px))
                        for a, b in zip(out, out2))
-            print(f"   workers={workers}, run {r + 1}: {rate:.0f} images/s (pool start-up included; "
-                  f"results {'identical to' if same else 'DIFFERENT from'} workers=1)")
+            print(f"   workers={workers}, run {r + 1}: {rate:.0f} images/s (pool start-up included"
+                  f"{', with the fork server' if r == 0 else ''}; results "
+                  f"{'identical to' if same else 'DIFFERENT from'} workers=1)")
 
 
 def main(argv: list[str] | None = None) -> int:
