@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -54,6 +55,38 @@ class Options:
 
     lm: Params = field(default_factory=Params)
     robust: bool = True           # consensus start + robust refinement + outlier rejection
+    workers: int = 2              # processes for marker detection
+    progress: bool = False        # a progress bar for marker detection
+
+
+def detect_dataset(ds: Dataset, *, workers: int = 2, progress: bool = False) -> tuple[Dataset, dict[str, str]]:
+    """Find the marker in the images of the stations that give an image but no pixel.
+
+    Images are read relative to the dataset file's folder.  Returns the dataset with those
+    pixels filled in (and each station's ``detection`` status and quality), and, for the
+    stations where the marker was not found, the reason, by station id.
+    """
+    need = [i for i, s in enumerate(ds.stations) if s.uv_px is None and s.image is not None]
+    if not need:
+        return ds, {}
+    from .detect import detect_images  # OpenCV lives there
+
+    folder = ds.path.parent if ds.path is not None else Path(".")
+    dets = detect_images([folder / ds.stations[i].image for i in need], ds.marker, ds.image_size,
+                         workers=workers, progress=progress)
+    stations = list(ds.stations)
+    reasons: dict[str, str] = {}
+    for i, d in zip(need, dets):
+        info = {"status": d.status, "quality": {k: float(v) for k, v in d.quality.items() if np.isfinite(v)}}
+        stations[i] = replace(stations[i], uv_px=None if d.uv_px is None else np.asarray(d.uv_px, float),
+                              detection=info)
+        if d.uv_px is None:
+            reasons[stations[i].id] = f"marker not found in {stations[i].image}: {d.status}"
+    found = len(need) - len(reasons)
+    log.info("detected the marker in %d of %d images", found, len(need))
+    for sid, why in reasons.items():
+        log.warning("skipped station %s: %s", sid, why)
+    return replace(ds, stations=tuple(stations)), reasons
 
 
 def moving_frame(setup: Setup, base_T_flange: Array) -> Array:
@@ -80,8 +113,9 @@ def robot_covariance(ds: Dataset, base_T_flange: Array) -> Array | None:
 class _Capture:
     """The used stations of a dataset, in the moving-frame formulation."""
 
-    def __init__(self, ds: Dataset, used: NDArray[np.bool_]) -> None:
+    def __init__(self, ds: Dataset, used: NDArray[np.bool_], reasons: dict[str, str]) -> None:
         self.ds = ds
+        self.reasons = reasons                            # why a station has no pixel, by id
         self.index = np.flatnonzero(used)                 # dataset index of each used station
         self.ids = [ds.stations[i].id for i in self.index]
         self.base_T_flange = ds.base_T_flange()[used]
@@ -280,13 +314,17 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     DegenerateMotionError
         The data cannot determine the answer.
     """
-    ds = dataset
+    ds, reasons = detect_dataset(dataset, workers=options.workers, progress=options.progress)
     uv_all = ds.uv_px()
     used = np.all(np.isfinite(uv_all), axis=1)
-    skipped = [s.id for s, u in zip(ds.stations, used) if not u]
+    skipped = [s.id for s, u in zip(ds.stations, used) if not u and s.id not in reasons]
     if skipped:
         log.warning("skipped %d station(s) without a pixel: %s", len(skipped), _list(skipped, 10))
-    cap = _Capture(ds, used)
+    if not used.any():
+        why = next(iter(reasons.values()), "no station has a pixel")
+        raise DegenerateMotionError(f"{ds.name}: no station has a pixel to calibrate from "
+                                    f"({len(ds.stations)} skipped; e.g. {ds.stations[0].id}: {why})")
+    cap = _Capture(ds, used, reasons)
     notes: list[str] = []
     timings: dict[str, float] = {"closed_form": 0.0, "lm": 0.0, "covariance": 0.0}
 
@@ -412,7 +450,8 @@ def _assemble(cap: _Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_
     for i, s in enumerate(ds.stations):
         k = pos.get(i)
         if k is None:
-            stations.append(StationResult(id=s.id, used=False, residual_px=None, note="no pixel"))
+            stations.append(StationResult(id=s.id, used=False, residual_px=None,
+                                          note=cap.reasons.get(s.id, "no pixel")))
         elif mask[k]:
             stations.append(StationResult(id=s.id, used=True, residual_px=r_all[k]))
         else:

@@ -17,7 +17,7 @@ from .errors import HandEyeError, InvalidInputError
 
 log = logging.getLogger("fg_handeye")
 
-SAMPLE = "eye_in_hand/dataset.yaml"
+SAMPLE = "eye_in_hand_images/dataset.yaml"
 
 
 def sample_path(name: str = SAMPLE) -> Path:
@@ -44,7 +44,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     _check_output(args.rerun)
     _check_output(args.report)
     ds = load_dataset(path)
-    cal = calibrate(ds, Options(robust=not args.no_robust))
+    cal = calibrate(ds, Options(robust=not args.no_robust, workers=args.workers,
+                                progress=_progress(args)))
     if args.output:
         cal.save(args.output)
     print(cal.summary())
@@ -60,6 +61,35 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         from .report import write_report
 
         print(f"report written to {write_report(cal, args.report, ds)}")
+    return 0
+
+
+def _progress(args: argparse.Namespace) -> bool:
+    return not args.quiet and sys.stderr.isatty()
+
+
+def _cmd_detect(args: argparse.Namespace) -> int:
+    import os
+    from dataclasses import replace
+
+    from .calibrate import detect_dataset
+    from .dataset import load_dataset, save_dataset
+
+    _check_output(args.output)
+    ds = load_dataset(args.dataset)
+    if ds.marker is None:
+        raise InvalidInputError(f"{args.dataset}: field marker: missing; it says what to detect in the images")
+    todo = [s for s in ds.stations if s.image is not None and (s.uv_px is None or args.force)]
+    if args.force:
+        ds = replace(ds, stations=tuple(replace(s, uv_px=None) if s.image is not None else s for s in ds.stations))
+    out, reasons = detect_dataset(ds, workers=args.workers, progress=_progress(args))
+    # image paths stay valid from the output's folder
+    src, dst = Path(args.dataset).resolve().parent, Path(args.output).resolve().parent
+    stations = tuple(replace(s, image=os.path.relpath(src / s.image, dst)) if s.image else s for s in out.stations)
+    save_dataset(replace(out, stations=stations), args.output)
+    print(f"detected the marker in {len(todo) - len(reasons)} of {len(todo)} images; wrote {args.output}")
+    for sid, why in reasons.items():
+        print(f"  {sid}: {why}")
     return 0
 
 
@@ -92,7 +122,16 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                          length_unit=args.unit, shuffle=args.shuffle, hints=not args.no_hints,
                          write_pixel_sigma=not args.no_pixel_sigma, distance_m=args.distance)
     name = "dataset.json" if args.json else "dataset.yaml"
-    ds_path, truth_path = write_simulation(args.output, ds, truth, dataset_name=name)
+    images = None
+    if args.images:
+        from .dataset import Marker
+        from .simulate import ImageOptions
+
+        marker = (Marker(type="aruco", dictionary="DICT_4X4_50", id=0) if args.marker == "aruco"
+                  else Marker(type="dot", polarity="dark"))
+        images = ImageOptions(marker=marker, marker_px=args.marker_px, blur_sigma_px=args.blur,
+                              noise_sigma=args.noise, image_format=args.image_format)
+    ds_path, truth_path = write_simulation(args.output, ds, truth, dataset_name=name, images=images)
     print(f"wrote {ds_path} ({len(ds.stations)} stations) and {truth_path}")
     return 0
 
@@ -116,6 +155,15 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--report", metavar="DIR", help="write the HTML uncertainty report into DIR")
     c.set_defaults(func=_cmd_calibrate)
 
+    c.add_argument("--workers", type=int, default=2, help="processes for marker detection (default 2)")
+
+    d = sub.add_parser("detect", help="find the marker in the images: write the dataset with pixels filled in")
+    d.add_argument("dataset", help="dataset v1 whose stations give images (and a marker section)")
+    d.add_argument("-o", "--output", required=True, help="the dataset with pixel and detection per station")
+    d.add_argument("--force", action="store_true", help="detect also where a station already has a pixel")
+    d.add_argument("--workers", type=int, default=2, help="processes (default 2)")
+    d.set_defaults(func=_cmd_detect)
+
     r = sub.add_parser("report", help="write the HTML uncertainty report of a result file")
     r.add_argument("result", help="result v1 file (YAML or JSON)")
     r.add_argument("--dataset", help="the dataset it came from (adds the capture's geometry)")
@@ -136,6 +184,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-hints", action="store_true", help="omit the motion hints")
     s.add_argument("--no-pixel-sigma", action="store_true", help="omit pixel_sigma (estimated at calibration)")
     s.add_argument("--json", action="store_true", help="write dataset.json instead of dataset.yaml")
+    s.add_argument("--images", action="store_true", help="render each station's image (the dataset then "
+                   "gives images, not pixels)")
+    s.add_argument("--marker", choices=["aruco", "dot"], default="aruco", help="what the images show")
+    s.add_argument("--marker-px", type=float, default=60.0, help="marker side in the reference image [px]")
+    s.add_argument("--blur", type=float, default=0.6, help="Gaussian blur of the images, 1 sigma [px]")
+    s.add_argument("--noise", type=float, default=2.0, help="image noise, 1 sigma [grey levels]")
+    s.add_argument("--image-format", choices=["png", "jpg"], default="png")
     s.set_defaults(func=_cmd_simulate)
     return p
 

@@ -122,6 +122,7 @@ class Station:
     image: str | None = None                  # image path, relative to the dataset file
     motion: str | None = None                 # the file's hint: translation | rotation | free
     corners: NDArray[np.float64] | None = None  # (k, 3) [index, u, v] for a target dataset
+    detection: dict[str, Any] | None = None   # what the detector said: {status, quality}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -442,6 +443,8 @@ def dataset_to_document(ds: Dataset) -> dict[str, Any]:
             d["image"] = s.image
         if s.corners is not None:
             d["corners"] = [[int(r[0]), float(r[1]), float(r[2])] for r in s.corners]
+        if s.detection is not None:
+            d["detection"] = s.detection
         stations.append(d)
     doc["stations"] = stations
     return doc

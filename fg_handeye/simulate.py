@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
-from .dataset import Dataset, Intrinsics, RobotSigma, Setup, Station, save_dataset
+from .dataset import Dataset, Intrinsics, Marker, RobotSigma, Setup, Station, save_dataset
 from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
 
 Array = NDArray[np.float64]
@@ -290,12 +290,85 @@ def random_scene(rng: np.random.Generator, **overrides: Any) -> tuple[Dataset, T
     return simulate(rng=rng, seed=None, **kw)
 
 
+DEFAULT_MARKER = Marker(type="aruco", dictionary="DICT_4X4_50", id=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ImageOptions:
+    """How to render the stations' images (``fg-handeye simulate --images``)."""
+
+    marker: Marker = DEFAULT_MARKER
+    marker_px: float = 60.0          # marker side in the reference image [px] (sets its size in m)
+    blur_sigma_px: float = 0.6
+    noise_sigma: float = 2.0         # grey levels
+    lighting: float = 0.25           # relative amplitude of the uneven gain
+    image_format: str = "png"        # png | jpg
+
+
+def world_T_marker(truth: Truth) -> Array:
+    """Pose of the marker plane in the point's frame: centred on the point, facing the cameras
+    (its z axis towards the mean camera centre, OpenCV's ArUco convention)."""
+    w_T_m = truth.base_T_flange_reached if truth.setup is Setup.EYE_IN_HAND else inv_T(truth.base_T_flange_reached)
+    centres = (w_T_m @ truth.m_T_camera)[:, :3, 3]
+    z = centres.mean(axis=0) - truth.w_p_point
+    z /= np.linalg.norm(z)
+    helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return make_T(np.column_stack([x, np.cross(z, x), z]), truth.w_p_point)
+
+
+def render_images(ds: Dataset, truth: Truth, out_dir: str | os.PathLike, options: ImageOptions = ImageOptions(),
+                  *, rng: np.random.Generator) -> Dataset:
+    """Render every station's image into ``out_dir/images`` (perspective-correct marker, blur,
+    noise, uneven lighting; ``render.py``) and return the dataset with ``image`` set, ``pixel``
+    null and the ``marker`` section, as a capture script would write it."""
+    from .render import render_marker  # OpenCV lives there
+
+    import cv2  # noqa: F401  (only to fail early with a clear import error)
+
+    folder = Path(out_dir) / "images"
+    folder.mkdir(parents=True, exist_ok=True)
+    w_T_marker = world_T_marker(truth)
+    w_T_m = truth.base_T_flange_reached if truth.setup is Setup.EYE_IN_HAND else inv_T(truth.base_T_flange_reached)
+    c_T_w = inv_T(w_T_m @ truth.m_T_camera)
+    K = truth.intrinsics.K()
+    d0 = float(np.median((c_T_w @ w_T_marker)[:, 2, 3]))
+    size_m = options.marker_px * d0 / truth.intrinsics.fx
+    stations = []
+    for st, T in zip(ds.stations, c_T_w):
+        image, _ = render_marker(camera_T_marker=T @ w_T_marker, K=K, image_size=ds.image_size,
+                                 marker=options.marker, marker_size_m=size_m, blur_sigma_px=options.blur_sigma_px,
+                                 noise_sigma=options.noise_sigma, lighting=options.lighting, rng=rng)
+        name = f"images/{st.id}.{options.image_format}"
+        _write_image(Path(out_dir) / name, image)
+        stations.append(replace(st, uv_px=None, image=name))
+    return replace(ds, stations=tuple(stations), marker=options.marker, pixel_sigma=None)
+
+
+def _write_image(path: Path, image: NDArray[np.uint8]) -> None:
+    import cv2
+
+    params = [cv2.IMWRITE_JPEG_QUALITY, 92] if path.suffix == ".jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    ok, buf = cv2.imencode(path.suffix, image, params)
+    if not ok:
+        raise OSError(f"{path}: cannot encode the image")
+    tmp = path.with_name("." + path.name + ".tmp")
+    tmp.write_bytes(buf.tobytes())
+    os.replace(tmp, path)
+
+
 def write_simulation(out_dir: str | os.PathLike, ds: Dataset, truth: Truth,
-                     dataset_name: str = "dataset.yaml") -> tuple[Path, Path]:
-    """Write ``DIR/dataset.yaml`` (v1) and ``DIR/truth.yaml``; returns both paths."""
+                     dataset_name: str = "dataset.yaml", images: ImageOptions | None = None,
+                     rng: np.random.Generator | None = None) -> tuple[Path, Path]:
+    """Write ``DIR/dataset.yaml`` (v1) and ``DIR/truth.yaml`` (and, with ``images``, the rendered
+    ``DIR/images/*``, the dataset then giving images instead of pixels); returns both paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ds_path, truth_path = out / dataset_name, out / "truth.yaml"
+    if images is not None:
+        ds = render_images(ds, truth, out, images,
+                           rng=rng if rng is not None else np.random.default_rng(truth.seed))
     save_dataset(replace(ds, path=ds_path), ds_path)
     files.write_document(truth.to_document([s.id for s in ds.stations]), truth_path)
     return ds_path, truth_path

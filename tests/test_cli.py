@@ -26,11 +26,16 @@ def run(capsys, *argv):
     return code, out, err
 
 
-@pytest.mark.parametrize("name", ["eye_in_hand", "eye_to_hand"])
+@pytest.mark.parametrize("name", ["eye_in_hand", "eye_to_hand", "eye_in_hand_images"])
 def test_bundled_samples_regenerate_exactly(tmp_path, capsys, name):
-    code, _, _ = run(capsys, "simulate", "-o", tmp_path, "--setup", name, *SAMPLE_ARGS)
+    setup = name.replace("_images", "")
+    extra = ["--sigma", "0", "--images", "--image-size", "640x480", "--image-format", "jpg"] if "images" in name else []
+    code, _, _ = run(capsys, "simulate", "-o", tmp_path, "--setup", setup, *SAMPLE_ARGS, *extra)
     assert code == 0
-    for f in ("dataset.yaml", "truth.yaml"):
+    want = sorted(p.relative_to(ROOT / "data" / name) for p in (ROOT / "data" / name).rglob("*") if p.is_file())
+    got = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
+    assert got == want
+    for f in want:
         assert (tmp_path / f).read_bytes() == (ROOT / "data" / name / f).read_bytes(), f
 
 
@@ -42,7 +47,7 @@ def test_calibrate_the_bundled_sample(tmp_path, capsys):
                  "fx", "residual RMS", "23 used, 0 skipped"):
         assert text in out
     cal = load_result(out_path)
-    truth = yaml.safe_load((ROOT / "data/eye_in_hand/truth.yaml").read_text())
+    truth = yaml.safe_load((ROOT / "data/eye_in_hand_images/truth.yaml").read_text())
     # within 4 sigma of the truth, per translation axis (parent frame, as printed)
     d = cal.m_T_camera[:3, 3] - np.array(truth["hand_eye"]["translation"])
     assert np.all(np.abs(d) < 4e-3 * cal.std_translation_mm())

@@ -1,0 +1,167 @@
+fg_handeye: 1
+setup: eye_in_hand
+length_unit: m
+image_size: [640, 480]
+marker: {type: aruco, dictionary: DICT_4X4_50, id: 0}
+stations:
+- id: s000
+  motion: translation
+  base_T_flange:
+    translation: [0.555960570579796, -0.567070444199287, -0.1479805805359465]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s000.jpg
+- id: s001
+  motion: translation
+  base_T_flange:
+    translation: [0.6784309848612643, -0.5324583428489865, -0.24834466302919858]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s001.jpg
+- id: s002
+  motion: translation
+  base_T_flange:
+    translation: [0.5316142736446595, -0.6545672381847107, -0.12350346737791944]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s002.jpg
+- id: s003
+  motion: translation
+  base_T_flange:
+    translation: [0.6169991551317936, -0.6850355983305028, -0.19193620757999597]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s003.jpg
+- id: s004
+  motion: translation
+  base_T_flange:
+    translation: [0.5928373915043554, -0.5355062290103365, -0.2045153176861614]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s004.jpg
+- id: s005
+  motion: translation
+  base_T_flange:
+    translation: [0.6457892583570964, -0.6339213113547392, -0.05850402698794108]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s005.jpg
+- id: s006
+  motion: translation
+  base_T_flange:
+    translation: [0.5609748343185454, -0.5678705983058141, -0.04171503833871025]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s006.jpg
+- id: s007
+  motion: translation
+  base_T_flange:
+    translation: [0.6064809158286238, -0.6400185935813509, -0.1953427785150886]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s007.jpg
+- id: s008
+  motion: translation
+  base_T_flange:
+    translation: [0.6280780193741083, -0.5954218195338651, -0.15981024575361766]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s008.jpg
+- id: s009
+  motion: translation
+  base_T_flange:
+    translation: [0.6396851180178569, -0.5532075944157375, -0.057407740325331746]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s009.jpg
+- id: s010
+  motion: translation
+  base_T_flange:
+    translation: [0.5645195393216852, -0.6236004796259281, -0.23709075143519753]
+    quaternion_xyzw: [-0.8913973801727321, -0.1504178623654356, 0.1933844742448791, 0.3812972887703694]
+  pixel: null
+  image: images/s010.jpg
+- id: s011
+  motion: rotation
+  base_T_flange:
+    translation: [0.36632327358040434, -0.4082313566298578, 0.02180118783793443]
+    quaternion_xyzw: [0.2629300183951683, 0.11510418244795986, 0.6533584621362819, 0.7005294801538448]
+  pixel: null
+  image: images/s011.jpg
+- id: s012
+  motion: rotation
+  base_T_flange:
+    translation: [0.3617161102467811, -0.39174595975216164, -0.3714404667299743]
+    quaternion_xyzw: [0.36325317908839005, -0.15307052179116312, 0.8264331053577973, 0.4020259514128746]
+  pixel: null
+  image: images/s012.jpg
+- id: s013
+  motion: rotation
+  base_T_flange:
+    translation: [0.39286351023104293, -0.5634073691446021, -0.20387930229395856]
+    quaternion_xyzw: [-0.15313543600368432, 0.09749225009121004, 0.8155547904510371, 0.5494680911431342]
+  pixel: null
+  image: images/s013.jpg
+- id: s014
+  motion: rotation
+  base_T_flange:
+    translation: [0.6284081179980936, -0.3195635469578664, -0.3941572171470572]
+    quaternion_xyzw: [-0.05019425349007385, -0.24158885837696986, 0.8250782676967371, 0.5082924479069488]
+  pixel: null
+  image: images/s014.jpg
+- id: s015
+  motion: rotation
+  base_T_flange:
+    translation: [0.44206696369485415, -0.4692982017003561, -0.06561888552518455]
+    quaternion_xyzw: [-0.9829805836767926, 0.06244417061886923, 0.04001368320532444, 0.168073801725604]
+  pixel: null
+  image: images/s015.jpg
+- id: s016
+  motion: rotation
+  base_T_flange:
+    translation: [0.6901866549350612, -0.6437633866114626, -0.20091364134814058]
+    quaternion_xyzw: [-0.6632246461517316, -0.2759406457081454, 0.551676747372653, 0.42384265381319547]
+  pixel: null
+  image: images/s016.jpg
+- id: s017
+  motion: rotation
+  base_T_flange:
+    translation: [0.7509256477303579, -0.5267716825279591, -0.00457792609420981]
+    quaternion_xyzw: [-0.8305043937705584, -0.31332272791850635, -0.4598201354995312, 0.025627389385105215]
+  pixel: null
+  image: images/s017.jpg
+- id: s018
+  motion: rotation
+  base_T_flange:
+    translation: [0.5913572380854578, -0.5640387765437502, 0.13648561988433322]
+    quaternion_xyzw: [-0.8715082052385831, -0.010384272840685809, 0.4253544765759508, 0.24380152652555884]
+  pixel: null
+  image: images/s018.jpg
+- id: s019
+  motion: rotation
+  base_T_flange:
+    translation: [0.7117652770946757, -0.5582455207658098, 0.07127746810438547]
+    quaternion_xyzw: [0.9205806126198193, 0.2571277112093236, 0.29396499575769397, 0.001121189525385915]
+  pixel: null
+  image: images/s019.jpg
+- id: s020
+  motion: rotation
+  base_T_flange:
+    translation: [0.397426448646218, -0.5184900940852576, -0.07935285301162462]
+    quaternion_xyzw: [0.07473792306159932, 0.08912352794206733, 0.7349580464341623, 0.6680628036384587]
+  pixel: null
+  image: images/s020.jpg
+- id: s021
+  motion: rotation
+  base_T_flange:
+    translation: [0.2769126223160975, -0.39178826539709133, -0.2451578265656179]
+    quaternion_xyzw: [-0.8912156801240385, 0.21522313907386542, -0.32979995231410414, 0.22504578059109126]
+  pixel: null
+  image: images/s021.jpg
+- id: s022
+  motion: rotation
+  base_T_flange:
+    translation: [0.2413968898046519, -0.3593241371215144, -0.23423817707140523]
+    quaternion_xyzw: [0.744828221974703, -0.22254414175564688, 0.5794054129861919, 0.2449375269789126]
+  pixel: null
+  image: images/s022.jpg
