@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .closed_form import MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_motions, classify_motions, solve
-from .dataset import Dataset, Intrinsics, Setup
+from .dataset import Dataset, Intrinsics, Setup, moving_frame
 from .consistency import explain_misfit
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError
 from .geometry import adjoint, inv_T, project_point
@@ -87,11 +87,6 @@ def detect_dataset(ds: Dataset, *, workers: int = 2, progress: bool = False) -> 
     for sid, why in reasons.items():
         log.warning("skipped station %s: %s", sid, why)
     return replace(ds, stations=tuple(stations)), reasons
-
-
-def moving_frame(setup: Setup, base_T_flange: Array) -> Array:
-    """``w_T_m[i]`` of METHOD.md: ``base_T_flange`` (eye-in-hand) or ``flange_T_base`` (eye-to-hand)."""
-    return base_T_flange if setup is Setup.EYE_IN_HAND else inv_T(base_T_flange)
 
 
 def robot_covariance(ds: Dataset, base_T_flange: Array) -> Array | None:

@@ -163,6 +163,13 @@ class Dataset:
         return replace(self, stations=st)
 
 
+def moving_frame(setup: Setup, base_T_flange: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``w_T_m[i]`` of METHOD.md: ``base_T_flange`` (eye-in-hand) or ``flange_T_base`` (eye-to-hand)."""
+    from .geometry import inv_T
+
+    return base_T_flange if Setup(setup) is Setup.EYE_IN_HAND else inv_T(base_T_flange)
+
+
 # --------------------------------------------------------------------------- reading
 
 

@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .dataset import Dataset, Setup
+from .dataset import Dataset, Setup, moving_frame
 from .errors import InvalidInputError
 from .geometry import inv_T, matrix_to_quat_xyzw, project_point
 
@@ -123,12 +123,6 @@ def entity_paths(setup: Setup | str) -> Paths:
 # ---------------------------------------------------------------------- numpy helpers
 
 
-def _moving_frame(setup: Setup, base_T_flange: Array) -> Array:
-    """``w_T_m[i]`` (METHOD.md); the same as ``calibrate.moving_frame``, kept here so that viz does
-    not import the pipeline (an arrow upwards in STYLE.md's layered house)."""
-    return base_T_flange if setup is Setup.EYE_IN_HAND else inv_T(base_T_flange)
-
-
 def covariance_ellipsoid(cov: Array, n_sigma: float = ELLIPSOID_SIGMAS) -> tuple[Array, Array]:
     """Half sizes (3,) and orientation ``quat_xyzw`` (4,) of the ``n_sigma`` ellipsoid of a 3x3
     covariance: eigh, with a column flipped where det < 0 so the axes form a rotation."""
@@ -148,7 +142,7 @@ def _station_rows(dataset: Dataset, cal: Calibration) -> list[dict[str, Any]]:
     """What the image view shows per station: observed, reprojected (final, closed form), flags."""
     setup = dataset.setup
     base_T_flange = dataset.base_T_flange()
-    w_T_m = _moving_frame(setup, base_T_flange)
+    w_T_m = moving_frame(setup, base_T_flange)
     uv_ref, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
     ini = cal.initial
     uv_cf, _ = project_point(w_T_m, ini.m_T_camera, ini.intrinsics.vector(), ini.w_p_point)
