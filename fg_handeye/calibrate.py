@@ -378,8 +378,10 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
             if best is None or got[0] > best[0]:
                 best = got
         if best is None:
-            raise failure if failure is not None else DegenerateMotionError(
-                f"{ds.name}: no consistent start: the data are inconsistent with the setup")
+            raise DegenerateMotionError(
+                f"{ds.name}: no subset of the {n} stations explains the others ({nu} degrees of freedom): "
+                f"too little redundancy to tell outliers from good stations, or inconsistent data "
+                f"(last problem: {failure}); add stations, or use --no-robust to use every station") from failure
         _, mask, fin, cf = best
         # the result's "initial" is the plain closed form on the final inliers (the consensus
         # hypothesis may have been polished by least squares on its subset)
