@@ -426,6 +426,12 @@ def _motion_notes(motions: Motions, ids: list[str]) -> list[str]:
 
 def _judge(cal: Calibration, ds: Dataset) -> Calibration:
     """Weak directions become warnings; an undetermined one an error (exit code 3)."""
+    K = cal.intrinsics
+    if K.fx <= 0 or K.fy <= 0:
+        raise InvalidInputError(
+            f"{ds.name}: the pixels look mirrored (one image axis flipped): the best fit has fx = {K.fx:.1f} px, "
+            f"fy = {K.fy:.1f} px; pixels are [u right, v down] in the camera's optical frame "
+            f"(x right, y down, z forward): check the image orientation")
     notes = list(cal.notes)
     for d in weak_directions(cal, ds.image_size):
         if d.undetermined:

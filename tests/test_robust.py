@@ -133,3 +133,18 @@ def test_units_that_contradict_length_unit(tmp_path, capsys, unit, scale, messag
     p.write_text(yaml.safe_dump(doc))
     assert cli.main(["calibrate", str(p)]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_mirrored_pixels_are_named(tmp_path, capsys, axis):
+    ds, _ = make_problem(3, sigma_px=0.5)
+    size = ds.image_size
+    st = []
+    for s in ds.stations:
+        uv = s.uv_px.copy()
+        uv[axis] = size[axis] - 1 - uv[axis]
+        st.append(replace(s, uv_px=uv))
+    p = tmp_path / "d.yaml"
+    save_dataset(replace(ds, stations=tuple(st)), p)
+    assert cli.main(["calibrate", str(p)]) == 2
+    assert "the pixels look mirrored (one image axis flipped)" in capsys.readouterr().err
