@@ -229,3 +229,32 @@ def test_simulate_options(tmp_path, capsys):
 def test_simulate_bad_arguments(tmp_path, capsys):
     code, _, err = run(capsys, "simulate", "-o", tmp_path, "--image-size", "big")
     assert code == 2 and "--image-size" in err
+
+
+def test_rerun_and_report_from_the_cli(tmp_path, capsys):
+    rrd, rep, res = tmp_path / "cal.rrd", tmp_path / "report", tmp_path / "r.yaml"
+    code, out, err = run(capsys, "calibrate", ROOT / "data/eye_to_hand/dataset.yaml", "-o", res,
+                         "--rerun", rrd, "--report", rep)
+    assert code == 0, err
+    assert f"recording written to {rrd}" in out and "report written to" in out
+    import rerun as rr  # noqa: F401
+    from rerun.chunk import RrdReader
+    paths = {str(p) for p in RrdReader(str(rrd)).store().schema().entity_paths()}
+    assert "/world/base/camera" in paths and "/world/base/flange/point" in paths
+    assert (rep / "index.html").is_file()
+    code, out, err = run(capsys, "report", res, "--dataset", ROOT / "data/eye_to_hand/dataset.yaml",
+                         "-o", tmp_path / "report2")
+    assert code == 0, err
+    html = (tmp_path / "report2" / "index.html").read_text()
+    assert "fx" in html and ".png" in html
+
+
+def test_report_of_a_missing_result(tmp_path, capsys):
+    code, _, err = run(capsys, "report", tmp_path / "none.yaml", "-o", tmp_path / "rep")
+    assert code == 2 and "no such result file" in err
+
+
+def test_rerun_into_a_missing_folder_fails_before_calibrating(tmp_path, capsys):
+    code, _, err = run(capsys, "calibrate", ROOT / "data/eye_in_hand/dataset.yaml", "--rerun",
+                       tmp_path / "nope" / "x.rrd")
+    assert code == 2 and "does not exist" in err
