@@ -140,23 +140,19 @@ def _normaliser(uv: Array) -> Array:
 def step1_intrinsics_rotation(w_T_m: Array, uv_px: Array, ref: int, trans: Array) -> tuple[Array, Array, float]:
     """METHOD.md step 1: from pure translations, the intrinsics ``M`` and ``m_R_c``.
 
+    The motions are checked (with the message a user needs) by :func:`check_motions`.
+
     Returns ``(M (3, 3), m_R_c (3, 3), translation_span)``.
     """
     idx = np.flatnonzero(trans)
     idx = idx[idx != ref]
-    if len(idx) < MIN_TRANSLATIONS:
-        raise DegenerateMotionError(
-            f"only {len(idx)} translation stations besides the reference, at least "
-            f"{MIN_TRANSLATIONS} are needed (stations with the reference's flange orientation)")
     R0, t0 = w_T_m[ref, :3, :3], w_T_m[ref, :3, 3]
     b = -(w_T_m[idx, :3, 3] - t0) @ R0          # rows b_j = -R0^T (t_j - t_0), moving frame [m]
     sv = np.linalg.svd(b, compute_uv=False)
-    span = float(sv[2] / sv[0]) if sv[0] > 0 else 0.0
-    if span < MIN_TRANSLATION_SPAN:
-        raise DegenerateMotionError(
-            f"the {len(idx)} translations lie in one plane (or a line): they must span 3-D, "
-            f"including motion along the viewing direction (singular values {sv[0]:.3g}, "
-            f"{sv[1]:.3g}, {sv[2]:.3g} m)")
+    span = float(sv[2] / sv[0]) if len(sv) == 3 and sv[0] > 0 else 0.0
+    if len(idx) < MIN_TRANSLATIONS or span < MIN_TRANSLATION_SPAN:  # check_motions names the problem
+        raise DegenerateMotionError(f"step 1 needs {MIN_TRANSLATIONS} translations spanning 3-D besides the "
+                                    f"reference; see check_motions")
     L = float(np.sqrt(np.mean(np.sum(b**2, axis=1))))
     bn = b / L
     uv_all = uv_px[np.concatenate([[ref], idx])]

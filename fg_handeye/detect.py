@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from .dataset import Marker
 from .errors import InvalidInputError
+from .files import read_bytes
 
 _log = logging.getLogger(__name__)
 
@@ -97,14 +98,7 @@ def read_image(path: str | os.PathLike) -> NDArray[np.uint8]:
     import cv2
 
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise InvalidInputError(f"{path}: no such image file") from None
-    except IsADirectoryError:
-        raise InvalidInputError(f"{path}: is a directory, expected an image file") from None
-    except OSError as e:
-        raise InvalidInputError(f"{path}: cannot read: {e.strerror}") from None
+    data = read_bytes(path, "image file")
     if not data:
         raise InvalidInputError(f"{path}: empty file, expected an image")
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)

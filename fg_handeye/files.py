@@ -115,19 +115,26 @@ def is_json(path: str | os.PathLike) -> bool:
     return Path(path).suffix.lower() == ".json"
 
 
-def read_document(path: str | os.PathLike, what: str = "file") -> Any:
-    """Parse a YAML or JSON file; every failure is an :class:`InvalidInputError` naming the file."""
+def read_bytes(path: str | os.PathLike, what: str = "file") -> bytes:
+    """The bytes of a file; a missing or unreadable one is an :class:`InvalidInputError` naming it."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_bytes()
     except FileNotFoundError:
         raise InvalidInputError(f"{path}: no such {what}") from None
     except IsADirectoryError:
         raise InvalidInputError(f"{path}: is a directory, expected a {what}") from None
-    except UnicodeDecodeError as e:
-        raise InvalidInputError(f"{path}: not a text file ({e.reason} at byte {e.start})") from None
     except OSError as e:
         raise InvalidInputError(f"{path}: cannot read: {e.strerror}") from None
+
+
+def read_document(path: str | os.PathLike, what: str = "file") -> Any:
+    """Parse a YAML or JSON file; every failure is an :class:`InvalidInputError` naming the file."""
+    path = Path(path)
+    try:
+        text = read_bytes(path, what).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise InvalidInputError(f"{path}: not a text file ({e.reason} at byte {e.start})") from None
     if is_json(path):
         try:
             return json.loads(text)
