@@ -186,7 +186,7 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
     n = len(paths)
     bar = _Progress(n) if progress else None
     # chunks amortise the inter-process traffic; several per worker balance the load
-    chunk = max(1, min(32, n // (4 * max(workers, 1))))
+    chunk = max(1, min(8, n // (4 * max(workers, 1))))
     chunks = [paths[i:i + chunk] for i in range(0, n, chunk)]
     results: list[list[Detection] | None] = [None] * len(chunks)
     if workers > 1 and len(chunks) > 1:
