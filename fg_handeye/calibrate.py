@@ -310,6 +310,10 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         The data cannot determine the answer.
     """
     ds, reasons = detect_dataset(dataset, workers=options.workers, progress=options.progress)
+    for st in ds.stations:
+        if st.uv_px is None and st.corners is not None and st.id not in reasons:
+            reasons[st.id] = "corners only: calibration from a board target is not implemented yet"
+            log.warning("skipped station %s: %s", st.id, reasons[st.id])
     uv_all = ds.uv_px()
     used = np.all(np.isfinite(uv_all), axis=1)
     skipped = [s.id for s, u in zip(ds.stations, used) if not u and s.id not in reasons]

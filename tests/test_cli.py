@@ -258,3 +258,16 @@ def test_rerun_into_a_missing_folder_fails_before_calibrating(tmp_path, capsys):
     code, _, err = run(capsys, "calibrate", ROOT / "data/eye_in_hand/dataset.yaml", "--rerun",
                        tmp_path / "nope" / "x.rrd")
     assert code == 2 and "does not exist" in err
+
+
+def test_corners_only_stations_are_named(tmp_path, capsys):
+    def corners(doc):
+        doc["target"] = {"type": "checkerboard", "cols": 3, "rows": 2, "square": 0.02}
+        for st in doc["stations"][:2]:
+            st["pixel"] = None
+            st["corners"] = [[0, 100.0, 100.0], [1, 120.0, 100.0]]
+    p = _edit(tmp_path, corners)
+    code, out, err = run(capsys, "calibrate", p)
+    assert code == 0, err
+    assert "skipped s000: corners only: calibration from a board target is not implemented yet" in out
+    assert "s001" in err
