@@ -19,9 +19,9 @@ from .closed_form import MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_mot
 from .dataset import Dataset, Intrinsics, Setup, moving_frame
 from .consistency import explain_misfit
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError
-from .geometry import adjoint, inv_T, project_point
+from .geometry import adjoint, project_point
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .observability import information, jacobian, least_determined, weak_directions
+from .observability import information, jacobian, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
 from .robust import _fit, CAUCHY_K, CHI2_2DOF_BOUND, chi2_inliers, consensus_start, deleted_residual_inliers, robust_sigma
 
@@ -272,7 +272,7 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
         mask = new_mask
     chi2 = float(np.sum(fin.ref.residuals_px**2) / fin.sigma**2)
     cal = _assemble(cap, cand, fin, mask, [], timings)
-    if any(d.undetermined for d in weak_directions(cal, ds.image_size)):
+    if any(d.undetermined for d in weak_blocks(cal, ds.image_size)):
         raise DegenerateMotionError(f"{ds.name}: the inliers of this start do not determine the calibration")
     return (int(mask.sum()), -chi2), mask, fin, cand
 
@@ -437,7 +437,7 @@ def _judge(cal: Calibration, ds: Dataset) -> Calibration:
             f"fy = {K.fy:.1f} px; pixels are [u right, v down] in the camera's optical frame "
             f"(x right, y down, z forward): check the image orientation")
     notes = list(cal.notes)
-    for d in weak_directions(cal, ds.image_size):
+    for d in weak_blocks(cal, ds.image_size):
         if d.undetermined:
             raise DegenerateMotionError(f"{ds.name}: the capture does not determine {d.description} "
                                         f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")

@@ -9,12 +9,15 @@ does not determine it (exit code 3).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .geometry import exp_se3, project_point
+from .dataset import Dataset, Setup
+from .errors import InvalidInputError
+from .geometry import exp_se3, inv_T, project_point
 from .result import JOINT_ORDER, Calibration
 
 Array = NDArray[np.float64]
@@ -74,22 +77,12 @@ def _couplings(corr: Array, idx: list[int], v: Array, exclude: set[int], k: int 
     return tuple(cand[:k])
 
 
-def _advice(block: str, axis: str) -> str:
-    if block == "hand-eye rotation":
-        return ("Add translation stations with larger 3-D motions, including along the viewing direction, "
-                "that move the point across the image, or more stations.")
-    if block == "hand-eye translation":
-        perp = {"x": "y and z", "y": "x and z", "z": "x and y"}[axis]
-        return (f"Add rotations about the camera's {perp} axes, with larger angles (20-40 deg), "
-                f"and view the point from more varied directions.")
-    if block == "intrinsics":
-        if axis in ("fx", "fy"):
-            return "Add translations along the viewing direction (depth changes of 20 % or more)."
-        return "Add stations that move the point across the whole image, and rotations about the optical axis."
-    return "View the point from more varied directions and distances."
+def _advice(main: list[tuple[str, float]], coupled: tuple[tuple[str, float], ...], setup: Setup) -> str:
+    """The first piece of the report's advice (:func:`explain`) for a direction and its partners."""
+    return explain(main + [(p, c) for p, c in coupled], Setup(setup))[1][0].capitalize() + "."
 
 
-def weak_directions(cal: Calibration, image_size: tuple[int, int]) -> list[Direction]:
+def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction]:
     """The least-determined direction of each block, weak or not (sorted: weakest first)."""
     if cal.covariance is None or not np.all(np.isfinite(cal.covariance)):
         return []
@@ -113,9 +106,10 @@ def weak_directions(cal: Calibration, image_size: tuple[int, int]) -> list[Direc
             desc = " + ".join(_PRETTY[JOINT_ORDER[idx[_AXES.index(a)]]] for a in axis.split(" + "))
         vec = np.zeros(14)
         vec[idx] = v
+        coupled = _couplings(corr, idx, v, set(idx))
+        main = [(names[k], float(v[k])) for k in np.argsort(-np.abs(v)) if abs(v[k]) > 0.45]
         out.append(Direction(block=block, description=desc, sigma=sigma, unit=unit, vector=vec,
-                             coupled=_couplings(corr, idx, v, set(idx)),
-                             advice=_advice(block, axis.split(" + ")[0]), weak=sigma > weak,
+                             coupled=coupled, advice=_advice(main, coupled, cal.setup), weak=sigma > weak,
                              undetermined=undetermined is not None and sigma > undetermined))
     # intrinsics, per parameter (relative to the focal length / the image size)
     w_img, h_img = image_size
@@ -126,9 +120,10 @@ def weak_directions(cal: Calibration, image_size: tuple[int, int]) -> list[Direc
         lim = WEAK["focal_rel"] if name in ("fx", "fy") else WEAK["principal_rel"]
         vec = np.zeros(14)
         vec[j] = 1.0
+        coupled = _couplings(corr, [j], np.ones(1), {j})
         out.append(Direction(block="intrinsics", description=name, sigma=float(sd[j]), unit="px", vector=vec,
-                             coupled=_couplings(corr, [j], np.ones(1), {j}),
-                             advice=_advice("intrinsics", name), weak=bool(rel > lim)))
+                             coupled=coupled, advice=_advice([(name, 1.0)], coupled, cal.setup),
+                             weak=bool(rel > lim)))
     out.sort(key=lambda d: (not d.undetermined, not d.weak, -d.sigma))
     return out
 
@@ -168,3 +163,227 @@ def least_determined(H: Array) -> str:
     order = np.argsort(-np.abs(v))
     parts = [_PRETTY[JOINT_ORDER[j]] for j in order[:3] if abs(v[j]) > 0.3]
     return " coupled with ".join(parts) if parts else _PRETTY[JOINT_ORDER[order[0]]]
+
+
+# ---------------------------------------------------------------------- joint analysis (the report)
+
+# unit-normalised parameterisation: 1 unit = 1 deg (rotations), 1 mm (translations), 1 px
+UNIT_SCALE = np.array([math.degrees(1.0)] * 3 + [1e3] * 3 + [1.0] * 5 + [1e3] * 3)
+UNIT_NAME = ["deg"] * 3 + ["mm"] * 3 + ["px"] * 5 + ["mm"] * 3
+
+
+
+
+def joint_covariance(cal: Calibration) -> tuple[Array, bool]:
+    """The 14x14 covariance in JOINT_ORDER, and whether it is the real joint one (else the three
+    blocks on the diagonal: a result file without ``joint_covariance``)."""
+    if cal.covariance is not None:
+        C = np.asarray(cal.covariance, dtype=np.float64)
+        return 0.5 * (C + C.T), True
+    C = np.zeros((14, 14))
+    C[:6, :6] = cal.cov_m_T_camera
+    C[6:11, 6:11] = cal.cov_intrinsics
+    C[11:, 11:] = cal.cov_w_p_point
+    return C, False
+
+
+#: a std-dev below this (rad, m or px) means "held fixed": graph.py holds a variable with a prior
+#: of 1e-8, and no estimate of this problem is known to 1e-7 rad, 0.1 um or 1e-7 px
+FIXED_STD = 1e-7
+
+
+def free_parameters(C: Array) -> NDArray[np.bool_]:
+    """Parameters that were estimated (intrinsics held fixed by a tight prior are not)."""
+    return np.sqrt(np.clip(np.diag(C), 0, None)) > FIXED_STD
+
+
+def correlation(C: Array) -> Array:
+    """Correlation matrix; NaN rows/columns for parameters held fixed."""
+    s = np.sqrt(np.clip(np.diag(C), 0, None))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        R = C / np.outer(s, s)
+    R[~np.isfinite(R)] = np.nan
+    fixed = ~free_parameters(C)
+    R[fixed, :] = np.nan
+    R[:, fixed] = np.nan
+    return R
+
+
+def _phrases(setup: Setup) -> dict[str, str]:
+    pf = setup.point_frame
+    return {
+        "rx": "the hand-eye tilt about the camera x axis, which moves the image up/down",
+        "ry": "the hand-eye pan about the camera y axis, which moves the image sideways",
+        "rz": "the hand-eye roll about the optical axis",
+        "tx": "the hand-eye translation along the camera x axis",
+        "ty": "the hand-eye translation along the camera y axis",
+        "tz": "the hand-eye translation along the optical axis (depth)",
+        "fx": "the focal length fx", "fy": "the focal length fy", "skew": "the skew",
+        "cx": "the principal point cx", "cy": "the principal point cy",
+        "px": f"the point's x in {pf}", "py": f"the point's y in {pf}", "pz": f"the point's z in {pf}",
+    }
+
+
+@dataclass(frozen=True)
+class WeakDirection:
+    """One eigen-direction of the information matrix (unit-normalised parameters)."""
+
+    sigma: float                       # 1-sigma along the direction [normalised units]
+    vector: Array                      # (14,) unit eigenvector, NaN-free, zero for fixed parameters
+    dominant: tuple[tuple[str, float], ...]  # (name, component) carrying most of the direction
+    meaning: str                       # what it is physically, in words
+    advice: tuple[str, ...]            # what to add to the capture
+    moves: tuple[tuple[str, float], ...] = ()  # one sigma along it, per dominant parameter, in deg/mm/px
+    units: str = "pixel"               # the normalisation (see weak_directions)
+
+
+def _dominant(v: Array, names: tuple[str, ...], energy: float = 0.9, max_n: int = 4) -> list[tuple[str, float]]:
+    order = np.argsort(-np.abs(v))
+    out, acc = [], 0.0
+    for k in order:
+        if len(out) >= max_n or (acc >= energy and len(out) >= 1):
+            break
+        if v[k] ** 2 < 0.04 and out:
+            break
+        out.append((names[k], float(v[k])))
+        acc += v[k] ** 2
+    return out
+
+
+_PERP = {"tx": "y (pan) and z (roll)", "ty": "x (tilt) and z (roll)", "tz": "x (tilt) and y (pan)"}
+
+
+def explain(dominant: list[tuple[str, float]], setup: Setup) -> tuple[str, list[str]]:
+    """Words for a weak direction from its dominant components, and rule-based capture advice."""
+    ph = _phrases(setup)
+    names = [n for n, _ in dominant]
+    sign = {n: c for n, c in dominant}
+    s = set(names)
+    if len(dominant) == 1:
+        meaning = f"{ph[names[0]]} is poorly determined on its own"
+    else:
+        a, b = names[0], names[1]
+        how = "moving together" if sign[a] * sign[b] > 0 else "moving in opposite directions"
+        meaning = f"{ph[a]} is coupled with {ph[b]} ({how})"
+        if len(names) > 2:
+            meaning += ", and with " + ", ".join(ph[n] for n in names[2:])
+    why, advice = [], []
+    focal, depth = s & {"fx", "fy"}, s & {"tz", "px", "py", "pz"}
+    if focal and depth:
+        why.append("a longer focal length with the camera farther from the point gives nearly the same "
+                   "pixels: the capture has too little motion along the viewing direction")
+        advice.append("add translation stations along the viewing direction (towards and away from the "
+                      "point, by 20-30 % of the distance or more), and vary the distance of the rotation stations")
+    elif focal:
+        why.append("the focal length is fixed only by how far the point moves in the image per millimetre of "
+                   "motion")
+        advice.append("add translation stations that move the point across a large part of the image, "
+                      "and along the viewing direction")
+    if "rz" in s and s & {"cx", "cy"}:
+        why.append("a roll about the optical axis moves the image like a shift of the principal point "
+                   "when the point stays near one place in the image")
+        advice.append("place the point at many image positions, the corners included, and add rotations "
+                      "about the optical axis (roll) of 30 deg or more")
+    if ("rx" in s and "cy" in s) or ("ry" in s and "cx" in s):
+        why.append("tilting the camera moves the image like a shift of the principal point: "
+                   "the principal point and the hand-eye rotation are nearly confounded")
+        advice.append("add rotation stations about axes perpendicular to the optical axis that view the point "
+                      "from directions 30-40 deg apart, and spread the point over the whole image")
+    if s & {"rx", "ry"} and s & {"tx", "ty"}:
+        why.append("a small tilt of the camera is confused with a small sideways shift")
+        advice.append("use larger rotations and more depth variation")
+    for t in ("tx", "ty", "tz"):
+        if t in s:
+            why.append(f"the hand-eye translation along the camera {t[1]} axis is seen only through "
+                       f"rotations about the other two axes")
+            advice.append(f"add rotation stations about the camera {_PERP[t]} axes, with larger angles "
+                          f"(30 deg or more)")
+    if s & {"px", "py", "pz"} and not (focal and depth):
+        why.append("the point is triangulated from a narrow spread of viewing directions")
+        advice.append("view the point from more widely spread directions")
+    if "skew" in s:
+        why.append("skew is weakly observable from a single point")
+        advice.append("most cameras have zero skew: give a camera prior (camera: skew 0, sigma ~0.1 px)")
+    advice.append("more stations: every standard deviation falls about as 1/sqrt(number of stations)")
+    if why:
+        meaning += ": " + "; ".join(why)
+    # de-duplicate, keep order
+    seen, uniq = set(), []
+    for a in advice:
+        if a not in seen:
+            seen.add(a)
+            uniq.append(a)
+    return meaning, uniq
+
+
+def median_depth(cal: Calibration, dataset: Dataset | None) -> float | None:
+    """Median distance camera-point over the used stations [m], or None without a dataset."""
+    if dataset is None:
+        return None
+    used = {s.id for s in cal.stations if s.used}
+    b_T_f = np.stack([s.base_T_flange for s in dataset.stations if s.id in used] or
+                     [s.base_T_flange for s in dataset.stations])
+    w_T_m = b_T_f if Setup(dataset.setup) is Setup.EYE_IN_HAND else inv_T(b_T_f)
+    _, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
+    d = float(np.median(depth))
+    return d if math.isfinite(d) and d > 0 else None
+
+
+def pixel_scale(cal: Calibration, depth_m: float) -> Array:
+    """Per-parameter scale to pixel-equivalent units: how many pixels the point moves in the image
+    for a unit change, to first order: ``f`` px per rad of rotation, ``f / depth`` px per m of
+    translation (hand-eye and point), 1 for the intrinsics (f = the mean focal length)."""
+    f = 0.5 * (abs(cal.intrinsics.fx) + abs(cal.intrinsics.fy))
+    return np.array([f] * 3 + [f / depth_m] * 3 + [1.0] * 5 + [f / depth_m] * 3)
+
+
+def weak_directions(cal: Calibration, n: int = 3, *, depth_m: float | None = None,
+                    units: str = "pixel") -> list[WeakDirection]:
+    """The ``n`` least-determined directions of the estimate.
+
+    The joint covariance is expressed in unit-normalised parameters ``C' = S C S`` and the
+    information matrix ``C'^-1`` is decomposed; its smallest eigenvalues ``lambda`` are the
+    directions the data constrains least, ``1 / sqrt(lambda)`` their standard deviation.
+
+    ``units="pixel"`` (default): 1 unit of every parameter moves the point by about one pixel in the
+    image (rotations scaled by the focal length ``f``, translations by ``f / depth_m``, intrinsics
+    in px), so that a coupling between, say, a 0.3 deg rotation and a 5 px principal point shift
+    shows as the balanced pair it is.  ``units="deg_mm_px"``: 1 unit = 1 deg, 1 mm or 1 px.
+    ``depth_m`` is the typical camera-point distance (0.5 m if not given).  Fixed parameters (zero
+    variance) are left out.  The hand-eye tangent is ``[rx, ry, rz, tx, ty, tz]`` (rotation about and
+    translation along the camera's own axes; right perturbation).
+    """
+    C, _ = joint_covariance(cal)
+    free = free_parameters(C)
+    idx = np.flatnonzero(free)
+    if units == "pixel":
+        scale = pixel_scale(cal, depth_m if depth_m else 0.5)
+    elif units == "deg_mm_px":
+        scale = UNIT_SCALE
+    else:
+        raise InvalidInputError(f"weak_directions: units must be 'pixel' or 'deg_mm_px', got {units!r}")
+    S = scale[idx]
+    Cn = C[np.ix_(idx, idx)] * np.outer(S, S)
+    vals, vecs = np.linalg.eigh(0.5 * (Cn + Cn.T))
+    vals = np.clip(vals, 1e-300, None)
+    info_vals = 1.0 / vals              # eigenvalues of the information matrix, same eigenvectors
+    order = np.argsort(info_vals)       # least information first
+    names = tuple(JOINT_ORDER[k] for k in idx)
+    out = []
+    for j in order[:n]:
+        v = vecs[:, j]
+        if v[np.argmax(np.abs(v))] < 0:
+            v = -v
+        full = np.zeros(14)
+        full[idx] = v
+        sigma = float(1.0 / math.sqrt(info_vals[j]))
+        dom = _dominant(v, names)
+        meaning, advice = explain(dom, Setup(cal.setup))
+        # one sigma along the direction, back in deg / mm / px
+        moves = tuple((nm, float(c * sigma / scale[JOINT_ORDER.index(nm)] * UNIT_SCALE[JOINT_ORDER.index(nm)]))
+                      for nm, c in dom)
+        out.append(WeakDirection(sigma=sigma, vector=full, dominant=tuple(dom), meaning=meaning,
+                                 advice=tuple(advice), moves=moves, units=units))
+    return out
+
+
