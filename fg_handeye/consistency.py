@@ -8,7 +8,6 @@ readings makes the data consistent.  Cheap: one consensus start per reading.
 
 from __future__ import annotations
 
-from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,7 +15,7 @@ from numpy.typing import NDArray
 from .closed_form import check_motions, classify_motions
 from .dataset import Dataset, Setup
 from .errors import HandEyeError
-from .geometry import inv_T, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from .geometry import inv_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from .robust import consensus_start
 
 Array = NDArray[np.float64]

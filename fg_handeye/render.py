@@ -19,6 +19,8 @@ coordinates are pixel centres, pixel (u, v) covers [u - 0.5, u + 0.5] x [v - 0.5
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -392,3 +394,17 @@ def _size(image_size) -> tuple[int, int]:
 
 
 __all__ = ["render_marker", "dot_image_centre", "random_camera_T_marker", "marker_extent", "BLACK", "WHITE", "BACKGROUND"]
+
+
+def write_image(path: str | os.PathLike, image: NDArray[np.uint8]) -> None:
+    """Write a grey image as PNG (compression 9) or JPEG (quality 92), by the path's suffix, atomically."""
+    import cv2
+
+    path = Path(path)
+    params = [cv2.IMWRITE_JPEG_QUALITY, 92] if path.suffix.lower() in (".jpg", ".jpeg") else [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    ok, buf = cv2.imencode(path.suffix, image, params)
+    if not ok:
+        raise InvalidInputError(f"{path}: cannot encode the image")
+    tmp = path.with_name("." + path.name + ".tmp")
+    tmp.write_bytes(buf.tobytes())
+    os.replace(tmp, path)

@@ -8,10 +8,8 @@ the intrinsics ``[fx, fy, skew, cx, cy]`` (px), the point ``[x, y, z]`` (m).
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,7 +17,6 @@ from numpy.typing import NDArray
 
 from . import files
 from .dataset import Intrinsics, Setup, _Ctx, _mapping, _number, _vector
-from .errors import InvalidInputError
 from .geometry import QUAT_NORM_TOL, axis_angle_deg, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 Array = NDArray[np.float64]

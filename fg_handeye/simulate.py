@@ -323,9 +323,7 @@ def render_images(ds: Dataset, truth: Truth, out_dir: str | os.PathLike, options
     """Render every station's image into ``out_dir/images`` (perspective-correct marker, blur,
     noise, uneven lighting; ``render.py``) and return the dataset with ``image`` set, ``pixel``
     null and the ``marker`` section, as a capture script would write it."""
-    from .render import render_marker  # OpenCV lives there
-
-    import cv2  # noqa: F401  (only to fail early with a clear import error)
+    from .render import render_marker, write_image  # OpenCV lives there
 
     folder = Path(out_dir) / "images"
     folder.mkdir(parents=True, exist_ok=True)
@@ -341,21 +339,9 @@ def render_images(ds: Dataset, truth: Truth, out_dir: str | os.PathLike, options
                                  marker=options.marker, marker_size_m=size_m, blur_sigma_px=options.blur_sigma_px,
                                  noise_sigma=options.noise_sigma, lighting=options.lighting, rng=rng)
         name = f"images/{st.id}.{options.image_format}"
-        _write_image(Path(out_dir) / name, image)
+        write_image(Path(out_dir) / name, image)
         stations.append(replace(st, uv_px=None, image=name))
     return replace(ds, stations=tuple(stations), marker=options.marker, pixel_sigma=None)
-
-
-def _write_image(path: Path, image: NDArray[np.uint8]) -> None:
-    import cv2
-
-    params = [cv2.IMWRITE_JPEG_QUALITY, 92] if path.suffix == ".jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 9]
-    ok, buf = cv2.imencode(path.suffix, image, params)
-    if not ok:
-        raise OSError(f"{path}: cannot encode the image")
-    tmp = path.with_name("." + path.name + ".tmp")
-    tmp.write_bytes(buf.tobytes())
-    os.replace(tmp, path)
 
 
 def write_simulation(out_dir: str | os.PathLike, ds: Dataset, truth: Truth,
