@@ -13,9 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .closed_form import check_motions, classify_motions
-from .dataset import Dataset, Setup
+from .dataset import Dataset, Setup, moving_frame
 from .errors import HandEyeError
-from .geometry import inv_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from .geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from .robust import consensus_start
 
 Array = NDArray[np.float64]
@@ -35,7 +35,7 @@ def _swap_quaternion_order(base_T_flange: Array) -> Array:
 
 def inlier_share(setup: Setup, base_T_flange: Array, uv: Array, threshold_px: float) -> float:
     """Share of the stations the consensus start explains under one reading of the poses."""
-    w_T_m = base_T_flange if setup is Setup.EYE_IN_HAND else inv_T(base_T_flange)
+    w_T_m = moving_frame(setup, base_T_flange)
     try:
         motions = classify_motions(w_T_m[:, :3, :3])
         check_motions(w_T_m, motions)

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .dataset import Dataset, Setup
+from .dataset import Dataset, Setup, moving_frame
 from .errors import InvalidInputError
-from .geometry import exp_se3, inv_T, project_point
+from .geometry import exp_se3, project_point
 from .result import JOINT_ORDER, Calibration
 
 Array = NDArray[np.float64]
@@ -323,7 +323,7 @@ def median_depth(cal: Calibration, dataset: Dataset | None) -> float | None:
     used = {s.id for s in cal.stations if s.used}
     b_T_f = np.stack([s.base_T_flange for s in dataset.stations if s.id in used] or
                      [s.base_T_flange for s in dataset.stations])
-    w_T_m = b_T_f if Setup(dataset.setup) is Setup.EYE_IN_HAND else inv_T(b_T_f)
+    w_T_m = moving_frame(dataset.setup, b_T_f)
     _, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
     d = float(np.median(depth))
     return d if math.isfinite(d) and d > 0 else None

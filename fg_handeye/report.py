@@ -29,9 +29,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from .dataset import Dataset, Setup
+from .dataset import Dataset, Setup, moving_frame
 from .errors import InvalidInputError
-from .geometry import axis_angle_deg, inv_T, log_so3, matrix_to_quat_xyzw, project_point
+from .geometry import axis_angle_deg, log_so3, matrix_to_quat_xyzw, project_point
 from .observability import (FIXED_STD, UNIT_NAME, WeakDirection, correlation, explain, joint_covariance,
                             median_depth, weak_directions)
 from .result import JOINT_ORDER, Calibration
@@ -65,7 +65,7 @@ def capture_diagnostics(cal: Calibration, dataset: Dataset) -> list[tuple[str, s
     if n < 2:
         return rows
     b_T_f = np.stack([s.base_T_flange for s in st])
-    w_T_m = b_T_f if setup is Setup.EYE_IN_HAND else inv_T(b_T_f)
+    w_T_m = moving_frame(setup, b_T_f)
     _, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
     med = float(np.median(depth))
     var = float((depth.max() - depth.min()) / med) if med > 0 else float("nan")

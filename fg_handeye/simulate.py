@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
-from .dataset import Dataset, Intrinsics, Marker, RobotSigma, Setup, Station, save_dataset
+from .dataset import Dataset, Intrinsics, Marker, RobotSigma, Setup, Station, moving_frame, save_dataset
 from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
 
 Array = NDArray[np.float64]
@@ -233,7 +233,7 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
         cams.append(T)
     w_T_c_cmd = np.stack(cams)
     w_T_m = w_T_c_cmd @ inv_T(m_T_camera)
-    base_T_flange_cmd = w_T_m if setup is Setup.EYE_IN_HAND else inv_T(w_T_m)
+    base_T_flange_cmd = moving_frame(setup, w_T_m)  # its own inverse
     base_T_flange_reached = base_T_flange_cmd.copy()
     n = len(w_T_c_cmd)
     if robot_sigma is not None:
@@ -241,7 +241,7 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
         sig = np.r_[[robot_sigma.rotation_rad] * 3, [robot_sigma.translation_m] * 3]
         for i in range(n):
             base_T_flange_reached[i] = base_T_flange_cmd[i] @ exp_se3(rng.normal(size=6) * sig)
-    w_T_m_reached = base_T_flange_reached if setup is Setup.EYE_IN_HAND else inv_T(base_T_flange_reached)
+    w_T_m_reached = moving_frame(setup, base_T_flange_reached)
     c_T_w = inv_T(w_T_m_reached @ m_T_camera)
     c_p = np.einsum("nij,j->ni", c_T_w[:, :3, :3], w_p) + c_T_w[:, :3, 3]
     uv_true = project(K, c_p)
@@ -308,7 +308,7 @@ class ImageOptions:
 def world_T_marker(truth: Truth) -> Array:
     """Pose of the marker plane in the point's frame: centred on the point, facing the cameras
     (its z axis towards the mean camera centre, OpenCV's ArUco convention)."""
-    w_T_m = truth.base_T_flange_reached if truth.setup is Setup.EYE_IN_HAND else inv_T(truth.base_T_flange_reached)
+    w_T_m = moving_frame(truth.setup, truth.base_T_flange_reached)
     centres = (w_T_m @ truth.m_T_camera)[:, :3, 3]
     z = centres.mean(axis=0) - truth.w_p_point
     z /= np.linalg.norm(z)
@@ -328,7 +328,7 @@ def render_images(ds: Dataset, truth: Truth, out_dir: str | os.PathLike, options
     folder = Path(out_dir) / "images"
     folder.mkdir(parents=True, exist_ok=True)
     w_T_marker = world_T_marker(truth)
-    w_T_m = truth.base_T_flange_reached if truth.setup is Setup.EYE_IN_HAND else inv_T(truth.base_T_flange_reached)
+    w_T_m = moving_frame(truth.setup, truth.base_T_flange_reached)
     c_T_w = inv_T(w_T_m @ truth.m_T_camera)
     K = truth.intrinsics.K()
     d0 = float(np.median((c_T_w @ w_T_marker)[:, 2, 3]))
