@@ -125,12 +125,17 @@ class _Capture:
                        camera_prior=None if cam is None else cam.intrinsics.vector(),
                        camera_prior_sigma=None if cam is None else cam.sigma, robust_k=robust_k)
 
+    def poses(self, est: Estimate, mask: NDArray[np.bool_]) -> Array:
+        """Every used station's ``w_T_m``: the refined one where ``est`` (a fit on ``mask``) has it."""
+        if est.w_T_m is None:
+            return self.w_T_m
+        poses = self.w_T_m.copy()
+        poses[mask] = est.w_T_m
+        return poses
+
     def residuals(self, est: Estimate, mask: NDArray[np.bool_]) -> Array:
         """Observed minus reprojected at every used station (refined poses where estimated)."""
-        poses = self.w_T_m.copy()
-        if est.w_T_m is not None:
-            poses[mask] = est.w_T_m
-        uv_hat, _ = project_point(poses, est.m_T_c, est.K, est.w_p)
+        uv_hat, _ = project_point(self.poses(est, mask), est.m_T_c, est.K, est.w_p)
         return self.uv - uv_hat
 
     @property
@@ -139,10 +144,7 @@ class _Capture:
 
     def inlier_test(self, est: Estimate, mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """Deleted-residual outlier test of every used station at a fit on ``mask``."""
-        poses = self.w_T_m.copy()
-        if est.w_T_m is not None:
-            poses[mask] = est.w_T_m
-        J = jacobian(poses, est.m_T_c, est.K, est.w_p)
+        J = jacobian(self.poses(est, mask), est.m_T_c, est.K, est.w_p)
         cam = self.ds.camera
         prior = None
         if self.intrinsics_fixed:
@@ -247,7 +249,7 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
         # least squares on the consensus set: a start close enough for the robust loss (a large
         # capture's closed form already is)
         ls = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma or 1.0), est, options.lm, covariance=False))
-        est = Estimate(m_T_c=ls.estimate.m_T_c, K=ls.estimate.K, w_p=ls.estimate.w_p)
+        est = replace(ls.estimate, w_T_m=None)  # the poses of a fit on another mask do not carry over
     r1 = cap.residuals(est, mask)
     sigma = ds.pixel_sigma
     if sigma is None:  # residuals at an optimum shrink by about sqrt(nu / 2n): undo it
@@ -255,7 +257,7 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
     _, z = project_point(cap.w_T_m, est.m_T_c, est.K, est.w_p)
     front = z > 0
     rob = _timed(timings, refine(cap.problem(front, sigma, CAUCHY_K), est, options.lm, covariance=False))
-    est = Estimate(m_T_c=rob.estimate.m_T_c, K=rob.estimate.K, w_p=rob.estimate.w_p)
+    est = replace(rob.estimate, w_T_m=None)
     r2 = cap.residuals(est, front)
     if ds.pixel_sigma is None:
         sigma = max(robust_sigma(r2[front]) * np.sqrt(2 * n / nu), 1e-3)
@@ -265,7 +267,7 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
         _check_enough(cap, mask)
         seen.add(mask.tobytes())
         fin = _explained(cap, mask, est, lambda: _least_squares(cap, mask, est, options, timings))
-        est = Estimate(m_T_c=fin.ref.estimate.m_T_c, K=fin.ref.estimate.K, w_p=fin.ref.estimate.w_p)
+        est = replace(fin.ref.estimate, w_T_m=None)
         new_mask = cap.inlier_test(fin.ref.estimate, mask) & front
         if new_mask.tobytes() in seen:   # stable (or cycling: keep the last fit)
             break
