@@ -1,8 +1,9 @@
 """The pipeline, a pure function under the CLI: stations -> closed form -> graph -> Calibration.
 
 With ``Options.robust`` (the default): a consensus start, a Cauchy-loss refinement over every
-station, rejection at the chi-square bound, and a final plain least-squares refinement on the
-inliers, repeated until the inliers are stable (``robust.py``).
+station, rejection by a chi-square test (on leave-one-out residuals once refined), and a final
+plain least-squares refinement on the inliers, repeated until the inliers are stable
+(``robust.py``).
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ from .geometry import adjoint, project_point
 from .graph import Estimate, Params, Problem, Refinement, refine
 from .observability import information, jacobian, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
-from .robust import _fit, CAUCHY_K, CHI2_2DOF_BOUND, chi2_inliers, consensus_start, deleted_residual_inliers, robust_sigma
+from .robust import (REJECT_PROBABILITY, CAUCHY_K, _fit, chi2_inliers, consensus_start, deleted_residual_inliers,
+                     robust_sigma)
 
 log = logging.getLogger(__name__)
 
@@ -405,8 +407,9 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
             log.warning("%s", msg)
             notes.append(msg)
         if rejected:
-            msg = (f"rejected {len(rejected)} outlier station(s) beyond the chi-square bound "
-                   f"({np.sqrt(CHI2_2DOF_BOUND):.2f} sigma = {np.sqrt(CHI2_2DOF_BOUND) * fin.sigma:.2f} px): {_list(rejected, 10)}")
+            msg = (f"rejected {len(rejected)} outlier station(s) by the leave-one-out chi-square test "
+                   f"(false alarms {REJECT_PROBABILITY:g} per station; pixel sigma {fin.sigma:.3g} px): "
+                   f"{_list(rejected, 10)}")
             log.warning("%s", msg)
             notes.append(msg)
     if fin.note:
@@ -454,7 +457,6 @@ def _assemble(cap: _Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_
     ds, est, cov = cap.ds, fin.ref.estimate, fin.cov
     r_all = cap.residuals(est, mask)
     pos = {int(i): k for k, i in enumerate(cap.index)}
-    bound = np.sqrt(CHI2_2DOF_BOUND) * fin.sigma
     stations = []
     for i, s in enumerate(ds.stations):
         k = pos.get(i)
@@ -466,7 +468,8 @@ def _assemble(cap: _Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_
         else:
             stations.append(StationResult(
                 id=s.id, used=False, residual_px=r_all[k], outlier=True,
-                note=f"rejected as an outlier: residual {np.linalg.norm(r_all[k]):.2f} px > {bound:.2f} px"))
+                note=f"rejected as an outlier (leave-one-out chi-square test): residual "
+                     f"{np.linalg.norm(r_all[k]):.2f} px, pixel sigma {fin.sigma:.3g} px"))
     return Calibration(
         setup=ds.setup, m_T_camera=est.m_T_c, cov_m_T_camera=cov[:6, :6],
         intrinsics=Intrinsics.from_vector(est.K), cov_intrinsics=cov[6:11, 6:11],

@@ -1,15 +1,17 @@
-"""Outliers: a consensus start over subsets of the closed form, and the chi-square rejection rule.
+"""Outliers: a consensus start over subsets of the closed form, and the rejection tests.
 
 A false detection (a reflection, a wrong blob) must not move the answer.  The pipeline
 (``calibrate.py``) is:
 
 1. :func:`consensus_start`: MSAC over random subsets of the closed form (a reference
-   translation station, 6 more translations, 3 rotations), each hypothesis scored on the
-   reprojection of every station, the best one re-fitted on its inliers (LO-RANSAC);
-2. a refinement with a Cauchy loss from that start, over every station;
-3. :func:`chi2_inliers`: rejection where ``|r|^2 / sigma^2`` exceeds the chi-square bound with 2
-   dof at :data:`REJECT_PROBABILITY`, then a plain least-squares refinement on the inliers (so the
-   covariance stays honest), repeated until the set of inliers is stable.
+   translation station, 6 more translations, 3 rotations; on small captures each hypothesis
+   polished by least squares on its subset), scored on the reprojection of every station, the
+   best re-fitted on its inliers (LO-RANSAC); the best few distinct consensus sets are kept;
+2. for each: least squares on its consensus set, then a Cauchy-loss refinement over every station;
+3. :func:`chi2_inliers` on that robust fit (``|r|^2 / sigma^2`` against the chi-square bound with
+   2 dof at :data:`REJECT_PROBABILITY`), then plain least squares on the inliers (so the
+   covariance stays honest) and :func:`deleted_residual_inliers` (the same test on leave-one-out
+   residuals), repeated until the set of inliers is stable.
 
 Sampling uses a generator seeded from a constant: the same input gives the same output.
 """
