@@ -157,11 +157,14 @@ class _Capture:
             prior[6:11, 6:11] = np.diag(s**2 / np.maximum(cam.sigma, 1e-9) ** 2)
         return deleted_residual_inliers(J, self.residuals(est, mask), mask, J.shape[2], self.ds.pixel_sigma, prior)
 
+    def residual_dof(self, mask: NDArray[np.bool_]) -> int:
+        """``2 n - p``: measurements of the stations ``mask`` minus unknowns (9, + 5 free intrinsics)."""
+        return 2 * int(mask.sum()) - (9 if self.intrinsics_fixed else 14)
+
     def dof(self, mask: NDArray[np.bool_]) -> int:
-        """Degrees of freedom of the residuals of the stations ``mask``; checked where the pixel
-        noise must be estimated from them."""
+        """:meth:`residual_dof`, checked where the pixel noise must be estimated from it."""
         n = int(mask.sum())
-        nu = 2 * n - (9 if self.intrinsics_fixed else 14)
+        nu = self.residual_dof(mask)
         if nu <= 2 and self.ds.pixel_sigma is None:
             raise DegenerateMotionError(
                 f"{self.ds.name}: {n} stations leave {nu} degrees of freedom, too few to estimate the "
@@ -295,7 +298,7 @@ def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):
 
 def _check_enough(cap: _Capture, mask: NDArray[np.bool_]) -> None:
     """After rejection the inliers must still over-determine the 14 unknowns."""
-    if 2 * int(mask.sum()) - (9 if cap.intrinsics_fixed else 14) < 1:
+    if cap.residual_dof(mask) < 1:
         out = [cap.ids[i] for i in np.flatnonzero(~mask)]
         raise DegenerateMotionError(
             f"after rejecting {len(out)} outlier(s) ({_list(out)}) only {int(mask.sum())} stations "

@@ -161,12 +161,6 @@ def project_to_so3(M: Array) -> Array:
     return U @ D @ Vt
 
 
-def rotation_angle(R: Array) -> Array:
-    """Angle (rad) of rotation matrices, stack (n, 3, 3) -> (n,)."""
-    tr = np.trace(np.asarray(R), axis1=-2, axis2=-1)
-    return np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-
-
 def axis_angle_deg(R: Array) -> tuple[Array, float]:
     """Unit axis and angle in degrees of a rotation (axis [0, 0, 1] for the identity)."""
     w = log_so3(R)

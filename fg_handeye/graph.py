@@ -66,10 +66,6 @@ class Problem:
     camera_prior_sigma: Array | None = None   # (5,) their std-devs; None = held fixed
     robust_k: float | None = None     # Cauchy loss of this width (in sigmas); None = least squares
 
-    @property
-    def intrinsics_fixed(self) -> bool:
-        return self.camera_prior is not None and self.camera_prior_sigma is None
-
 
 @dataclass(frozen=True, kw_only=True)
 class Estimate:
