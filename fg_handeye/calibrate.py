@@ -16,16 +16,20 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .closed_form import MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_motions, classify_motions, solve
+from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_motions, classify_motions, solve,
+                          translation_tolerance)
 from .dataset import Dataset, Intrinsics, Setup, moving_frame
 from .consistency import explain_misfit
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError
 from .geometry import adjoint, project_point
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .observability import information, jacobian, least_determined, weak_blocks
+from .noise import (FIT_TEST_ALPHA, fit_test, pixel_redundancy, pose_noise_in_pixels, robust_scale,
+                    station_covariance, whiten)
+from .observability import information, jacobian, least_determined, pose_jacobian, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
-from .robust import (REJECT_PROBABILITY, CAUCHY_K, _fit, chi2_inliers, consensus_start, deleted_residual_inliers,
-                     robust_sigma)
+from .unknowns import PINHOLE as LAYOUT
+from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start,
+                     deleted_residual_inliers)
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +63,9 @@ class Options:
     robust: bool = True           # consensus start + robust refinement + outlier rejection
     workers: int = 2              # processes for marker detection
     progress: bool = False        # a progress bar for marker detection
+    #: orientations closer than this count as the same (translation stations); None: from the
+    #: robot's noise (closed_form.translation_tolerance)
+    translation_tol_deg: float | None = None
 
 
 def detect_dataset(ds: Dataset, *, workers: int = 2, progress: bool = False) -> tuple[Dataset, dict[str, str]]:
@@ -144,22 +151,85 @@ class _Capture:
     def intrinsics_fixed(self) -> bool:
         return self.ds.camera is not None and self.ds.camera.sigma is None
 
-    def inlier_test(self, est: Estimate, mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
-        """Deleted-residual outlier test of every used station at a fit on ``mask``."""
-        J = jacobian(self.poses(est, mask), est.m_T_c, est.K, est.w_p)
+    @property
+    def free(self) -> NDArray[np.intp]:
+        """Indices (in :data:`LAYOUT`) of the parameters the data estimate: the intrinsics held
+        fixed by a camera without ``sigma`` (or with a zero ``sigma``) are not among them."""
         cam = self.ds.camera
-        prior = None
-        if self.intrinsics_fixed:
-            J = J[:, :, [0, 1, 2, 3, 4, 5, 11, 12, 13]]
-        elif cam is not None and cam.sigma is not None:
-            s = self.ds.pixel_sigma or 1.0
-            prior = np.zeros((14, 14))
-            prior[6:11, 6:11] = np.diag(s**2 / np.maximum(cam.sigma, 1e-9) ** 2)
-        return deleted_residual_inliers(J, self.residuals(est, mask), mask, J.shape[2], self.ds.pixel_sigma, prior)
+        keep = np.ones(LAYOUT.size, dtype=bool)
+        k = LAYOUT.slice("intrinsics")
+        if cam is not None:
+            keep[k] = False if cam.sigma is None else cam.sigma > 0
+        return np.flatnonzero(keep)
+
+    def prior_info(self) -> Array | None:
+        """Information (absolute units) of the priors on the :attr:`free` parameters, or None."""
+        cam = self.ds.camera
+        if cam is None or cam.sigma is None:
+            return None
+        info = np.zeros(LAYOUT.size)
+        k = LAYOUT.slice("intrinsics")
+        info[k] = np.where(cam.sigma > 0, 1.0 / np.maximum(cam.sigma, 1e-300) ** 2, 0.0)
+        return np.diag(info[self.free])
+
+    @property
+    def has_priors(self) -> bool:
+        """Priors that weigh against the pixels (the robot's noise, a camera prior with sigma):
+        then the optimum depends on the pixel sigma."""
+        return self.cov_w_T_m is not None or self.prior_info() is not None
+
+    def jacobians(self, est: Estimate) -> Array:
+        """(n, 2, p) pixel Jacobians by the free parameters, at the commanded poses."""
+        return jacobian(self.w_T_m, est.m_T_c, est.K, est.w_p)[:, :, self.free]
+
+    def pose_noise(self, est: Estimate) -> Array | None:
+        """(n, 2, 2) the robot's pose noise carried into each pixel [px^2], or None."""
+        if self.cov_w_T_m is None:
+            return None
+        B = pose_jacobian(self.w_T_m, est.m_T_c, est.K, est.w_p)
+        return pose_noise_in_pixels(B, self.cov_w_T_m)
+
+    def commanded_residuals(self, est: Estimate) -> Array:
+        """Observed minus reprojected at the commanded poses (the reduced model's residuals)."""
+        uv_hat, _ = project_point(self.w_T_m, est.m_T_c, est.K, est.w_p)
+        return self.uv - uv_hat
+
+    def inlier_test(self, est: Estimate, mask: NDArray[np.bool_], sigma: float,
+                    estimated: bool) -> NDArray[np.bool_]:
+        """Deleted-residual outlier test of every used station at a fit on ``mask``, whitened by
+        each station's covariance (pixel noise ``sigma`` plus the robot's pose noise)."""
+        C = station_covariance(sigma, self.pose_noise(est), len(self.uv))
+        Jw, rw = whiten(self.jacobians(est), self.commanded_residuals(est), C)
+        return deleted_residual_inliers(Jw, rw, mask, len(self.free), None if estimated else 1.0,
+                                        self.prior_info())
+
+    def whitened_sq(self, est: Estimate, sigma: float) -> Array:
+        """(n,) ``e_i^T C_i^{-1} e_i`` of the commanded residuals (chi-square, 2 dof, for an inlier)."""
+        e = self.commanded_residuals(est)
+        C = station_covariance(sigma, self.pose_noise(est), len(e))
+        return np.einsum("na,nab,nb->n", e, np.linalg.inv(C), e)
+
+    def scale(self, est: Estimate, mask: NDArray[np.bool_]) -> float:
+        """A robust pixel sigma from the commanded residuals of ``mask`` at a fit on (about) it."""
+        shrink = max(self.residual_dof(mask), 1) / (2 * int(mask.sum()))  # residuals at an optimum
+        R = self.pose_noise(est)
+        return max(robust_scale(self.commanded_residuals(est)[mask], None if R is None else R[mask], shrink), 1e-3)
+
+    def pixel_redundancy(self, est: Estimate, mask: NDArray[np.bool_], sigma: float) -> float:
+        """The share of the residual degrees of freedom that the pixels of ``mask`` keep (after
+        the free poses and the priors took theirs): ``noise.pixel_redundancy``."""
+        C = station_covariance(sigma, self.pose_noise(est), len(self.uv))
+        return pixel_redundancy(self.jacobians(est), C, sigma, mask, self.prior_info())
 
     def residual_dof(self, mask: NDArray[np.bool_]) -> int:
-        """``2 n - p``: measurements of the stations ``mask`` minus unknowns (9, + 5 free intrinsics)."""
-        return 2 * int(mask.sum()) - (9 if self.intrinsics_fixed else 14)
+        """``2 n - p``: measurements of the stations ``mask`` minus the free parameters."""
+        return 2 * int(mask.sum()) - len(self.free)
+
+    def fit_dof(self, mask: NDArray[np.bool_]) -> int:
+        """Degrees of freedom of the graph's chi-square at its optimum: pixels and prior rows
+        minus the free parameters (each pose prior row pays for its pose)."""
+        pi = self.prior_info()
+        return self.residual_dof(mask) + (0 if pi is None else int(np.count_nonzero(np.diag(pi))))
 
     def dof(self, mask: NDArray[np.bool_]) -> int:
         """:meth:`residual_dof`, checked where the pixel noise must be estimated from it."""
@@ -172,13 +242,14 @@ class _Capture:
         return nu
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Final:
     ref: Refinement
     cov: Array
     sigma: float
     estimated: bool
     note: str | None
+    dof: float | None = None      # the pixels' redundancy, where sigma was estimated
 
 
 def _timed(timings: dict[str, float], ref: Refinement) -> Refinement:
@@ -191,32 +262,74 @@ def _least_squares(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, opti
                    timings: dict[str, float]) -> _Final:
     """Plain least squares on the stations ``mask``, with an honest covariance.
 
-    Where the dataset gives no ``pixel_sigma``, it is estimated from the residuals,
-    ``s^2 = sum r^2 / nu`` with ``nu = 2 n - p`` degrees of freedom (p = 9 unknowns, + 5 when
-    the intrinsics are free), and the covariance is that of the Student-t predictive of the
-    estimate: scaled by ``s^2 nu / (nu - 2)``, so that its NEES averages the number of dof
-    however few stations there are.
+    With ``pixel_sigma`` given, the fit's chi-square (``2 x`` the graph error: pixels, pose priors
+    and the camera prior, whitened) is tested against its degrees of freedom
+    (:func:`noise.fit_test`, two-sided at :data:`noise.FIT_TEST_ALPHA`).  Where it passes, the
+    stated sigma is used.  Where the residuals are larger than it (or where no sigma is given),
+    the pixel sigma is estimated jointly with everything else (:func:`_estimate_sigma`) and the
+    covariance is that of the Student-t predictive with the pixels' redundancy ``nu``: scaled by
+    ``nu / (nu - 2)``, so its NEES averages the number of dof however few stations there are.
+    Where the residuals are smaller than the stated sigma, the stated (larger) one is kept and
+    the result says so.
     """
     ds = cap.ds
     if ds.pixel_sigma is not None:
         ref = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma), start, options.lm))
-        return _Final(ref=ref, cov=ref.covariance, sigma=ds.pixel_sigma, estimated=False, note=None)
-    nu = cap.dof(mask)
-    sigma, est = 1.0, start
-    for _ in range(3):  # re-weigh: with a robot prior the optimum depends on sigma
+        nu_fit = cap.fit_dof(mask)
+        verdict = fit_test(2.0 * ref.error, nu_fit)
+        if verdict == "ok":
+            return _Final(ref=ref, cov=ref.covariance, sigma=ds.pixel_sigma, estimated=False, note=None)
+        fin = _estimate_sigma(cap, mask, ref.estimate, ds.pixel_sigma, options, timings)
+        chi2 = 2.0 * ref.error
+        how = (f"chi-square {chi2:.4g} with {nu_fit} degrees of freedom, outside its "
+               f"{100 * (1 - 2 * FIT_TEST_ALPHA):.1f} % range")
+        if verdict == "too_small" and fin.sigma <= ds.pixel_sigma:
+            note = (f"the fit's {how} for pixel_sigma {ds.pixel_sigma:.3g} px, but the pixel residuals agree with "
+                    f"it ({fin.sigma:.3g} px): a prior (camera or robot_sigma) disagrees with the data")
+            return _Final(ref=ref, cov=ref.covariance, sigma=ds.pixel_sigma, estimated=False, note=note)
+        if verdict == "too_small":
+            note = (f"pixel_sigma {ds.pixel_sigma:.3g} px is smaller than the residuals show ({fin.sigma:.3g} px; "
+                    f"{how}): the error bars and the outlier test use {fin.sigma:.3g} px")
+            return replace(fin, note=note, estimated=True)
+        note = (f"pixel_sigma {ds.pixel_sigma:.3g} px is larger than the residuals show ({fin.sigma:.3g} px; "
+                f"{how}): the error bars use the stated {ds.pixel_sigma:.3g} px (the larger)")
+        return _Final(ref=ref, cov=ref.covariance, sigma=ds.pixel_sigma, estimated=False, note=note)
+    cap.dof(mask)
+    fin = _estimate_sigma(cap, mask, start, 1.0, options, timings)
+    return replace(fin, note=f"pixel_sigma not given: estimated {fin.sigma:.3f} px from the residuals "
+                             f"({fin.dof:.1f} degrees of freedom); the covariance is scaled to it")
+
+
+#: the joint estimate of the pixel sigma stops when it changes by less than this (relative)
+SIGMA_TOL = 1e-3
+MAX_SIGMA_ROUNDS = 8
+
+
+def _estimate_sigma(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, sigma0: float, options: Options,
+                    timings: dict[str, float]) -> _Final:
+    r"""The pixel sigma estimated jointly with the calibration (a variance component).
+
+    Fit at ``sigma``, then ``sigma^2 = sum |v_i|^2 / r_pix`` with the pixel residuals ``v_i`` the
+    graph leaves (at its refined poses) and their redundancy ``r_pix`` (:func:`noise.pixel_redundancy`:
+    what the free poses and the priors absorb is not counted), repeated to the fixed point.  Without
+    priors the optimum does not depend on sigma, ``r_pix = 2 n - p`` and one fit suffices.
+    """
+    sigma, est = sigma0, start
+    for _ in range(MAX_SIGMA_ROUNDS):
         ref = _timed(timings, refine(cap.problem(mask, sigma), est, options.lm))
         est = ref.estimate
-        new_sigma = max(float(np.sqrt(np.sum(ref.residuals_px**2) / nu)), 1e-9)
-        done = ds.robot_sigma is None or abs(new_sigma - sigma) < 1e-3 * sigma
-        # the optimum without a robot prior does not depend on sigma: the covariance scales
-        cov = ref.covariance * (new_sigma / sigma) ** 2
-        sigma = new_sigma
+        nu = cap.pixel_redundancy(est, mask, sigma)
+        new_sigma = max(float(np.sqrt(np.sum(ref.residuals_px**2) / max(nu, 1e-9))), 1e-9)
+        done = not cap.has_priors or abs(new_sigma - sigma) < SIGMA_TOL * sigma
+        cov = ref.covariance * (new_sigma / sigma) ** 2 if not cap.has_priors else ref.covariance
+        sigma_fit, sigma = sigma, new_sigma
         if done:
             break
-    cov = cov * (nu / (nu - 2))
-    note = (f"pixel_sigma not given: estimated {sigma:.3f} px from the residuals ({nu} degrees of "
-            f"freedom); the covariance is scaled to it")
-    return _Final(ref=ref, cov=cov, sigma=sigma, estimated=True, note=note)
+    if cap.has_priors and abs(sigma - sigma_fit) >= SIGMA_TOL * sigma_fit:
+        log.warning("the pixel sigma estimate did not settle in %d rounds (%.4g -> %.4g px)",
+                    MAX_SIGMA_ROUNDS, sigma_fit, sigma)
+    nu = max(nu, 2.5)
+    return _Final(ref=ref, cov=cov * (nu / (nu - 2)), sigma=sigma, estimated=True, note=None, dof=nu)
 
 
 def _polisher(cap: _Capture, options: Options):  # noqa: ANN202
@@ -255,25 +368,26 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
         # capture's closed form already is)
         ls = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma or 1.0), est, options.lm, covariance=False))
         est = replace(ls.estimate, w_T_m=None)  # the poses of a fit on another mask do not carry over
-    r1 = cap.residuals(est, mask)
-    sigma = ds.pixel_sigma
-    if sigma is None:  # residuals at an optimum shrink by about sqrt(nu / 2n): undo it
-        sigma = max(robust_sigma(r1[mask]) * np.sqrt(2 * mask.sum() / max(cap.dof(mask), 1)), 1e-3)
+    # the rejection's pixel sigma: a robust scale of the residuals, never below a stated one
+    # (a stated sigma smaller than the residuals show must not turn good stations into outliers)
+    sigma = cap.scale(est, mask)
+    if ds.pixel_sigma is not None:
+        sigma = max(sigma, ds.pixel_sigma)
     _, z = project_point(cap.w_T_m, est.m_T_c, est.K, est.w_p)
     front = z > 0
     rob = _timed(timings, refine(cap.problem(front, sigma, CAUCHY_K), est, options.lm, covariance=False))
     est = replace(rob.estimate, w_T_m=None)
-    r2 = cap.residuals(est, front)
-    if ds.pixel_sigma is None:
-        sigma = max(robust_sigma(r2[front]) * np.sqrt(2 * n / nu), 1e-3)
-    mask = chi2_inliers(r2, sigma) & front
+    sigma = cap.scale(est, front)
+    if ds.pixel_sigma is not None:
+        sigma = max(sigma, ds.pixel_sigma)
+    mask = (cap.whitened_sq(est, sigma) <= CHI2_2DOF_BOUND) & front
     seen: set[bytes] = set()
     for _ in range(MAX_REJECTION_ROUNDS):
         _check_enough(cap, mask)
         seen.add(mask.tobytes())
         fin = _explained(cap, mask, est, lambda: _least_squares(cap, mask, est, options, timings))
         est = replace(fin.ref.estimate, w_T_m=None)
-        new_mask = cap.inlier_test(fin.ref.estimate, mask) & front
+        new_mask = cap.inlier_test(fin.ref.estimate, mask, fin.sigma, fin.estimated) & front
         if new_mask.tobytes() in seen:   # stable (or cycling: keep the last fit)
             break
         mask = new_mask
@@ -335,7 +449,10 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     timings: dict[str, float] = {"closed_form": 0.0, "lm": 0.0, "covariance": 0.0}
 
     t0 = time.perf_counter()
-    motions = classify_motions(cap.w_T_m[:, :3, :3], [ds.stations[i].motion for i in cap.index], cap.ids)
+    tol = translation_tolerance(None if ds.robot_sigma is None else ds.robot_sigma.rotation_rad,
+                                None if options.translation_tol_deg is None else np.radians(options.translation_tol_deg))
+    motions = classify_motions(cap.w_T_m[:, :3, :3], [ds.stations[i].motion for i in cap.index], cap.ids,
+                               tol_rad=tol)
     for note in motions.notes:
         log.warning("%s", note)
         notes.append(note)
@@ -416,7 +533,14 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
             log.warning("%s", msg)
             notes.append(msg)
     if fin.note:
+        log.warning("%s", fin.note)
         notes.append(fin.note)
+    if not fin.ref.converged:
+        msg = (f"the refinement stopped at its cap of {options.lm.max_iterations} Levenberg-Marquardt iterations "
+               f"before converging (graph error {fin.ref.errors[-2]:.6g} -> {fin.ref.errors[-1]:.6g} in the last one): "
+               f"the estimate may not be the optimum")
+        log.warning("%s", msg)
+        notes.append(msg)
     cal = _assemble(cap, cf, fin, mask, notes, timings)
     return _judge(cal, ds)
 
@@ -480,4 +604,5 @@ def _assemble(cap: _Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_
         initial=InitialEstimate(m_T_camera=cf.m_T_camera, intrinsics=cf.intrinsics, w_p_point=cf.w_p_point),
         stations=tuple(stations), pixel_sigma=float(fin.sigma), pixel_sigma_estimated=fin.estimated,
         covariance=cov, notes=tuple(notes), iterations=fin.ref.iterations, errors=fin.ref.errors,
+        converged=fin.ref.converged,
         dataset=ds.name if ds.path is not None else None, timings_s=timings)

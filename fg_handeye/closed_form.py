@@ -31,6 +31,10 @@ Array = NDArray[np.float64]
 
 #: a station whose orientation is within this angle of the reference's is a translation station
 TRANSLATION_TOL_RAD = np.radians(0.05)
+#: a translation station's orientation may differ from the reference's by this many sigmas of
+#: the robot's rotation noise (the 99.9 % quantile of the chi distribution with 3 dof is 4.03;
+#: both poses carry noise: sqrt(2))
+TRANSLATION_TOL_SIGMAS = 4.03 * np.sqrt(2.0)
 #: rotation stations need at least this angle from the reference orientation to count
 MIN_ROTATION_RAD = np.radians(0.5)
 #: smallest ratio of the translations' 3rd to 1st singular value (1e-6: planar to 1 um per m)
@@ -68,12 +72,13 @@ class ClosedForm:
 
 def classify_motions(w_R_m: Array, hints: list[str | None] | None = None,
                      ids: list[str] | None = None, *, tol_rad: float = TRANSLATION_TOL_RAD) -> Motions:
-    """Classify stations from their orientations alone; hints only choose the reference.
+    """Classify stations from their orientations alone; the hints never decide.
 
-    The reference is the first station hinted ``translation`` if the file has hints; else the
-    first station of the largest group of stations that share one orientation.  Each group is
-    found with one vectorised pass, so the cost is O(n * groups tried); it stops as soon as the
-    largest group found cannot be beaten.
+    The reference is the first station of the largest group of stations that share one
+    orientation (within ``tol_rad``); where several groups tie, the one holding the first station
+    hinted ``translation``.  Each group is found with one vectorised pass, so the cost is
+    O(n * groups tried); it stops as soon as the largest group found cannot be beaten.  A hint
+    that disagrees with the poses is reported in ``notes``.
 
     Parameters
     ----------
@@ -83,6 +88,9 @@ def classify_motions(w_R_m: Array, hints: list[str | None] | None = None,
         The dataset's ``motion`` hints (may be absent or wrong).
     ids : list of str
         Station ids, for the notes.
+    tol_rad : float
+        Two orientations closer than this are the same (a translation); poses read back from a
+        robot are never exactly equal (:func:`translation_tolerance`).
     """
     n = len(w_R_m)
     ids = ids if ids is not None else [f"#{i}" for i in range(n)]
@@ -94,24 +102,24 @@ def classify_motions(w_R_m: Array, hints: list[str | None] | None = None,
 
     hinted = [i for i, h in enumerate(hints) if h == "translation"]
     notes: list[str] = []
-    if hinted:
-        ref = hinted[0]
-        ang = angles_to(ref)
-    else:
-        unassigned = np.ones(n, dtype=bool)
-        best = (-1, None)
-        while unassigned.any():
-            k = int(np.argmax(unassigned))
-            a = angles_to(k)
-            members = a < tol_rad
-            unassigned &= ~members
-            if members.sum() > best[0]:
-                best = (int(members.sum()), (k, a))
-            if best[0] >= unassigned.sum():
-                break
-        ref, ang = best[1]
+    unassigned = np.ones(n, dtype=bool)
+    best: tuple[int, bool, int, Array] | None = None   # (size, holds the first hint, k, angles)
+    while unassigned.any():
+        k = int(np.argmax(unassigned))
+        a = angles_to(k)
+        members = a < tol_rad
+        unassigned &= ~members
+        key = (int(members.sum()), bool(hinted) and bool(members[hinted[0]]))
+        if best is None or key > best[:2]:
+            best = (*key, k, a)
+        if best[0] > unassigned.sum():
+            break
+    ref, ang = best[2], best[3]
+    if hinted and not ang[hinted[0]] < tol_rad:
+        notes.append(f"the first station hinted 'translation' ({ids[hinted[0]]}) is not in the largest group of "
+                     f"stations sharing one orientation: the reference is {ids[ref]} (from the poses)")
     is_t = ang < tol_rad
-    is_r = ang >= MIN_ROTATION_RAD
+    is_r = ang >= max(MIN_ROTATION_RAD, tol_rad)
     wrong_t = [ids[i] for i in range(n) if hints[i] == "translation" and not is_t[i]]
     wrong_r = [ids[i] for i in range(n) if hints[i] in ("rotation",) and is_t[i]]
     if wrong_t:
@@ -122,6 +130,18 @@ def classify_motions(w_R_m: Array, hints: list[str | None] | None = None,
                      f"same orientation as the reference {ids[ref]}; treated as translations")
     return Motions(reference=int(ref), is_translation=is_t, is_rotation=is_r, angle_rad=ang,
                    notes=tuple(notes))
+
+
+def translation_tolerance(robot_rotation_sigma_rad: float | None = None, tol_rad: float | None = None) -> float:
+    """The angle within which two reported orientations count as the same (a translation).
+
+    ``tol_rad`` (the user's ``--translation-tol-deg``) wins; else the larger of
+    :data:`TRANSLATION_TOL_RAD` and :data:`TRANSLATION_TOL_SIGMAS` times the robot's rotation
+    noise per axis (``robot_sigma.rotation_deg``)."""
+    if tol_rad is not None:
+        return float(tol_rad)
+    robot = 0.0 if robot_rotation_sigma_rad is None else TRANSLATION_TOL_SIGMAS * robot_rotation_sigma_rad
+    return float(max(TRANSLATION_TOL_RAD, robot))
 
 
 def _list(names: list[str], k: int = 5) -> str:

@@ -85,6 +85,7 @@ class Refinement:
     covariance: Array                 # (14, 14) joint: [hand-eye (6), intrinsics (5), point (3)]
     residuals_px: Array               # (n, 2) observed minus reprojected
     errors: tuple[float, ...]         # graph error at the start and after each iteration
+    error: float                      # graph error at the estimate: half its whitened chi-square
     iterations: int
     converged: bool
     timings_s: dict[str, float] = field(default_factory=dict)   # "lm", "covariance" [s]
@@ -211,5 +212,5 @@ def refine(problem: Problem, start: Estimate, params: Params = Params(), *,
     t2 = time.perf_counter()
     converged = iterations < params.max_iterations
     return Refinement(estimate=est, covariance=cov, residuals_px=problem.uv_px - uv_hat,
-                      errors=tuple(errors), iterations=iterations, converged=converged,
+                      errors=tuple(errors), error=final, iterations=iterations, converged=converged,
                       timings_s={"lm": t1 - t0, "covariance": t2 - t1})

@@ -149,6 +149,20 @@ def jacobian(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array) -> Array:
     return J.reshape(len(w_T_m), 2, 14)
 
 
+def pose_jacobian(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array) -> Array:
+    """(n, 2, 6) Jacobian of each station's pixel by its own pose's tangent ``delta_i``
+    (``w_T_m[i] Exp(delta_i)``, right perturbation, [rot; trans] in rad and m); central differences."""
+    J = np.empty((len(w_T_m), 2, 6))
+    for j in range(6):
+        h = 1e-6
+        e = np.zeros(6)
+        e[j] = h
+        up, _ = project_point(w_T_m @ exp_se3(e), m_T_c, K, w_p)
+        dn, _ = project_point(w_T_m @ exp_se3(-e), m_T_c, K, w_p)
+        J[:, :, j] = (up - dn) / (2 * h)
+    return J
+
+
 def information(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, sigma_px: float) -> Array:
     """Information matrix (14, 14) of [hand-eye, intrinsics, point], station poses held fixed."""
     J = jacobian(w_T_m, m_T_c, K, w_p).reshape(-1, 14)

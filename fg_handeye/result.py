@@ -64,6 +64,7 @@ class Calibration:
     errors: tuple[float, ...] = ()   # graph error per LM iteration (start first)
     dataset: str | None = None
     timings_s: dict[str, float] = field(default_factory=dict)  # closed_form, lm, covariance [s]
+    converged: bool = True           # False: LM stopped at its iteration cap
 
     # ------------------------------------------------------------------ derived
     @property
@@ -107,6 +108,9 @@ class Calibration:
         doc: dict[str, Any] = {
             "fg_handeye_result": RESULT_VERSION,
             "setup": self.setup.value,
+            # extra keys (allowed by the spec): every length in this file is in metres
+            "length_unit": "m",
+            "converged": bool(self.converged),
             "hand_eye": {"frame": self.setup.hand_eye_frame, **pose(self.m_T_camera),
                          "covariance": self.cov_m_T_camera.tolist(),
                          "std": {"rotation_deg": self.std_rotation_deg().tolist(),
@@ -130,7 +134,8 @@ class Calibration:
         if self.notes:
             doc["notes"] = list(self.notes)
         if self.iterations is not None:
-            doc["optimizer"] = {"iterations": int(self.iterations), "errors": [float(e) for e in self.errors]}
+            doc["optimizer"] = {"iterations": int(self.iterations), "converged": bool(self.converged),
+                                "errors": [float(e) for e in self.errors]}
         if self.dataset is not None:
             doc["dataset"] = self.dataset
         return doc
@@ -241,6 +246,7 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
                        w_p_point=p, cov_w_p_point=cov_p, initial=initial, stations=tuple(stations),
                        pixel_sigma=sigma, pixel_sigma_estimated=estimated, covariance=joint,
                        notes=tuple(notes), iterations=iters, errors=errs,
+                       converged=doc.get("converged") is not False,
                        dataset=doc.get("dataset") if isinstance(doc.get("dataset"), str) else None)
 
 
@@ -285,6 +291,8 @@ def summary(cal: Calibration) -> str:
     how = ("estimated from the residuals; the covariance is scaled to match"
            if cal.pixel_sigma_estimated else "given by the dataset")
     lines.append(f"residual RMS: {cal.rms_px:.3f} px; pixel_sigma {cal.pixel_sigma:.3f} px ({how})")
+    if not cal.converged:
+        lines.append("WARNING: the refinement stopped at its iteration cap before converging")
     if cal.iterations is not None:
         lines.append(f"refinement: {cal.iterations} LM iterations, error {cal.errors[0]:.4g} -> {cal.errors[-1]:.4g}"
                      if cal.errors else f"refinement: {cal.iterations} LM iterations")

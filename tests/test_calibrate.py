@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from fg_handeye.calibrate import calibrate
-from fg_handeye.dataset import CameraPrior, RobotSigma, Setup
+from fg_handeye.dataset import CameraPrior, RobotSigma, Setup, moving_frame
+from fg_handeye.graph import Estimate, Problem, covariance_at
 from fg_handeye.errors import DegenerateMotionError
 from fg_handeye.geometry import exp_se3, inv_T, pose_error
 
@@ -116,8 +117,15 @@ def test_robot_sigma_inflates_the_covariance_honestly(setup):
         xi = pose_error(cal.m_T_camera, truth.m_T_camera)
         nees.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
         if seed == 0:
-            exact = calibrate(replace(ds, robot_sigma=None))
-            assert np.trace(cal.cov_m_T_camera) > np.trace(exact.cov_m_T_camera)
+            # the robot's noise widens the error bars beyond the pixels' alone (the bound at the truth)
+            w_T_m = moving_frame(ds.setup, ds.base_T_flange())
+            pixels_only = covariance_at(Problem(w_T_m=w_T_m, uv_px=ds.uv_px(), pixel_sigma=0.3),
+                                        Estimate(m_T_c=truth.m_T_camera, K=truth.intrinsics.vector(),
+                                                 w_p=truth.w_p_point))
+            assert np.trace(cal.cov_m_T_camera) > 1.2 * np.trace(pixels_only[:6, :6])
+            # the same data with the robot's noise left undeclared fail the test of fit
+            undeclared = calibrate(replace(ds, robot_sigma=None))
+            assert any("is smaller than the residuals show" in n for n in undeclared.notes)
     assert 4.0 < np.mean(nees) < 8.5, np.mean(nees)
 
 

@@ -1,0 +1,157 @@
+r"""The observation noise: each station's pixel covariance, the pixel-noise variance component,
+and the test of fit of a stated ``pixel_sigma`` (numpy only).
+
+A station's pixel is ``uv_i = pi(w_T_m[i] Exp(delta_i), theta) + eps_i`` with pixel noise
+``eps_i ~ N(0, sigma^2 I)`` and, where the dataset gives ``robot_sigma``, the reached pose off the
+commanded one by ``delta_i ~ N(0, S_i)`` (tangent of ``w_T_m[i]``, right perturbation).  With the
+poses eliminated (the reduced model), the pixel at the commanded pose has the covariance
+
+.. math:: C_i = \sigma^2 I + B_i S_i B_i^T, \qquad B_i = \partial uv_i / \partial \delta_i .
+
+Everything statistical about the residuals is done in this reduced model, whitened by ``C_i``:
+the outlier test, the variance component ``sigma^2`` (Foerstner's estimator, which counts what
+the free poses and the priors absorb) and the chi-square test of fit.  The factor graph itself
+keeps the poses as variables; to first order both give the same estimate.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+#: level of the chi-square test of fit of a stated pixel_sigma (each tail)
+FIT_TEST_ALPHA = 1e-3
+
+
+def station_covariance(sigma_px: float, R: Array | None, n: int) -> Array:
+    """(n, 2, 2) pixel covariance of each station: ``sigma^2 I + R_i`` [px^2]."""
+    C = np.broadcast_to(np.eye(2) * sigma_px**2, (n, 2, 2)).copy()
+    if R is not None:
+        C += R
+    return C
+
+
+def pose_noise_in_pixels(B: Array, S: Array) -> Array:
+    """(n, 2, 2) ``B_i S_i B_i^T``: the robot's pose noise carried through the projection [px^2].
+
+    ``B``: (n, 2, 6) Jacobian of each pixel by its pose's tangent; ``S``: (n, 6, 6) covariance of
+    that tangent [rad, m]."""
+    return np.einsum("nak,nkl,nbl->nab", B, S, B)
+
+
+def whiten(J: Array, r: Array, C: Array) -> tuple[Array, Array]:
+    """``L_i^{-1} J_i`` and ``L_i^{-1} r_i`` with ``C_i = L_i L_i^T`` (Cholesky): unit-variance
+    residuals.  ``J``: (n, 2, p), ``r``: (n, 2), ``C``: (n, 2, 2)."""
+    L = np.linalg.cholesky(C)
+    Linv = np.linalg.inv(L)
+    return np.einsum("nab,nbp->nap", Linv, J), np.einsum("nab,nb->na", Linv, r)
+
+
+def _normal(J: Array, C: Array, mask: NDArray[np.bool_], prior_info: Array | None) -> Array:
+    Ci = np.linalg.inv(C[mask])
+    N = np.einsum("nap,nab,nbq->pq", J[mask], Ci, J[mask])
+    return N if prior_info is None else N + prior_info
+
+
+def pixel_redundancy(J: Array, C: Array, sigma_px: float, mask: NDArray[np.bool_],
+                     prior_info: Array | None = None) -> float:
+    r"""Redundancy of the pixel observations of the stations ``mask`` (Foerstner):
+
+    .. math:: r_{pix} = \sigma^2 \sum_i \operatorname{tr}(C_i^{-1} Q_i C_i^{-1}), \qquad
+              Q_i = C_i - J_i N^{-1} J_i^T,
+
+    the covariance of a residual ``Q_i`` and ``N = sum J^T C^{-1} J + prior``.  Without pose noise
+    and priors it is ``2 n - p``; the poses and the priors each take their share.  Then
+    ``E[sum |v_i|^2] = sigma^2 r_pix`` for the pixel residuals ``v_i = sigma^2 C_i^{-1} e_i`` (the
+    pixel-noise part of the reduced residual ``e_i``; what the graph's refined poses leave)."""
+    Jm, Cm = J[mask], C[mask]
+    Ninv = np.linalg.inv(_normal(J, C, mask, prior_info))
+    Q = Cm - np.einsum("nap,pq,nbq->nab", Jm, Ninv, Jm)
+    Ci = np.linalg.inv(Cm)
+    return float(sigma_px**2 * np.einsum("nab,nbc,nca->", Ci, Q, Ci))
+
+
+def chi2_sf(x: float, nu: float) -> float:
+    """``P(chi2_nu > x)``: the regularised upper incomplete gamma ``Q(nu / 2, x / 2)`` (series
+    below ``a + 1``, Lentz's continued fraction above; relative accuracy ~1e-14)."""
+    a, y = 0.5 * nu, 0.5 * x
+    if y <= 0:
+        return 1.0
+    log_pre = a * math.log(y) - y - math.lgamma(a)
+    if y < a + 1.0:
+        term = total = 1.0 / a
+        k = a
+        while abs(term) > 1e-16 * abs(total):
+            k += 1.0
+            term *= y / k
+            total += term
+        return max(0.0, 1.0 - math.exp(log_pre) * total)
+    tiny = 1e-300
+    b = y + 1.0 - a
+    c, d = 1.0 / tiny, 1.0 / b
+    h = d
+    for i in range(1, 10000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = tiny if abs(d) < tiny else d
+        c = b + an / c
+        c = tiny if abs(c) < tiny else c
+        d = 1.0 / d
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-15:
+            break
+    return math.exp(log_pre) * h
+
+
+def chi2_quantile(p: float, nu: float) -> float:
+    """The ``x`` with ``P(chi2_nu > x) = p`` (bisection on :func:`chi2_sf`)."""
+    lo, hi = 0.0, nu + 40.0 * math.sqrt(2.0 * nu) + 100.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if chi2_sf(mid, nu) > p:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-12 * hi:
+            break
+    return 0.5 * (lo + hi)
+
+
+def fit_test(chi2: float, nu: float, alpha: float = FIT_TEST_ALPHA) -> str:
+    """Two-sided chi-square test of the whitened sum of squares ``chi2`` with ``nu`` degrees of
+    freedom: ``"ok"``, ``"too_small"`` (the stated noise is smaller than the residuals show) or
+    ``"too_large"``."""
+    if nu < 1:
+        return "ok"
+    if chi2 > chi2_quantile(alpha, nu):
+        return "too_small"
+    if chi2 < chi2_quantile(1.0 - alpha, nu):
+        return "too_large"
+    return "ok"
+
+
+def robust_scale(e: Array, R: Array | None, shrink: float = 1.0) -> float:
+    """Pixel sigma from the median of the stations' whitened squared residuals (robust to
+    outliers): the ``sigma`` at which ``median(e_i^T C_i(sigma)^{-1} e_i) = 2 ln 2 * shrink``
+    (``2 ln 2``: the median of chi-square with 2 dof; ``shrink`` < 1 for residuals at an optimum).
+    Without pose noise this is ``sqrt(median |e|^2 / (2 ln 2 shrink))``."""
+    target = 2.0 * math.log(2.0) * shrink
+    d2_plain = np.sum(e**2, axis=1)
+    if R is None:
+        return float(np.sqrt(np.median(d2_plain) / target))
+    lo, hi = 1e-6, max(float(np.sqrt(np.median(d2_plain) / target)), 1e-6) * 2 + 1e-3
+    for _ in range(60):  # median d2 decreases with sigma: bisection in log space
+        mid = math.sqrt(lo * hi)
+        C = station_covariance(mid, R, len(e))
+        d2 = np.einsum("na,nab,nb->n", e, np.linalg.inv(C), e)
+        if np.median(d2) > target:
+            lo = mid
+        else:
+            hi = mid
+    return math.sqrt(lo * hi)

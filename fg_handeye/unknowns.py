@@ -1,0 +1,124 @@
+"""The joint layout of the unknowns: the one place where their order and sizes are decided.
+
+Each part of the model declares its parameters once (the hand-eye pose, the camera's
+intrinsics, its lens, the target); :func:`joint_layout` stacks them into the order of every joint
+covariance, Jacobian column and information matrix.  No other module writes an index literal:
+they ask a :class:`Layout` for a block's slice or a parameter's index.
+
+Units: the hand-eye is GTSAM's Pose3 tangent ``[rx, ry, rz, tx, ty, tz]`` (rad, m; right
+perturbation ``T_true = T_hat Exp(xi)``), intrinsics in px, lens coefficients unitless, the
+point in m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+#: the hand-eye pose's tangent, GTSAM order
+HAND_EYE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
+#: the pinhole intrinsics, in the order of every intrinsics covariance
+INTRINSICS_NAMES = ("fx", "fy", "skew", "cx", "cy")
+#: the fixed point's coordinates
+POINT_NAMES = ("px", "py", "pz")
+
+
+@dataclass(frozen=True)
+class Block:
+    """One unknown of the model: its name, its parameters' names and the kind of each
+    (``rotation``, ``translation``, ``pixel``, ``coefficient``, ``position``) for units."""
+
+    name: str
+    names: tuple[str, ...]
+    kinds: tuple[str, ...]
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Blocks in order; slices and indices of the stacked vector."""
+
+    blocks: tuple[Block, ...]
+
+    @property
+    def size(self) -> int:
+        return sum(b.size for b in self.blocks)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(n for b in self.blocks for n in b.names)
+
+    @property
+    def kinds(self) -> tuple[str, ...]:
+        return tuple(k for b in self.blocks for k in b.kinds)
+
+    def has(self, block: str) -> bool:
+        return any(b.name == block for b in self.blocks)
+
+    def block(self, name: str) -> Block:
+        for b in self.blocks:
+            if b.name == name:
+                return b
+        raise KeyError(name)
+
+    def slice(self, block: str) -> slice:
+        """Where ``block`` sits in the stacked vector (an empty slice where it is absent)."""
+        start = 0
+        for b in self.blocks:
+            if b.name == block:
+                return slice(start, start + b.size)
+            start += b.size
+        return slice(start, start)
+
+    def indices(self, block: str) -> NDArray[np.intp]:
+        s = self.slice(block)
+        return np.arange(s.start, s.stop)
+
+    def index(self, name: str) -> int:
+        return self.names.index(name)
+
+    def rotation(self) -> slice:
+        """The hand-eye rotation's three tangent components."""
+        s = self.slice("hand_eye")
+        return slice(s.start, s.start + 3)
+
+    def translation(self) -> slice:
+        """The hand-eye translation's three tangent components."""
+        s = self.slice("hand_eye")
+        return slice(s.start + 3, s.start + 6)
+
+    def embed(self, blocks: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+        """A joint (size, size) matrix with the given diagonal blocks, zeros elsewhere."""
+        C = np.zeros((self.size, self.size))
+        for name, M in blocks.items():
+            s = self.slice(name)
+            C[s, s] = M
+        return C
+
+
+HAND_EYE = Block("hand_eye", HAND_EYE_NAMES, ("rotation",) * 3 + ("translation",) * 3)
+INTRINSICS = Block("intrinsics", INTRINSICS_NAMES, ("pixel",) * 5)
+POINT = Block("point", POINT_NAMES, ("position",) * 3)
+
+
+def lens_block(coefficients: tuple[str, ...]) -> Block:
+    """The lens' coefficients (their names from the camera model, e.g. ``k1 k2 p1 p2``)."""
+    return Block("lens", tuple(coefficients), ("coefficient",) * len(coefficients))
+
+
+def joint_layout(lens_coefficients: tuple[str, ...] = ()) -> Layout:
+    """The unknowns of a fixed-point calibration: hand-eye, intrinsics, [lens], point."""
+    blocks = [HAND_EYE, INTRINSICS]
+    if lens_coefficients:
+        blocks.append(lens_block(lens_coefficients))
+    blocks.append(POINT)
+    return Layout(tuple(blocks))
+
+
+#: the pinhole fixed-point layout (6 + 5 + 3)
+PINHOLE = joint_layout()
