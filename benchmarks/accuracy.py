@@ -1,108 +1,199 @@
-"""Accuracy at the physical limit: errors against the Cramer-Rao bound, and NEES.
+"""Accuracy at the physical limit under every option: errors against an independent Cramer-Rao
+bound, NEES, false alarms, exits.
 
 Random simulated scenes (fg_handeye.simulate.random_scene: random intrinsics, image sizes from
 640x480 to 1920x1080, hand-eye poses, point distances 0.3-1.5 m, 6-30 translations, 4-30
 rotations, 0.2-1 px noise, both setups; a quarter shuffled without motion hints, a quarter in
-millimetres, half without pixel_sigma). Each scene is written to a file and calibrated from it
-as a user would. For each it computes the Cramer-Rao bound: gtsam.Marginals of the same graph at
-the TRUE values with the true pixel sigma (METHOD.md, "Judging an estimator").
+millimetres, half without pixel_sigma), no outliers. Each case changes what the file says or
+what the robot did:
 
-Prints, for the closed form and the refinement: RMS over scenes of (error / bound) for the
-hand-eye rotation and translation, i.e. sqrt(mean(|e|^2 / trace(CRB block))), which is 1 for an
-efficient estimator; and the mean NEES of the reported hand-eye (6 dof) and intrinsics (5 dof)
-covariances.
+- baseline: as drawn;
+- camera_prior: a `camera` prior with `sigma` (fx, fy 1 %, skew 0.2 px, cx, cy 1 % of the image),
+  its values drawn from that prior around the truth (as real priors are off), no pixel_sigma;
+- robot: robot_sigma 0.03 deg / 0.3 mm, the reached poses really that far off, pixel_sigma given;
+- robot_no_sigma: the same without pixel_sigma;
+- small_sigma / large_sigma: pixel_sigma stated 4x smaller / larger than the real noise;
+- wrong_hint: the first station of the file is a rotation hinted `translation`;
+- distortion_auto: baseline run with `--distortion auto` once the lens lands (see --distortion).
 
-    python benchmarks/accuracy.py [--scenes 200] [--seed 0]
+Each scene is written to a file and calibrated from it as a user would. The bound is
+benchmarks/yardstick.py (numpy only, no estimator code) at the TRUE values with the true pixel
+sigma, the case's priors and robot noise. Prints one row per case: scenes, exits (failed), RMS
+over scenes of error / bound for the hand-eye rotation and translation (1 = efficient), mean
+NEES of the reported hand-eye (6 dof) and intrinsics (5 dof) covariances (median in brackets),
+the share of good stations flagged as outliers and of scenes whose summary warns about
+pixel_sigma.
+
+    python benchmarks/accuracy.py [--scenes 100] [--seed 0] [--cases baseline,robot,...]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from fg_handeye import calibrate, load_dataset
-from fg_handeye.calibrate import moving_frame
-from fg_handeye.dataset import save_dataset
-from fg_handeye.geometry import pose_error
-from fg_handeye.graph import Estimate, Problem, covariance_at
-from fg_handeye.simulate import random_scene
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import yardstick  # noqa: E402
+
+from fg_handeye import calibrate, load_dataset  # noqa: E402
+from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma, save_dataset  # noqa: E402
+from fg_handeye.geometry import pose_error  # noqa: E402
+from fg_handeye.simulate import random_scene  # noqa: E402
+
+CASES = ("baseline", "camera_prior", "robot", "robot_no_sigma", "small_sigma", "large_sigma", "wrong_hint")
+ROBOT = RobotSigma(rotation_rad=math.radians(0.03), translation_m=0.3e-3)
+#: the targets of issue 8 (NEES of a 6- and a 5-dof Gaussian: 6 and 5)
+NEES_HE, NEES_K, RATIO, FLAGGED = (4.5, 8.0), (3.5, 7.0), 1.1, 0.01
 
 
-def run(n_scenes: int, seed: int) -> int:
-    rng = np.random.default_rng(seed)
-    rows = []
-    failures = []
+def make_case(case: str, rng: np.random.Generator):
+    """(dataset, truth, bound keywords) of one scene of ``case``."""
+    kw = {}
+    if case in ("robot", "robot_no_sigma"):
+        kw = dict(robot_sigma=ROBOT, write_pixel_sigma=case == "robot")
+    if case in ("camera_prior",):
+        kw = dict(write_pixel_sigma=False)
+    if case in ("small_sigma", "large_sigma"):
+        kw = dict(write_pixel_sigma=True)
+    if case == "wrong_hint":
+        kw = dict(shuffle=False, hints=True)
+    ds, truth = random_scene(rng, **kw)
+    bound_kw = {}
+    if case == "camera_prior":
+        w, h = ds.image_size
+        K = truth.intrinsics.vector()
+        sig = np.array([0.01 * K[0], 0.01 * K[1], 0.2, 0.01 * w, 0.01 * h])
+        prior = Intrinsics.from_vector(K + rng.normal(0.0, sig))
+        ds = replace(ds, camera=CameraPrior(intrinsics=prior, sigma=sig))
+        bound_kw = dict(camera_sigma=sig)
+    elif case in ("robot", "robot_no_sigma"):
+        bound_kw = dict(robot_sigma=(ROBOT.rotation_rad, ROBOT.translation_m))
+    elif case == "small_sigma":
+        ds = replace(ds, pixel_sigma=truth.pixel_sigma / 4)
+    elif case == "large_sigma":
+        ds = replace(ds, pixel_sigma=truth.pixel_sigma * 4)
+    elif case == "wrong_hint":
+        st = list(ds.stations)
+        k = next(i for i, s in enumerate(st) if s.motion == "rotation")
+        first = replace(st.pop(k), motion="translation")
+        ds = replace(ds, stations=tuple([first] + st))
+        perm = [k] + [i for i in range(len(st) + 1) if i != k]
+        truth = replace(truth, outliers=None if truth.outliers is None else truth.outliers[perm])
+    return ds, truth, bound_kw
+
+
+def run_case(case: str, n_scenes: int, seed: int, tmp: Path) -> dict:
+    rng = np.random.default_rng([seed, CASES.index(case) if case in CASES else 99])
+    rows, failures = [], []
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        for k in range(n_scenes):
-            ds, truth = random_scene(rng)
-            path = Path(tmp) / f"scene{k}.{'json' if k % 2 else 'yaml'}"
-            save_dataset(ds, path)
-            try:
-                cal = calibrate(load_dataset(path))
-            except Exception as e:  # a failure is a result of the benchmark, not a crash
-                failures.append(f"scene {k}: {type(e).__name__}: {e}")
-                continue
-            w_T_m = moving_frame(ds.setup, ds.base_T_flange())
-            crb = covariance_at(Problem(w_T_m=w_T_m, uv_px=ds.uv_px(), pixel_sigma=truth.pixel_sigma),
-                                Estimate(m_T_c=truth.m_T_camera, K=truth.intrinsics.vector(), w_p=truth.w_p_point))
-            xi1 = pose_error(cal.m_T_camera, truth.m_T_camera)
-            xi0 = pose_error(cal.initial.m_T_camera, truth.m_T_camera)
-            dk = cal.intrinsics.vector() - truth.intrinsics.vector()
-            rows.append(dict(
-                rot_bound=np.trace(crb[:3, :3]), tra_bound=np.trace(crb[3:6, 3:6]),
-                rot0=xi0[:3] @ xi0[:3], tra0=xi0[3:] @ xi0[3:], rot1=xi1[:3] @ xi1[:3], tra1=xi1[3:] @ xi1[3:],
-                nees_he=xi1 @ np.linalg.solve(cal.cov_m_T_camera, xi1),
-                nees_k=dk @ np.linalg.solve(cal.cov_intrinsics, dk),
-                estimated=cal.pixel_sigma_estimated, shuffled=all(s.motion is None for s in ds.stations),
-                mm=ds.length_unit == "mm", setup=ds.setup.value, n=len(ds.stations)))
-    dt = time.perf_counter() - t0
-    col = lambda key, sel=None: np.array([r[key] for r in rows if sel is None or sel(r)], dtype=float)
+    for k in range(n_scenes):
+        ds, truth, bkw = make_case(case, rng)
+        path = tmp / f"{case}{k}.{'json' if k % 2 else 'yaml'}"
+        save_dataset(ds, path)
+        try:
+            cal = calibrate(load_dataset(path))
+        except Exception as e:  # a failure is a result of the benchmark, not a crash
+            failures.append(f"{case} scene {k}: {type(e).__name__}: {e}")
+            continue
+        crb = yardstick.bound(ds.setup.value, ds.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(),
+                              truth.w_p_point, truth.pixel_sigma, **bkw)
+        xi1 = pose_error(cal.m_T_camera, truth.m_T_camera)
+        xi0 = pose_error(cal.initial.m_T_camera, truth.m_T_camera)
+        dk = cal.intrinsics.vector() - truth.intrinsics.vector()
+        flagged = sum(s.outlier for s in cal.stations)
+        rows.append(dict(
+            rot_bound=np.trace(crb[:3, :3]), tra_bound=np.trace(crb[3:6, 3:6]),
+            rot0=xi0[:3] @ xi0[:3], tra0=xi0[3:] @ xi0[3:], rot1=xi1[:3] @ xi1[:3], tra1=xi1[3:] @ xi1[3:],
+            nees_he=xi1 @ np.linalg.solve(cal.cov_m_T_camera, xi1),
+            nees_k=dk @ np.linalg.solve(cal.cov_intrinsics, dk),
+            flagged=flagged, n=len(ds.stations), estimated=cal.pixel_sigma_estimated,
+            warned=any("pixel_sigma" in n and "residuals show" in n for n in cal.notes),
+            converged=cal.converged))
+    col = lambda key: np.array([r[key] for r in rows], dtype=float)  # noqa: E731
+    out = dict(case=case, scenes=n_scenes, ok=len(rows), failures=failures, seconds=time.perf_counter() - t0)
+    if rows:
+        out.update(
+            ratio_rot=float(np.sqrt(np.mean(col("rot1") / col("rot_bound")))),
+            ratio_tra=float(np.sqrt(np.mean(col("tra1") / col("tra_bound")))),
+            ratio_rot0=float(np.sqrt(np.mean(col("rot0") / col("rot_bound")))),
+            ratio_tra0=float(np.sqrt(np.mean(col("tra0") / col("tra_bound")))),
+            nees_he=float(np.mean(col("nees_he"))), nees_k=float(np.mean(col("nees_k"))),
+            med_he=float(np.median(col("nees_he"))), med_k=float(np.median(col("nees_k"))),
+            flagged=float(col("flagged").sum() / col("n").sum()), warned=float(np.mean(col("warned"))),
+            not_converged=int(np.sum(~col("converged").astype(bool))),
+            crb_rot_deg=float(np.degrees(np.median(np.sqrt(col("rot_bound"))))),
+            crb_tra_mm=float(1e3 * np.median(np.sqrt(col("tra_bound")))))
+    return out
 
-    def ratio(err, bound, sel=None):
-        return float(np.sqrt(np.mean(col(err, sel) / col(bound, sel))))
 
-    print(f"fg_handeye accuracy benchmark: {n_scenes} random scenes (seed {seed}), {dt:.1f} s")
-    print(f"converged: {len(rows)}/{n_scenes}  (shuffled without hints: {int(col('shuffled').sum())}, "
-          f"in mm: {int(col('mm').sum())}, pixel_sigma estimated: {int(col('estimated').sum())}, "
-          f"eye_to_hand: {sum(r['setup'] == 'eye_to_hand' for r in rows)})")
-    for f in failures:
-        print("  FAILED", f)
-    print(f"median CRB: rotation {np.degrees(np.median(np.sqrt(col('rot_bound')))):.3f} deg, "
-          f"translation {1e3 * np.median(np.sqrt(col('tra_bound'))):.2f} mm")
-    print(f"{'':28s}{'rotation':>10s}{'translation':>13s}   (RMS error / Cramer-Rao bound; target <= 1.1)")
-    print(f"{'closed form':28s}{ratio('rot0', 'rot_bound'):10.3f}{ratio('tra0', 'tra_bound'):13.3f}")
-    print(f"{'refinement':28s}{ratio('rot1', 'rot_bound'):10.3f}{ratio('tra1', 'tra_bound'):13.3f}")
-    for name, sel in [("  pixel_sigma given", lambda r: not r["estimated"]),
-                      ("  pixel_sigma estimated", lambda r: r["estimated"]),
-                      ("  shuffled, no hints", lambda r: r["shuffled"]),
-                      ("  eye_in_hand", lambda r: r["setup"] == "eye_in_hand"),
-                      ("  eye_to_hand", lambda r: r["setup"] == "eye_to_hand")]:
-        if len(col("rot1", sel)):
-            print(f"{name:28s}{ratio('rot1', 'rot_bound', sel):10.3f}{ratio('tra1', 'tra_bound', sel):13.3f}")
-    print(f"mean NEES hand-eye (6 dof, target 4.5-8): {np.mean(col('nees_he')):.2f}   "
-          f"intrinsics (5 dof, target 3.5-7): {np.mean(col('nees_k')):.2f}")
-    for name, sel in [("pixel_sigma given", lambda r: not r["estimated"]),
-                      ("pixel_sigma estimated", lambda r: r["estimated"])]:
-        print(f"  {name:24s} hand-eye {np.mean(col('nees_he', sel)):.2f}   intrinsics {np.mean(col('nees_k', sel)):.2f}"
-              f"   (median {np.median(col('nees_he', sel)):.2f} / {np.median(col('nees_k', sel)):.2f})")
-    ok = (not failures and ratio("rot1", "rot_bound") <= 1.1 and ratio("tra1", "tra_bound") <= 1.1
-          and 4.5 <= np.mean(col("nees_he")) <= 8 and 3.5 <= np.mean(col("nees_k")) <= 7)
-    print("targets met" if ok else "TARGETS MISSED")
-    return 0 if ok else 1
+def judge(r: dict) -> list[str]:
+    """The issue-8 targets this case misses (the large_sigma case keeps the stated, larger sigma
+    by design, so its NEES is about 1/16 of the honest value: only its ratio is judged)."""
+    miss = []
+    if r["failures"]:
+        miss.append(f"{len(r['failures'])} exits")
+    if not r["ok"]:
+        return miss
+    if r["ratio_rot"] > RATIO or r["ratio_tra"] > RATIO:
+        miss.append("error/bound")
+    if r["case"] != "large_sigma":
+        if not NEES_HE[0] <= r["nees_he"] <= NEES_HE[1]:
+            miss.append("NEES hand-eye")
+        if not NEES_K[0] <= r["nees_k"] <= NEES_K[1]:
+            miss.append("NEES intrinsics")
+    if r["flagged"] > FLAGGED:
+        miss.append("false alarms")
+    if r["case"] in ("small_sigma", "large_sigma") and r["warned"] < 1.0:
+        miss.append("warning")
+    if r["not_converged"]:
+        miss.append("LM cap")
+    return miss
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--scenes", type=int, default=200)
+    p.add_argument("--scenes", type=int, default=100, help="scenes per case")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cases", default=",".join(CASES), help="comma-separated: " + ", ".join(CASES))
     a = p.parse_args()
-    return run(a.scenes, a.seed)
+    cases = [c for c in a.cases.split(",") if c]
+    for c in cases:
+        if c not in CASES:
+            p.error(f"unknown case {c!r}")
+    results = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for c in cases:
+            results.append(run_case(c, a.scenes, a.seed, Path(tmp)))
+    print(f"fg_handeye accuracy benchmark: {a.scenes} random scenes per case (seed {a.seed}); "
+          f"bound: benchmarks/yardstick.py at the truth")
+    print(f"{'case':16s}{'ok':>8s}{'rot/CRB':>9s}{'tra/CRB':>9s}{'(closed form)':>15s}"
+          f"{'NEES he (med)':>16s}{'NEES K (med)':>15s}{'flagged':>9s}{'warned':>8s}{'s':>7s}  verdict")
+    all_ok = True
+    for r in results:
+        miss = judge(r)
+        all_ok &= not miss
+        if not r["ok"]:
+            print(f"{r['case']:16s}{r['ok']:>4d}/{r['scenes']:<3d} (every scene failed)  MISSED: {', '.join(miss)}")
+            continue
+        print(f"{r['case']:16s}{r['ok']:>4d}/{r['scenes']:<3d}{r['ratio_rot']:9.3f}{r['ratio_tra']:9.3f}"
+              f"{r['ratio_rot0']:7.2f}/{r['ratio_tra0']:<7.2f}"
+              f"{r['nees_he']:8.2f} ({r['med_he']:5.2f}){r['nees_k']:8.2f} ({r['med_k']:4.2f})"
+              f"{100 * r['flagged']:8.2f}%{100 * r['warned']:7.0f}%{r['seconds']:7.0f}  "
+              f"{'ok' if not miss else 'MISSED: ' + ', '.join(miss)}")
+    for r in results:
+        for f in r["failures"][:5]:
+            print("  FAILED", f)
+    print("targets: rot/CRB, tra/CRB <= 1.1; NEES hand-eye 4.5-8, intrinsics 3.5-7 (not for large_sigma, which keeps "
+          "the stated larger sigma); flagged <= 1 %; no exits; small/large_sigma warn in every scene")
+    print("targets met" if all_ok else "TARGETS MISSED")
+    return 0 if all_ok else 1
 
 
 if __name__ == "__main__":

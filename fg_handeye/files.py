@@ -31,6 +31,21 @@ _INT = re.compile(r"[-+]?(?:0|[1-9][0-9]*)\Z")
 _FLOAT = re.compile(r"[-+]?[0-9]+\.[0-9]*(?:[eE][-+][0-9]+)?\Z")
 
 
+class _NoAliasDumper(_Dumper):  # type: ignore[misc, valid-type]
+    """Never writes anchors or aliases (the reader refuses them)."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+class _Alias(Exception):
+    """An anchor or alias: refused (a dataset needs none, and aliases can expand exponentially)."""
+
+    def __init__(self, mark: Any) -> None:
+        super().__init__()
+        self.mark = mark
+
+
 class _Fallback(Exception):
     """The fast YAML builder met a feature it leaves to PyYAML (tags, anchors, merge keys)."""
 
@@ -41,8 +56,10 @@ def _yaml_fast(text: str) -> Any:
     PyYAML's node composition and resolver run in Python per scalar and took 3.4 s on a
     10,000-station dataset; libyaml's events take 0.6 s.  Plain scalars that are decimal
     numbers are converted here; every other plain scalar goes through PyYAML's own resolver
-    and constructor, so the result equals ``yaml.safe_load``.  Explicit tags, anchors, aliases
-    and merge keys raise :class:`_Fallback` (the caller then uses ``yaml.load``).
+    and constructor, so the result equals ``yaml.safe_load``.  Explicit tags and merge keys raise
+    :class:`_Fallback` (the caller then uses ``yaml.load``).  Anchors and aliases raise
+    :class:`_Alias`: no document of this project needs them, and nine nested lists of nine
+    aliases (a 14-line "billion laughs") would expand to 387 million items.
     """
     resolver = yaml.resolver.Resolver()
     constructor = yaml.SafeLoader("")
@@ -74,7 +91,7 @@ def _yaml_fast(text: str) -> Any:
         cls = ev.__class__
         if cls is S:
             if ev.anchor is not None:
-                raise _Fallback
+                raise _Alias(ev.start_mark)
             value = ev.value
             if value == "<<":
                 raise _Fallback
@@ -93,7 +110,9 @@ def _yaml_fast(text: str) -> Any:
             else:
                 raise _Fallback
         elif cls is MS or cls is QS:
-            if ev.anchor is not None or (ev.tag is not None and not ev.implicit):
+            if ev.anchor is not None:
+                raise _Alias(ev.start_mark)
+            if ev.tag is not None and not ev.implicit:
                 raise _Fallback
             c: Any = {} if cls is MS else []
             add(c)
@@ -103,7 +122,7 @@ def _yaml_fast(text: str) -> Any:
             stack.pop()
             keys.pop()
         elif cls is yaml.AliasEvent:
-            raise _Fallback
+            raise _Alias(ev.start_mark)
         elif cls is yaml.DocumentStartEvent:
             docs += 1
             if docs > 1:
@@ -147,6 +166,8 @@ def read_document(path: str | os.PathLike, what: str = "file") -> Any:
             return _yaml_fast(text)
         except _Fallback:
             return yaml.load(text, Loader=_BaseLoader)
+        except _Alias as a:
+            alias = a.mark
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1} column {mark.column + 1}: " if mark is not None else ""
@@ -154,6 +175,8 @@ def read_document(path: str | os.PathLike, what: str = "file") -> Any:
         raise InvalidInputError(f"{path}: invalid YAML: {where}{problem}") from None
     except (RecursionError, ValueError, TypeError, OverflowError) as e:
         raise InvalidInputError(f"{path}: invalid YAML: {type(e).__name__}") from None
+    raise InvalidInputError(f"{path}: invalid YAML: line {alias.line + 1} column {alias.column + 1}: anchors and "
+                            f"aliases (&name, *name) are not allowed; write the values out")
 
 
 def _clean(obj: Any) -> Any:
@@ -186,7 +209,7 @@ def dump_document(obj: Any, path: str | os.PathLike) -> str:
             return o
 
         return json.dumps(fix(obj), indent=1, allow_nan=False) + "\n"
-    return yaml.dump(obj, Dumper=_Dumper, sort_keys=False, default_flow_style=None, width=100)
+    return yaml.dump(obj, Dumper=_NoAliasDumper, sort_keys=False, default_flow_style=None, width=100)
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:

@@ -23,8 +23,10 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
-#: level of the chi-square test of fit of a stated pixel_sigma (each tail)
-FIT_TEST_ALPHA = 1e-3
+#: level of the chi-square test of fit of a stated pixel_sigma (each tail).  A false alarm costs
+#: little (the sigma is then estimated, with Student-t error bars); a miss of a 4x too small sigma
+#: on the smallest captures (8 dof) has 0.4 % probability at this level, 1 % at 1e-3
+FIT_TEST_ALPHA = 0.01
 
 
 def station_covariance(sigma_px: float, R: Array | None, n: int) -> Array:

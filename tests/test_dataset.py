@@ -140,3 +140,44 @@ def test_yaml_nan_is_rejected(tmp_path):
 def test_null_pixel_is_kept_as_missing(tmp_path):
     ds = load_dataset(_write(tmp_path, _doc(stations=[_station(pixel=None)])))
     assert ds.stations[0].uv_px is None and np.isnan(ds.uv_px()).all()
+
+
+def _alias_bomb(levels: int = 9) -> str:
+    """Nine anchors, each a list of nine aliases of the previous one, as ``stations`` (9^10 items)."""
+    lines = ["fg_handeye: 1", "setup: eye_in_hand", "image_size: [640, 480]",
+             "l0: &l0 [" + ", ".join(['"lol"'] * 9) + "]"]
+    for k in range(1, levels):
+        lines.append(f"l{k}: &l{k} [" + ", ".join([f"*l{k - 1}"] * 9) + "]")
+    lines.append("stations: [" + ", ".join([f"*l{levels - 1}"] * 9) + "]")
+    return "\n".join(lines) + "\n"
+
+
+def test_an_alias_bomb_is_refused_in_bounded_time_and_memory(tmp_path):
+    import resource
+    import subprocess
+    import sys
+
+    p = tmp_path / "bomb.yaml"
+    p.write_text(_alias_bomb())
+    # in a child process under a 1 GB address-space limit: the 14-line file must not expand
+    code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30)); "
+            "from fg_handeye.cli import main; sys.exit(main(['calibrate', sys.argv[1]]))")
+    run = subprocess.run([sys.executable, "-c", code, str(p)], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 2, run.stderr
+    lines = run.stderr.strip().splitlines()
+    assert len(lines) == 1 and "anchors and aliases" in lines[0] and str(p) in lines[0], run.stderr
+    assert "Traceback" not in run.stderr
+    del resource
+
+
+def test_a_single_anchor_is_refused_with_its_line(tmp_path):
+    ds, _ = make_problem(3)
+    p = tmp_path / "d.yaml"
+    save_dataset(ds, p)
+    text = p.read_text().replace("setup: eye_in_hand", "setup: &s eye_in_hand", 1)
+    p.write_text(text)
+    with pytest.raises(InvalidInputError, match=r"line 2 column 8: anchors and aliases"):
+        load_dataset(p)
+    # and what the project writes never holds one
+    save_dataset(ds, p)
+    assert "&" not in p.read_text() and "*id" not in p.read_text()
