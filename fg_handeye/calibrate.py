@@ -23,7 +23,7 @@ from .consistency import explain_misfit
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError
 from .geometry import adjoint, project_point
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .noise import (FIT_TEST_ALPHA, fit_test, pixel_redundancy, pose_noise_in_pixels, robust_scale,
+from .noise import (FIT_TEST_ALPHA, fit_test, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
                     station_covariance, whiten)
 from .observability import information, jacobian, least_determined, pose_jacobian, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
@@ -43,6 +43,8 @@ MAX_REJECTION_ROUNDS = 5
 SUSPICIOUS_SHARE = 0.6
 #: where the rejection removes more than this share of the stations, look too
 SUSPICIOUS_REJECTED = 0.2
+#: where the residuals show a pixel noise this many times the stated one, look too
+SUSPICIOUS_SIGMA_RATIO = 2.0
 #: captures larger than this refine only the best consensus hypothesis
 LARGE_CAPTURE = 200
 #: hypotheses of the consensus start where each is polished by least squares (small captures);
@@ -215,6 +217,14 @@ class _Capture:
         R = self.pose_noise(est)
         return max(robust_scale(self.commanded_residuals(est)[mask], None if R is None else R[mask], shrink), 1e-3)
 
+    def rejection_sigma(self, est: Estimate, mask: NDArray[np.bool_]) -> float:
+        """The outlier tests' pixel sigma at a fit on (about) ``mask``: the robust scale where no
+        sigma is stated; else the stated one unless the robust scale is significantly larger."""
+        robust = self.scale(est, mask)
+        if self.ds.pixel_sigma is None:
+            return robust
+        return rejection_sigma(self.ds.pixel_sigma, robust, int(mask.sum()))
+
     def pixel_redundancy(self, est: Estimate, mask: NDArray[np.bool_], sigma: float) -> float:
         """The share of the residual degrees of freedom that the pixels of ``mask`` keep (after
         the free poses and the priors took theirs): ``noise.pixel_redundancy``."""
@@ -279,7 +289,11 @@ def _least_squares(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, opti
         verdict = fit_test(2.0 * ref.error, nu_fit)
         if verdict == "ok":
             return _Final(ref=ref, cov=ref.covariance, sigma=ds.pixel_sigma, estimated=False, note=None)
-        fin = _estimate_sigma(cap, mask, ref.estimate, ds.pixel_sigma, options, timings)
+        # the value the residuals give: one variance-component step at the stated fit
+        sigma_res = float(np.sqrt(np.sum(ref.residuals_px**2)
+                                  / max(cap.pixel_redundancy(ref.estimate, mask, ds.pixel_sigma), 1e-9)))
+        fin = (_estimate_sigma(cap, mask, ref.estimate, sigma_res, options, timings) if verdict == "too_small"
+               else replace(_Final(ref=ref, cov=ref.covariance, sigma=sigma_res, estimated=True, note=None)))
         chi2 = 2.0 * ref.error
         how = (f"chi-square {chi2:.4g} with {nu_fit} degrees of freedom, outside its "
                f"{100 * (1 - 2 * FIT_TEST_ALPHA):.1f} % range")
@@ -368,26 +382,24 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
         # capture's closed form already is)
         ls = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma or 1.0), est, options.lm, covariance=False))
         est = replace(ls.estimate, w_T_m=None)  # the poses of a fit on another mask do not carry over
-    # the rejection's pixel sigma: a robust scale of the residuals, never below a stated one
-    # (a stated sigma smaller than the residuals show must not turn good stations into outliers)
-    sigma = cap.scale(est, mask)
-    if ds.pixel_sigma is not None:
-        sigma = max(sigma, ds.pixel_sigma)
+    # the rejection's pixel sigma: a robust scale of the residuals, or the stated one unless the
+    # residuals are significantly larger (a too small stated sigma must not make outliers)
+    sigma = cap.rejection_sigma(est, mask)
     _, z = project_point(cap.w_T_m, est.m_T_c, est.K, est.w_p)
     front = z > 0
     rob = _timed(timings, refine(cap.problem(front, sigma, CAUCHY_K), est, options.lm, covariance=False))
     est = replace(rob.estimate, w_T_m=None)
-    sigma = cap.scale(est, front)
-    if ds.pixel_sigma is not None:
-        sigma = max(sigma, ds.pixel_sigma)
-    mask = (cap.whitened_sq(est, sigma) <= CHI2_2DOF_BOUND) & front
+    mask = (cap.whitened_sq(est, cap.rejection_sigma(est, front)) <= CHI2_2DOF_BOUND) & front
     seen: set[bytes] = set()
     for _ in range(MAX_REJECTION_ROUNDS):
         _check_enough(cap, mask)
         seen.add(mask.tobytes())
         fin = _explained(cap, mask, est, lambda: _least_squares(cap, mask, est, options, timings))
         est = replace(fin.ref.estimate, w_T_m=None)
-        new_mask = cap.inlier_test(fin.ref.estimate, mask, fin.sigma, fin.estimated) & front
+        if ds.pixel_sigma is None:
+            new_mask = cap.inlier_test(fin.ref.estimate, mask, fin.sigma, True) & front
+        else:
+            new_mask = cap.inlier_test(fin.ref.estimate, mask, cap.rejection_sigma(fin.ref.estimate, mask), False) & front
         if new_mask.tobytes() in seen:   # stable (or cycling: keep the last fit)
             break
         mask = new_mask
@@ -518,10 +530,14 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
             ref = motions.reference if mask[motions.reference] else refs[0]
             cf = _fit(cap.w_T_m, cap.uv, motions, np.flatnonzero(mask), ref) or cf
         rejected = [cap.ids[i] for i in np.flatnonzero(~mask)]
-        if len(rejected) > SUSPICIOUS_REJECTED * n:
-            why = explain_misfit(ds, used, 1.0 - len(rejected) / n, threshold)
+        noisier = ds.pixel_sigma is not None and fin.sigma > SUSPICIOUS_SIGMA_RATIO * ds.pixel_sigma
+        if len(rejected) > SUSPICIOUS_REJECTED * n or noisier:
+            # the consensus share: what the stated noise explains (the rejection may have used a
+            # larger, robust scale)
+            why = explain_misfit(ds, used, min(share, 1.0 - len(rejected) / n), threshold)
             if why:
                 raise InvalidInputError(why)
+        if len(rejected) > SUSPICIOUS_REJECTED * n:
             msg = (f"{len(rejected)} of {n} stations ({100 * len(rejected) / n:.0f} %) are inconsistent with the "
                    f"rest: check the capture (poses, units, setup, detections)")
             log.warning("%s", msg)

@@ -44,8 +44,10 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     _check_output(args.rerun)
     _check_output(args.report)
     ds = load_dataset(path)
+    if args.translation_tol_deg is not None and not args.translation_tol_deg > 0:
+        raise InvalidInputError(f"--translation-tol-deg: expected a positive angle, got {args.translation_tol_deg:g}")
     cal = calibrate(ds, Options(robust=not args.no_robust, workers=args.workers,
-                                progress=_progress(args)))
+                                progress=_progress(args), translation_tol_deg=args.translation_tol_deg))
     if args.output:
         cal.save(args.output)
     print(cal.summary())
@@ -156,6 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_calibrate)
 
     c.add_argument("--workers", type=int, default=2, help="processes for marker detection (default 2)")
+    c.add_argument("--translation-tol-deg", type=float, default=None, metavar="DEG",
+                   help="stations whose flange orientation is within DEG of the reference's are translations "
+                        "(default: the larger of 0.05 deg and 5.7 x robot_sigma.rotation_deg)")
 
     d = sub.add_parser("detect", help="find the marker in the images: write the dataset with pixels filled in")
     d.add_argument("dataset", help="dataset v1 whose stations give images (and a marker section)")

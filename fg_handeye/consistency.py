@@ -55,6 +55,8 @@ def explain_misfit(ds: Dataset, used: NDArray[np.bool_], share: float, threshold
          "reorder base_T_flange.quaternion_xyzw", ds.setup, _swap_quaternion_order(T)),
         (f"the data fit setup {other.value}, not {ds.setup.value}: check the setup field", other, T),
     ]
+    # the as-written reading through the same (unpolished) consensus: a like-for-like comparison
+    share = min(share, inlier_share(ds.setup, T, uv, threshold_px))
     for message, setup, poses in readings:
         alt = inlier_share(setup, poses, uv, threshold_px)
         if alt >= CONSISTENT and alt > share + 0.3:

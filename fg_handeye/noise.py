@@ -157,3 +157,18 @@ def robust_scale(e: Array, R: Array | None, shrink: float = 1.0) -> float:
         else:
             hi = mid
     return math.sqrt(lo * hi)
+
+
+#: a robust scale beats a stated sigma where its square exceeds the stated one's by this many
+#: standard deviations of the median of n chi-square(2) / 2 (relative sd 1.44 / sqrt(n))
+ROBUST_EXCEEDS_SD = 3.0
+
+
+def rejection_sigma(stated: float, robust: float, n: int) -> float:
+    """The pixel sigma an outlier test should use where the dataset states one: the stated value,
+    unless the residuals' robust scale is significantly larger (then that scale), so a stated
+    noise smaller than the real one never turns good stations into outliers.  (The median of
+    ``n`` squared residuals is uncertain by about 1.44 / sqrt(n) relative.)"""
+    if robust**2 > stated**2 * (1.0 + ROBUST_EXCEEDS_SD * 1.44 / math.sqrt(max(n, 1))):
+        return robust
+    return stated

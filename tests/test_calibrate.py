@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fg_handeye.calibrate import calibrate
-from fg_handeye.dataset import CameraPrior, RobotSigma, Setup, moving_frame
+from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma, Setup, moving_frame
 from fg_handeye.graph import Estimate, Problem, covariance_at
 from fg_handeye.errors import DegenerateMotionError
 from fg_handeye.geometry import exp_se3, inv_T, pose_error
@@ -100,7 +100,9 @@ def test_camera_held_fixed_and_as_prior():
     np.testing.assert_allclose(fixed.intrinsics.vector(), truth.intrinsics.vector(), atol=1e-5)
     assert np.all(np.sqrt(np.diag(fixed.cov_intrinsics)) < 1e-6)
     free = calibrate(ds)
-    prior = calibrate(replace(ds, camera=CameraPrior(intrinsics=truth.intrinsics, sigma=np.full(5, 2.0))))
+    rng = np.random.default_rng(9)
+    off = Intrinsics.from_vector(truth.intrinsics.vector() + rng.normal(0.0, 2.0, 5))   # a prior 2 px off
+    prior = calibrate(replace(ds, camera=CameraPrior(intrinsics=off, sigma=np.full(5, 2.0))))
     sd_free = np.sqrt(np.diag(free.cov_intrinsics))
     sd_prior = np.sqrt(np.diag(prior.cov_intrinsics))
     assert np.all(sd_prior < sd_free) and np.all(sd_prior < 2.0)
@@ -143,3 +145,93 @@ def test_skipped_stations_are_named():
     assert not cal.stations[4].used and cal.stations[4].note == "no pixel"
     assert cal.n_used == len(st) - 1
     assert f"skipped {st[4].id}: no pixel" in cal.summary()
+
+
+def test_a_noisy_camera_prior_keeps_the_error_bars_honest():
+    """A camera prior whose values are off by its own sigma (as real priors are), pixel_sigma not
+    given: the pixel sigma is estimated jointly with the prior in the graph.  Before, the fit ran
+    at 1 px and was scaled afterwards: NEES 11 / 15.  The mean of 24 chi2(6) draws has std 0.71."""
+    nees_he, nees_k = [], []
+    rng = np.random.default_rng(5)
+    for seed in range(24):
+        ds, truth = make_problem(600 + seed, n_trans=10, n_rot=10, sigma_px=float(rng.uniform(0.2, 1.0)),
+                                 setup=Setup.EYE_IN_HAND if seed % 2 else Setup.EYE_TO_HAND,
+                                 write_pixel_sigma=False)
+        K = truth.intrinsics.vector()
+        w, h = ds.image_size
+        sig = np.array([0.01 * K[0], 0.01 * K[1], 0.2, 0.01 * w, 0.01 * h])
+        cam = CameraPrior(intrinsics=Intrinsics.from_vector(K + rng.normal(0.0, sig)), sigma=sig)
+        cal = calibrate(replace(ds, camera=cam))
+        assert cal.pixel_sigma_estimated
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        dk = cal.intrinsics.vector() - K
+        nees_he.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
+        nees_k.append(dk @ np.linalg.solve(cal.cov_intrinsics, dk))
+    assert 4.5 < np.mean(nees_he) < 8.0, np.mean(nees_he)
+    assert 3.5 < np.mean(nees_k) < 7.0, np.mean(nees_k)
+
+
+def test_a_stated_noise_4x_too_small_is_named_and_not_believed(capsys):
+    ds, truth = make_problem(31, n_trans=12, n_rot=12, sigma_px=0.8)
+    small = replace(ds, pixel_sigma=0.2)
+    cal = calibrate(small)
+    note = next(n for n in cal.notes if "residuals show" in n)
+    assert note.startswith("pixel_sigma 0.2 px is smaller than the residuals show (")
+    assert 0.6 < cal.pixel_sigma < 1.0 and cal.pixel_sigma_estimated
+    assert not any(s.outlier for s in cal.stations)      # good stations stay good
+    honest = calibrate(replace(ds, pixel_sigma=None))
+    np.testing.assert_allclose(cal.cov_m_T_camera, honest.cov_m_T_camera, rtol=1e-6)
+    large = calibrate(replace(ds, pixel_sigma=3.2))
+    assert any(n.startswith("pixel_sigma 3.2 px is larger than the residuals show") for n in large.notes)
+    assert large.pixel_sigma == 3.2    # the larger of the two
+
+
+def test_an_iteration_cap_is_reported():
+    from fg_handeye.calibrate import Options
+    from fg_handeye.graph import Params
+
+    ds, _ = make_problem(32, n_trans=12, n_rot=12, sigma_px=0.5)
+    cal = calibrate(ds, Options(lm=Params(max_iterations=1), robust=False))
+    assert not cal.converged
+    assert any("stopped at its cap of 1" in n for n in cal.notes)
+    assert "WARNING: the refinement stopped at its iteration cap" in cal.summary()
+    doc = cal.to_document()
+    assert doc["converged"] is False and doc["optimizer"]["converged"] is False and doc["length_unit"] == "m"
+    assert calibrate(ds).converged
+
+
+def test_a_wrong_first_hint_never_decides():
+    """The first station is a rotation hinted 'translation': the reference comes from the poses."""
+    ds, truth = make_problem(33, n_trans=10, n_rot=10, sigma_px=0.5)
+    st = list(ds.stations)
+    k = next(i for i, s in enumerate(st) if s.motion == "rotation")
+    st.insert(0, replace(st.pop(k), motion="translation"))
+    cal = calibrate(replace(ds, stations=tuple(st)))
+    assert any("is not in the largest group" in n for n in cal.notes)
+    rot, tra = hand_eye_errors(cal.m_T_camera, truth)
+    ref = calibrate(ds)
+    np.testing.assert_allclose(cal.m_T_camera, ref.m_T_camera, atol=1e-9)
+
+
+def test_translations_recognised_within_the_robots_noise():
+    """Reported poses of a pure translation never share one orientation exactly: with robot_sigma
+    0.03 deg the translation stations jitter by about 0.07 deg, above the 0.05 deg default."""
+    from fg_handeye.calibrate import Options
+    from fg_handeye.errors import HandEyeError
+
+    rs = RobotSigma(rotation_rad=np.radians(0.03), translation_m=0.3e-3)
+    ds, truth = make_problem(34, n_trans=12, n_rot=12, sigma_px=0.3, robot_sigma=rs)
+    # the file reports poses read back from the robot (its encoders: off the commanded ones by the
+    # robot's noise too) instead of the commanded ones: jittered orientations, each off the
+    # reached pose by sqrt(2) robot_sigma
+    rng = np.random.default_rng(34)
+    sig = np.r_[[rs.rotation_rad] * 3, [rs.translation_m] * 3]
+    st = tuple(replace(s, base_T_flange=s.base_T_flange @ exp_se3(rng.normal(0.0, sig))) for s in ds.stations)
+    jittered = replace(ds, stations=st, robot_sigma=RobotSigma(rotation_rad=rs.rotation_rad * np.sqrt(2),
+                                                               translation_m=rs.translation_m * np.sqrt(2)))
+    cal = calibrate(jittered)
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 25   # within 5 sigma (6 dof: 99.95 %)
+    # a tolerance below the jitter splits the translations (the user's --translation-tol-deg)
+    with pytest.raises(HandEyeError, match="only 1 translation stations besides the reference"):
+        calibrate(replace(jittered, robot_sigma=None), Options(translation_tol_deg=0.01))

@@ -7,7 +7,15 @@ from fg_handeye.errors import DegenerateMotionError
 from fg_handeye.geometry import exp_so3, inv_T, make_T
 from fg_handeye.simulate import simulate
 
-from conftest import hand_eye_errors, make_problem
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import yardstick  # noqa: E402
+
+from fg_handeye.geometry import pose_error  # noqa: E402
+
+from conftest import hand_eye_errors, make_problem  # noqa: E402
 
 
 def _cf(ds, **kw):
@@ -48,11 +56,21 @@ def test_wrong_hints_are_reported():
     assert rot < 1e-9
 
 
-def test_noise_gives_a_usable_start(setup):
-    ds, truth = make_problem(3, n_trans=15, n_rot=15, sigma_px=0.5, setup=setup)
-    cf = _cf(ds)
-    rot, tra = hand_eye_errors(cf.m_T_camera, truth)
-    assert rot < np.radians(10) and tra < 0.05
+def test_noise_gives_a_start_within_a_few_bounds(setup):
+    """With 0.5 px noise the closed form is within a few Cramer-Rao bounds (the independent one of
+    benchmarks/yardstick.py): measured RMS error / bound over these 10 scenes 2.7-3.5 (rotation),
+    1.9-3.5 (translation); a start 2x worse than that fails."""
+    ratios = []
+    for seed in range(10):
+        ds, truth = make_problem(seed, n_trans=15, n_rot=15, sigma_px=0.5, setup=setup)
+        cf = _cf(ds)
+        crb = yardstick.bound(ds.setup.value, ds.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(),
+                              truth.w_p_point, 0.5)
+        xi = pose_error(cf.m_T_camera, truth.m_T_camera)
+        ratios.append((xi[:3] @ xi[:3] / np.trace(crb[:3, :3]), xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])))
+    rms = np.sqrt(np.mean(ratios, axis=0))
+    assert np.all(rms < 7.0), rms
+    assert np.all(rms > 1.0), rms   # the closed form is not efficient: above the bound
 
 
 def test_too_few_translations():
@@ -114,7 +132,20 @@ def test_classify_picks_the_largest_group():
 
 
 def test_cost_is_linear_in_memory():
-    # 20,000 stations must not build anything quadratic (a dense 3n x (n+6) system would be 48 GB)
-    ds, _ = simulate(seed=5, n_translations=10000, n_rotations=10000, sigma_px=0.3)
-    cf = _cf(ds)
-    assert len(cf.depths_m) == 20001
+    """The closed form's peak memory grows linearly with the stations (a dense 3n x (n + 6) system
+    would grow 100x from 2,000 to 20,000 stations; linear: 10x)."""
+    import tracemalloc
+
+    peaks = []
+    for n in (1000, 10000):
+        ds, _ = simulate(seed=5, n_translations=n, n_rotations=n, sigma_px=0.3)
+        w_T_m = moving_frame(ds.setup, ds.base_T_flange())
+        uv, hints = ds.uv_px(), [s.motion for s in ds.stations]
+        tracemalloc.start()
+        cf = closed_form(w_T_m, uv, hints=hints)
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+        assert len(cf.depths_m) == 2 * n + 1
+    growth = peaks[1] / peaks[0]
+    assert 5 < growth < 15, (growth, peaks)
+    assert peaks[1] < 200e6, peaks   # 20,001 stations in well under 200 MB

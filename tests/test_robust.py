@@ -79,21 +79,39 @@ def test_same_input_same_output_bit_for_bit(tmp_path):
     assert a == b
 
 
-def test_deleted_residual_test_matches_chi2_for_a_linear_model():
-    """A linear model y = J x + e: the false-alarm rate of the test is its nominal 1e-3."""
+@pytest.mark.parametrize("known_sigma", [True, False])
+def test_deleted_residual_test_has_its_size_and_power_for_a_linear_model(known_sigma):
+    """A linear model y = J x + e: the false-alarm rate is the nominal 1e-3 (neither far above nor
+    zero), a 7-sigma error at one station is caught, and so is one at a high-leverage station whose
+    own fit absorbed most of it (its plain residual is below the chi-square bound)."""
     rng = np.random.default_rng(0)
     n, p = 40, 6
     J = rng.normal(size=(n, 2, p))
-    flagged = 0
+    J[0] *= 20.0                        # station 0: high leverage (about 0.9)
+    A = J.reshape(-1, p)
+    sigma = None if not known_sigma else 1.0
+    flagged = caught = caught_lev = absorbed = 0
     trials = 400
     for _ in range(trials):
         y = rng.normal(size=(n, 2))
-        A = J.reshape(-1, p)
         x = np.linalg.lstsq(A, y.ravel(), rcond=None)[0]
         r = y - (A @ x).reshape(n, 2)
-        flagged += (~deleted_residual_inliers(J, r, np.ones(n, bool), p, 1.0)).sum()
+        flagged += (~deleted_residual_inliers(J, r, np.ones(n, bool), p, sigma)).sum()
+        for k, size in ((5, 7.0), (0, 20.0)):
+            yo = y.copy()
+            yo[k] += size * np.array([np.cos(1.0), np.sin(1.0)])
+            x = np.linalg.lstsq(A, yo.ravel(), rcond=None)[0]
+            r = yo - (A @ x).reshape(n, 2)
+            out = ~deleted_residual_inliers(J, r, np.ones(n, bool), p, sigma)
+            if k == 5:
+                caught += out[5]
+            else:
+                caught_lev += out[0]
+                absorbed += np.sum(r[0] ** 2) < CHI2_2DOF_BOUND
     rate = flagged / (trials * n)
-    assert rate < 3e-3
+    assert 2e-4 < rate < 3e-3, rate
+    assert caught / trials > 0.9, caught / trials
+    assert absorbed / trials > 0.5 and caught_lev / trials > 0.9, (absorbed / trials, caught_lev / trials)
     assert abs(f2_bound(1e6) * 2 - CHI2_2DOF_BOUND) < 1e-3   # F(2, inf) * 2 = chi2(2)
 
 
