@@ -382,13 +382,16 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
         # capture's closed form already is)
         ls = _timed(timings, refine(cap.problem(mask, ds.pixel_sigma or 1.0), est, options.lm, covariance=False))
         est = replace(ls.estimate, w_T_m=None)  # the poses of a fit on another mask do not carry over
-    # the rejection's pixel sigma: a robust scale of the residuals, or the stated one unless the
-    # residuals are significantly larger (a too small stated sigma must not make outliers)
-    sigma = cap.rejection_sigma(est, mask)
+    # the Cauchy loss at the stated sigma (where the dataset gives none, a robust scale): a stated
+    # sigma too small only flattens the weights of the good stations alike, while a robust scale
+    # of a small capture with an outlier among the consensus can be inflated by it
+    sigma = ds.pixel_sigma if ds.pixel_sigma is not None else cap.scale(est, mask)
     _, z = project_point(cap.w_T_m, est.m_T_c, est.K, est.w_p)
     front = z > 0
     rob = _timed(timings, refine(cap.problem(front, sigma, CAUCHY_K), est, options.lm, covariance=False))
     est = replace(rob.estimate, w_T_m=None)
+    # the rejection's sigma: the stated one unless the residuals are significantly larger (a too
+    # small stated sigma must not turn good stations into outliers)
     mask = (cap.whitened_sq(est, cap.rejection_sigma(est, front)) <= CHI2_2DOF_BOUND) & front
     seen: set[bytes] = set()
     for _ in range(MAX_REJECTION_ROUNDS):
