@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
+from .camera import Intrinsics, Lens  # Intrinsics lived here: old imports keep working
 from .errors import InvalidInputError
 from .geometry import QUAT_NORM_TOL, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
@@ -51,39 +52,6 @@ class Setup(str, enum.Enum):
     @property
     def point_frame(self) -> str:
         return "base" if self is Setup.EYE_IN_HAND else "flange"
-
-
-@dataclass(frozen=True, kw_only=True)
-class Intrinsics:
-    """Pinhole intrinsics ``K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]`` in pixels."""
-
-    fx: float
-    fy: float
-    skew: float
-    cx: float
-    cy: float
-
-    NAMES = ("fx", "fy", "skew", "cx", "cy")
-
-    def vector(self) -> NDArray[np.float64]:
-        """``[fx, fy, skew, cx, cy]``: the order of every intrinsics covariance."""
-        return np.array([self.fx, self.fy, self.skew, self.cx, self.cy])
-
-    def K(self) -> NDArray[np.float64]:
-        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    @classmethod
-    def from_vector(cls, v: Any) -> "Intrinsics":
-        v = [float(x) for x in v]
-        return cls(fx=v[0], fy=v[1], skew=v[2], cx=v[3], cy=v[4])
-
-    @classmethod
-    def from_K(cls, K: NDArray[np.float64]) -> "Intrinsics":
-        return cls(fx=float(K[0, 0]), fy=float(K[1, 1]), skew=float(K[0, 1]),
-                   cx=float(K[0, 2]), cy=float(K[1, 2]))
-
-    def as_dict(self) -> dict[str, float]:
-        return {n: float(getattr(self, n)) for n in self.NAMES}
 
 
 @dataclass(frozen=True, kw_only=True)
