@@ -498,12 +498,15 @@ class Lens:
 
 
 def _numbers(value: Any, what: str, model: LensModel, pad: float = 0.0) -> Array:
-    try:
-        a = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what}: expected a list of numbers, got {value!r}"[:120]) from None
-    if isinstance(value, (str, bytes)) or a.ndim != 1 or any(isinstance(v, bool) for v in np.ravel(value)):
-        raise ValueError(f"{what}: expected a list of numbers, got {value!r}"[:120])
+    if isinstance(value, (list, tuple)):
+        for k, v in enumerate(value):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise ValueError(f"{what}: expected a list of numbers, got {_show(v)} at [{k}]")
+    elif not isinstance(value, np.ndarray):
+        raise ValueError(f"{what}: expected a list of numbers, got {_show(value)}")
+    a = np.array(value, dtype=np.float64)
+    if a.ndim != 1:
+        raise ValueError(f"{what}: expected a flat list of numbers, got shape {a.shape}")
     if a.size != model.n and a.size not in model.SHORT_FORMS:
         allowed = " or ".join(str(k) for k in (*model.SHORT_FORMS, model.n))
         raise ValueError(f"{what}: {model.name} takes {allowed} numbers ({' '.join(model.COEFFICIENTS)}), "
@@ -514,6 +517,11 @@ def _numbers(value: Any, what: str, model: LensModel, pad: float = 0.0) -> Array
     if a.size < model.n:
         a = np.r_[a, np.full(model.n - a.size, pad)]
     return a
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def make_lens(model: LensModel | type | str, coefficients: Any, sigma: Any = None) -> Lens:

@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
-from .camera import Intrinsics, Lens  # Intrinsics lived here: old imports keep working
+from .camera import Intrinsics, Lens, make_lens  # Intrinsics lived here: old imports keep working
 from .errors import InvalidInputError
 from .geometry import QUAT_NORM_TOL, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
@@ -56,10 +56,15 @@ class Setup(str, enum.Enum):
 
 @dataclass(frozen=True, kw_only=True)
 class CameraPrior:
-    """Known intrinsics; ``sigma`` (fx, fy, skew, cx, cy std-devs, px) None = hold them fixed."""
+    """Known intrinsics; ``sigma`` (fx, fy, skew, cx, cy std-devs, px) None = hold them fixed.
+
+    ``lens``: the known lens (``camera.distortion`` or a ``camera_info`` file); its own
+    ``sigma`` None = held fixed.  None = the file gives no lens (an ideal pinhole unless the
+    calibration is asked to estimate one)."""
 
     intrinsics: Intrinsics
     sigma: NDArray[np.float64] | None = None
+    lens: Lens | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -197,6 +202,36 @@ def _choice(ctx: _Ctx, value: Any, name: str, options: tuple[str, ...], station:
     return value
 
 
+def _lens(ctx: _Ctx, value: Any, name: str) -> Lens:
+    """``camera.distortion``: ``{model, coefficients[, sigma]}`` (camera.py validates)."""
+    d = _mapping(ctx, value, name)
+    for key in ("model", "coefficients"):
+        if d.get(key) is None:
+            raise ctx.fail(f"field {name}.{key}: missing")
+    try:
+        return make_lens(d["model"], d["coefficients"], d.get("sigma"))
+    except ValueError as e:  # the message starts with the sub-field: model / coefficients / sigma
+        raise ctx.fail(f"field {name}.{e}") from None
+
+
+def _camera_info(ctx: _Ctx, value: Any, path: str | os.PathLike | None,
+                 image_size: tuple[int, int]) -> CameraPrior:
+    """``camera_info: FILE``, relative to the dataset file; its values are held fixed."""
+    from .camera_info import read_camera_info
+
+    if not isinstance(value, str) or not value:
+        raise ctx.fail(f"field camera_info: expected a file path, got {_show(value)}")
+    folder = Path(path).parent if path is not None else Path(".")
+    try:
+        info = read_camera_info(folder / value)
+    except InvalidInputError as e:
+        raise ctx.fail(f"field camera_info: {e}") from None
+    if info.image_size != image_size:
+        raise ctx.fail(f"field camera_info: {value} is for {info.image_size[0]}x{info.image_size[1]} "
+                       f"images, the dataset's image_size is {image_size[0]}x{image_size[1]}")
+    return CameraPrior(intrinsics=info.intrinsics, sigma=None, lens=info.lens)
+
+
 def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
     """Validate a parsed dataset document and build a :class:`Dataset` (SI units).
 
@@ -264,7 +299,15 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
             sigma = _vector(ctx, cam["sigma"], 5, "camera.sigma")
             if np.any(sigma < 0):
                 raise ctx.fail("field camera.sigma: std-devs must be non-negative")
-        camera = CameraPrior(intrinsics=Intrinsics(**vals), sigma=sigma)
+        lens = None
+        if cam.get("distortion") is not None:
+            lens = _lens(ctx, cam["distortion"], "camera.distortion")
+        camera = CameraPrior(intrinsics=Intrinsics(**vals), sigma=sigma, lens=lens)
+    if doc.get("camera_info") is not None:
+        if camera is not None:
+            raise ctx.fail("field camera_info: given together with camera; give one of them (camera_info "
+                           "holds its values fixed; for a prior with std-devs use camera)")
+        camera = _camera_info(ctx, doc["camera_info"], path, image_size)
 
     marker = None
     if doc.get("marker") is not None:
@@ -399,6 +442,8 @@ def dataset_to_document(ds: Dataset) -> dict[str, Any]:
         cam: dict[str, Any] = ds.camera.intrinsics.as_dict()
         if ds.camera.sigma is not None:
             cam["sigma"] = [float(s) for s in ds.camera.sigma]
+        if ds.camera.lens is not None:
+            cam["distortion"] = ds.camera.lens.as_dict()
         doc["camera"] = cam
     if ds.marker is not None:
         m = ds.marker
