@@ -117,10 +117,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             raise InvalidInputError(f"--{name}: expected a non-negative count")
     if args.sigma < 0:
         raise InvalidInputError("--sigma: expected a non-negative pixel noise")
+    lens = _distortion_arg(args.distortion)
+    if lens is None and args.distortion_in_file != "none":
+        raise InvalidInputError(f"--distortion-in-file {args.distortion_in_file}: needs --distortion MODEL:c1,c2,...")
     ds, truth = simulate(setup=args.setup, seed=args.seed, n_translations=args.translations,
                          n_rotations=args.rotations, sigma_px=args.sigma, image_size=(w, h),
                          length_unit=args.unit, shuffle=args.shuffle, hints=not args.no_hints,
-                         write_pixel_sigma=not args.no_pixel_sigma, distance_m=args.distance)
+                         write_pixel_sigma=not args.no_pixel_sigma, distance_m=args.distance,
+                         lens=lens, lens_in_file=args.distortion_in_file)
     name = "dataset.json" if args.json else "dataset.yaml"
     images = None
     if args.images:
@@ -134,6 +138,23 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     ds_path, truth_path = write_simulation(args.output, ds, truth, dataset_name=name, images=images)
     print(f"wrote {ds_path} ({len(ds.stations)} stations) and {truth_path}")
     return 0
+
+
+def _distortion_arg(text: str | None):
+    """``--distortion MODEL:c1,c2,...`` (e.g. ``plumb_bob:-0.28,0.19,0,0,0``) as a Lens."""
+    from .camera import make_lens
+
+    if text is None:
+        return None
+    model, sep, values = text.partition(":")
+    try:
+        coefficients = [float(v) for v in values.split(",")] if sep and values.strip() else []
+    except ValueError:
+        raise InvalidInputError(f"--distortion: expected MODEL:c1,c2,... with numbers, got {text!r}") from None
+    try:
+        return make_lens(model.strip(), coefficients)
+    except ValueError as e:
+        raise InvalidInputError(f"--distortion: {e}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -191,6 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--blur", type=float, default=0.6, help="Gaussian blur of the images, 1 sigma [px]")
     s.add_argument("--noise", type=float, default=2.0, help="image noise, 1 sigma [grey levels]")
     s.add_argument("--image-format", choices=["png", "jpg"], default="png")
+    s.add_argument("--distortion", metavar="MODEL:c1,c2,...",
+                   help="a lens every pixel (and image) goes through, e.g. plumb_bob:-0.28,0.19,0,0,0 "
+                        "(plumb_bob, rational_polynomial, equidistant; OpenCV's coefficient order)")
+    s.add_argument("--distortion-in-file", choices=["none", "fixed", "prior"], default="none",
+                   help="what the dataset says of the lens: none (default: to be estimated), fixed (the true "
+                        "camera and lens, held fixed), prior (a camera with sigma, drawn about the truth)")
     s.set_defaults(func=_cmd_simulate)
     return p
 

@@ -6,6 +6,12 @@ the printed image and z out of the print, towards a camera that sees it: a camer
 marker's *front* when its centre has z > 0 in the marker frame.  For a marker facing the
 camera squarely, ``camera_R_marker = diag(1, -1, -1)``.
 
+Through a lens (``camera.py``), the image is a remap of an ideal (pinhole) render: the ideal
+render covers a larger canvas (so that barrel distortion has content at the corners), and
+every output pixel samples it, with bilinear interpolation, at its ideal pixel
+``undistort_pixels(uv)``; lighting, blur and noise then apply to the output image.  Pixels
+with no ideal pixel (beyond the lens' monotonic radius) show the background.
+
 Rendering inverse-maps ``supersample**2`` jittered sample points per output pixel through
 the plane-to-image homography
 
@@ -20,11 +26,13 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .camera import Lens, project, undistort_pixels
 from .dataset import Marker
 from .errors import InvalidInputError
 
@@ -37,6 +45,98 @@ BACKGROUND = 128.0
 _JITTER_SEED = 20240601  # seed of the sample positions within the pixels (any fixed number)
 QUIET_ZONE_MODULES = 1  # white margin around an ArUco marker, in modules (bits)
 DOT_SQUARE_RATIO = 2.0  # side of the contrasting square around a dot / the dot's diameter
+#: the ideal canvas of a lens render reaches at most this many image sizes beyond the image on
+#: each side (a wide lens maps its border to ideal pixels far out; beyond it: background)
+MAX_CANVAS_OVERHANG = 1.0
+
+
+@dataclass(frozen=True, kw_only=True)
+class LensMap:
+    """Where each output pixel of a lens render samples the ideal (pinhole) render.
+
+    ``x``, ``y`` (height, width): the ideal pixel of every output pixel, in the coordinates of
+    the ideal canvas (NaN: none); the canvas pixel (0, 0) is the ideal pixel ``origin``, and it
+    is ``canvas_size = (width, height)`` large.  Build it once per camera with
+    :func:`make_lens_map` and pass it to every :func:`render_marker` of that camera.
+    """
+
+    K5: NDArray[np.float64]
+    lens: Lens
+    image_size: tuple[int, int]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    origin: tuple[int, int]
+    canvas_size: tuple[int, int]
+
+    def sample(self, canvas: NDArray[np.float64], fill: float = BACKGROUND) -> NDArray[np.float64]:
+        """The output image: ``canvas`` sampled bilinearly (float64 weights) at the map."""
+        return _bilinear(canvas, self.x, self.y, fill)
+
+
+def _bilinear(image: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64],
+              fill: float) -> NDArray[np.float64]:
+    """``image`` sampled at the pixel coordinates ``(x, y)`` (any shape), bilinearly with float64
+    weights (cv2.remap quantises them to 1/32 px); ``fill`` where NaN or off the image."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    x = np.where(ok, x, 0.0)
+    y = np.where(ok, y, 0.0)
+    x0 = np.floor(x).astype(np.intp)
+    y0 = np.floor(y).astype(np.intp)
+    wx, wy = x - x0, y - y0
+    h, w = image.shape
+    ok &= (x0 >= 0) & (y0 >= 0) & (x0 + 1 < w) & (y0 + 1 < h)
+    x0, y0 = np.where(ok, x0, 0), np.where(ok, y0, 0)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    out = ((1 - wy) * ((1 - wx) * image[y0, x0] + wx * image[y0, x1])
+           + wy * ((1 - wx) * image[y1, x0] + wx * image[y1, x1]))
+    return np.where(ok, out, fill)
+
+
+def undistort_image(image: NDArray[np.uint8], K: NDArray[np.float64], lens: Lens,
+                    fill: float = BACKGROUND) -> NDArray[np.uint8]:
+    """The ideal (pinhole, same ``K``) image of an image taken through ``lens``.
+
+    Every ideal pixel samples ``image`` bilinearly at its distorted pixel ``project(...)``;
+    ideal pixels beyond the lens' monotonic radius, or whose distorted pixel is off the image,
+    get ``fill``.  A marker detected in it lies at the ideal pixel of its centre (straight
+    edges again: detect.py's edge fit assumes them); ``project`` it through the lens for the
+    observed pixel."""
+    K = _intrinsics(K)
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise InvalidInputError(f"image: expected a grey (height, width) image, got shape {img.shape}")
+    height, width = img.shape
+    K5 = np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+    V, U = np.mgrid[0:height, 0:width]
+    y = (V.ravel() - K5[4]) / K5[1]
+    x = (U.ravel() - K5[3] - K5[2] * y) / K5[0]
+    uv = project(np.c_[x, y, np.ones_like(x)], K5, lens)
+    uv[np.hypot(x, y) >= lens.monotonic_radius()] = np.nan
+    out = _bilinear(img.astype(np.float64), uv[:, 0].reshape(height, width), uv[:, 1].reshape(height, width), fill)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def make_lens_map(K: NDArray[np.float64], lens: Lens, image_size: tuple[int, int]) -> LensMap:
+    """The :class:`LensMap` of a camera: ``undistort_pixels`` of every output pixel centre.
+
+    The canvas is the bounding box of the ideal pixels (with a 2-pixel border), at most
+    :data:`MAX_CANVAS_OVERHANG` image sizes beyond the image on each side."""
+    K = _intrinsics(K)
+    width, height = _size(image_size)
+    K5 = np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+    V, U = np.mgrid[0:height, 0:width]
+    ideal, _ = undistort_pixels(np.c_[U.ravel(), V.ravel()].astype(np.float64), K5, lens)
+    lo = np.array([-MAX_CANVAS_OVERHANG * width, -MAX_CANVAS_OVERHANG * height])
+    hi = np.array([(1 + MAX_CANVAS_OVERHANG) * width, (1 + MAX_CANVAS_OVERHANG) * height])
+    inside = np.isfinite(ideal).all(axis=1) & (ideal >= lo).all(axis=1) & (ideal <= hi).all(axis=1)
+    ideal[~inside] = np.nan
+    if not inside.any():
+        raise InvalidInputError("lens: no pixel of the image is an image of the lens")
+    ox, oy = (int(v) - 2 for v in np.floor(np.nanmin(ideal, axis=0)))
+    ex, ey = (int(v) + 3 for v in np.ceil(np.nanmax(ideal, axis=0)))
+    return LensMap(K5=K5, lens=lens, image_size=(width, height),
+                   x=(ideal[:, 0] - ox).reshape(height, width), y=(ideal[:, 1] - oy).reshape(height, width),
+                   origin=(ox, oy), canvas_size=(ex - ox, ey - oy))
 
 
 def marker_extent(marker: Marker, marker_size_m: float) -> float:
@@ -54,8 +154,9 @@ def render_marker(*, camera_T_marker: NDArray[np.float64], K: NDArray[np.float64
                   image_size: tuple[int, int], marker: Marker, marker_size_m: float,
                   blur_sigma_px: float = 0.0, noise_sigma: float = 0.0, lighting: float = 0.0,
                   rng: np.random.Generator | None = None,
-                  supersample: int = 4) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
-    """Render a grey image of a planar marker seen by a pinhole camera.
+                  supersample: int = 4, lens: Lens | None = None,
+                  lens_map: LensMap | None = None) -> tuple[NDArray[np.uint8], NDArray[np.float64]]:
+    """Render a grey image of a planar marker seen by a pinhole camera, or through a lens.
 
     Parameters
     ----------
@@ -83,14 +184,20 @@ def render_marker(*, camera_T_marker: NDArray[np.float64], K: NDArray[np.float64
     rng : numpy.random.Generator, optional
         Source of the noise and of the lighting direction; a fresh unseeded one if omitted.
     supersample : int
-        Samples per pixel along each axis (``supersample**2`` per pixel).
+        Samples per pixel along each axis (``supersample**2`` per pixel) of the ideal render.
+    lens : Lens, optional
+        The camera's lens: the image is the remap of the ideal render (module docstring).
+    lens_map : LensMap, optional
+        :func:`make_lens_map` of ``(K, lens, image_size)``, computed once for many images (built
+        here if omitted).
 
     Returns
     -------
     image : array of uint8, shape (height, width)
         The grey image.
     uv_true : array, shape (2,)
-        The exact projection of the marker's centre (the fixed point) [px].
+        The exact projection of the marker's centre (the fixed point) [px], through the lens
+        where there is one.
 
     Raises
     ------
@@ -121,12 +228,27 @@ def render_marker(*, camera_T_marker: NDArray[np.float64], K: NDArray[np.float64
     if rng is None and (noise_sigma > 0 or lighting > 0):
         rng = np.random.default_rng()
 
-    uv_true = (K @ T[:3, 3])[:2] / T[2, 3]
-    image = np.full((height, width), BACKGROUND)
     camera_in_marker_z = -T[:3, 2] @ T[:3, 3]  # z of the camera centre in the marker frame
-    if camera_in_marker_z > 0:
-        _draw_marker(image, K @ np.column_stack([T[:3, 0], T[:3, 1], T[:3, 3]]), marker,
-                     marker_size_m, supersample)
+    if lens is None:
+        uv_true = (K @ T[:3, 3])[:2] / T[2, 3]
+        image = np.full((height, width), BACKGROUND)
+        if camera_in_marker_z > 0:
+            _draw_marker(image, K @ np.column_stack([T[:3, 0], T[:3, 1], T[:3, 3]]), marker,
+                         marker_size_m, supersample)
+    else:
+        m = lens_map if lens_map is not None else make_lens_map(K, lens, (width, height))
+        K5 = np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+        if m.lens != lens or m.image_size != (width, height) or not np.array_equal(m.K5, K5):
+            raise InvalidInputError("lens_map: made for another camera (K, lens or image size differ)")
+        uv_true = project(T[:3, 3][None], K5, lens)[0]
+        canvas = np.full(m.canvas_size[::-1], BACKGROUND)
+        Kc = K.copy()                                   # the canvas' pixel (0, 0) is ideal pixel origin
+        Kc[0, 2] -= m.origin[0]
+        Kc[1, 2] -= m.origin[1]
+        if camera_in_marker_z > 0:
+            _draw_marker(canvas, Kc @ np.column_stack([T[:3, 0], T[:3, 1], T[:3, 3]]), marker,
+                         marker_size_m, supersample)
+        image = m.sample(canvas)
 
     if lighting > 0:
         image *= _gain(width, height, lighting, rng)
@@ -393,7 +515,9 @@ def _size(image_size) -> tuple[int, int]:
     return width, height
 
 
-__all__ = ["render_marker", "dot_image_centre", "random_camera_T_marker", "marker_extent", "BLACK", "WHITE", "BACKGROUND"]
+__all__ = ["render_marker", "dot_image_centre", "random_camera_T_marker", "marker_extent", "make_lens_map", "LensMap",
+           "undistort_image",
+           "BLACK", "WHITE", "BACKGROUND"]
 
 
 def write_image(path: str | os.PathLike, image: NDArray[np.uint8]) -> None:

@@ -10,6 +10,9 @@ that look at the fixed point ``w_p`` and derive the robot poses from them:
   and rolls, so the relative rotations have varied axes.
 
 Then ``base_T_flange[i] = w_T_m[i]`` (eye-in-hand) or ``inv(w_T_m[i])`` (eye-to-hand).
+With a ``lens``, the target pixels are pixels of the distorted image (the point is aimed
+through the lens), every station keeps the point within 0.98 of the lens' monotonic radius
+and inside the image after distortion, and the pixels are projected through the lens.
 Pixels are the exact projections plus isotropic Gaussian noise of ``sigma_px``; with
 ``robot_sigma`` the robot reaches ``base_T_flange[i] @ exp(xi)`` (pixels are projected from
 there) while the file keeps the commanded pose ``base_T_flange[i]``.
@@ -27,13 +30,26 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
-from .dataset import Dataset, Intrinsics, Marker, RobotSigma, Setup, Station, moving_frame, save_dataset
+from .camera import MODELS, Lens, make_lens, undistort_pixels
+from .camera import project as project_lens
+from .dataset import (CameraPrior, Dataset, Intrinsics, Marker, RobotSigma, Setup, Station, moving_frame,
+                      save_dataset)
+from .errors import InvalidInputError
 from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
 
 Array = NDArray[np.float64]
 
 IMAGE_SIZES = ((640, 480), (800, 600), (1024, 768), (1280, 720), (1280, 1024), (1920, 1080))
 MARGIN = 0.06  # keep the point this fraction of the image size away from the border
+#: keep the point within this fraction of the lens' monotonic radius (normalised)
+LENS_RADIUS_FRACTION = 0.98
+#: what ``lens_in_file`` may say about the simulated lens in the dataset
+LENS_IN_FILE = ("none", "fixed", "prior")
+#: prior std-devs of ``lens_in_file="prior"``: the intrinsics as fractions of fx, fy (1 %),
+#: skew 1 px, cx, cy 1 % of the image size; each coefficient by its name
+PRIOR_SIGMA_LENS = {"k1": 0.02, "k2": 0.02, "p1": 2e-4, "p2": 2e-4, "k3": 0.005,
+                    "k4": 0.01, "k5": 0.005, "k6": 0.002}
+PRIOR_SIGMA_FISHEYE = {"k1": 0.005, "k2": 0.002, "k3": 0.001, "k4": 5e-4}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -49,6 +65,7 @@ class Truth:
     pixel_sigma: float
     seed: int | None = None
     outliers: NDArray[np.bool_] | None = None  # (n,) stations whose pixel was replaced by a gross error
+    lens: Lens | None = None                   # the lens every pixel went through (None: pinhole)
 
     def to_document(self, ids: list[str]) -> dict[str, Any]:
         return {
@@ -59,7 +76,8 @@ class Truth:
             "hand_eye": {"frame": self.setup.hand_eye_frame,
                          "translation": [float(v) for v in self.m_T_camera[:3, 3]],
                          "quaternion_xyzw": [float(v) for v in matrix_to_quat_xyzw(self.m_T_camera[:3, :3])]},
-            "intrinsics": self.intrinsics.as_dict(),
+            "intrinsics": {**self.intrinsics.as_dict(),
+                           **({"distortion": self.lens.as_dict(sigma=False)} if self.lens is not None else {})},
             "point": {"frame": self.setup.point_frame, "position": [float(v) for v in self.w_p_point]},
             "stations": [{"id": i, "pixel_true": [float(u), float(v)],
                           **({"outlier": True} if self.outliers is not None and self.outliers[k] else {})}
@@ -84,8 +102,13 @@ def project(K: Array, camera_p: Array) -> Array:
 
 
 def _look_at(w_p: Array, dir_from_point: Array, dist: float, uv_target: Array, roll: float,
-             K: Array) -> Array:
-    """Camera pose ``w_T_c`` at ``w_p + dist * dir`` that sees ``w_p`` at pixel ``uv_target``."""
+             K: Array, lens: Lens | None = None) -> Array | None:
+    """Camera pose ``w_T_c`` at ``w_p + dist * dir`` that sees ``w_p`` at pixel ``uv_target``
+    (through ``lens``; None where that pixel is no image of the lens)."""
+    if lens is not None:
+        uv_target = undistort_pixels(uv_target, _K5(K), lens)[0][0]
+        if not np.isfinite(uv_target).all():
+            return None
     z = -dir_from_point / np.linalg.norm(dir_from_point)
     helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
     x = np.cross(helper, z)
@@ -103,11 +126,23 @@ def _look_at(w_p: Array, dir_from_point: Array, dist: float, uv_target: Array, r
     return make_T(w_R_c, C)
 
 
-def _in_view(K: Array, image_size: tuple[int, int], c_T_w: Array, w_p: Array) -> bool:
+def _K5(K: Array) -> Array:
+    return np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+
+
+def _in_view(K: Array, image_size: tuple[int, int], c_T_w: Array | None, w_p: Array,
+             lens: Lens | None = None) -> bool:
+    if c_T_w is None:
+        return False
     c_p = c_T_w[:3, :3] @ w_p + c_T_w[:3, 3]
     if c_p[2] < 0.1:
         return False
-    u, v = project(K, c_p[None])[0]
+    if lens is None:
+        u, v = project(K, c_p[None])[0]
+    else:
+        if not math.hypot(c_p[0] / c_p[2], c_p[1] / c_p[2]) < LENS_RADIUS_FRACTION * lens.monotonic_radius():
+            return False
+        u, v = project_lens(c_p[None], _K5(K), lens)[0]
     w, h = image_size
     return MARGIN * w <= u <= (1 - MARGIN) * w and MARGIN * h <= v <= (1 - MARGIN) * h
 
@@ -130,7 +165,9 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
              translation_extent: tuple[float, float, float] = (0.25, 0.25, 0.25),
              rotation_deg: tuple[float, float] = (10.0, 40.0), rotation_axis: Array | None = None,
              roll_deg: float = 180.0, view_spread: float = 0.3,
-             distance_range: tuple[float, float] = (0.8, 1.2), rng: np.random.Generator | None = None) -> tuple[Dataset, Truth]:
+             distance_range: tuple[float, float] = (0.8, 1.2), rng: np.random.Generator | None = None,
+             lens: Lens | None = None, lens_in_file: str = "none",
+             prior_sigma: tuple[Array, Array] | None = None) -> tuple[Dataset, Truth]:
     """Simulate a capture: ``n_translations`` translation stations besides the reference, then
     ``n_rotations`` rotation stations.
 
@@ -167,12 +204,33 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
         Stations in random order (the reference is then not the first).
     hints : bool
         Write the ``motion`` hints.
+    lens : Lens or None
+        The camera's lens: every pixel goes through it (module docstring); None = pinhole.
+    lens_in_file : none | fixed | prior
+        What the dataset says about the camera: ``none`` nothing (the calibration must find
+        the lens); ``fixed`` the true intrinsics and lens as a fixed ``camera`` (no sigma);
+        ``prior`` a ``camera`` with sigma on the intrinsics and on every coefficient, its values
+        drawn from that prior about the truth (the truth ~ N(file value, sigma^2)).
+    prior_sigma : ((5,), (m,)) or None
+        The ``prior`` std-devs of fx fy skew cx cy [px] and of the coefficients; None =
+        fx, fy 1 %, skew 1 px, cx, cy 1 % of the image size, coefficients
+        :data:`PRIOR_SIGMA_LENS` (:data:`PRIOR_SIGMA_FISHEYE` for equidistant).
 
     Returns
     -------
     (Dataset, Truth)
+
+    Raises
+    ------
+    InvalidInputError
+        ``lens_in_file`` other than none without a lens, or no station pose keeps the point
+        inside the image and the lens' monotonic radius.
     """
     setup = Setup(setup)
+    if lens_in_file not in LENS_IN_FILE:
+        raise InvalidInputError(f"lens_in_file: expected one of {', '.join(LENS_IN_FILE)}, got {lens_in_file!r}")
+    if lens_in_file != "none" and lens is None:
+        raise InvalidInputError(f"lens_in_file: {lens_in_file} needs a lens")
     rng = rng if rng is not None else np.random.default_rng(seed)
     intr = intrinsics if intrinsics is not None else random_intrinsics(rng, image_size)
     K = intr.K()
@@ -200,7 +258,9 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
     dir0 /= np.linalg.norm(dir0)
     roll0 = rng.uniform(-np.pi, np.pi)
     uv0 = target_px(0.1)
-    w_T_c0 = _look_at(w_p, dir0, d0, uv0, roll0, K)
+    w_T_c0 = _look_at(w_p, dir0, d0, uv0, roll0, K, lens)
+    if w_T_c0 is None:
+        raise InvalidInputError(f"lens: the reference pixel [{uv0[0]:.1f}, {uv0[1]:.1f}] is no image of the lens")
     cams = [w_T_c0]
     extent = np.asarray(translation_extent, dtype=np.float64) * d0
     for _ in range(n_translations):
@@ -208,7 +268,7 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
             shrink = 0.97 ** (attempt // 10)
             T = w_T_c0.copy()   # a box in the reference camera's frame (z = the viewing direction)
             T[:3, 3] += w_T_c0[:3, :3] @ (rng.uniform(-1, 1, size=3) * extent * shrink)
-            if _in_view(K, image_size, inv_T(T), w_p):
+            if _in_view(K, image_size, inv_T(T), w_p, lens):
                 break
         cams.append(T)
     lo_deg, hi_deg = rotation_deg
@@ -227,9 +287,11 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
                 d = exp_so3(axis * angle) @ dir0
                 uv_i = uv0 + (target_px(view_spread) - [w / 2, h / 2])
                 T = _look_at(w_p, d, d0 * rng.uniform(*distance_range), uv_i,
-                             roll0 + math.radians(rng.uniform(-roll_deg, roll_deg)), K)
-            if _in_view(K, image_size, inv_T(T), w_p):
+                             roll0 + math.radians(rng.uniform(-roll_deg, roll_deg)), K, lens)
+            if _in_view(K, image_size, None if T is None else inv_T(T), w_p, lens):
                 break
+        if T is None:
+            raise InvalidInputError("lens: no rotation station found whose pixel is an image of the lens")
         cams.append(T)
     w_T_c_cmd = np.stack(cams)
     w_T_m = w_T_c_cmd @ inv_T(m_T_camera)
@@ -244,7 +306,16 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
     w_T_m_reached = moving_frame(setup, base_T_flange_reached)
     c_T_w = inv_T(w_T_m_reached @ m_T_camera)
     c_p = np.einsum("nij,j->ni", c_T_w[:, :3, :3], w_p) + c_T_w[:, :3, 3]
-    uv_true = project(K, c_p)
+    if lens is None:
+        uv_true = project(K, c_p)
+    else:
+        uv_true = project_lens(c_p, _K5(K), lens)
+        r = np.hypot(c_p[:, 0] / c_p[:, 2], c_p[:, 1] / c_p[:, 2])
+        bad = ~(r < LENS_RADIUS_FRACTION * lens.monotonic_radius()) | (uv_true < -0.5).any(axis=1) \
+            | (uv_true[:, 0] > w - 0.5) | (uv_true[:, 1] > h - 0.5) | (c_p[:, 2] <= 0)
+        if bad.any():
+            raise InvalidInputError(f"lens: {int(bad.sum())} of {n} stations see the point outside the image or "
+                                    f"beyond the lens' monotonic radius; use a weaker lens or a smaller capture")
     uv = uv_true + rng.normal(scale=sigma_px, size=uv_true.shape) if sigma_px > 0 else uv_true.copy()
     outliers = np.zeros(n, dtype=bool)
     if outlier_fraction > 0:
@@ -259,24 +330,61 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
             outliers[i] = True
     motions = ["translation"] * (n_translations + 1) + ["rotation"] * n_rotations
     order = rng.permutation(n) if shuffle else np.arange(n)
+    camera = None if lens_in_file == "none" else _camera_in_file(rng, lens_in_file, intr, lens, image_size,
+                                                                  prior_sigma)
     stations = tuple(
         Station(id=f"s{k:03d}", base_T_flange=base_T_flange_cmd[i], uv_px=uv[i],
                 motion=motions[i] if hints else None)
         for k, i in enumerate(order))
     ds = Dataset(setup=setup, image_size=(int(w), int(h)), stations=stations,
                  pixel_sigma=float(sigma_px) if (write_pixel_sigma and sigma_px > 0) else None,
-                 robot_sigma=robot_sigma, length_unit=length_unit)
+                 robot_sigma=robot_sigma, length_unit=length_unit, camera=camera)
     truth = Truth(setup=setup, m_T_camera=m_T_camera, intrinsics=intr, w_p_point=w_p,
                   uv_true_px=uv_true[order], base_T_flange_reached=base_T_flange_reached[order],
-                  pixel_sigma=float(sigma_px), seed=seed, outliers=outliers[order])
+                  pixel_sigma=float(sigma_px), seed=seed, outliers=outliers[order], lens=lens)
     return ds, truth
 
 
-def random_scene(rng: np.random.Generator, **overrides: Any) -> tuple[Dataset, Truth]:
+def _camera_in_file(rng: np.random.Generator, mode: str, intr: Intrinsics, lens: Lens,
+                    image_size: tuple[int, int], prior_sigma: tuple[Array, Array] | None) -> CameraPrior:
+    """The dataset's ``camera`` for ``lens_in_file`` fixed (the truth) or prior (drawn about it)."""
+    if mode == "fixed":
+        return CameraPrior(intrinsics=intr, sigma=None, lens=make_lens(lens.model, lens.coefficients))
+    w, h = image_size
+    if prior_sigma is None:
+        table = PRIOR_SIGMA_FISHEYE if lens.name == "equidistant" else PRIOR_SIGMA_LENS
+        sigma_K = np.array([0.01 * intr.fx, 0.01 * intr.fy, 1.0, 0.01 * w, 0.01 * h])
+        sigma_c = np.array([table[k] for k in lens.model.COEFFICIENTS])
+    else:
+        sigma_K, sigma_c = (np.asarray(v, dtype=np.float64) for v in prior_sigma)
+    K_file = intr.vector() + sigma_K * rng.normal(size=5)
+    c_file = lens.coefficients + sigma_c * rng.normal(size=lens.model.n)
+    return CameraPrior(intrinsics=Intrinsics.from_vector(K_file), sigma=sigma_K,
+                       lens=make_lens(lens.model, c_file, sigma_c))
+
+
+def random_lens(rng: np.random.Generator, model: str = "plumb_bob", k3: bool = False) -> Lens:
+    """A lens in the issue's ranges: k1 in [-0.4, 0.1], k2 in [-0.1, 0.25], p1, p2 within
+    +-1e-3, k3 in [-0.05, 0.05] if ``k3`` (else 0); rational: k4 in [-0.1, 0.3], k5 in
+    [-0.05, 0.1], k6 in [-0.02, 0.05]; equidistant: k1 within +-0.1, k2 +-0.05, k3 +-0.02,
+    k4 +-0.01."""
+    if model == "equidistant":
+        return make_lens(model, rng.uniform([-0.1, -0.05, -0.02, -0.01], [0.1, 0.05, 0.02, 0.01]))
+    c = np.r_[rng.uniform(-0.4, 0.1), rng.uniform(-0.1, 0.25), rng.uniform(-1e-3, 1e-3, 2),
+              rng.uniform(-0.05, 0.05) if k3 else 0.0]
+    if model == "rational_polynomial":
+        c = np.r_[c, rng.uniform(-0.1, 0.3), rng.uniform(-0.05, 0.1), rng.uniform(-0.02, 0.05)]
+    elif model != "plumb_bob":
+        raise InvalidInputError(f"model: expected one of {', '.join(MODELS)}, got {model!r}")
+    return make_lens(model, c)
+
+
+def random_scene(rng: np.random.Generator, lens: Lens | None = None, **overrides: Any) -> tuple[Dataset, Truth]:
     """A scene with every parameter drawn at random (the accuracy benchmark's distribution):
     image 640x480 to 1920x1080, random intrinsics and hand-eye pose, point at 0.3-1.5 m,
     6-30 translations, 4-30 rotations, 0.2-1 px noise, either setup, sometimes shuffled
-    without hints, sometimes in millimetres, sometimes without ``pixel_sigma``."""
+    without hints, sometimes in millimetres, sometimes without ``pixel_sigma``; seen through
+    ``lens`` where given (e.g. :func:`random_lens`; ``lens_in_file`` as an override)."""
     image_size = IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))]
     kw: dict[str, Any] = dict(
         setup=Setup.EYE_IN_HAND if rng.random() < 0.5 else Setup.EYE_TO_HAND,
@@ -287,7 +395,7 @@ def random_scene(rng: np.random.Generator, **overrides: Any) -> tuple[Dataset, T
     shuffled = rng.random() < 0.25
     kw.update(shuffle=shuffled, hints=not shuffled)
     kw.update(overrides)
-    return simulate(rng=rng, seed=None, **kw)
+    return simulate(rng=rng, seed=None, lens=lens, **kw)
 
 
 DEFAULT_MARKER = Marker(type="aruco", dictionary="DICT_4X4_50", id=0)
@@ -321,9 +429,9 @@ def world_T_marker(truth: Truth) -> Array:
 def render_images(ds: Dataset, truth: Truth, out_dir: str | os.PathLike, options: ImageOptions = ImageOptions(),
                   *, rng: np.random.Generator) -> Dataset:
     """Render every station's image into ``out_dir/images`` (perspective-correct marker, blur,
-    noise, uneven lighting; ``render.py``) and return the dataset with ``image`` set, ``pixel``
+    noise, uneven lighting, through the truth's lens; ``render.py``) and return the dataset with ``image`` set, ``pixel``
     null and the ``marker`` section, as a capture script would write it."""
-    from .render import render_marker, write_image  # OpenCV lives there
+    from .render import make_lens_map, render_marker, write_image  # OpenCV lives there
 
     folder = Path(out_dir) / "images"
     folder.mkdir(parents=True, exist_ok=True)
@@ -333,11 +441,14 @@ def render_images(ds: Dataset, truth: Truth, out_dir: str | os.PathLike, options
     K = truth.intrinsics.K()
     d0 = float(np.median((c_T_w @ w_T_marker)[:, 2, 3]))
     size_m = options.marker_px * d0 / truth.intrinsics.fx
+    # through a lens: one map from output pixels to the ideal render, for every station
+    remap = make_lens_map(K, truth.lens, ds.image_size) if truth.lens is not None else None
     stations = []
     for st, T in zip(ds.stations, c_T_w):
         image, _ = render_marker(camera_T_marker=T @ w_T_marker, K=K, image_size=ds.image_size,
                                  marker=options.marker, marker_size_m=size_m, blur_sigma_px=options.blur_sigma_px,
-                                 noise_sigma=options.noise_sigma, lighting=options.lighting, rng=rng)
+                                 noise_sigma=options.noise_sigma, lighting=options.lighting, rng=rng,
+                                 lens=truth.lens, lens_map=remap)
         name = f"images/{st.id}.{options.image_format}"
         write_image(Path(out_dir) / name, image)
         stations.append(replace(st, uv_px=None, image=name))
