@@ -215,19 +215,19 @@ def _lens(ctx: _Ctx, value: Any, name: str) -> Lens:
 
 
 def _camera_info(ctx: _Ctx, value: Any, path: str | os.PathLike | None,
-                 image_size: tuple[int, int]) -> CameraPrior:
+                 image_size: tuple[int, int], field: str = "field camera_info") -> CameraPrior:
     """``camera_info: FILE``, relative to the dataset file; its values are held fixed."""
     from .camera_info import read_camera_info
 
-    if not isinstance(value, str) or not value:
-        raise ctx.fail(f"field camera_info: expected a file path, got {_show(value)}")
+    if not isinstance(value, (str, os.PathLike)) or not str(value):
+        raise ctx.fail(f"{field}: expected a file path, got {_show(value)}")
     folder = Path(path).parent if path is not None else Path(".")
     try:
         info = read_camera_info(folder / value)
     except InvalidInputError as e:
-        raise ctx.fail(f"field camera_info: {e}") from None
+        raise ctx.fail(f"{field}: {e}") from None
     if info.image_size != image_size:
-        raise ctx.fail(f"field camera_info: {value} is for {info.image_size[0]}x{info.image_size[1]} "
+        raise ctx.fail(f"{field}: {value} is for {info.image_size[0]}x{info.image_size[1]} "
                        f"images, the dataset's image_size is {image_size[0]}x{image_size[1]}")
     return CameraPrior(intrinsics=info.intrinsics, sigma=None, lens=info.lens)
 
@@ -425,6 +425,24 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     return parse_dataset(files.read_document(path, "dataset file"), path)
 
 
+def with_camera_info(ds: Dataset, camera_info: str | os.PathLike) -> Dataset:
+    """The dataset with its camera from a ROS camera_info file (``--camera-info FILE``; the
+    path as given, not relative to the dataset), held fixed.
+
+    Raises
+    ------
+    InvalidInputError
+        The dataset already has a camera (``camera`` or ``camera_info``), or the file is
+        missing, malformed or for another image size.
+    """
+    ctx = _Ctx(ds.name)
+    if ds.camera is not None:
+        raise ctx.fail(f"--camera-info {camera_info}: the dataset already gives the camera (camera or "
+                       f"camera_info); give one of them")
+    return replace(ds, camera=_camera_info(ctx, camera_info, None, ds.image_size,
+                                           field=f"--camera-info {camera_info}"))
+
+
 # --------------------------------------------------------------------------- writing
 
 
@@ -476,4 +494,4 @@ def save_dataset(ds: Dataset, path: str | os.PathLike) -> None:
 
 
 __all__ = ["Setup", "Intrinsics", "CameraPrior", "RobotSigma", "Marker", "Station", "Dataset",
-           "load_dataset", "parse_dataset", "save_dataset", "dataset_to_document"]
+           "load_dataset", "parse_dataset", "save_dataset", "dataset_to_document", "with_camera_info"]

@@ -255,3 +255,19 @@ def test_bad_lens_input_is_one_line_naming_the_field(tmp_path, case, capsys):
     assert cli.main(["calibrate", str(p)]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert lines == [f"fg-handeye: error: {msg}"]
+
+
+def test_with_camera_info_is_the_command_line_variant(tmp_path):
+    from fg_handeye.dataset import with_camera_info
+
+    ds, _ = make_problem(1)
+    (tmp_path / "ci.yaml").write_text(OST_ROS2)
+    out = with_camera_info(ds, tmp_path / "ci.yaml")            # 1280 x 720, like the simulation
+    assert out.camera.lens.name == "rational_polynomial" and out.camera.sigma is None
+    with pytest.raises(InvalidInputError, match="already gives the camera"):
+        with_camera_info(out, tmp_path / "ci.yaml")
+    with pytest.raises(InvalidInputError, match=r"--camera-info .*nope.yaml: .*no such camera_info file"):
+        with_camera_info(ds, tmp_path / "nope.yaml")
+    (tmp_path / "small.yaml").write_text(OST_ROS1)
+    with pytest.raises(InvalidInputError, match="small.yaml is for 640x480 images, the dataset's image_size is 1280x720"):
+        with_camera_info(ds, tmp_path / "small.yaml")
