@@ -45,6 +45,12 @@ UNDISTORT_ITERATIONS = 60
 #: what :meth:`LensModel.undistort` accepts as converged: the re-distorted point within this
 #: of the observed one (normalised units, about 1e-9 px at f = 1000 px)
 UNDISTORT_TOL = 1e-12
+#: the monotonic radius is where the radial map's slope (d r_d / d r; d theta_d / d theta for
+#: equidistant) falls to this, not to 0: where a lens squeezes the image 20-fold the
+#: tangential terms (8 (|p1| + |p2|) r, 0.016 at p = 1e-3, r = 1) could fold the 2-D map, and a
+#: point there would have two pre-images.  With the slope above it and the tangential terms
+#: below it, the 2-D Jacobian stays positive definite: one pre-image.
+MIN_RADIAL_SLOPE = 0.05
 #: below this normalised radius the equidistant model uses its series (the exact formula
 #: divides by r)
 _SMALL_R = 1e-6
@@ -149,7 +155,8 @@ class LensModel:
                 break
             hi = np.where(short, 2.0 * hi, hi)
         lo = np.zeros_like(rd)
-        r = np.clip(rd, lo, hi)
+        # start strictly inside [0, r_max): at r_max itself a rational model may sit on its pole
+        r = np.where(rd < hi, rd, 0.5 * hi)
         idx = np.flatnonzero(np.isfinite(rd) & np.isfinite(hi))
         for _ in range(100):  # a start for the 2-D Newton: 1e-10 is plenty
             if idx.size == 0:
@@ -168,8 +175,9 @@ class LensModel:
 
     def monotonic_radius(self, c: Any) -> float:
         """The normalised radius ``r = |(x, y)|`` below which the radial map ``r -> r_d`` is
-        strictly increasing (``d r_d / d r > 0``), hence invertible; ``inf`` if it is
-        everywhere.  Points beyond it are not images of this lens: refuse them."""
+        strictly increasing, hence invertible: its slope stays above :data:`MIN_RADIAL_SLOPE`
+        (0.05, a margin over 0 for the tangential terms); ``inf`` if it does everywhere.
+        Points beyond it are not reliably images of this lens: refuse them."""
         raise NotImplementedError
 
     def undistort(self, xy_d: Any, c: Any) -> Array:
@@ -304,12 +312,13 @@ def _rational_radial(r: Array, k8: Array) -> tuple[Array, Array]:
 
 
 def _rational_monotonic_radius(k8: Array) -> float:
-    """First r where d(r R(r^2))/dr = 0 or where R's denominator vanishes (in s = r^2)."""
+    """First r where d(r R(r^2))/dr falls to MIN_RADIAL_SLOPE, or where R's denominator
+    vanishes (polynomials in s = r^2)."""
     k1, k2, _, _, k3, k4, k5, k6 = k8
     s = Polynomial([0.0, 1.0])
     a, b = Polynomial([1.0, k1, k2, k3]), Polynomial([1.0, k4, k5, k6])
-    # d(r a/b)/dr = [(a + 2 s a') b - 2 s a b'] / b^2
-    num = (a + 2 * s * a.deriv()) * b - 2 * s * a * b.deriv()
+    # d(r a/b)/dr = [(a + 2 s a') b - 2 s a b'] / b^2, = MIN_RADIAL_SLOPE where num - m b^2 = 0
+    num = (a + 2 * s * a.deriv()) * b - 2 * s * a * b.deriv() - MIN_RADIAL_SLOPE * b * b
     return math.sqrt(min(_smallest_positive_root(num), _smallest_positive_root(b)))
 
 
@@ -404,7 +413,8 @@ class Equidistant(LensModel):
 
     def monotonic_radius(self, c):
         k1, k2, k3, k4 = np.asarray(c, float).reshape(-1)
-        t = _smallest_positive_root(Polynomial([1.0, 3 * k1, 5 * k2, 7 * k3, 9 * k4]))  # in theta^2
+        # d theta_d / d theta = MIN_RADIAL_SLOPE, a polynomial in theta^2
+        t = _smallest_positive_root(Polynomial([1.0 - MIN_RADIAL_SLOPE, 3 * k1, 5 * k2, 7 * k3, 9 * k4]))
         theta = math.sqrt(t) if math.isfinite(t) else math.inf
         return math.tan(theta) if theta < math.pi / 2 else math.inf
 

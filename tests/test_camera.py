@@ -163,25 +163,55 @@ def test_undistort_inverts_distort_inside_the_monotonic_radius(seed):
         np.testing.assert_allclose(back, xy, atol=1e-12, rtol=0)
 
 
+def test_a_lens_that_nearly_folds_is_refused_not_inverted_to_a_wrong_point():
+    # the radial slope of this rational lens dips to 1e-4 near r = 1.15 without reaching 0: with
+    # p1 = -1e-3 the 2-D map folds there, and a point had two pre-images 0.014 apart
+    c = [-0.36003587467707876, 0.035606267319741425, -0.0009814752474110171, 0.0001308943290140776,
+         0.02378963516268537, 0.04803679076248857, 0.03521121328810507, 0.0064433946668055984]
+    lens = make_lens("rational_polynomial", c)
+    assert lens.monotonic_radius() < 1.15
+    xy = np.array([[-0.08236862, 1.15806771]])
+    assert np.isnan(lens.undistort(lens.distort(xy))).all()
+
+
+def test_undistort_near_the_pole_of_a_rational_lens():
+    # the denominator 1 + k4 r^2 + k5 r^4 + k6 r^6 vanishes at r = 2.103: r_d grows without
+    # bound towards it, and undistortion must still find the pre-image well inside
+    lens = make_lens("rational_polynomial", [2.5e-3, 0.1828, 3.07e-5, -4.28e-4, -0.0446, 0.0533, 0.01127, -0.01683])
+    r_star = lens.monotonic_radius()
+    assert 2.0 < r_star < 2.2
+    rng = np.random.default_rng(3)
+    rho = 0.95 * r_star * np.sqrt(rng.uniform(0, 1, 2000))
+    phi = rng.uniform(0, 2 * np.pi, 2000)
+    xy = np.c_[rho * np.cos(phi), rho * np.sin(phi)]
+    np.testing.assert_allclose(lens.undistort(lens.distort(xy)), xy, atol=1e-12, rtol=0)
+
+
 def test_monotonic_radius_of_a_strong_barrel_lens():
-    # k1 = -0.4 alone: r_d = r (1 - 0.4 r^2) peaks at r = 1 / sqrt(1.2)
+    # k1 = -0.4 alone: r_d = r (1 - 0.4 r^2) peaks at r = 1 / sqrt(1.2); its slope
+    # 1 - 1.2 r^2 falls to MIN_RADIAL_SLOPE = 0.05 at r = sqrt(0.95 / 1.2)
     lens = make_lens("plumb_bob", [-0.4, 0, 0, 0, 0])
     r_star = lens.monotonic_radius()
-    assert r_star == pytest.approx(1 / math.sqrt(1.2), rel=1e-12)
+    assert r_star == pytest.approx(math.sqrt(0.95 / 1.2), rel=1e-12)
     # a distorted radius beyond the peak has no pre-image: NaN, never a wrong value
-    peak = r_star * (1 - 0.4 * r_star ** 2)
-    out = lens.undistort([[peak * 1.01, 0.0], [0.0, peak * 0.999], [5.0, 5.0]])
+    r_peak = 1 / math.sqrt(1.2)
+    peak = r_peak * (1 - 0.4 * r_peak ** 2)
+    out = lens.undistort([[peak * 1.01, 0.0], [0.0, peak * 0.9999], [5.0, 5.0]])
     assert np.isnan(out[0]).all() and np.isnan(out[2]).all()
-    assert np.isfinite(out[1]).all() and np.hypot(*out[1]) < r_star
+    # just below the peak, the pre-image lies between r_star and the peak: refused too
+    assert np.isnan(out[1]).all()
+    inside = r_star * (1 - 0.4 * r_star ** 2)
+    out = lens.undistort([[0.0, 0.999 * inside]])
+    assert np.isfinite(out).all() and np.hypot(*out[0]) < r_star
     # just inside the peak it is still exact
     x = np.array([[0.98 * r_star, 0.0]])
     np.testing.assert_allclose(lens.undistort(lens.distort(x)), x, atol=1e-12)
     # monotonic models report inf; a rational model's pole bounds it
     assert make_lens("plumb_bob", [0.1, 0.05, 0, 0, 0]).monotonic_radius() == math.inf
     assert make_lens("rational_polynomial", [0, 0, 0, 0, 0, -1.0, 0, 0]).monotonic_radius() <= 1.0
-    # fisheye: theta_d'(theta) = 1 - 0.9 theta^2 vanishes at theta = 1/sqrt(0.9) < pi/2
+    # fisheye: theta_d'(theta) = 1 - 0.9 theta^2 falls to 0.05 at theta = sqrt(0.95 / 0.9) < pi/2
     fe = make_lens("equidistant", [-0.3, 0, 0, 0])
-    assert fe.monotonic_radius() == pytest.approx(math.tan(1 / math.sqrt(0.9)), rel=1e-12)
+    assert fe.monotonic_radius() == pytest.approx(math.tan(math.sqrt(0.95 / 0.9)), rel=1e-12)
     assert make_lens("equidistant", [0.01, 0, 0, 0]).monotonic_radius() == math.inf
 
 
