@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
+from .camera import Intrinsics, Lens, make_lens  # Intrinsics lived here: old imports keep working
 from .errors import InvalidInputError
 from .geometry import QUAT_NORM_TOL, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
@@ -54,44 +55,16 @@ class Setup(str, enum.Enum):
 
 
 @dataclass(frozen=True, kw_only=True)
-class Intrinsics:
-    """Pinhole intrinsics ``K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]`` in pixels."""
-
-    fx: float
-    fy: float
-    skew: float
-    cx: float
-    cy: float
-
-    NAMES = ("fx", "fy", "skew", "cx", "cy")
-
-    def vector(self) -> NDArray[np.float64]:
-        """``[fx, fy, skew, cx, cy]``: the order of every intrinsics covariance."""
-        return np.array([self.fx, self.fy, self.skew, self.cx, self.cy])
-
-    def K(self) -> NDArray[np.float64]:
-        return np.array([[self.fx, self.skew, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    @classmethod
-    def from_vector(cls, v: Any) -> "Intrinsics":
-        v = [float(x) for x in v]
-        return cls(fx=v[0], fy=v[1], skew=v[2], cx=v[3], cy=v[4])
-
-    @classmethod
-    def from_K(cls, K: NDArray[np.float64]) -> "Intrinsics":
-        return cls(fx=float(K[0, 0]), fy=float(K[1, 1]), skew=float(K[0, 1]),
-                   cx=float(K[0, 2]), cy=float(K[1, 2]))
-
-    def as_dict(self) -> dict[str, float]:
-        return {n: float(getattr(self, n)) for n in self.NAMES}
-
-
-@dataclass(frozen=True, kw_only=True)
 class CameraPrior:
-    """Known intrinsics; ``sigma`` (fx, fy, skew, cx, cy std-devs, px) None = hold them fixed."""
+    """Known intrinsics; ``sigma`` (fx, fy, skew, cx, cy std-devs, px) None = hold them fixed.
+
+    ``lens``: the known lens (``camera.distortion`` or a ``camera_info`` file); its own
+    ``sigma`` None = held fixed.  None = the file gives no lens (an ideal pinhole unless the
+    calibration is asked to estimate one)."""
 
     intrinsics: Intrinsics
     sigma: NDArray[np.float64] | None = None
+    lens: Lens | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -229,6 +202,36 @@ def _choice(ctx: _Ctx, value: Any, name: str, options: tuple[str, ...], station:
     return value
 
 
+def _lens(ctx: _Ctx, value: Any, name: str) -> Lens:
+    """``camera.distortion``: ``{model, coefficients[, sigma]}`` (camera.py validates)."""
+    d = _mapping(ctx, value, name)
+    for key in ("model", "coefficients"):
+        if d.get(key) is None:
+            raise ctx.fail(f"field {name}.{key}: missing")
+    try:
+        return make_lens(d["model"], d["coefficients"], d.get("sigma"))
+    except ValueError as e:  # the message starts with the sub-field: model / coefficients / sigma
+        raise ctx.fail(f"field {name}.{e}") from None
+
+
+def _camera_info(ctx: _Ctx, value: Any, path: str | os.PathLike | None,
+                 image_size: tuple[int, int], field: str = "field camera_info") -> CameraPrior:
+    """``camera_info: FILE``, relative to the dataset file; its values are held fixed."""
+    from .camera_info import read_camera_info
+
+    if not isinstance(value, (str, os.PathLike)) or not str(value):
+        raise ctx.fail(f"{field}: expected a file path, got {_show(value)}")
+    folder = Path(path).parent if path is not None else Path(".")
+    try:
+        info = read_camera_info(folder / value)
+    except InvalidInputError as e:
+        raise ctx.fail(f"{field}: {e}") from None
+    if info.image_size != image_size:
+        raise ctx.fail(f"{field}: {value} is for {info.image_size[0]}x{info.image_size[1]} "
+                       f"images, the dataset's image_size is {image_size[0]}x{image_size[1]}")
+    return CameraPrior(intrinsics=info.intrinsics, sigma=None, lens=info.lens)
+
+
 def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
     """Validate a parsed dataset document and build a :class:`Dataset` (SI units).
 
@@ -296,7 +299,15 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
             sigma = _vector(ctx, cam["sigma"], 5, "camera.sigma")
             if np.any(sigma < 0):
                 raise ctx.fail("field camera.sigma: std-devs must be non-negative")
-        camera = CameraPrior(intrinsics=Intrinsics(**vals), sigma=sigma)
+        lens = None
+        if cam.get("distortion") is not None:
+            lens = _lens(ctx, cam["distortion"], "camera.distortion")
+        camera = CameraPrior(intrinsics=Intrinsics(**vals), sigma=sigma, lens=lens)
+    if doc.get("camera_info") is not None:
+        if camera is not None:
+            raise ctx.fail("field camera_info: given together with camera; give one of them (camera_info "
+                           "holds its values fixed; for a prior with std-devs use camera)")
+        camera = _camera_info(ctx, doc["camera_info"], path, image_size)
 
     marker = None
     if doc.get("marker") is not None:
@@ -414,6 +425,24 @@ def load_dataset(path: str | os.PathLike) -> Dataset:
     return parse_dataset(files.read_document(path, "dataset file"), path)
 
 
+def with_camera_info(ds: Dataset, camera_info: str | os.PathLike) -> Dataset:
+    """The dataset with its camera from a ROS camera_info file (``--camera-info FILE``; the
+    path as given, not relative to the dataset), held fixed.
+
+    Raises
+    ------
+    InvalidInputError
+        The dataset already has a camera (``camera`` or ``camera_info``), or the file is
+        missing, malformed or for another image size.
+    """
+    ctx = _Ctx(ds.name)
+    if ds.camera is not None:
+        raise ctx.fail(f"--camera-info {camera_info}: the dataset already gives the camera (camera or "
+                       f"camera_info); give one of them")
+    return replace(ds, camera=_camera_info(ctx, camera_info, None, ds.image_size,
+                                           field=f"--camera-info {camera_info}"))
+
+
 # --------------------------------------------------------------------------- writing
 
 
@@ -431,6 +460,8 @@ def dataset_to_document(ds: Dataset) -> dict[str, Any]:
         cam: dict[str, Any] = ds.camera.intrinsics.as_dict()
         if ds.camera.sigma is not None:
             cam["sigma"] = [float(s) for s in ds.camera.sigma]
+        if ds.camera.lens is not None:
+            cam["distortion"] = ds.camera.lens.as_dict()
         doc["camera"] = cam
     if ds.marker is not None:
         m = ds.marker
@@ -463,4 +494,4 @@ def save_dataset(ds: Dataset, path: str | os.PathLike) -> None:
 
 
 __all__ = ["Setup", "Intrinsics", "CameraPrior", "RobotSigma", "Marker", "Station", "Dataset",
-           "load_dataset", "parse_dataset", "save_dataset", "dataset_to_document"]
+           "load_dataset", "parse_dataset", "save_dataset", "dataset_to_document", "with_camera_info"]
