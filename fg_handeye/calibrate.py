@@ -20,14 +20,15 @@ from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_mo
                           translation_tolerance)
 from .dataset import Dataset, Intrinsics, Setup, moving_frame
 from .consistency import explain_misfit
-from .errors import DegenerateMotionError, HandEyeError, InvalidInputError
-from .geometry import adjoint, project_point
+from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
+from .geometry import adjoint
+from .projection import PINHOLE, CameraModel, camera_model, jacobians, project
+from .camera import undistort_pixels
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .noise import (FIT_TEST_ALPHA, fit_test, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
+from .noise import (FIT_TEST_ALPHA, chi2_quantile, fit_test, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
                     station_covariance, whiten)
-from .observability import information, jacobian, least_determined, pose_jacobian, weak_blocks
+from .observability import information, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
-from .unknowns import PINHOLE as LAYOUT
 from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start,
                      deleted_residual_inliers)
 
@@ -68,6 +69,9 @@ class Options:
     #: orientations closer than this count as the same (translation stations); None: from the
     #: robot's noise (closed_form.translation_tolerance)
     translation_tol_deg: float | None = None
+    #: the lens where the dataset gives none: auto (test whether a radial lens explains the
+    #: residuals), none (pinhole), or estimate k1, k1k2 or plumb_bob (k1 k2 p1 p2)
+    distortion: str = "auto"
 
 
 def detect_dataset(ds: Dataset, *, workers: int = 2, progress: bool = False) -> tuple[Dataset, dict[str, str]]:
@@ -119,8 +123,14 @@ def robot_covariance(ds: Dataset, base_T_flange: Array) -> Array | None:
 class _Capture:
     """The used stations of a dataset, in the moving-frame formulation."""
 
-    def __init__(self, ds: Dataset, used: NDArray[np.bool_], reasons: dict[str, str]) -> None:
+    def __init__(self, ds: Dataset, used: NDArray[np.bool_], reasons: dict[str, str],
+                 model: CameraModel = PINHOLE, estimate_lens: tuple[str, ...] = ()) -> None:
         self.ds = ds
+        self.model = model                                 # the camera model being fitted
+        self.layout = model.layout
+        #: lens coefficients estimated without a prior (``--distortion``); the others held at their
+        #: prior, or at 0
+        self.estimate_lens = estimate_lens
         self.reasons = reasons                            # why a station has no pixel, by id
         self.index = np.flatnonzero(used)                 # dataset index of each used station
         self.ids = [ds.stations[i].id for i in self.index]
@@ -128,13 +138,57 @@ class _Capture:
         self.uv = ds.uv_px()[used]
         self.w_T_m = moving_frame(ds.setup, self.base_T_flange)
         self.cov_w_T_m = robot_covariance(ds, self.base_T_flange)
+        cam = ds.camera
+        # the pixels the closed form and the consensus see: undistorted through a known lens
+        self.uv_start = self.uv
+        if cam is not None and cam.lens is not None:
+            ideal, _ = undistort_pixels(self.uv, cam.intrinsics.vector(), cam.lens)
+            self.uv_start = np.where(np.isfinite(ideal), ideal, self.uv)
+
+    def with_model(self, model: CameraModel, estimate_lens: tuple[str, ...]) -> "_Capture":
+        """The same stations, fitted with another camera model."""
+        out = object.__new__(_Capture)
+        out.__dict__.update(self.__dict__)
+        out.model, out.layout, out.estimate_lens = model, model.layout, estimate_lens
+        return out
+
+    def camera_prior(self) -> tuple[Array | None, Array | None]:
+        """The camera vector's prior mean and std-devs for the graph (``graph.Problem``): the
+        dataset's camera (and lens); ``inf`` where an entry is estimated without a prior, ``0``
+        where it is held (a coefficient the model carries but does not estimate: at 0)."""
+        cam, model = self.ds.camera, self.model
+        if cam is None and not model.lens_names:
+            return None, None
+        mean = np.zeros(model.size)
+        sig = np.zeros(model.size)
+        if cam is None:
+            sig[:5] = np.inf
+        else:
+            mean[:5] = cam.intrinsics.vector()
+            sig[:5] = 0.0 if cam.sigma is None else cam.sigma
+        for k, name in enumerate(model.lens_names):
+            j = 5 + k
+            if cam is not None and cam.lens is not None and name in cam.lens.model.COEFFICIENTS:
+                c = cam.lens.model.COEFFICIENTS.index(name)
+                mean[j] = cam.lens.coefficients[c]
+                sig[j] = 0.0 if cam.lens.sigma is None else cam.lens.sigma[c]
+            elif name in self.estimate_lens:
+                sig[j] = np.inf
+        return mean, sig
+
+    def start_camera(self, K5: Array) -> Array:
+        """The camera vector to start from: the dataset's camera where it gives one (else ``K5``,
+        the closed form's), its lens where it gives one (else no distortion)."""
+        cam = self.ds.camera
+        K5 = cam.intrinsics.vector() if cam is not None else np.asarray(K5, dtype=np.float64)
+        return self.model.vector(K5, None if cam is None else cam.lens)
 
     def problem(self, mask: NDArray[np.bool_], sigma: float, robust_k: float | None = None) -> Problem:
-        cam = self.ds.camera
+        mean, sig = self.camera_prior()
         return Problem(w_T_m=self.w_T_m[mask], uv_px=self.uv[mask], pixel_sigma=sigma,
                        cov_w_T_m=None if self.cov_w_T_m is None else self.cov_w_T_m[mask],
-                       camera_prior=None if cam is None else cam.intrinsics.vector(),
-                       camera_prior_sigma=None if cam is None else cam.sigma, robust_k=robust_k)
+                       camera_prior=mean, camera_prior_sigma=sig, robust_k=robust_k,
+                       camera_model=self.model)
 
     def poses(self, est: Estimate, mask: NDArray[np.bool_]) -> Array:
         """Every used station's ``w_T_m``: the refined one where ``est`` (a fit on ``mask``) has it."""
@@ -146,7 +200,7 @@ class _Capture:
 
     def residuals(self, est: Estimate, mask: NDArray[np.bool_]) -> Array:
         """Observed minus reprojected at every used station (refined poses where estimated)."""
-        uv_hat, _ = project_point(self.poses(est, mask), est.m_T_c, est.K, est.w_p)
+        uv_hat, _ = project(self.poses(est, mask), est.m_T_c, est.K, est.w_p, self.model)
         return self.uv - uv_hat
 
     @property
@@ -155,23 +209,25 @@ class _Capture:
 
     @property
     def free(self) -> NDArray[np.intp]:
-        """Indices (in :data:`LAYOUT`) of the parameters the data estimate: the intrinsics held
-        fixed by a camera without ``sigma`` (or with a zero ``sigma``) are not among them."""
-        cam = self.ds.camera
-        keep = np.ones(LAYOUT.size, dtype=bool)
-        k = LAYOUT.slice("intrinsics")
-        if cam is not None:
-            keep[k] = False if cam.sigma is None else cam.sigma > 0
+        """Indices (in the model's layout) of the parameters the data estimate: not the camera
+        entries held fixed (a camera without ``sigma``, a zero ``sigma``, a coefficient not
+        estimated)."""
+        keep = np.ones(self.layout.size, dtype=bool)
+        _, sig = self.camera_prior()
+        if sig is not None:
+            cam = np.r_[self.layout.indices("intrinsics"), self.layout.indices("lens")]
+            keep[cam] = sig > 0
         return np.flatnonzero(keep)
 
     def prior_info(self) -> Array | None:
         """Information (absolute units) of the priors on the :attr:`free` parameters, or None."""
-        cam = self.ds.camera
-        if cam is None or cam.sigma is None:
+        _, sig = self.camera_prior()
+        if sig is None or not np.any(np.isfinite(sig) & (sig > 0)):
             return None
-        info = np.zeros(LAYOUT.size)
-        k = LAYOUT.slice("intrinsics")
-        info[k] = np.where(cam.sigma > 0, 1.0 / np.maximum(cam.sigma, 1e-300) ** 2, 0.0)
+        info = np.zeros(self.layout.size)
+        cam = np.r_[self.layout.indices("intrinsics"), self.layout.indices("lens")]
+        with np.errstate(divide="ignore"):
+            info[cam] = np.where(np.isfinite(sig) & (sig > 0), 1.0 / np.maximum(sig, 1e-300) ** 2, 0.0)
         return np.diag(info[self.free])
 
     @property
@@ -182,18 +238,18 @@ class _Capture:
 
     def jacobians(self, est: Estimate) -> Array:
         """(n, 2, p) pixel Jacobians by the free parameters, at the commanded poses."""
-        return jacobian(self.w_T_m, est.m_T_c, est.K, est.w_p)[:, :, self.free]
+        return jacobians(self.w_T_m, est.m_T_c, est.K, est.w_p, self.model)[0][:, :, self.free]
 
     def pose_noise(self, est: Estimate) -> Array | None:
         """(n, 2, 2) the robot's pose noise carried into each pixel [px^2], or None."""
         if self.cov_w_T_m is None:
             return None
-        B = pose_jacobian(self.w_T_m, est.m_T_c, est.K, est.w_p)
+        B = jacobians(self.w_T_m, est.m_T_c, est.K, est.w_p, self.model)[1]
         return pose_noise_in_pixels(B, self.cov_w_T_m)
 
     def commanded_residuals(self, est: Estimate) -> Array:
         """Observed minus reprojected at the commanded poses (the reduced model's residuals)."""
-        uv_hat, _ = project_point(self.w_T_m, est.m_T_c, est.K, est.w_p)
+        uv_hat, _ = project(self.w_T_m, est.m_T_c, est.K, est.w_p, self.model)
         return self.uv - uv_hat
 
     def inlier_test(self, est: Estimate, mask: NDArray[np.bool_], sigma: float,
@@ -349,19 +405,20 @@ def _estimate_sigma(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, sig
 def _polisher(cap: _Capture, options: Options):  # noqa: ANN202
     """Least squares on a hypothesis' own stations (the consensus start's polish step)."""
     sigma = cap.ds.pixel_sigma or 1.0
-    fixed_K = cap.ds.camera.intrinsics.vector() if cap.intrinsics_fixed else None
 
     def polish(idx: NDArray[np.intp], cf: ClosedForm) -> ClosedForm | None:
         mask = np.zeros(len(cap.uv), dtype=bool)
         mask[idx] = True
-        est = Estimate(m_T_c=cf.m_T_camera, K=fixed_K if fixed_K is not None else cf.intrinsics.vector(),
-                       w_p=cf.w_p_point)
+        K = cap.start_camera(cf.intrinsics.vector())
+        if not cap.intrinsics_fixed:
+            K[:5] = cf.intrinsics.vector()
+        est = Estimate(m_T_c=cf.m_T_camera, K=K, w_p=cf.w_p_point)
         try:
             ref = refine(cap.problem(mask, sigma), est, options.lm, covariance=False)
         except HandEyeError:
             return None
         e = ref.estimate
-        return replace(cf, m_T_camera=e.m_T_c, intrinsics=Intrinsics.from_vector(e.K), w_p_point=e.w_p)
+        return replace(cf, m_T_camera=e.m_T_c, intrinsics=Intrinsics.from_vector(e.K[:5]), w_p_point=e.w_p)
 
     return polish
 
@@ -372,11 +429,12 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
     ds = cap.ds
     n = len(cap.uv)
     front = cand.depths_m > 0
-    r0 = cap.residuals(Estimate(m_T_c=cand.m_T_camera, K=cand.intrinsics.vector(), w_p=cand.w_p_point), front)
+    est = Estimate(m_T_c=cand.m_T_camera, K=cap.start_camera(cand.intrinsics.vector()), w_p=cand.w_p_point)
+    own = cap.start_camera(cand.intrinsics.vector())
+    own[:5] = cand.intrinsics.vector()     # the hypothesis with its own intrinsics
+    r0 = cap.residuals(replace(est, K=own), front)
     mask = front & (np.linalg.norm(r0, axis=1) < threshold_px)
     _check_enough(cap, mask)
-    est = Estimate(m_T_c=cand.m_T_camera, K=K0 if ds.camera is not None else cand.intrinsics.vector(),
-                   w_p=cand.w_p_point)
     if n <= LARGE_CAPTURE:
         # least squares on the consensus set: a start close enough for the robust loss (a large
         # capture's closed form already is)
@@ -386,7 +444,7 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
     # sigma too small only flattens the weights of the good stations alike, while a robust scale
     # of a small capture with an outlier among the consensus can be inflated by it
     sigma = ds.pixel_sigma if ds.pixel_sigma is not None else cap.scale(est, mask)
-    _, z = project_point(cap.w_T_m, est.m_T_c, est.K, est.w_p)
+    _, z = project(cap.w_T_m, est.m_T_c, est.K, est.w_p, cap.model)
     front = z > 0
     rob = _timed(timings, refine(cap.problem(front, sigma, CAUCHY_K), est, options.lm, covariance=False))
     est = replace(rob.estimate, w_T_m=None)
@@ -418,10 +476,10 @@ def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):
     try:
         return solve_it()
     except DegenerateMotionError as e:
-        H = information(cap.w_T_m[mask], est.m_T_c, est.K, est.w_p, 1.0)
+        H = information(cap.w_T_m[mask], est.m_T_c, est.K, est.w_p, 1.0, cap.model)
         raise DegenerateMotionError(
             f"{cap.ds.name}: the capture does not determine every unknown: the least-determined "
-            f"direction is {least_determined(H)} (the information matrix is singular or too poorly "
+            f"direction is {least_determined(H, cap.layout)} (the information matrix is singular or too poorly "
             f"conditioned); add motions that change it") from e
 
 
@@ -459,29 +517,86 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         why = next(iter(reasons.values()), "no station has a pixel")
         raise DegenerateMotionError(f"{ds.name}: no station has a pixel to calibrate from "
                                     f"({len(ds.stations)} skipped; e.g. {ds.stations[0].id}: {why})")
-    cap = _Capture(ds, used, reasons)
+    model, estimate, how = _requested_model(ds, options)
+    cap = _Capture(ds, used, reasons, model, estimate)
+    st = _start(cap, options)
+    if how != "auto":
+        cal = _solve(cap, st, options)
+        lens_note = how
+    else:
+        cal, lens_note = _auto_lens(cap, st, options)
+    notes = list(st.notes) + list(cal.notes)
+    if lens_note:
+        notes.append(lens_note)
+    for note in notes:
+        log.warning("%s", note) if not note.startswith("lens model:") else log.info("%s", note)
+    cal = replace(cal, notes=tuple(notes), lens_choice=lens_note)
+    return _judge(cal, ds)
+
+
+#: where a dataset gives no lens, ``--distortion`` estimates these coefficients (GTSAM's Cal3DS2)
+DISTORTION_MODES = {"none": (), "k1": ("k1",), "k1k2": ("k1", "k2"), "plumb_bob": ("k1", "k2", "p1", "p2"),
+                    "auto": ()}
+#: the level of the tests that choose the lens under ``--distortion auto``
+LENS_TEST_ALPHA = 1e-3
+
+
+def _requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[str, ...], str]:
+    """The camera model to fit, the lens coefficients to estimate without a prior, and how it was
+    chosen (``"auto"``: decided after a pinhole fit)."""
+    mode = options.distortion
+    if mode not in DISTORTION_MODES:
+        raise InvalidInputError(f"--distortion: expected one of {', '.join(DISTORTION_MODES)}, got {mode!r}")
+    lens = ds.camera.lens if ds.camera is not None else None
+    if lens is not None:
+        if mode != "auto":
+            raise InvalidInputError(f"{ds.name}: --distortion {mode}: the dataset gives its lens (camera.distortion "
+                                    f"or camera_info, {lens.name}); give its sigma to estimate it, or remove it")
+        k3 = lens.name == "plumb_bob" and (lens.coefficients[4] != 0 or lens.estimated[4])
+        model = camera_model(lens.model, k3=k3)
+        held = "held fixed" if not lens.estimated.any() else "estimated from its prior"
+        return model, (), f"lens model: {lens.name} from the dataset ({held})"
+    if mode == "auto":
+        return PINHOLE, (), "auto"
+    if mode == "none":
+        return PINHOLE, (), "lens model: pinhole (--distortion none)"
+    est = DISTORTION_MODES[mode]
+    return camera_model("plumb_bob"), est, f"lens model: plumb_bob, estimating {' '.join(est)} (--distortion {mode})"
+
+
+@dataclass(frozen=True)
+class _Start:
+    """What every model's fit starts from: the motions, the closed form or consensus."""
+
+    motions: Motions
+    cf: ClosedForm
+    cons: object | None       # robust.Consensus
+    share: float
+    threshold: float
+    notes: tuple[str, ...]
+    timings: dict[str, float]
+
+
+def _start(cap: _Capture, options: Options) -> _Start:
+    ds = cap.ds
     notes: list[str] = []
     timings: dict[str, float] = {"closed_form": 0.0, "lm": 0.0, "covariance": 0.0}
-
     t0 = time.perf_counter()
     tol = translation_tolerance(None if ds.robot_sigma is None else ds.robot_sigma.rotation_rad,
                                 None if options.translation_tol_deg is None else np.radians(options.translation_tol_deg))
     motions = classify_motions(cap.w_T_m[:, :3, :3], [ds.stations[i].motion for i in cap.index], cap.ids,
                                tol_rad=tol)
-    for note in motions.notes:
-        log.warning("%s", note)
-        notes.append(note)
+    notes.extend(motions.notes)
     check_motions(cap.w_T_m, motions)
-    for note in _motion_notes(motions, cap.ids):
-        log.warning("%s", note)
-        notes.append(note)
-    n = len(cap.uv)
-    everyone = np.ones(n, dtype=bool)
+    notes.extend(_motion_notes(motions, cap.ids))
+    sigma_hint = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
+    threshold = max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint)
+    cons, share = None, 1.0
+    used = np.zeros(len(ds.stations), dtype=bool)
+    used[cap.index] = True
     if options.robust:
-        sigma_hint = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
-        threshold = max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint)
         small = len(cap.uv) <= LARGE_CAPTURE
-        cons = consensus_start(cap.w_T_m, cap.uv, motions, threshold_px=threshold,
+        cons = consensus_start(cap.w_T_m, cap.uv_start, motions, threshold_px=threshold,
                                polish=_polisher(cap, options) if small else None,
                                max_hypotheses=MAX_POLISHED_HYPOTHESES if small else 500)
         share = float(np.mean(cons.inliers))
@@ -491,11 +606,24 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
                 raise InvalidInputError(why)
         cf = cons.start
     else:
-        cf = solve(cap.w_T_m, cap.uv, motions, cap.ids)
+        cf = solve(cap.w_T_m, cap.uv_start, motions, cap.ids)
     timings["closed_form"] = time.perf_counter() - t0
+    return _Start(motions=motions, cf=cf, cons=cons, share=share, threshold=threshold, notes=tuple(notes),
+                  timings=timings)
 
-    K0 = ds.camera.intrinsics.vector() if ds.camera is not None else cf.intrinsics.vector()
-    start = Estimate(m_T_c=cf.m_T_camera, K=K0, w_p=cf.w_p_point)
+
+def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
+    """The refinement of one camera model from the start: least squares, or the robust rounds."""
+    ds = cap.ds
+    motions, cf, cons, share, threshold = st.motions, st.cf, st.cons, st.share, st.threshold
+    timings = dict(st.timings)
+    notes: list[str] = []
+    n = len(cap.uv)
+    everyone = np.ones(n, dtype=bool)
+    used = np.zeros(len(ds.stations), dtype=bool)
+    used[cap.index] = True
+    start = Estimate(m_T_c=cf.m_T_camera, K=cap.start_camera(cf.intrinsics.vector()), w_p=cf.w_p_point)
+    K0 = start.K
 
     nu = cap.dof(everyone)
     robust = options.robust and nu >= MIN_DOF_FOR_REJECTION * (1 if ds.pixel_sigma is not None else 2)
@@ -531,7 +659,7 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         refs = [i for i in np.flatnonzero(mask & motions.is_translation)]
         if refs:
             ref = motions.reference if mask[motions.reference] else refs[0]
-            cf = _fit(cap.w_T_m, cap.uv, motions, np.flatnonzero(mask), ref) or cf
+            cf = _fit(cap.w_T_m, cap.uv_start, motions, np.flatnonzero(mask), ref) or cf
         rejected = [cap.ids[i] for i in np.flatnonzero(~mask)]
         noisier = ds.pixel_sigma is not None and fin.sigma > SUSPICIOUS_SIGMA_RATIO * ds.pixel_sigma
         if len(rejected) > SUSPICIOUS_REJECTED * n or noisier:
@@ -541,27 +669,78 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
             if why:
                 raise InvalidInputError(why)
         if len(rejected) > SUSPICIOUS_REJECTED * n:
-            msg = (f"{len(rejected)} of {n} stations ({100 * len(rejected) / n:.0f} %) are inconsistent with the "
-                   f"rest: check the capture (poses, units, setup, detections)")
-            log.warning("%s", msg)
-            notes.append(msg)
+            notes.append(f"{len(rejected)} of {n} stations ({100 * len(rejected) / n:.0f} %) are inconsistent with "
+                         f"the rest: check the capture (poses, units, setup, detections)")
         if rejected:
-            msg = (f"rejected {len(rejected)} outlier station(s) by the leave-one-out chi-square test "
-                   f"(false alarms {REJECT_PROBABILITY:g} per station; pixel sigma {fin.sigma:.3g} px): "
-                   f"{_list(rejected, 10)}")
-            log.warning("%s", msg)
-            notes.append(msg)
+            notes.append(f"rejected {len(rejected)} outlier station(s) by the leave-one-out chi-square test "
+                         f"(false alarms {REJECT_PROBABILITY:g} per station; pixel sigma {fin.sigma:.3g} px): "
+                         f"{_list(rejected, 10)}")
     if fin.note:
-        log.warning("%s", fin.note)
         notes.append(fin.note)
     if not fin.ref.converged:
-        msg = (f"the refinement stopped at its cap of {options.lm.max_iterations} Levenberg-Marquardt iterations "
-               f"before converging (graph error {fin.ref.errors[-2]:.6g} -> {fin.ref.errors[-1]:.6g} in the last one): "
-               f"the estimate may not be the optimum")
-        log.warning("%s", msg)
-        notes.append(msg)
-    cal = _assemble(cap, cf, fin, mask, notes, timings)
-    return _judge(cal, ds)
+        notes.append(f"the refinement stopped at its cap of {options.lm.max_iterations} Levenberg-Marquardt "
+                     f"iterations before converging (graph error {fin.ref.errors[-2]:.6g} -> "
+                     f"{fin.ref.errors[-1]:.6g} in the last one): the estimate may not be the optimum")
+    return _assemble(cap, cf, fin, mask, notes, timings)
+
+
+def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration, str]:
+    """``--distortion auto`` where the dataset gives no lens: fit the pinhole; where a radial lens
+    (k1, k2) explains its inliers' residuals significantly better (a score test, chi-square with 2
+    dof at :data:`LENS_TEST_ALPHA`), fit the lens and keep the coefficients the capture determines
+    (k2 dropped where its Wald statistic is not significant)."""
+    try:
+        pinhole = _solve(cap, st, options)
+    except (DegenerateMotionError, OptimizationError) as e:  # a strongly distorted capture may not fit a pinhole
+        pinhole, why = None, f"the pinhole fit failed ({e})"
+    if pinhole is not None:
+        score, bound = _lens_score(cap, pinhole)
+        if score <= bound:
+            return pinhole, (f"lens model: pinhole (--distortion auto: a radial lens k1 k2 does not explain the "
+                             f"residuals significantly better: score statistic {score:.3g} <= {bound:.3g}, "
+                             f"chi-square 2 dof at {LENS_TEST_ALPHA:g})")
+        why = f"score statistic {score:.4g} > {bound:.3g}, chi-square 2 dof at {LENS_TEST_ALPHA:g}"
+    lens_cap = cap.with_model(camera_model("plumb_bob"), ("k1", "k2"))
+    cal = _solve(lens_cap, st, options)
+    j = lens_cap.layout.index("k2")
+    k2, var = cal.lens.coefficients[1], cal.covariance[j, j]
+    wald = k2**2 / var if var > 0 else np.inf
+    wald_bound = chi2_quantile(LENS_TEST_ALPHA, 1)
+    if wald <= wald_bound:
+        k1_cap = cap.with_model(camera_model("plumb_bob"), ("k1",))
+        cal = _solve(k1_cap, st, options)
+        return cal, (f"lens model: plumb_bob, estimating k1 (--distortion auto: a radial lens explains the residuals "
+                     f"significantly better than a pinhole: {why}; k2 is not determined: Wald statistic "
+                     f"{wald:.3g} <= {wald_bound:.3g})")
+    return cal, (f"lens model: plumb_bob, estimating k1 k2 (--distortion auto: a radial lens explains the residuals "
+                 f"significantly better than a pinhole: {why}; k2 Wald statistic {wald:.3g} > {wald_bound:.3g})")
+
+
+def _lens_score(cap: _Capture, pinhole: Calibration) -> tuple[float, float]:
+    """Score (Lagrange multiplier) statistic of adding k1, k2 at the pinhole fit, and its bound.
+
+    At the pinhole optimum on its inliers, with the residuals and Jacobians whitened by each
+    station's covariance (pixel sigma of the fit, robot noise): ``S = g_k^T [N^-1]_kk g_k`` with
+    ``g = A^T r`` and ``N = A^T A`` (+ priors) over the pinhole's free parameters and k1, k2;
+    chi-square with 2 dof where no lens is there."""
+    model = camera_model("plumb_bob")
+    lens_cap = cap.with_model(model, ("k1", "k2"))
+    mask = np.array([s.used for s in pinhole.stations])[cap.index]
+    K = model.vector(pinhole.intrinsics.vector(), None)
+    est = Estimate(m_T_c=pinhole.m_T_camera, K=K, w_p=pinhole.w_p_point)
+    C = station_covariance(pinhole.pixel_sigma, lens_cap.pose_noise(est), len(cap.uv))
+    Jw, rw = whiten(lens_cap.jacobians(est)[mask], lens_cap.commanded_residuals(est)[mask], C[mask])
+    A = Jw.reshape(-1, Jw.shape[2])
+    N = A.T @ A
+    pi = lens_cap.prior_info()
+    if pi is not None:
+        N = N + pi
+    g = A.T @ rw.ravel()
+    free = list(lens_cap.free)
+    k = [free.index(lens_cap.layout.index(name)) for name in ("k1", "k2")]
+    Ninv = np.linalg.pinv(N)
+    score = float(g[k] @ Ninv[np.ix_(k, k)] @ g[k])
+    return score, chi2_quantile(LENS_TEST_ALPHA, 2)
 
 
 def _motion_notes(motions: Motions, ids: list[str]) -> list[str]:
@@ -616,10 +795,21 @@ def _assemble(cap: _Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_
                 id=s.id, used=False, residual_px=r_all[k], outlier=True,
                 note=f"rejected as an outlier (leave-one-out chi-square test): residual "
                      f"{np.linalg.norm(r_all[k]):.2f} px, pixel sigma {fin.sigma:.3g} px"))
+    lay = cap.layout
+    he, ki, pt = lay.slice("hand_eye"), lay.slice("intrinsics"), lay.slice("point")
+    lens = cap.model.lens(est.K)
+    lens_est = cov_lens = None
+    if lens is not None:
+        free = set(cap.free.tolist())
+        lens_est = np.array([name in cap.model.lens_names and lay.index(name) in free
+                             for name in lens.model.COEFFICIENTS])
+        idx = [lay.index(name) for name, e in zip(lens.model.COEFFICIENTS, lens_est) if e]
+        cov_lens = cov[np.ix_(idx, idx)]
     return Calibration(
-        setup=ds.setup, m_T_camera=est.m_T_c, cov_m_T_camera=cov[:6, :6],
-        intrinsics=Intrinsics.from_vector(est.K), cov_intrinsics=cov[6:11, 6:11],
-        w_p_point=est.w_p, cov_w_p_point=cov[11:14, 11:14],
+        setup=ds.setup, m_T_camera=est.m_T_c, cov_m_T_camera=cov[he, he],
+        intrinsics=Intrinsics.from_vector(est.K[:5]), cov_intrinsics=cov[ki, ki],
+        w_p_point=est.w_p, cov_w_p_point=cov[pt, pt],
+        lens=lens, lens_estimated=lens_est, cov_lens=cov_lens, joint_order=lay.names,
         initial=InitialEstimate(m_T_camera=cf.m_T_camera, intrinsics=cf.intrinsics, w_p_point=cf.w_p_point),
         stations=tuple(stations), pixel_sigma=float(fin.sigma), pixel_sigma_estimated=fin.estimated,
         covariance=cov, notes=tuple(notes), iterations=fin.ref.iterations, errors=fin.ref.errors,

@@ -3,9 +3,14 @@
 Variables: the moving-frame pose of every station ``X(i) = w_T_m[i]`` (commanded poses: a
 prior of the robot's repeatability where the dataset gives ``robot_sigma``, else held fixed by
 a prior of :data:`FIXED_SIGMA`), the hand-eye pose ``T = m_T_c``, the point ``P = w_p`` and the
-intrinsics ``K`` (a prior where the dataset gives ``camera`` with ``sigma``; held fixed the same
-way where it gives ``camera`` without).  One ``ProjectionFactorPPPCCal3_S2`` per observation:
-``PinholeCamera(X(i) * T, K).project(P) - uv_i``, isotropic noise ``pixel_sigma``.
+camera ``K``: intrinsics and lens coefficients in one calibration variable (a prior where the
+dataset gives ``camera`` with ``sigma``; held fixed the same way where it gives ``camera``
+without; a coefficient the model does not estimate is held at 0).  One projection factor per
+observation, ``Camera(X(i) * T, K).project(P) - uv_i``, isotropic noise ``pixel_sigma``; the
+factor and calibration class come from one table, :data:`_CALIBRATIONS`, keyed by the camera
+model's ``graph_class`` (``projection.CameraModel``): GTSAM's PPPC factors for ``Cal3_S2``,
+``Cal3DS2`` and ``Cal3Fisheye``, and a ``CustomFactor`` with the exact numpy projection of
+``camera.py`` for the models GTSAM has no class for (plumb_bob with k3, rational_polynomial).
 
 Covariances come from ``gtsam.Marginals`` at the estimate, in GTSAM's local coordinates:
 hand-eye ``[rx, ry, rz, tx, ty, tz]`` (rad, m) with right perturbation ``T_true = T_hat Exp(xi)``,
@@ -26,7 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import DegenerateMotionError, OptimizationError
-from .geometry import project_point
+from . import camera as camera_models
+from .projection import PINHOLE, CameraModel, camera_points, project
 
 log = logging.getLogger(__name__)
 
@@ -62,9 +68,11 @@ class Problem:
     uv_px: Array                      # (n, 2) observations (all finite)
     pixel_sigma: float                # [px]
     cov_w_T_m: Array | None = None    # (n, 6, 6) tangent of w_T_m[i]; None = held fixed
-    camera_prior: Array | None = None         # (5,) known intrinsics
-    camera_prior_sigma: Array | None = None   # (5,) their std-devs; None = held fixed
+    camera_prior: Array | None = None         # (camera_model.size,) known intrinsics [+ lens]
+    #: their std-devs (None = held fixed; np.inf = no prior on that entry; 0 = held fixed)
+    camera_prior_sigma: Array | None = None
     robust_k: float | None = None     # Cauchy loss of this width (in sigmas); None = least squares
+    camera_model: CameraModel = PINHOLE
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -72,7 +80,7 @@ class Estimate:
     """Values of the unknowns."""
 
     m_T_c: Array                      # (4, 4)
-    K: Array                          # (5,) fx, fy, s, cx, cy
+    K: Array                          # (camera_model.size,) fx, fy, s, cx, cy [, lens coefficients]
     w_p: Array                        # (3,)
     w_T_m: Array | None = None        # (n, 4, 4) station poses (None = as commanded)
 
@@ -82,7 +90,7 @@ class Refinement:
     """The refined estimate, its covariance and how the optimiser got there."""
 
     estimate: Estimate
-    covariance: Array                 # (14, 14) joint: [hand-eye (6), intrinsics (5), point (3)]
+    covariance: Array                 # joint, in the model's layout: [hand-eye 6, camera, point 3]
     residuals_px: Array               # (n, 2) observed minus reprojected
     errors: tuple[float, ...]         # graph error at the start and after each iteration
     error: float                      # graph error at the estimate: half its whitened chi-square
@@ -91,8 +99,84 @@ class Refinement:
     timings_s: dict[str, float] = field(default_factory=dict)   # "lm", "covariance" [s]
 
 
+#: a prior std-dev that means "no prior" (px, or unitless for lens coefficients): its information
+#: 1e-16 is nothing next to any observation's
+NO_PRIOR_SIGMA = 1e8
+
+
+def _cal3(graph_class: str, K: Array):  # noqa: ANN202
+    if graph_class == "Cal3_S2":
+        return gtsam.Cal3_S2(K)
+    if graph_class == "Cal3DS2":
+        return gtsam.Cal3DS2(*[float(v) for v in K])
+    if graph_class == "Cal3Fisheye":
+        return gtsam.Cal3Fisheye(*[float(v) for v in K])
+    return np.asarray(K, dtype=np.float64)
+
+
+def _fisheye_vector(c) -> Array:  # noqa: ANN001
+    return np.array([c.fx(), c.fy(), c.skew(), c.px(), c.py(), c.k1(), c.k2(), c.k3(), c.k4()])
+
+
+#: graph class -> (projection factor, prior factor, read a value back as the camera vector)
+_CALIBRATIONS = {
+    "Cal3_S2": (gtsam_unstable.ProjectionFactorPPPCCal3_S2, gtsam.PriorFactorCal3_S2,
+                lambda v, k: v.atCal3_S2(k).vector()),
+    "Cal3DS2": (gtsam_unstable.ProjectionFactorPPPCCal3DS2, gtsam.PriorFactorCal3DS2,
+                lambda v, k: v.atCal3DS2(k).vector()),
+    "Cal3Fisheye": (gtsam_unstable.ProjectionFactorPPPCCal3Fisheye, gtsam.PriorFactorCal3Fisheye,
+                    lambda v, k: _fisheye_vector(v.atCal3Fisheye(k))),
+    "custom": (None, gtsam.PriorFactorVector, lambda v, k: np.asarray(v.atVector(k), dtype=np.float64)),
+}
+
+
+def _custom_projection(uv: Array, noise, kx: int, model: CameraModel):  # noqa: ANN001, ANN202
+    """``project(P in Camera(X * T)) - uv`` for any lens of ``camera.py``, with analytic Jacobians:
+    with right perturbations ``X Exp(a)``, ``T Exp(b)`` (``[rot; trans]``), the camera point
+    ``c_p = T^-1 X^-1 P`` moves by ``R_T^T [m_p]x da - R_T^T da_t``, ``[c_p]x db - db_t`` and
+    ``R_wc^T dP`` (``m_p = X^-1 P``)."""
+    uv = np.asarray(uv, dtype=np.float64)
+
+    def error(this, values, H):  # noqa: ANN001, ANN202
+        X = values.atPose3(kx).matrix()
+        T = values.atPose3(KEY_T).matrix()
+        P = np.asarray(values.atPoint3(KEY_P), dtype=np.float64)
+        C = np.asarray(values.atVector(KEY_K), dtype=np.float64)
+        c_p = camera_points(X[None], T, P)
+        lens = model.lens(C)
+        uv_hat = camera_models.project(c_p, C[:5], lens)[0]
+        if H is not None:
+            J_p, J_K, J_c = camera_models.project_jacobians(c_p, C[:5], lens)
+            J_p = J_p[0]
+            R_T = T[:3, :3]
+            m_p = X[:3, :3].T @ (P - X[:3, 3])
+            cp = c_p[0]
+            dX = R_T.T @ np.hstack([_skew(m_p), -np.eye(3)])
+            dT = np.hstack([_skew(cp), -np.eye(3)])
+            dP = (X[:3, :3] @ R_T).T
+            full = np.zeros((2, model.size))
+            full[:, :5] = J_K[0]
+            if lens is not None:
+                names = lens.model.COEFFICIENTS
+                for k, name in enumerate(model.lens_names):
+                    full[:, 5 + k] = J_c[0][:, names.index(name)]
+            H[0] = J_p @ dX
+            H[1] = J_p @ dT
+            H[2] = J_p @ dP
+            H[3] = full
+        return uv_hat - uv
+
+    return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_P, KEY_K]), error)
+
+
+def _skew(w: Array) -> Array:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
 def _build(problem: Problem, est: Estimate) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     n = len(problem.w_T_m)
+    model = problem.camera_model
+    factor, prior_factor, _ = _CALIBRATIONS[model.graph_class]
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     pix = gtsam.noiseModel.Isotropic.Sigma(2, problem.pixel_sigma)
@@ -102,39 +186,56 @@ def _build(problem: Problem, est: Estimate) -> tuple[gtsam.NonlinearFactorGraph,
     start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
     for i in range(n):
         kx = _key_x(i)
-        graph.add(gtsam_unstable.ProjectionFactorPPPCCal3_S2(problem.uv_px[i], pix, kx, KEY_T, KEY_P, KEY_K))
+        if factor is None:
+            graph.add(_custom_projection(problem.uv_px[i], pix, kx, model))
+        else:
+            graph.add(factor(problem.uv_px[i], pix, kx, KEY_T, KEY_P, KEY_K))
         noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
         graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
         values.insert(kx, gtsam.Pose3(start_poses[i]))
-    if problem.camera_prior is not None:
-        sig = problem.camera_prior_sigma
-        sig = np.full(5, FIXED_SIGMA) if sig is None else np.maximum(sig, FIXED_SIGMA)
-        graph.add(gtsam.PriorFactorCal3_S2(KEY_K, gtsam.Cal3_S2(problem.camera_prior),
-                                           gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    sig = camera_sigmas(problem)
+    if sig is not None:
+        prior = problem.camera_prior if problem.camera_prior is not None else np.zeros(model.size)
+        graph.add(prior_factor(KEY_K, _cal3(model.graph_class, prior), gtsam.noiseModel.Diagonal.Sigmas(sig)))
     values.insert(KEY_T, gtsam.Pose3(est.m_T_c))
     values.insert(KEY_P, np.asarray(est.w_p, dtype=np.float64))
-    values.insert(KEY_K, gtsam.Cal3_S2(np.asarray(est.K, dtype=np.float64)))
+    values.insert(KEY_K, _cal3(model.graph_class, np.asarray(est.K, dtype=np.float64)))
     return graph, values
 
 
-def _read(values: gtsam.Values, n: int, robot_free: bool) -> Estimate:
+def camera_sigmas(problem: Problem) -> Array | None:
+    """The std-devs of the camera's prior factor (None: no prior factor at all): a given prior's,
+    :data:`FIXED_SIGMA` where held, :data:`NO_PRIOR_SIGMA` where an entry has no prior."""
+    if problem.camera_prior is None and problem.camera_prior_sigma is None:
+        return None
+    size = problem.camera_model.size
+    sig = problem.camera_prior_sigma
+    if sig is None:
+        return np.full(size, FIXED_SIGMA)
+    sig = np.asarray(sig, dtype=np.float64)
+    return np.where(np.isinf(sig), NO_PRIOR_SIGMA, np.maximum(sig, FIXED_SIGMA))
+
+
+def _read(values: gtsam.Values, n: int, robot_free: bool, model: CameraModel) -> Estimate:
     poses = np.stack([values.atPose3(_key_x(i)).matrix() for i in range(n)]) if robot_free else None
-    return Estimate(m_T_c=values.atPose3(KEY_T).matrix(), K=values.atCal3_S2(KEY_K).vector(),
+    return Estimate(m_T_c=values.atPose3(KEY_T).matrix(), K=_CALIBRATIONS[model.graph_class][2](values, KEY_K),
                     w_p=np.asarray(values.atPoint3(KEY_P), dtype=np.float64), w_T_m=poses)
 
 
-def reproject(w_T_m: Array, est: Estimate) -> tuple[Array, Array]:
+def reproject(w_T_m: Array, est: Estimate, model: CameraModel = PINHOLE) -> tuple[Array, Array]:
     """Pixels (n, 2) of the point at the estimate, and its depth (n,) in each camera [m]."""
     poses = est.w_T_m if est.w_T_m is not None else w_T_m
-    return project_point(poses, est.m_T_c, est.K, est.w_p)
+    return project(poses, est.m_T_c, est.K, est.w_p, model)
 
 
-def _joint_covariance(marginals: gtsam.Marginals) -> Array:
+def _joint_covariance(marginals: gtsam.Marginals, model: CameraModel) -> Array:
+    """The joint covariance in the model's layout: hand-eye, camera (intrinsics + lens), point."""
     keys = [KEY_T, KEY_K, KEY_P]
-    dims = [6, 5, 3]
+    lay = model.layout
+    dims = [lay.block("hand_eye").size, model.size, lay.block("point").size]
     kv = gtsam.KeyVector(keys)
     jm = marginals.jointMarginalCovariance(kv)
-    out = np.zeros((14, 14))
+    out = np.zeros((lay.size, lay.size))
     off = np.cumsum([0] + dims)
     for a, ka in enumerate(keys):
         for b, kb in enumerate(keys):
@@ -143,7 +244,7 @@ def _joint_covariance(marginals: gtsam.Marginals) -> Array:
 
 
 def covariance_at(problem: Problem, est: Estimate) -> Array:
-    """Joint covariance (14, 14) of [hand-eye, intrinsics, point] of ``problem`` linearised at
+    """Joint covariance (in the model's layout) of [hand-eye, camera, point] of ``problem`` linearised at
     ``est``; at the true values this is the Cramer-Rao bound of the capture (METHOD.md).
 
     Raises
@@ -152,13 +253,13 @@ def covariance_at(problem: Problem, est: Estimate) -> Array:
         The information matrix is singular (the capture does not determine every unknown).
     """
     graph, values = _build(problem, est)
-    return _marginals(graph, values)
+    return _marginals(graph, values, problem.camera_model)
 
 
-def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> Array:
+def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, model: CameraModel) -> Array:
     try:
         marginals = gtsam.Marginals(graph, values)
-        cov = _joint_covariance(marginals)
+        cov = _joint_covariance(marginals, model)
     except (RuntimeError, IndexError) as e:  # "Indeterminate linear system" on a singular graph
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise DegenerateMotionError(
@@ -183,7 +284,7 @@ def refine(problem: Problem, start: Estimate, params: Params = Params(), *,
         LM ended with a larger error than it started with, or with a point behind a camera.
     """
     n = len(problem.w_T_m)
-    _, z0 = reproject(problem.w_T_m, start)
+    _, z0 = reproject(problem.w_T_m, start, problem.camera_model)
     if np.any(z0 <= 0):
         raise DegenerateMotionError(f"the starting estimate puts the point behind the camera at "
                                     f"{int(np.sum(z0 <= 0))} station(s)")
@@ -202,13 +303,14 @@ def refine(problem: Problem, start: Estimate, params: Params = Params(), *,
     if not math.isfinite(final) or final > errors[0] * (1 + 1e-9) + 1e-12:
         raise OptimizationError(f"the refinement diverged: graph error {errors[0]:.6g} at the start, "
                                 f"{final:.6g} at the end")
-    est = _read(result, n, problem.cov_w_T_m is not None)
-    uv_hat, z = reproject(problem.w_T_m, est)
+    est = _read(result, n, problem.cov_w_T_m is not None, problem.camera_model)
+    uv_hat, z = reproject(problem.w_T_m, est, problem.camera_model)
     if np.any(z <= 0):
         raise OptimizationError(f"the refinement moved the point behind the camera at "
                                 f"{int(np.sum(z <= 0))} station(s)")
     t1 = time.perf_counter()
-    cov = _marginals(graph, result) if covariance else np.full((14, 14), np.nan)
+    size = problem.camera_model.layout.size
+    cov = _marginals(graph, result, problem.camera_model) if covariance else np.full((size, size), np.nan)
     t2 = time.perf_counter()
     converged = iterations < params.max_iterations
     return Refinement(estimate=est, covariance=cov, residuals_px=problem.uv_px - uv_hat,

@@ -17,16 +17,19 @@ from numpy.typing import NDArray
 
 from .dataset import Dataset, Setup, moving_frame
 from .errors import InvalidInputError
-from .geometry import exp_se3, project_point
-from .result import JOINT_ORDER, Calibration
+from .projection import PINHOLE, CameraModel, camera_points, jacobians
+from .result import Calibration
+from .unknowns import Layout, block_indices, kind_of, unit_names, user_units
 
 Array = NDArray[np.float64]
 
-#: 1-sigma above which a direction is reported as weak
+#: 1-sigma above which a direction is reported as weak (lens: the 1-sigma displacement its
+#: coefficient makes at the image corner, in px)
 WEAK = {"rotation_deg": 1.0, "translation_mm": 10.0, "focal_rel": 0.02, "principal_rel": 0.03,
-        "point_mm": 10.0}
-#: 1-sigma above which the capture does not determine the direction at all
-UNDETERMINED = {"rotation_deg": 30.0, "translation_mm": 1000.0}
+        "point_mm": 10.0, "lens_corner_px": 2.0}
+#: 1-sigma above which the capture does not determine the direction at all (lens: a displacement
+#: at the corner of a tenth of the image diagonal is no knowledge of the lens)
+UNDETERMINED = {"rotation_deg": 30.0, "translation_mm": 1000.0, "lens_corner_rel": 0.1}
 
 _AXES = ("x", "y", "z")
 _PRETTY = {"rx": "hand-eye rotation about camera x", "ry": "hand-eye rotation about camera y",
@@ -37,6 +40,10 @@ _PRETTY = {"rx": "hand-eye rotation about camera x", "ry": "hand-eye rotation ab
            "px": "point x", "py": "point y", "pz": "point z"}
 
 
+def _pretty(name: str) -> str:
+    return _PRETTY.get(name, f"lens coefficient {name}")
+
+
 @dataclass(frozen=True, kw_only=True)
 class Direction:
     """A least-determined direction of one block of the estimate."""
@@ -45,7 +52,7 @@ class Direction:
     description: str        # e.g. "hand-eye rotation about the optical axis (camera z)"
     sigma: float            # 1-sigma along it, in ``unit``
     unit: str               # deg | mm | px
-    vector: Array           # (14,) unit direction in JOINT_ORDER (zeros outside the block)
+    vector: Array           # (L,) unit direction in the calibration's joint order (zeros outside the block)
     coupled: tuple[tuple[str, float], ...]   # (parameter, correlation) strongest partners
     advice: str
     weak: bool
@@ -67,13 +74,14 @@ def _describe(v: Array, names: tuple[str, ...]) -> str:
     return " + ".join(main)
 
 
-def _couplings(corr: Array, idx: list[int], v: Array, exclude: set[int], k: int = 2) -> tuple[tuple[str, float], ...]:
+def _couplings(corr: Array, idx: list[int], v: Array, exclude: set[int], names: tuple[str, ...],
+               k: int = 2) -> tuple[tuple[str, float], ...]:
     """Parameters outside the block most correlated with the block's direction ``v``."""
     # correlation of the scalar v . x_block with each other parameter
-    c = corr[np.ix_(idx, range(14))]
-    s = v @ corr[np.ix_(idx, idx)] @ v
+    c = np.nan_to_num(corr[np.ix_(idx, range(len(names)))])
+    s = v @ np.nan_to_num(corr[np.ix_(idx, idx)]) @ v
     rho = (v @ c) / np.sqrt(max(s, 1e-300))
-    cand = [(JOINT_ORDER[j], float(rho[j])) for j in np.argsort(-np.abs(rho)) if j not in exclude and abs(rho[j]) > 0.7]
+    cand = [(names[j], float(rho[j])) for j in np.argsort(-np.abs(rho)) if j not in exclude and abs(rho[j]) > 0.7]
     return tuple(cand[:k])
 
 
@@ -87,117 +95,145 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
     if cal.covariance is None or not np.all(np.isfinite(cal.covariance)):
         return []
     C = cal.covariance
+    order = tuple(cal.joint_order)
+    L = len(order)
     sd = np.sqrt(np.maximum(np.diag(C), 1e-300))
     corr = C / np.outer(sd, sd)
     out: list[Direction] = []
     f = 0.5 * (cal.intrinsics.fx + cal.intrinsics.fy)
-    blocks = [("hand-eye rotation", [0, 1, 2], np.degrees(1.0), "deg", WEAK["rotation_deg"], UNDETERMINED["rotation_deg"]),
-              ("hand-eye translation", [3, 4, 5], 1e3, "mm", WEAK["translation_mm"], UNDETERMINED["translation_mm"]),
-              ("point", [11, 12, 13], 1e3, "mm", WEAK["point_mm"], None)]
+    blocks = [("hand-eye rotation", block_indices(order, "hand_eye_rotation"), np.degrees(1.0), "deg",
+               WEAK["rotation_deg"], UNDETERMINED["rotation_deg"]),
+              ("hand-eye translation", block_indices(order, "hand_eye_translation"), 1e3, "mm",
+               WEAK["translation_mm"], UNDETERMINED["translation_mm"]),
+              ("point", block_indices(order, "point"), 1e3, "mm", WEAK["point_mm"], None)]
     for block, idx, scale, unit, weak, undetermined in blocks:
         w, V = np.linalg.eigh(C[np.ix_(idx, idx)])
         v = V[:, -1] * np.sign(V[np.argmax(np.abs(V[:, -1])), -1])
         sigma = float(np.sqrt(max(w[-1], 0.0)) * scale)
-        names = tuple(JOINT_ORDER[i] for i in idx)
+        names = tuple(order[i] for i in idx)
         axis = _describe(v, tuple(a[-1] for a in names))
         if block == "point":
             desc = f"the point along {cal.setup.point_frame} {axis}"
         else:
-            desc = " + ".join(_PRETTY[JOINT_ORDER[idx[_AXES.index(a)]]] for a in axis.split(" + "))
-        vec = np.zeros(14)
+            desc = " + ".join(_pretty(order[idx[_AXES.index(a)]]) for a in axis.split(" + "))
+        vec = np.zeros(L)
         vec[idx] = v
-        coupled = _couplings(corr, idx, v, set(idx))
+        coupled = _couplings(corr, idx, v, set(idx), order)
         main = [(names[k], float(v[k])) for k in np.argsort(-np.abs(v)) if abs(v[k]) > 0.45]
         out.append(Direction(block=block, description=desc, sigma=sigma, unit=unit, vector=vec,
                              coupled=coupled, advice=_advice(main, coupled, cal.setup), weak=sigma > weak,
                              undetermined=undetermined is not None and sigma > undetermined))
     # intrinsics, per parameter (relative to the focal length / the image size)
     w_img, h_img = image_size
-    for j, name in zip(range(6, 11), ("fx", "fy", "skew", "cx", "cy")):
+    for j in block_indices(order, "intrinsics"):
+        name = order[j]
         if name == "skew":
             continue
         rel = sd[j] / (f if name in ("fx", "fy") else (w_img if name == "cx" else h_img))
         lim = WEAK["focal_rel"] if name in ("fx", "fy") else WEAK["principal_rel"]
-        vec = np.zeros(14)
+        vec = np.zeros(L)
         vec[j] = 1.0
-        coupled = _couplings(corr, [j], np.ones(1), {j})
+        coupled = _couplings(corr, [j], np.ones(1), {j}, order)
         out.append(Direction(block="intrinsics", description=name, sigma=float(sd[j]), unit="px", vector=vec,
                              coupled=coupled, advice=_advice([(name, 1.0)], coupled, cal.setup),
                              weak=bool(rel > lim)))
+    # the lens, per estimated coefficient: its 1-sigma as a displacement at the image corner
+    if cal.lens is not None:
+        est = cal.lens_estimated if cal.lens_estimated is not None else np.zeros(cal.lens.model.n, bool)
+        corner = _corner_sensitivity(cal, image_size)
+        diag = math.hypot(w_img, h_img)
+        for k, (name, e) in enumerate(zip(cal.lens.model.COEFFICIENTS, est)):
+            if not e or name not in order:
+                continue
+            j = order.index(name)
+            px = float(sd[j] * corner[k])
+            vec = np.zeros(L)
+            vec[j] = 1.0
+            coupled = _couplings(corr, [j], np.ones(1), {j}, order)
+            out.append(Direction(
+                block="lens", description=f"the lens coefficient {name} (1 sigma {sd[j]:.3g}; at the image corner)",
+                sigma=px, unit="px", vector=vec, coupled=coupled,
+                advice=_advice([(name, 1.0)], coupled, cal.setup), weak=px > WEAK["lens_corner_px"],
+                undetermined=px > UNDETERMINED["lens_corner_rel"] * diag))
     out.sort(key=lambda d: (not d.undetermined, not d.weak, -d.sigma))
     return out
 
 
-#: one "user unit" per parameter of JOINT_ORDER: 1 deg, 1 mm, 1 px, 1 mm
-_USER_UNIT = np.r_[[np.radians(1.0)] * 3, [1e-3] * 3, [1.0] * 5, [1e-3] * 3]
+def _corner_sensitivity(cal: Calibration, image_size: tuple[int, int]) -> Array:
+    """(m,) how far the image corner moves per unit of each lens coefficient [px]."""
+    from .camera import project_jacobians, undistort_pixels
+
+    w, h = image_size
+    K5 = cal.intrinsics.vector()
+    corners = np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]])
+    ideal, _ = undistort_pixels(corners, K5, cal.lens)
+    ok = np.all(np.isfinite(ideal), axis=1)
+    if not ok.any():
+        return np.full(cal.lens.model.n, np.inf)
+    fx, fy, s, cx, cy = K5
+    y = (ideal[ok, 1] - cy) / fy
+    x = (ideal[ok, 0] - cx - s * y) / fx
+    p = np.stack([x, y, np.ones_like(x)], axis=1)
+    _, _, J_c = project_jacobians(p, K5, cal.lens)
+    return np.max(np.linalg.norm(J_c, axis=1), axis=0)
 
 
-def jacobian(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array) -> Array:
-    """(n, 2, 14) Jacobian of each station's pixel by [hand-eye (right tangent), intrinsics,
-    point], station poses held fixed; central differences (numpy only, O(n))."""
-    def residual(x: Array) -> Array:
-        uv, _ = project_point(w_T_m, m_T_c @ exp_se3(x[:6]), K + x[6:11], w_p + x[11:14])
-        return uv.ravel()
-
-    x0 = np.zeros(14)
-    J = np.empty((2 * len(w_T_m), 14))
-    for j in range(14):
-        h = 1e-6 * (_USER_UNIT[j] / 1e-3 if j < 6 or j >= 11 else 1.0)
-        e = np.zeros(14)
-        e[j] = h
-        J[:, j] = (residual(x0 + e) - residual(x0 - e)) / (2 * h)
-    return J.reshape(len(w_T_m), 2, 14)
+def jacobian(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, model: CameraModel = PINHOLE) -> Array:
+    """(n, 2, L) Jacobian of each station's pixel by the joint unknowns in ``model``'s layout
+    [hand-eye (right tangent), camera (intrinsics, lens), point], station poses held fixed
+    (analytic: :func:`projection.jacobians`)."""
+    return jacobians(w_T_m, m_T_c, K, w_p, model)[0]
 
 
-def pose_jacobian(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array) -> Array:
+def pose_jacobian(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, model: CameraModel = PINHOLE) -> Array:
     """(n, 2, 6) Jacobian of each station's pixel by its own pose's tangent ``delta_i``
-    (``w_T_m[i] Exp(delta_i)``, right perturbation, [rot; trans] in rad and m); central differences."""
-    J = np.empty((len(w_T_m), 2, 6))
-    for j in range(6):
-        h = 1e-6
-        e = np.zeros(6)
-        e[j] = h
-        up, _ = project_point(w_T_m @ exp_se3(e), m_T_c, K, w_p)
-        dn, _ = project_point(w_T_m @ exp_se3(-e), m_T_c, K, w_p)
-        J[:, :, j] = (up - dn) / (2 * h)
-    return J
+    (``w_T_m[i] Exp(delta_i)``, right perturbation, [rot; trans] in rad and m)."""
+    return jacobians(w_T_m, m_T_c, K, w_p, model)[1]
 
 
-def information(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, sigma_px: float) -> Array:
-    """Information matrix (14, 14) of [hand-eye, intrinsics, point], station poses held fixed."""
-    J = jacobian(w_T_m, m_T_c, K, w_p).reshape(-1, 14)
+def information(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, sigma_px: float,
+                model: CameraModel = PINHOLE) -> Array:
+    """Information matrix (L, L) of the joint unknowns, station poses held fixed."""
+    J = jacobian(w_T_m, m_T_c, K, w_p, model)
+    J = J.reshape(-1, J.shape[2])
     return J.T @ J / sigma_px**2
 
 
-def least_determined(H: Array) -> str:
+def least_determined(H: Array, layout: Layout | None = None) -> str:
     """Words for the least-determined direction of an information matrix, in user units."""
-    D = np.diag(_USER_UNIT)
+    from .unknowns import PINHOLE as _PINHOLE_LAYOUT
+
+    names = (layout or _PINHOLE_LAYOUT).names
+    D = np.diag(user_units(names))
     w, V = np.linalg.eigh(D @ H @ D)
     v = V[:, 0]
     order = np.argsort(-np.abs(v))
-    parts = [_PRETTY[JOINT_ORDER[j]] for j in order[:3] if abs(v[j]) > 0.3]
-    return " coupled with ".join(parts) if parts else _PRETTY[JOINT_ORDER[order[0]]]
+    parts = [_pretty(names[j]) for j in order[:3] if abs(v[j]) > 0.3]
+    return " coupled with ".join(parts) if parts else _pretty(names[order[0]])
 
 
 # ---------------------------------------------------------------------- joint analysis (the report)
 
-# unit-normalised parameterisation: 1 unit = 1 deg (rotations), 1 mm (translations), 1 px
-UNIT_SCALE = np.array([math.degrees(1.0)] * 3 + [1e3] * 3 + [1.0] * 5 + [1e3] * 3)
-UNIT_NAME = ["deg"] * 3 + ["mm"] * 3 + ["px"] * 5 + ["mm"] * 3
-
-
+def unit_scale(names: tuple[str, ...]) -> Array:
+    """Unit-normalised parameterisation: 1 unit = 1 deg (rotations), 1 mm (translations), 1 px,
+    0.001 of a lens coefficient (multiply a parameter by this)."""
+    return 1.0 / user_units(names)
 
 
 def joint_covariance(cal: Calibration) -> tuple[Array, bool]:
-    """The 14x14 covariance in JOINT_ORDER, and whether it is the real joint one (else the three
+    """The joint covariance in ``cal.joint_order``, and whether it is the real joint one (else the
     blocks on the diagonal: a result file without ``joint_covariance``)."""
     if cal.covariance is not None:
         C = np.asarray(cal.covariance, dtype=np.float64)
         return 0.5 * (C + C.T), True
-    C = np.zeros((14, 14))
-    C[:6, :6] = cal.cov_m_T_camera
-    C[6:11, 6:11] = cal.cov_intrinsics
-    C[11:, 11:] = cal.cov_w_p_point
+    order = tuple(cal.joint_order)
+    C = np.zeros((len(order), len(order)))
+    for block, M in (("hand_eye_rotation", None), ("intrinsics", cal.cov_intrinsics), ("point", cal.cov_w_p_point)):
+        if M is not None:
+            idx = block_indices(order, block)
+            C[np.ix_(idx, idx)] = M
+    idx = block_indices(order, "hand_eye_rotation") + block_indices(order, "hand_eye_translation")
+    C[np.ix_(idx, idx)] = cal.cov_m_T_camera
     return C, False
 
 
@@ -235,7 +271,7 @@ def _phrases(setup: Setup) -> dict[str, str]:
         "fx": "the focal length fx", "fy": "the focal length fy", "skew": "the skew",
         "cx": "the principal point cx", "cy": "the principal point cy",
         "px": f"the point's x in {pf}", "py": f"the point's y in {pf}", "pz": f"the point's z in {pf}",
-    }
+    } | {name: f"the lens coefficient {name}" for name in ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")}
 
 
 @dataclass(frozen=True)
@@ -243,7 +279,7 @@ class WeakDirection:
     """One eigen-direction of the information matrix (unit-normalised parameters)."""
 
     sigma: float                       # 1-sigma along the direction [normalised units]
-    vector: Array                      # (14,) unit eigenvector, NaN-free, zero for fixed parameters
+    vector: Array                      # (L,) unit eigenvector, NaN-free, zero for fixed parameters
     dominant: tuple[tuple[str, float], ...]  # (name, component) carrying most of the direction
     meaning: str                       # what it is physically, in words
     advice: tuple[str, ...]            # what to add to the capture
@@ -315,6 +351,10 @@ def explain(dominant: list[tuple[str, float]], setup: Setup) -> tuple[str, list[
     if s & {"px", "py", "pz"} and not (focal and depth):
         why.append("the point is triangulated from a narrow spread of viewing directions")
         advice.append("view the point from more widely spread directions")
+    if s & {"k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"}:
+        why.append("the lens shows only where the point lands far from the image centre: a point that stays "
+                   "near the centre says nothing of the distortion")
+        advice.append("spread the point over the whole image, the corners and edges included")
     if "skew" in s:
         why.append("skew is weakly observable from a single point")
         advice.append("most cameras have zero skew: give a camera prior (camera: skew 0, sigma ~0.1 px)")
@@ -338,7 +378,8 @@ def median_depth(cal: Calibration, dataset: Dataset | None) -> float | None:
     b_T_f = np.stack([s.base_T_flange for s in dataset.stations if s.id in used] or
                      [s.base_T_flange for s in dataset.stations])
     w_T_m = moving_frame(dataset.setup, b_T_f)
-    _, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
+    c_p = camera_points(w_T_m, cal.m_T_camera, cal.w_p_point)
+    depth = c_p[:, 2]
     d = float(np.median(depth))
     return d if math.isfinite(d) and d > 0 else None
 
@@ -346,9 +387,11 @@ def median_depth(cal: Calibration, dataset: Dataset | None) -> float | None:
 def pixel_scale(cal: Calibration, depth_m: float) -> Array:
     """Per-parameter scale to pixel-equivalent units: how many pixels the point moves in the image
     for a unit change, to first order: ``f`` px per rad of rotation, ``f / depth`` px per m of
-    translation (hand-eye and point), 1 for the intrinsics (f = the mean focal length)."""
+    translation (hand-eye and point), 1 for the intrinsics, ``f`` for a lens coefficient (its
+    effect at a normalised radius of 1; f = the mean focal length)."""
     f = 0.5 * (abs(cal.intrinsics.fx) + abs(cal.intrinsics.fy))
-    return np.array([f] * 3 + [f / depth_m] * 3 + [1.0] * 5 + [f / depth_m] * 3)
+    per_kind = {"rotation": f, "translation": f / depth_m, "pixel": 1.0, "coefficient": f, "position": f / depth_m}
+    return np.array([per_kind[kind_of(n)] for n in cal.joint_order])
 
 
 def weak_directions(cal: Calibration, n: int = 3, *, depth_m: float | None = None,
@@ -373,7 +416,7 @@ def weak_directions(cal: Calibration, n: int = 3, *, depth_m: float | None = Non
     if units == "pixel":
         scale = pixel_scale(cal, depth_m if depth_m else 0.5)
     elif units == "deg_mm_px":
-        scale = UNIT_SCALE
+        scale = unit_scale(tuple(cal.joint_order))
     else:
         raise InvalidInputError(f"weak_directions: units must be 'pixel' or 'deg_mm_px', got {units!r}")
     S = scale[idx]
@@ -382,19 +425,21 @@ def weak_directions(cal: Calibration, n: int = 3, *, depth_m: float | None = Non
     vals = np.clip(vals, 1e-300, None)
     info_vals = 1.0 / vals              # eigenvalues of the information matrix, same eigenvectors
     order = np.argsort(info_vals)       # least information first
-    names = tuple(JOINT_ORDER[k] for k in idx)
+    pnames = tuple(cal.joint_order)
+    names = tuple(pnames[k] for k in idx)
+    ref_scale = unit_scale(pnames)
     out = []
     for j in order[:n]:
         v = vecs[:, j]
         if v[np.argmax(np.abs(v))] < 0:
             v = -v
-        full = np.zeros(14)
+        full = np.zeros(len(pnames))
         full[idx] = v
         sigma = float(1.0 / math.sqrt(info_vals[j]))
         dom = _dominant(v, names)
         meaning, advice = explain(dom, Setup(cal.setup))
         # one sigma along the direction, back in deg / mm / px
-        moves = tuple((nm, float(c * sigma / scale[JOINT_ORDER.index(nm)] * UNIT_SCALE[JOINT_ORDER.index(nm)]))
+        moves = tuple((nm, float(c * sigma / scale[pnames.index(nm)] * ref_scale[pnames.index(nm)]))
                       for nm, c in dom)
         out.append(WeakDirection(sigma=sigma, vector=full, dominant=tuple(dom), meaning=meaning,
                                  advice=tuple(advice), moves=moves, units=units))

@@ -31,10 +31,11 @@ from numpy.typing import NDArray
 
 from .dataset import Dataset, Setup, moving_frame
 from .errors import InvalidInputError
-from .geometry import axis_angle_deg, log_so3, matrix_to_quat_xyzw, project_point
-from .observability import (FIXED_STD, UNIT_NAME, WeakDirection, correlation, explain, joint_covariance,
+from .geometry import axis_angle_deg, log_so3, matrix_to_quat_xyzw
+from .observability import (FIXED_STD, WeakDirection, correlation, explain, joint_covariance,
                             median_depth, weak_directions)
-from .result import JOINT_ORDER, Calibration
+from .result import Calibration
+from .unknowns import kind_of, unit_names
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -66,7 +67,7 @@ def capture_diagnostics(cal: Calibration, dataset: Dataset) -> list[tuple[str, s
         return rows
     b_T_f = np.stack([s.base_T_flange for s in st])
     w_T_m = moving_frame(setup, b_T_f)
-    _, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
+    _, depth = cal.project(w_T_m)
     med = float(np.median(depth))
     var = float((depth.max() - depth.min()) / med) if med > 0 else float("nan")
     rows.append(("distance camera-point", f"{1e3 * depth.min():.0f} to {1e3 * depth.max():.0f} mm "
@@ -168,15 +169,17 @@ def _fig_stations(ids: list[str], norm: Array, status: list[str], sigma: float, 
     fig.savefig(path)
 
 
-def _fig_weak(dirs: list[WeakDirection], path: Path) -> None:
+def _fig_weak(dirs: list[WeakDirection], order: tuple[str, ...], path: Path) -> None:
     fig = _figure(7.2, 0.6 + 1.5 * len(dirs))
-    names = list(JOINT_ORDER)
+    names = list(order)
+    colours = {"rotation": "#9467bd", "translation": "#9467bd", "pixel": "#2ca02c", "coefficient": "#d62728",
+               "position": "#ff7f0e"}
     for k, d in enumerate(dirs):
         ax = fig.add_subplot(len(dirs), 1, k + 1)
-        ax.bar(range(14), d.vector, color=["#9467bd"] * 6 + ["#2ca02c"] * 5 + ["#ff7f0e"] * 3)
+        ax.bar(range(len(names)), d.vector, color=[colours[kind_of(n)] for n in names])
         ax.axhline(0, color="k", lw=0.6)
         ax.set_ylim(-1, 1)
-        ax.set_xticks(range(14), names, fontsize=7)
+        ax.set_xticks(range(len(names)), names, fontsize=7)
         ax.set_ylabel(f"#{k + 1}")
         ax.set_title(f"weak direction #{k + 1}: 1 sigma = {d.sigma:.3g} px-equivalent", fontsize=9)
     fig.suptitle("least-determined directions (components in px-equivalent units)", fontsize=10)
@@ -341,10 +344,11 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
         parts.append(_img("correlation", "correlation matrix heat map"))
     Rc = correlation(C)
     pairs = []
-    for i in range(14):
-        for j in range(i + 1, 14):
+    order = tuple(cal.joint_order)
+    for i in range(len(order)):
+        for j in range(i + 1, len(order)):
             if np.isfinite(Rc[i, j]) and abs(Rc[i, j]) >= 0.8:
-                pairs.append((abs(Rc[i, j]), JOINT_ORDER[i], JOINT_ORDER[j], Rc[i, j]))
+                pairs.append((abs(Rc[i, j]), order[i], order[j], Rc[i, j]))
     pairs.sort(reverse=True)
     if pairs:
         parts.append("<p>Strongly correlated pairs (|r| &ge; 0.8): " + ", ".join(
@@ -383,7 +387,7 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
         parts.append(_img("weak", "components of the weakest directions"))
     for k, d in enumerate(dirs):
         comp = ", ".join(f"{n} {c:+.2f}" for n, c in d.dominant)
-        moves = ", ".join(f"{n} {m:+.3g} {UNIT_NAME[JOINT_ORDER.index(n)]}" for n, m in d.moves)
+        moves = ", ".join(f"{n} {m:+.3g} {unit_names((n,))[0]}" for n, m in d.moves)
         parts.append(f"<div class='weak'><p><b>#{k + 1}</b> 1 sigma = {d.sigma:.3g} px-equivalent "
                      f"(dominant components: {_esc(comp)}; one sigma along it moves {_esc(moves)} together).</p>"
                      f"<p>{_esc(d.meaning[0].upper() + d.meaning[1:])}.</p><p>To fix it:</p><ul>"
@@ -411,7 +415,7 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
 def _write_figures(cal: Calibration, dataset: Dataset | None, out: Path, dirs: list[WeakDirection]) -> set[str]:
     made = set()
     C, joint = joint_covariance(cal)
-    _fig_correlation(correlation(C), list(JOINT_ORDER), out / FIGURES["correlation"], joint)
+    _fig_correlation(correlation(C), list(cal.joint_order), out / FIGURES["correlation"], joint)
     made.add("correlation")
     ids = [s.id for s in cal.stations]
     status = ["outlier" if s.outlier else ("used" if s.used else "skipped") for s in cal.stations]
@@ -425,7 +429,7 @@ def _write_figures(cal: Calibration, dataset: Dataset | None, out: Path, dirs: l
         norm = np.where(have, np.hypot(res[:, 0], res[:, 1]), np.nan)
         _fig_stations(ids, norm, status, cal.pixel_sigma, out / FIGURES["stations"])
         made.add("stations")
-    _fig_weak(dirs, out / FIGURES["weak"])
+    _fig_weak(dirs, tuple(cal.joint_order), out / FIGURES["weak"])
     made.add("weak")
     if dataset is not None:
         by_id = {s.id: s for s in dataset.stations}

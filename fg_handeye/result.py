@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
+from .camera import Lens, make_lens
 from .dataset import Intrinsics, Setup, _Ctx, _mapping, _number, _vector
 from .geometry import QUAT_NORM_TOL, axis_angle_deg, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
@@ -65,6 +66,11 @@ class Calibration:
     dataset: str | None = None
     timings_s: dict[str, float] = field(default_factory=dict)  # closed_form, lm, covariance [s]
     converged: bool = True           # False: LM stopped at its iteration cap
+    lens: Lens | None = None         # the lens (all of its model's coefficients), None = pinhole
+    lens_estimated: NDArray[np.bool_] | None = None   # per coefficient: estimated (else held)
+    cov_lens: Array | None = None    # (k, k) over the estimated coefficients, in the model's order
+    joint_order: tuple[str, ...] = JOINT_ORDER   # the order of ``covariance``
+    lens_choice: str | None = None   # how the lens model was chosen (``--distortion``)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -115,7 +121,8 @@ class Calibration:
                          "covariance": self.cov_m_T_camera.tolist(),
                          "std": {"rotation_deg": self.std_rotation_deg().tolist(),
                                  "translation_mm": self.std_translation_mm().tolist()}},
-            "intrinsics": {**self.intrinsics.as_dict(), "covariance": self.cov_intrinsics.tolist()},
+            "intrinsics": {**self.intrinsics.as_dict(), "covariance": self.cov_intrinsics.tolist(),
+                           **({"distortion": self._distortion()} if self.lens is not None else {})},
             "point": {"frame": self.setup.point_frame, "position": [float(v) for v in self.w_p_point],
                       "covariance": self.cov_w_p_point.tolist()},
             "initial": {"hand_eye": pose(self.initial.m_T_camera),
@@ -130,7 +137,9 @@ class Calibration:
             "pixel_sigma": {"value": float(self.pixel_sigma), "estimated": bool(self.pixel_sigma_estimated)},
         }
         if self.covariance is not None:
-            doc["joint_covariance"] = {"order": list(JOINT_ORDER), "matrix": self.covariance.tolist()}
+            doc["joint_covariance"] = {"order": list(self.joint_order), "matrix": self.covariance.tolist()}
+        if self.lens_choice:
+            doc["lens_model"] = self.lens_choice
         if self.notes:
             doc["notes"] = list(self.notes)
         if self.iterations is not None:
@@ -139,6 +148,27 @@ class Calibration:
         if self.dataset is not None:
             doc["dataset"] = self.dataset
         return doc
+
+    def _distortion(self) -> dict[str, Any]:
+        """The spec's ``intrinsics.distortion``: model, coefficients, estimated, covariance."""
+        est = (self.lens_estimated if self.lens_estimated is not None
+               else np.zeros(self.lens.model.n, dtype=bool))
+        cov = self.cov_lens if self.cov_lens is not None else np.zeros((0, 0))
+        return {"model": self.lens.name, "coefficients": [float(v) for v in self.lens.coefficients],
+                "estimated": [bool(e) for e in est], "covariance": np.asarray(cov).tolist()}
+
+    def project(self, w_T_m: Array) -> tuple[Array, Array]:
+        """Pixels (n, 2) of the point at the stations ``w_T_m`` through the estimated camera (its
+        lens included), and the depths (n,) [m]."""
+        from .camera import project
+        from .projection import camera_points
+
+        c_p = camera_points(w_T_m, self.m_T_camera, self.w_p_point)
+        return project(c_p, self.intrinsics.vector(), self.lens), c_p[:, 2]
+
+    def std_lens(self) -> Array:
+        """1-sigma of the estimated lens coefficients (model order, estimated ones only)."""
+        return np.sqrt(np.diag(self.cov_lens)) if self.cov_lens is not None else np.zeros(0)
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the result (YAML, or JSON for a ``.json`` path) atomically."""
@@ -231,10 +261,29 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
     if isinstance(ps, dict):
         sigma = _number(ctx, ps.get("value"), "pixel_sigma.value", positive=True)
         estimated = bool(ps.get("estimated", False))
+    lens = lens_est = cov_lens = None
+    dist = doc["intrinsics"].get("distortion") if isinstance(doc["intrinsics"], dict) else None
+    if dist is not None:
+        dist = _mapping(ctx, dist, "intrinsics.distortion")
+        try:
+            lens = make_lens(dist.get("model"), dist.get("coefficients"))
+        except ValueError as e:
+            raise ctx.fail(f"field intrinsics.distortion.{e}") from None
+        est = dist.get("estimated", [False] * lens.model.n)
+        if not isinstance(est, list) or len(est) != lens.model.n or not all(isinstance(e, bool) for e in est):
+            raise ctx.fail(f"field intrinsics.distortion.estimated: expected {lens.model.n} booleans")
+        lens_est = np.array(est, dtype=bool)
+        cov_lens = _matrix(ctx, dist.get("covariance"), int(lens_est.sum()), "intrinsics.distortion.covariance") \
+            if lens_est.any() else np.zeros((0, 0))
     joint = None
+    order = JOINT_ORDER
     jc = doc.get("joint_covariance")
     if isinstance(jc, dict) and jc.get("matrix") is not None:
-        joint = _matrix(ctx, jc["matrix"], 14, "joint_covariance.matrix")
+        names = jc.get("order", list(JOINT_ORDER))
+        if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+            raise ctx.fail("field joint_covariance.order: expected a list of parameter names")
+        order = tuple(names)
+        joint = _matrix(ctx, jc["matrix"], len(order), "joint_covariance.matrix")
     notes = doc.get("notes") or []
     if not isinstance(notes, list) or not all(isinstance(x, str) for x in notes):
         raise ctx.fail("field notes: expected a list of strings")
@@ -247,6 +296,8 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
                        pixel_sigma=sigma, pixel_sigma_estimated=estimated, covariance=joint,
                        notes=tuple(notes), iterations=iters, errors=errs,
                        converged=doc.get("converged") is not False,
+                       lens=lens, lens_estimated=lens_est, cov_lens=cov_lens, joint_order=order,
+                       lens_choice=doc.get("lens_model") if isinstance(doc.get("lens_model"), str) else None,
                        dataset=doc.get("dataset") if isinstance(doc.get("dataset"), str) else None)
 
 
@@ -286,6 +337,15 @@ def summary(cal: Calibration) -> str:
     lines.append("intrinsics (px, 1 sigma):")
     lines.append("  " + "  ".join(f"{n} {v:.2f} +- {s:.2f}" for n, v, s in
                                   zip(Intrinsics.NAMES, cal.intrinsics.vector(), sd)))
+    if cal.lens is not None:
+        est = cal.lens_estimated if cal.lens_estimated is not None else np.zeros(cal.lens.model.n, bool)
+        sd = iter(cal.std_lens())
+        parts = [f"{n} {v:+.5f}" + (f" +- {next(sd):.5f}" if e else " (held)")
+                 for n, v, e in zip(cal.lens.model.COEFFICIENTS, cal.lens.coefficients, est)]
+        lines.append(f"lens ({cal.lens.name}, 1 sigma):")
+        lines.append("  " + "  ".join(parts))
+    else:
+        lines.append("lens: none (ideal pinhole)")
     lines.append(f"point in {cal.setup.point_frame} (1 sigma): {_vec(cal.w_p_point * 1e3, '{:+.2f}')} mm "
                  f"+- {_vec(1e3 * np.sqrt(np.diag(cal.cov_w_p_point)), '{:.2f}')} mm")
     how = ("estimated from the residuals; the covariance is scaled to match"

@@ -122,3 +122,39 @@ def joint_layout(lens_coefficients: tuple[str, ...] = ()) -> Layout:
 
 #: the pinhole fixed-point layout (6 + 5 + 3)
 PINHOLE = joint_layout()
+
+
+def kind_of(name: str) -> str:
+    """The kind of a parameter from its name (for names read back from a result file)."""
+    if name in HAND_EYE_NAMES:
+        return HAND_EYE.kinds[HAND_EYE_NAMES.index(name)]
+    if name in INTRINSICS_NAMES:
+        return "pixel"
+    if name in POINT_NAMES:
+        return "position"
+    return "coefficient"
+
+
+#: one "user unit" per kind, in the parameter's own units, and its name: 1 deg, 1 mm, 1 px,
+#: 0.001 of a lens coefficient, 1 mm
+USER_UNIT = {"rotation": (0.017453292519943295, "deg"), "translation": (1e-3, "mm"), "pixel": (1.0, "px"),
+             "coefficient": (1e-3, "x1e-3"), "position": (1e-3, "mm")}
+
+
+def user_units(names: tuple[str, ...]) -> NDArray[np.float64]:
+    """(L,) the user unit of each parameter, in its own units (multiply to get to them)."""
+    return np.array([USER_UNIT[kind_of(n)][0] for n in names])
+
+
+def unit_names(names: tuple[str, ...]) -> list[str]:
+    return [USER_UNIT[kind_of(n)][1] for n in names]
+
+
+def block_indices(names: tuple[str, ...], block: str) -> list[int]:
+    """Indices of a block's parameters in an order of names (``hand_eye_rotation``,
+    ``hand_eye_translation``, ``intrinsics``, ``lens``, ``point``)."""
+    kinds = {"hand_eye_rotation": HAND_EYE_NAMES[:3], "hand_eye_translation": HAND_EYE_NAMES[3:],
+             "intrinsics": INTRINSICS_NAMES, "point": POINT_NAMES}
+    if block == "lens":
+        return [k for k, n in enumerate(names) if kind_of(n) == "coefficient"]
+    return [names.index(n) for n in kinds[block] if n in names]

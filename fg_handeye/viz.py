@@ -143,8 +143,9 @@ def _station_rows(dataset: Dataset, cal: Calibration) -> list[dict[str, Any]]:
     setup = dataset.setup
     base_T_flange = dataset.base_T_flange()
     w_T_m = moving_frame(setup, base_T_flange)
-    uv_ref, depth = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
+    uv_ref, depth = cal.project(w_T_m)
     ini = cal.initial
+    # the closed form is a pinhole fit (on undistorted pixels where the lens was known)
     uv_cf, _ = project_point(w_T_m, ini.m_T_camera, ini.intrinsics.vector(), ini.w_p_point)
     c_T_w = inv_T(w_T_m @ cal.m_T_camera)
     c_p = np.einsum("nij,j->ni", c_T_w[:, :3, :3], cal.w_p_point) + c_T_w[:, :3, 3]
