@@ -61,7 +61,7 @@ class Direction:
     def message(self) -> str:
         coupled = ""
         if self.coupled:
-            coupled = "; coupled with " + ", ".join(f"{_PRETTY[p]} (correlation {c:+.2f})" for p, c in self.coupled)
+            coupled = "; coupled with " + ", ".join(f"{_pretty(p)} (correlation {c:+.2f})" for p, c in self.coupled)
         return f"weak direction: {self.description}, 1 sigma {self.sigma:.3g} {self.unit}{coupled}. {self.advice}"
 
 
