@@ -722,7 +722,10 @@ def _lens_score(cap: _Capture, pinhole: Calibration) -> tuple[float, float]:
     At the pinhole optimum on its inliers, with the residuals and Jacobians whitened by each
     station's covariance (pixel sigma of the fit, robot noise): ``S = g_k^T [N^-1]_kk g_k`` with
     ``g = A^T r`` and ``N = A^T A`` (+ priors) over the pinhole's free parameters and k1, k2;
-    chi-square with 2 dof where no lens is there."""
+    chi-square with 2 dof where no lens is there.  Where the pixel sigma was estimated from the
+    pinhole's residuals (which hold the lens' misfit too), ``S`` is measured against the
+    variance the residuals keep with the lens, ``(RSS0 - S) / (nu0 - 2)`` (2 F(2, nu0 - 2), for
+    which chi-square 2 is the large-sample bound)."""
     model = camera_model("plumb_bob")
     lens_cap = cap.with_model(model, ("k1", "k2"))
     mask = np.array([s.used for s in pinhole.stations])[cap.index]
@@ -740,6 +743,12 @@ def _lens_score(cap: _Capture, pinhole: Calibration) -> tuple[float, float]:
     k = [free.index(lens_cap.layout.index(name)) for name in ("k1", "k2")]
     Ninv = np.linalg.pinv(N)
     score = float(g[k] @ Ninv[np.ix_(k, k)] @ g[k])
+    if pinhole.pixel_sigma_estimated:
+        # the pinhole's sigma includes what the lens would explain: measure the score against
+        # the residual variance left with the lens (to first order: RSS1 = RSS0 - S sigma0^2)
+        rss0, dof0 = max(float(np.sum(rw**2)), 1e-300), max(cap.residual_dof(mask), 3)
+        rss1 = max(rss0 - score, 1e-12 * rss0)
+        score = score / (rss1 / (dof0 - 2))
     return score, chi2_quantile(LENS_TEST_ALPHA, 2)
 
 

@@ -44,10 +44,15 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     _check_output(args.rerun)
     _check_output(args.report)
     ds = load_dataset(path)
+    if args.camera_info:
+        from .dataset import with_camera_info
+
+        ds = with_camera_info(ds, args.camera_info)
     if args.translation_tol_deg is not None and not args.translation_tol_deg > 0:
         raise InvalidInputError(f"--translation-tol-deg: expected a positive angle, got {args.translation_tol_deg:g}")
     cal = calibrate(ds, Options(robust=not args.no_robust, workers=args.workers,
-                                progress=_progress(args), translation_tol_deg=args.translation_tol_deg))
+                                progress=_progress(args), translation_tol_deg=args.translation_tol_deg,
+                                distortion=args.distortion))
     if args.output:
         cal.save(args.output)
     print(cal.summary())
@@ -179,6 +184,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_calibrate)
 
     c.add_argument("--workers", type=int, default=2, help="processes for marker detection (default 2)")
+    c.add_argument("--distortion", choices=["auto", "none", "k1", "k1k2", "plumb_bob"], default="auto",
+                   help="the lens where the dataset gives none: auto (default: a pinhole unless a radial lens "
+                        "explains the residuals significantly better), none (pinhole), or estimate k1, k1 k2, "
+                        "or k1 k2 p1 p2 (plumb_bob)")
+    c.add_argument("--camera-info", metavar="FILE", help="a ROS camera_info YAML: the camera and lens, held fixed")
     c.add_argument("--translation-tol-deg", type=float, default=None, metavar="DEG",
                    help="stations whose flange orientation is within DEG of the reference's are translations "
                         "(default: the larger of 0.05 deg and 5.7 x robot_sigma.rotation_deg)")
