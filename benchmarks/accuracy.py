@@ -14,7 +14,15 @@ what the robot did:
 - robot_no_sigma: the same without pixel_sigma;
 - small_sigma / large_sigma: pixel_sigma stated 4x smaller / larger than the real noise;
 - wrong_hint: the first station of the file is a rotation hinted `translation`;
-- distortion_auto: baseline run with `--distortion auto` once the lens lands (see --distortion).
+- lens_fixed (with --lens): a random plumb_bob lens with k3 (k1 in [-0.4, 0.1], k2 in [-0.1,
+  0.25], p1, p2 up to 1e-3, k3 up to 0.05) held fixed from the dataset's `camera.distortion`, the
+  intrinsics from a noisy prior as in camera_prior;
+- lens_estimated (with --lens): a random lens without k3, nothing about it in the file, estimated
+  with `--distortion plumb_bob` (k1 k2 p1 p2, no prior);
+- lens_auto (with --lens): the same scenes calibrated with the default `--distortion auto`.
+
+Every case without a lens runs with the default `--distortion auto`: the column "lens" is the
+share of scenes where auto chose a lens (on pinhole scenes: false alarms).
 
 Each scene is written to a file and calibrated from it as a user would. The bound is
 benchmarks/yardstick.py (numpy only, no estimator code) at the TRUE values with the true pixel
@@ -43,18 +51,39 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import yardstick  # noqa: E402
 
 from fg_handeye import calibrate, load_dataset  # noqa: E402
+from fg_handeye.calibrate import Options  # noqa: E402
+from fg_handeye.simulate import random_lens  # noqa: E402
 from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma, save_dataset  # noqa: E402
 from fg_handeye.geometry import pose_error  # noqa: E402
 from fg_handeye.simulate import random_scene  # noqa: E402
 
 CASES = ("baseline", "camera_prior", "robot", "robot_no_sigma", "small_sigma", "large_sigma", "wrong_hint")
+LENS_CASES = ("lens_fixed", "lens_estimated", "lens_auto")
+#: rotation stations put the point up to this fraction of the image size from the reference pixel
+LENS_VIEW_SPREAD = 0.9
+#: what lens_estimated asks for (--distortion)
+LENS_ESTIMATED_MODE = "plumb_bob"
 ROBOT = RobotSigma(rotation_rad=math.radians(0.03), translation_m=0.3e-3)
 #: the targets of issue 8 (NEES of a 6- and a 5-dof Gaussian: 6 and 5)
 NEES_HE, NEES_K, RATIO, FLAGGED = (4.5, 8.0), (3.5, 7.0), 1.1, 0.01
 
 
 def make_case(case: str, rng: np.random.Generator):
-    """(dataset, truth, bound keywords) of one scene of ``case``."""
+    """(dataset, truth, bound keywords, calibration options) of one scene of ``case``."""
+    if case in LENS_CASES:
+        lens = random_lens(rng, k3=case == "lens_fixed")
+        # a lens capture spreads the point over the image (what the observability advice asks)
+        ds, truth = random_scene(rng, lens=lens, view_spread=LENS_VIEW_SPREAD)
+        if case == "lens_fixed":
+            w, h = ds.image_size
+            K = truth.intrinsics.vector()
+            sig = np.array([0.01 * K[0], 0.01 * K[1], 0.2, 0.01 * w, 0.01 * h])
+            prior = Intrinsics.from_vector(K + rng.normal(0.0, sig))
+            ds = replace(ds, camera=CameraPrior(intrinsics=prior, sigma=sig, lens=lens))
+            return ds, truth, dict(camera_sigma=sig, lens=lens.coefficients), Options()
+        options = Options(distortion=LENS_ESTIMATED_MODE) if case == "lens_estimated" else Options()
+        # the bound of the model actually estimated: its free coefficients are read from the result
+        return ds, truth, dict(lens=lens.coefficients, lens_free="estimated"), options
     kw = {}
     if case in ("robot", "robot_no_sigma"):
         kw = dict(robot_sigma=ROBOT, write_pixel_sigma=case == "robot")
@@ -86,22 +115,25 @@ def make_case(case: str, rng: np.random.Generator):
         ds = replace(ds, stations=tuple([first] + st))
         perm = [k] + [i for i in range(len(st) + 1) if i != k]
         truth = replace(truth, outliers=None if truth.outliers is None else truth.outliers[perm])
-    return ds, truth, bound_kw
+    return ds, truth, bound_kw, Options()
 
 
 def run_case(case: str, n_scenes: int, seed: int, tmp: Path) -> dict:
-    rng = np.random.default_rng([seed, CASES.index(case) if case in CASES else 99])
+    rng = np.random.default_rng([seed, (CASES + LENS_CASES).index(case)])
     rows, failures = [], []
     t0 = time.perf_counter()
     for k in range(n_scenes):
-        ds, truth, bkw = make_case(case, rng)
+        ds, truth, bkw, options = make_case(case, rng)
         path = tmp / f"{case}{k}.{'json' if k % 2 else 'yaml'}"
         save_dataset(ds, path)
         try:
-            cal = calibrate(load_dataset(path))
+            cal = calibrate(load_dataset(path), options)
         except Exception as e:  # a failure is a result of the benchmark, not a crash
             failures.append(f"{case} scene {k}: {type(e).__name__}: {e}")
             continue
+        if bkw.get("lens_free") == "estimated":
+            est = cal.lens_estimated if cal.lens is not None else np.zeros(5, bool)
+            bkw = dict(bkw, lens_free=est)
         crb = yardstick.bound(ds.setup.value, ds.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(),
                               truth.w_p_point, truth.pixel_sigma, **bkw)
         xi1 = pose_error(cal.m_T_camera, truth.m_T_camera)
@@ -115,7 +147,7 @@ def run_case(case: str, n_scenes: int, seed: int, tmp: Path) -> dict:
             nees_k=dk @ np.linalg.solve(cal.cov_intrinsics, dk),
             flagged=flagged, n=len(ds.stations), estimated=cal.pixel_sigma_estimated,
             warned=any("pixel_sigma" in n and "residuals show" in n for n in cal.notes),
-            converged=cal.converged))
+            converged=cal.converged, lens=cal.lens is not None and bool(np.any(cal.lens_estimated))))
     col = lambda key: np.array([r[key] for r in rows], dtype=float)  # noqa: E731
     out = dict(case=case, scenes=n_scenes, ok=len(rows), failures=failures, seconds=time.perf_counter() - t0)
     if rows:
@@ -127,7 +159,7 @@ def run_case(case: str, n_scenes: int, seed: int, tmp: Path) -> dict:
             nees_he=float(np.mean(col("nees_he"))), nees_k=float(np.mean(col("nees_k"))),
             med_he=float(np.median(col("nees_he"))), med_k=float(np.median(col("nees_k"))),
             flagged=float(col("flagged").sum() / col("n").sum()), warned=float(np.mean(col("warned"))),
-            not_converged=int(np.sum(~col("converged").astype(bool))),
+            not_converged=int(np.sum(~col("converged").astype(bool))), lens_share=float(np.mean(col("lens"))),
             crb_rot_deg=float(np.degrees(np.median(np.sqrt(col("rot_bound"))))),
             crb_tra_mm=float(1e3 * np.median(np.sqrt(col("tra_bound")))))
     return out
@@ -154,6 +186,8 @@ def judge(r: dict) -> list[str]:
         miss.append("warning")
     if r["not_converged"]:
         miss.append("LM cap")
+    if r["case"] in CASES and r["lens_share"] > 0.02:
+        miss.append("auto chose a lens")
     return miss
 
 
@@ -161,11 +195,12 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenes", type=int, default=100, help="scenes per case")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--cases", default=",".join(CASES), help="comma-separated: " + ", ".join(CASES))
+    p.add_argument("--cases", default=None, help="comma-separated: " + ", ".join(CASES + LENS_CASES))
+    p.add_argument("--lens", action="store_true", help="the lens cases (" + ", ".join(LENS_CASES) + ")")
     a = p.parse_args()
-    cases = [c for c in a.cases.split(",") if c]
+    cases = [c for c in (a.cases or ",".join(LENS_CASES if a.lens else CASES)).split(",") if c]
     for c in cases:
-        if c not in CASES:
+        if c not in CASES + LENS_CASES:
             p.error(f"unknown case {c!r}")
     results = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -174,7 +209,7 @@ def main() -> int:
     print(f"fg_handeye accuracy benchmark: {a.scenes} random scenes per case (seed {a.seed}); "
           f"bound: benchmarks/yardstick.py at the truth")
     print(f"{'case':16s}{'ok':>8s}{'rot/CRB':>9s}{'tra/CRB':>9s}{'(closed form)':>15s}"
-          f"{'NEES he (med)':>16s}{'NEES K (med)':>15s}{'flagged':>9s}{'warned':>8s}{'s':>7s}  verdict")
+          f"{'NEES he (med)':>16s}{'NEES K (med)':>15s}{'flagged':>9s}{'warned':>8s}{'lens':>6s}{'s':>6s}  verdict")
     all_ok = True
     for r in results:
         miss = judge(r)
@@ -185,13 +220,14 @@ def main() -> int:
         print(f"{r['case']:16s}{r['ok']:>4d}/{r['scenes']:<3d}{r['ratio_rot']:9.3f}{r['ratio_tra']:9.3f}"
               f"{r['ratio_rot0']:7.2f}/{r['ratio_tra0']:<7.2f}"
               f"{r['nees_he']:8.2f} ({r['med_he']:5.2f}){r['nees_k']:8.2f} ({r['med_k']:4.2f})"
-              f"{100 * r['flagged']:8.2f}%{100 * r['warned']:7.0f}%{r['seconds']:7.0f}  "
+              f"{100 * r['flagged']:8.2f}%{100 * r['warned']:7.0f}%{100 * r['lens_share']:5.0f}%{r['seconds']:6.0f}  "
               f"{'ok' if not miss else 'MISSED: ' + ', '.join(miss)}")
     for r in results:
         for f in r["failures"][:5]:
             print("  FAILED", f)
-    print("targets: rot/CRB, tra/CRB <= 1.1; NEES hand-eye 4.5-8, intrinsics 3.5-7 (not for large_sigma, which keeps "
-          "the stated larger sigma); flagged <= 1 %; no exits; small/large_sigma warn in every scene")
+    print("targets: rot/CRB, tra/CRB <= 1.1 (bound of the model estimated; for lens_auto the lens_estimated bound); "
+          "NEES hand-eye 4.5-8, intrinsics 3.5-7 (not for large_sigma, which keeps the stated larger sigma); "
+          "flagged <= 1 %; no exits; small/large_sigma warn in every scene; auto chooses a lens in <= 2 % of pinhole scenes")
     print("targets met" if all_ok else "TARGETS MISSED")
     return 0 if all_ok else 1
 

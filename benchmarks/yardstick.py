@@ -52,37 +52,59 @@ def _inv(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def _plumb_bob(x: np.ndarray, y: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's radial-tangential distortion (k1 k2 p1 p2 k3), written out from its documentation."""
+    k1, k2, p1, p2, k3 = c
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+            y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y)
+
+
 def pixels(setup: str, base_T_flange: np.ndarray, hand_eye: np.ndarray, K: np.ndarray,
-           point: np.ndarray) -> np.ndarray:
+           point: np.ndarray, lens: np.ndarray | None = None) -> np.ndarray:
     """(n, 2) pixels of the point. eye_in_hand: hand_eye = flange_T_camera, point in base;
-    eye_to_hand: hand_eye = base_T_camera, point in flange."""
+    eye_to_hand: hand_eye = base_T_camera, point in flange; ``lens``: plumb_bob k1 k2 p1 p2 k3."""
     ph = np.r_[point, 1.0]
     if setup == "eye_in_hand":
         camera_T_base = _inv(base_T_flange @ hand_eye)
         c = camera_T_base @ ph
     else:
         c = (_inv(hand_eye) @ base_T_flange) @ ph
-    x, y, z = c[:, 0], c[:, 1], c[:, 2]
+    x, y = c[:, 0] / c[:, 2], c[:, 1] / c[:, 2]
+    if lens is not None:
+        x, y = _plumb_bob(x, y, lens)
     fx, fy, s, cx, cy = K
-    return np.stack([fx * x / z + s * y / z + cx, fy * y / z + cy], axis=1)
+    return np.stack([fx * x + s * y + cx, fy * y + cy], axis=1)
 
 
 def bound(setup: str, base_T_flange: np.ndarray, hand_eye: np.ndarray, K: np.ndarray, point: np.ndarray,
           sigma_px: float, *, camera_sigma: np.ndarray | str | None = None,
-          robot_sigma: tuple[float, float] | None = None) -> np.ndarray:
-    """The (14, 14) Cramer-Rao bound of [hand-eye, intrinsics, point].
+          robot_sigma: tuple[float, float] | None = None, lens: np.ndarray | None = None,
+          lens_free: np.ndarray | None = None) -> np.ndarray:
+    """The Cramer-Rao bound of [hand-eye 6, intrinsics 5, point 3] (14, 14), or with estimated
+    lens coefficients [hand-eye 6, intrinsics 5, lens (the free ones), point 3].
 
     camera_sigma: None (no prior), ``"fixed"`` (intrinsics known), or (5,) prior std-devs [px].
-    robot_sigma: None (poses exact) or (rotation rad, translation m) per axis of base_T_flange."""
+    robot_sigma: None (poses exact) or (rotation rad, translation m) per axis of base_T_flange.
+    lens: the true plumb_bob coefficients (k1 k2 p1 p2 k3), None = pinhole; lens_free: which of
+    them are estimated (without a prior), the rest known."""
     n = len(base_T_flange)
-    h = np.r_[[1e-6] * 6, [1e-4] * 5, [1e-6] * 3]
+    lens_free = np.zeros(5, bool) if lens_free is None else np.asarray(lens_free, bool)
+    m = int(lens_free.sum())
+    L = N_THETA + m
+    h = np.r_[[1e-6] * 6, [1e-4] * 5, [1e-7] * m, [1e-6] * 3]
 
     def f(d: np.ndarray) -> np.ndarray:
-        return pixels(setup, base_T_flange, hand_eye @ exp_se3(d[:6]), K + d[6:11], point + d[11:])
+        c = None
+        if lens is not None:
+            c = np.array(lens, float).copy()
+            c[lens_free] += d[11:11 + m]
+        return pixels(setup, base_T_flange, hand_eye @ exp_se3(d[:6]), K + d[6:11], point + d[11 + m:], c)
 
-    J = np.empty((n, 2, N_THETA))
-    for j in range(N_THETA):
-        e = np.zeros(N_THETA)
+    J = np.empty((n, 2, L))
+    for j in range(L):
+        e = np.zeros(L)
         e[j] = h[j]
         J[:, :, j] = (f(e) - f(-e)) / (2 * h[j])
     C = np.broadcast_to(np.eye(2) * sigma_px**2, (n, 2, 2)).copy()
@@ -91,14 +113,14 @@ def bound(setup: str, base_T_flange: np.ndarray, hand_eye: np.ndarray, K: np.nda
         for j in range(6):
             e = np.zeros(6)
             e[j] = 1e-6
-            up = pixels(setup, base_T_flange @ exp_se3(e), hand_eye, K, point)
-            dn = pixels(setup, base_T_flange @ exp_se3(-e), hand_eye, K, point)
+            up = pixels(setup, base_T_flange @ exp_se3(e), hand_eye, K, point, lens)
+            dn = pixels(setup, base_T_flange @ exp_se3(-e), hand_eye, K, point, lens)
             B[:, :, j] = (up - dn) / 2e-6
         S = np.diag([robot_sigma[0] ** 2] * 3 + [robot_sigma[1] ** 2] * 3)
         C += np.einsum("nak,kl,nbl->nab", B, S, B)
     Ci = np.linalg.inv(C)
     N = np.einsum("nap,nab,nbq->pq", J, Ci, J)
-    free = np.ones(N_THETA, dtype=bool)
+    free = np.ones(L, dtype=bool)
     if isinstance(camera_sigma, str):
         if camera_sigma != "fixed":
             raise ValueError(camera_sigma)
@@ -107,6 +129,6 @@ def bound(setup: str, base_T_flange: np.ndarray, hand_eye: np.ndarray, K: np.nda
         sig = np.asarray(camera_sigma, float)
         free[6:11] = sig > 0
         N[6:11, 6:11] += np.diag(np.where(sig > 0, 1.0 / np.maximum(sig, 1e-300) ** 2, 0.0))
-    out = np.zeros((N_THETA, N_THETA))
+    out = np.zeros((L, L))
     out[np.ix_(free, free)] = np.linalg.inv(N[np.ix_(free, free)])
     return 0.5 * (out + out.T)

@@ -27,9 +27,10 @@ Array = NDArray[np.float64]
 #: coefficient makes at the image corner, in px)
 WEAK = {"rotation_deg": 1.0, "translation_mm": 10.0, "focal_rel": 0.02, "principal_rel": 0.03,
         "point_mm": 10.0, "lens_corner_px": 2.0}
-#: 1-sigma above which the capture does not determine the direction at all (lens: a displacement
-#: at the corner of a tenth of the image diagonal is no knowledge of the lens)
-UNDETERMINED = {"rotation_deg": 30.0, "translation_mm": 1000.0, "lens_corner_rel": 0.1}
+#: 1-sigma above which the capture does not determine the direction at all.  (A lens coefficient
+#: is never "undetermined" here: a poorly known one is named as weak, and its uncertainty is in
+#: every other error bar; a singular one fails in the graph.)
+UNDETERMINED = {"rotation_deg": 30.0, "translation_mm": 1000.0}
 
 _AXES = ("x", "y", "z")
 _PRETTY = {"rx": "hand-eye rotation about camera x", "ry": "hand-eye rotation about camera y",
@@ -141,7 +142,6 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
     if cal.lens is not None:
         est = cal.lens_estimated if cal.lens_estimated is not None else np.zeros(cal.lens.model.n, bool)
         corner = _corner_sensitivity(cal, image_size)
-        diag = math.hypot(w_img, h_img)
         for k, (name, e) in enumerate(zip(cal.lens.model.COEFFICIENTS, est)):
             if not e or name not in order:
                 continue
@@ -153,8 +153,7 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
             out.append(Direction(
                 block="lens", description=f"the lens coefficient {name} (1 sigma {sd[j]:.3g}; at the image corner)",
                 sigma=px, unit="px", vector=vec, coupled=coupled,
-                advice=_advice([(name, 1.0)], coupled, cal.setup), weak=px > WEAK["lens_corner_px"],
-                undetermined=px > UNDETERMINED["lens_corner_rel"] * diag))
+                advice=_advice([(name, 1.0)], coupled, cal.setup), weak=px > WEAK["lens_corner_px"]))
     out.sort(key=lambda d: (not d.undetermined, not d.weak, -d.sigma))
     return out
 

@@ -73,3 +73,42 @@ def test_the_yardstick_sees_a_wrong_model():
     graph_crb = covariance_at(prob, Estimate(m_T_c=truth.m_T_camera, K=K, w_p=truth.w_p_point))
     without_robot = yardstick.bound(ds.setup.value, bTf, truth.m_T_camera, K, truth.w_p_point, truth.pixel_sigma)
     assert _relative_difference(graph_crb, without_robot, np.ones(14, bool)) > 1e-2
+
+
+@pytest.mark.parametrize("case", ["lens_estimated", "lens_fixed_k3"])
+def test_the_yardstick_agrees_with_the_graph_through_a_lens(case):
+    """Through a lens: Cal3DS2 with k1 k2 p1 p2 estimated, and the custom factor (plumb_bob with
+    k3, held fixed, intrinsics from a prior): the yardstick's own plumb_bob against the graph."""
+    from fg_handeye.camera import make_lens
+    from fg_handeye.projection import camera_model
+    from fg_handeye.simulate import random_lens
+
+    rng = np.random.default_rng(11 if case == "lens_estimated" else 12)
+    worst = 0.0
+    for _ in range(3):
+        lens = random_lens(rng, k3=case == "lens_fixed_k3")
+        ds, truth = random_scene(rng, lens=lens)
+        bTf = ds.base_T_flange()
+        K = truth.intrinsics.vector()
+        model = camera_model("plumb_bob", k3=case == "lens_fixed_k3")
+        cal = model.vector(K, lens)
+        if case == "lens_estimated":
+            sig = np.r_[[np.inf] * 5, [np.inf] * 4]
+            free5 = np.array([True, True, True, True, False])
+            cam_sigma = None
+        else:
+            cam_sigma = np.array([5.0, 5.0, 0.5, 3.0, 3.0])
+            sig = np.r_[cam_sigma, [0.0] * 5]
+            free5 = None
+        prob = Problem(w_T_m=moving_frame(ds.setup, bTf), uv_px=ds.uv_px(), pixel_sigma=truth.pixel_sigma,
+                       camera_model=model, camera_prior=cal, camera_prior_sigma=sig)
+        g = covariance_at(prob, Estimate(m_T_c=truth.m_T_camera, K=cal, w_p=truth.w_p_point))
+        own = yardstick.bound(ds.setup.value, bTf, truth.m_T_camera, K, truth.w_p_point, truth.pixel_sigma,
+                              camera_sigma=cam_sigma, lens=lens.coefficients, lens_free=free5)
+        lay = model.layout
+        if case == "lens_estimated":
+            keep = np.arange(lay.size)                      # same order, same size
+        else:                                               # the graph carries the held lens too
+            keep = np.r_[lay.indices("hand_eye"), lay.indices("intrinsics"), lay.indices("point")]
+        worst = max(worst, _relative_difference(g[np.ix_(keep, keep)], own, np.ones(len(keep), bool)))
+    assert worst < 1e-4, worst
