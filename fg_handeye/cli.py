@@ -136,6 +136,55 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_import_bag(args: argparse.Namespace) -> int:
+    from .dataset import Marker, Setup
+    from .rosbag_import import ImportOptions, import_bag
+
+    marker = None
+    if args.marker == "aruco":
+        marker = Marker(type="aruco", dictionary=args.dictionary, id=args.marker_id)
+    elif args.marker == "dot":
+        marker = Marker(type="dot", polarity=args.polarity)
+    if args.marker == "aruco" and not args.dictionary.startswith("DICT_"):
+        raise InvalidInputError(f"--dictionary: expected an OpenCV dictionary name such as DICT_4X4_50, "
+                                f"got {args.dictionary!r}")
+    target = None
+    if args.target:
+        if args.target_cols is None or args.target_rows is None or args.target_square is None:
+            raise InvalidInputError("--target: give --target-cols, --target-rows and --target-square")
+        target = {"type": args.target, "cols": args.target_cols, "rows": args.target_rows,
+                  "square": args.target_square}
+        if args.target == "charuco":
+            if args.target_marker is None:
+                raise InvalidInputError("--target charuco: give --target-marker (the marker side, m)")
+            target.update(marker=args.target_marker, dictionary=args.target_dictionary)
+    for name in ("still_mm", "still_deg", "min_still_s", "max_offset_ms"):
+        if not getattr(args, name) > 0:
+            raise InvalidInputError(f"--{name.replace('_', '-')}: expected a positive number")
+    opts = ImportOptions(setup=Setup(args.setup), image_topic=args.image_topic,
+                         camera_info_topic=args.camera_info_topic, pose_topic=args.pose_topic,
+                         base_frame=args.base_frame, flange_frame=args.flange_frame, still_mm=args.still_mm,
+                         still_deg=args.still_deg, min_still_s=args.min_still_s,
+                         max_offset_ms=args.max_offset_ms, marker=marker, target=target, force=args.force)
+    print(import_bag(args.bag, args.output, opts).summary())
+    return 0
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from .export import export
+    from .files import write_text_atomic
+    from .result import load_result
+
+    _check_output(args.output)
+    out = export(load_result(args.result), args.fmt, parent_frame=args.parent_frame, child_frame=args.child_frame)
+    if args.output:
+        write_text_atomic(args.output, out.text)
+        print(f"{out.format}: {out.parent_frame} -> {out.child_frame} written to {args.output}")
+    else:
+        sys.stdout.write(out.text)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fg-handeye", description="Hand-eye calibration from one fixed point, "
                                 "with covariances (closed form + GTSAM factor graph).")
@@ -192,6 +241,42 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", type=float, default=2.0, help="image noise, 1 sigma [grey levels]")
     s.add_argument("--image-format", choices=["png", "jpg"], default="png")
     s.set_defaults(func=_cmd_simulate)
+
+    b = sub.add_parser("import-bag", help="a ROS 1 .bag or ROS 2 bag folder to a dataset folder (dataset.yaml + images/)")
+    b.add_argument("bag", help="ROS 1 .bag file or ROS 2 bag folder (sqlite3 or mcap)")
+    b.add_argument("-o", "--output", required=True, help="dataset folder to write (must not exist, or be empty)")
+    b.add_argument("--force", action="store_true", help="replace an existing output folder")
+    b.add_argument("--setup", choices=["eye_in_hand", "eye_to_hand"], default="eye_in_hand")
+    b.add_argument("--image-topic", help="sensor_msgs/Image or CompressedImage topic (default: the only one)")
+    b.add_argument("--camera-info-topic", help="sensor_msgs/CameraInfo topic (default: beside the image topic)")
+    b.add_argument("--pose-topic", help="geometry_msgs/PoseStamped flange poses instead of /tf")
+    b.add_argument("--base-frame", help="tf base frame (default base_link)")
+    b.add_argument("--flange-frame", default="tool0", help="tf flange frame (default tool0)")
+    b.add_argument("--still-mm", type=float, default=0.5, help="a still stretch stays within this [mm] (0.5)")
+    b.add_argument("--still-deg", type=float, default=0.1, help="... and this [deg] of its first pose (0.1)")
+    b.add_argument("--min-still-s", type=float, default=0.5, help="shortest still stretch [s] (0.5)")
+    b.add_argument("--max-offset-ms", type=float, default=50.0,
+                   help="largest time from an image to the nearest pose sample [ms] (50)")
+    b.add_argument("--marker", choices=["aruco", "dot"], help="what the images show (the dataset's marker)")
+    b.add_argument("--dictionary", default="DICT_4X4_50", help="ArUco dictionary (DICT_4X4_50)")
+    b.add_argument("--marker-id", type=int, default=0, help="ArUco marker id (0)")
+    b.add_argument("--polarity", choices=["dark", "bright"], default="dark", help="dot polarity (dark)")
+    b.add_argument("--target", choices=["checkerboard", "charuco"], help="a board instead of a marker")
+    b.add_argument("--target-cols", type=int, help="inner corners along the board's x")
+    b.add_argument("--target-rows", type=int, help="inner corners along the board's y")
+    b.add_argument("--target-square", type=float, help="square side [m]")
+    b.add_argument("--target-marker", type=float, help="charuco marker side [m]")
+    b.add_argument("--target-dictionary", default="DICT_6X6_250", help="charuco dictionary (DICT_6X6_250)")
+    b.set_defaults(func=_cmd_import_bag)
+
+    e = sub.add_parser("export", help="a result's hand-eye pose as a ROS static transform, launch file, URDF, ...")
+    e.add_argument("result", help="result v1 file (YAML or JSON)")
+    e.add_argument("--as", dest="fmt", required=True,
+                   choices=["static-tf", "ros2-launch", "ros1-launch", "easy-handeye", "urdf", "tf-yaml", "json"])
+    e.add_argument("-o", "--output", help="write here (default: standard output)")
+    e.add_argument("--parent-frame", help="tf parent (default tool0 for eye_in_hand, base_link for eye_to_hand)")
+    e.add_argument("--child-frame", help="tf child (default camera_optical_frame)")
+    e.set_defaults(func=_cmd_export)
     return p
 
 
