@@ -85,6 +85,7 @@ class StationInfo:
 
     id: str
     stamp_ns: int          # the image's header stamp
+    time_s: float          # the same, from the bag's first message
     pose_offset_ms: float  # image stamp to the farthest of the nearest samples of each moving link
     still_s: float         # duration of its still stretch
     image: str             # path relative to the dataset
@@ -120,7 +121,7 @@ class BagImport:
                  f"{self.image_topic} and {self.n_pose_samples} poses ({self.pose_source})",
                  f"camera: {self.camera_note}"]
         for s in self.stations:
-            lines.append(f"  {s.id}: {s.image} at {s.stamp_ns * 1e-9:.3f} s, still {s.still_s:.2f} s, "
+            lines.append(f"  {s.id}: {s.image} at {s.time_s:.3f} s, still {s.still_s:.2f} s, "
                          f"pose offset {s.pose_offset_ms:.1f} ms")
         for k in self.skipped:
             lines.append(f"  skipped stretch {k.start_s:.2f}-{k.end_s:.2f} s: {k.reason}")
@@ -750,7 +751,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
             del st_doc["pixel"]  # no pixel yet: the image is detected at calibration
             st_doc["bag"] = {"stamp_ns": int(stamps[idx]), "pose_offset_ms": round(offset, 4),
                              "still_s": round(dur, 4)}
-            infos.append(StationInfo(id=sid[idx], stamp_ns=int(stamps[idx]) - bag.start_ns,
+            infos.append(StationInfo(id=sid[idx], stamp_ns=int(stamps[idx]), time_s=rel(stamps[idx]),
                                      pose_offset_ms=offset, still_s=dur, image=names[idx]))
         files.write_document(doc, tmp / DATASET_NAME)
         _publish(tmp, out)

@@ -36,6 +36,7 @@ class BagSpec:
     pose_topic: bool = False            # also publish /tool_pose (PoseStamped, base_link)
     image_topic: str = "/camera/image_raw"
     info_topic: str = "/camera/camera_info"
+    drop_images_of: tuple[int, ...] = ()  # stations whose still images are not published
     skip_static: bool = False           # leave /tf_static out (frames then never connect)
     extra: list[tuple[str, str, bytes]] = field(default_factory=list)  # (topic, msgtype, raw) written at start
     seed: int = 0
@@ -207,6 +208,8 @@ def write_bag(path: str | Path, base_T_flange: np.ndarray, spec: BagSpec,
             if spec.pose_topic:
                 w.write("/tool_pose", "geometry_msgs/msg/PoseStamped", stamp, msgs.pose(stamp, "base_link", T))
         else:
+            if station in spec.drop_images_of:
+                continue
             n_images += 1
             if spec.encoding == "compressed":
                 data, fmt = encoded_of(station) if station is not None else encoded_of(-1)
