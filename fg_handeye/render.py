@@ -396,12 +396,15 @@ def _size(image_size) -> tuple[int, int]:
 __all__ = ["render_marker", "dot_image_centre", "random_camera_T_marker", "marker_extent", "BLACK", "WHITE", "BACKGROUND"]
 
 
-def write_image(path: str | os.PathLike, image: NDArray[np.uint8]) -> None:
-    """Write a grey image as PNG (compression 9) or JPEG (quality 92), by the path's suffix, atomically."""
+def write_image(path: str | os.PathLike, image: NDArray[np.uint8], *, png_compression: int = 9) -> None:
+    """Write a grey image as PNG (compression ``png_compression``, 0-9) or JPEG (quality 92), by the
+    path's suffix, atomically.  (Level 1 encodes a noisy 1280x720 image about 6x faster than 9, for
+    files about 7 % larger.)"""
     import cv2
 
     path = Path(path)
-    params = [cv2.IMWRITE_JPEG_QUALITY, 92] if path.suffix.lower() in (".jpg", ".jpeg") else [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    params = ([cv2.IMWRITE_JPEG_QUALITY, 92] if path.suffix.lower() in (".jpg", ".jpeg")
+              else [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)])
     ok, buf = cv2.imencode(path.suffix, image, params)
     if not ok:
         raise InvalidInputError(f"{path}: cannot encode the image")

@@ -4,7 +4,7 @@
 streaming passes and writes a dataset folder (``dataset.yaml`` + ``images/``):
 
 1. poses, image stamps and the first camera_info (no image is kept in memory);
-2. the chosen images only, decoded and written one at a time.
+2. the chosen images only (one indexed read each), decoded and written one at a time.
 
 ROS conventions are translated here and nowhere else:
 
@@ -30,6 +30,7 @@ import math
 import os
 import shutil
 import tempfile
+import time
 from array import array
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -57,6 +58,8 @@ DISTORTION_COEFFS = {"plumb_bob": (4, 5), "rational_polynomial": (8,), "equidist
 #: a run shorter than --min-still-s but at least this share of it is reported as a skipped
 #: stretch; shorter runs are motion (an arm passing slowly through the tolerance)
 SHORT_STILL_SHARE = 0.25
+#: zlib level of the PNGs written from raw images: 1 is ~6x faster than 9 for ~7 % larger files
+PNG_COMPRESSION = 1
 QUAT_TOL = 1e-3  # as the spec's: a quaternion whose norm is off by more is an input error
 
 
@@ -115,6 +118,7 @@ class BagImport:
     pose_source: str
     camera_note: str
     notes: tuple[str, ...] = ()
+    timings_s: dict[str, float] = field(default_factory=dict)  # poses_and_stamps, images [s]
 
     def summary(self) -> str:
         lines = [f"imported {self.bag}: {len(self.stations)} stations from {self.n_images} images on "
@@ -496,7 +500,7 @@ def _write_image(bag: _Bag, topic: str, conn_type: str, stamp: int, msg: Any, fo
 
         img = _decode_raw(bag, topic, stamp, msg)
         name = f"images/{sid}.png"
-        write_image(folder / name, img)
+        write_image(folder / name, img, png_compression=PNG_COMPRESSION)
         return name, (img.shape[1], img.shape[0])
     data = np.asarray(msg.data, dtype=np.uint8).tobytes()
     kind = _compressed_kind(data)
@@ -626,7 +630,9 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
         tf_conns = bag.require("/tf", TF_TYPES, "poses of --base-frame -> --flange-frame")
         static_conns = bag.require("/tf_static", TF_TYPES, "") if "/tf_static" in bag.topics else []
 
+    clock = time.perf_counter()
     p1 = _read_poses_and_stamps(bag, opt, image_conns, info_conns, pose_conns, tf_conns, static_conns)
+    timings = {"poses_and_stamps": time.perf_counter() - clock}
     if p1.camera_info_changed:
         notes.append(f"{info_topic}: K changes during the bag; the first camera_info is used")
     stamps = np.frombuffer(p1.image_stamps, dtype=np.int64)
@@ -706,6 +712,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
         notes.append(f"{n_motion} images not used (during motion, or besides the chosen one of a stretch)")
 
     # --- pass 2: the chosen images, into a temporary folder beside the output
+    clock = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     try:
         (tmp / "images").mkdir()
@@ -713,18 +720,18 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
         names: dict[int, str] = {}
         size: tuple[int, int] | None = None
         # a chosen image is found again by its bag time and header stamp
-        want = {(int(times[i]), int(stamps[i])): i for i in idxs.tolist()}
-        for conn, t_bag, msg in bag.messages(image_conns, start=int(times[idxs].min()),
-                                             stop=int(times[idxs].max()) + 1):
-            idx = want.get((t_bag, _stamp(msg.header)))
-            if idx is None or idx in names:
-                continue
-            name, wh = _write_image(bag, image_topic, conn.msgtype, _stamp(msg.header), msg, tmp, sid[idx])
-            if size is not None and wh != size:
-                raise InvalidInputError(f"{bag.path}: topic {image_topic}: image {name} is {wh[0]}x{wh[1]}, "
-                                        f"the first was {size[0]}x{size[1]}")
-            size = size or wh
-            names[idx] = name
+        # (one indexed read per chosen image: the bag is not read a second time in full)
+        for idx in idxs.tolist():
+            t = int(times[idx])
+            for conn, _, msg in bag.messages(image_conns, start=t, stop=t + 1):
+                if idx in names or _stamp(msg.header) != stamps[idx]:
+                    continue
+                name, wh = _write_image(bag, image_topic, conn.msgtype, _stamp(msg.header), msg, tmp, sid[idx])
+                if size is not None and wh != size:
+                    raise InvalidInputError(f"{bag.path}: topic {image_topic}: image {name} is {wh[0]}x{wh[1]}, "
+                                            f"the first was {size[0]}x{size[1]}")
+                size = size or wh
+                names[idx] = name
         if len(names) != used:
             raise InvalidInputError(f"{bag.path}: topic {image_topic}: the second reading found "
                                     f"{len(names)} of {used} chosen images")
@@ -755,6 +762,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
                                      pose_offset_ms=offset, still_s=dur, image=names[idx]))
         files.write_document(doc, tmp / DATASET_NAME)
         _publish(tmp, out)
+        timings["images"] = time.perf_counter() - clock
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -762,7 +770,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
     return BagImport(bag=bag.path, dataset_path=path, dataset=replace(ds, path=path), stations=tuple(infos),
                      skipped=tuple(skipped), n_images=len(stamps), n_pose_samples=len(grid),
                      image_topic=image_topic, pose_source=pose_source, camera_note=camera_note,
-                     notes=tuple(notes))
+                     notes=tuple(notes), timings_s=timings)
 
 
 __all__ = ["ImportOptions", "BagImport", "StationInfo", "Skipped", "import_bag", "still_runs"]
