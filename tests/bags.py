@@ -86,7 +86,7 @@ class _Msgs:
 
     def image(self, t_ns: int, grey: np.ndarray, encoding: str):
         h, w = grey.shape
-        if encoding == "mono8":
+        if encoding in ("mono8", "bayer_rggb8"):
             data, step = grey, w
         elif encoding in ("bgr8", "rgb8"):
             data, step = np.repeat(grey[:, :, None], 3, axis=2), 3 * w

@@ -236,6 +236,25 @@ def test_unreadable_message(scene, tmp_path, capsys, topic, msgtype):
     _fails([p / "cap"], tmp_path, capsys, f"topic {topic}: unreadable")
 
 
+def test_bad_images_and_tf_trees(scene, tmp_path, capsys):
+    from bags import _Msgs
+
+    m = _Msgs("ros1")
+    p = tmp_path / "src"
+    p.mkdir()
+    short = m.image(10**11, scene.images[0], "mono8")
+    short.data = short.data[:100]
+    scene.bag(p / "short.bag", n=3, extra=[("/camera/image_raw", "sensor_msgs/msg/Image",
+                                            m.serialize(short, "sensor_msgs/msg/Image"))])
+    _fails([p / "short.bag"], tmp_path, capsys, "topic /camera/image_raw: unreadable image at ",
+           "100 bytes of data for 480 rows of 640 bytes")
+    scene.bag(p / "bayer.bag", n=3, encoding="bayer_rggb8")  # found when decoding, in pass 2
+    _fails([p / "bayer.bag"], tmp_path, capsys, "topic /camera/image_raw: image encoding 'bayer_rggb8'")
+    twice = m.serialize(m.tf([m.transform(10**11, "base_link", "link2", np.eye(4))]), "tf2_msgs/msg/TFMessage")
+    scene.bag(p / "twice.bag", n=3, extra=[("/tf_static", "tf2_msgs/msg/TFMessage", twice)])
+    _fails([p / "twice.bag"], tmp_path, capsys, "frame link2 has two parents")
+
+
 def test_existing_output_is_kept(good_bag, tmp_path, capsys):
     out = tmp_path / "out"
     out.mkdir()
