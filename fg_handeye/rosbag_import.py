@@ -686,15 +686,17 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
         if hi <= lo:
             skipped.append(Skipped(start_s=rel(t0), end_s=rel(t1), reason=f"no image on {image_topic} inside it"))
             continue
-        mid = (t0 + t1) / 2
-        best = lo + int(np.argmin(np.abs(sorted_stamps[lo:hi] - mid)))
-        idx = int(order[best])
-        offset = max(float(tr.gap_ms(np.array([stamps[idx]]))[0]) for tr in tracks)
-        if offset > opt.max_offset_ms:
-            skipped.append(Skipped(start_s=rel(t0), end_s=rel(t1), reason=f"the image at {rel(stamps[idx]):.3f} s is "
-                                   f"{offset:.1f} ms from the nearest pose (--max-offset-ms {opt.max_offset_ms:g})"))
+        cand = sorted_stamps[lo:hi]
+        offsets = np.max([tr.gap_ms(cand) for tr in tracks], axis=0)
+        fine = offsets <= opt.max_offset_ms
+        if not fine.any():
+            skipped.append(Skipped(start_s=rel(t0), end_s=rel(t1), reason=f"its {hi - lo} images are "
+                                   f"{offsets.min():.1f} ms or more from the nearest pose sample "
+                                   f"(--max-offset-ms {opt.max_offset_ms:g})"))
             continue
-        chosen.append((idx, dur, offset))
+        # the image nearest the stretch's middle among those close enough to a pose sample
+        best = int(np.argmin(np.where(fine, np.abs(cand - (t0 + t1) / 2), np.inf)))
+        chosen.append((int(order[lo + best]), dur, float(offsets[best])))
     if not n_still:
         raise InvalidInputError(f"{bag.path}: {what}: no still stretch (within {opt.still_mm:g} mm and "
                                 f"{opt.still_deg:g} deg for at least {opt.min_still_s:g} s) in "

@@ -224,7 +224,7 @@ def test_no_still_stretch(scene, good_bag, tmp_path, capsys):
     p.mkdir()
     scene.bag(p / "slow.bag", n=3, tf_hz=5.0)
     _fails([p / "slow.bag", "--max-offset-ms", "20"], tmp_path, capsys, "topic /camera/image_raw",
-           "none of the 3 still stretches has a usable image", "ms from the nearest pose")
+           "none of the 3 still stretches has a usable image", "from the nearest pose sample")
 
 
 @pytest.mark.parametrize("topic,msgtype", [("/camera/image_raw", "sensor_msgs/msg/Image"),
@@ -266,3 +266,16 @@ def test_existing_output_is_kept(good_bag, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
     assert cli.main(["import-bag", str(good_bag), "-o", str(tmp_path / "x")]) == 2
     assert "--marker or --target" in capsys.readouterr().err
+
+
+def test_target_section(good_bag, tmp_path, capsys):
+    out = tmp_path / "ds"
+    assert cli.main(["import-bag", str(good_bag), "-o", str(out), "--target", "charuco", "--target-cols", "7",
+                     "--target-rows", "5", "--target-square", "0.03", "--target-marker", "0.022"]) == 0
+    doc = files.read_document(out / "dataset.yaml")
+    assert doc["target"] == {"type": "charuco", "cols": 7, "rows": 5, "square": 0.03, "marker": 0.022,
+                             "dictionary": "DICT_6X6_250"}
+    assert "marker" not in doc and len(doc["stations"]) == 3
+    capsys.readouterr()
+    assert cli.main(["import-bag", str(good_bag), "-o", str(tmp_path / "x"), "--target", "checkerboard"]) == 2
+    assert "--target-cols, --target-rows and --target-square" in capsys.readouterr().err
