@@ -635,9 +635,13 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
     timings = {"poses_and_stamps": time.perf_counter() - clock}
     if p1.camera_info_changed:
         notes.append(f"{info_topic}: K changes during the bag; the first camera_info is used")
-    stamps = np.frombuffer(p1.image_stamps, dtype=np.int64)
-    if not len(stamps):
+    headers = np.frombuffer(p1.image_stamps, dtype=np.int64)
+    if not len(headers):
         raise InvalidInputError(f"{bag.path}: topic {image_topic}: no messages")
+    stamps = headers
+    if not headers.any():  # a driver that does not stamp its images
+        stamps = np.frombuffer(p1.image_times, dtype=np.int64)
+        notes.append(f"{image_topic}: every header.stamp is 0; the bag's receive times are used instead")
 
     if opt.pose_topic:
         if not p1.tracks:
@@ -726,7 +730,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
         for idx in idxs.tolist():
             t = int(times[idx])
             for conn, _, msg in bag.messages(image_conns, start=t, stop=t + 1):
-                if idx in names or _stamp(msg.header) != stamps[idx]:
+                if idx in names or _stamp(msg.header) != headers[idx]:
                     continue
                 name, wh = _write_image(bag, image_topic, conn.msgtype, _stamp(msg.header), msg, tmp, sid[idx])
                 if size is not None and wh != size:

@@ -37,6 +37,7 @@ class BagSpec:
     image_topic: str = "/camera/image_raw"
     info_topic: str = "/camera/camera_info"
     drop_images_of: tuple[int, ...] = ()  # stations whose still images are not published
+    zero_image_stamps: bool = False     # images with header.stamp 0 (a driver that does not stamp)
     skip_static: bool = False           # leave /tf_static out (frames then never connect)
     extra: list[tuple[str, str, bytes]] = field(default_factory=list)  # (topic, msgtype, raw) written at start
     seed: int = 0
@@ -211,12 +212,13 @@ def write_bag(path: str | Path, base_T_flange: np.ndarray, spec: BagSpec,
             if station in spec.drop_images_of:
                 continue
             n_images += 1
+            hs = 0 if spec.zero_image_stamps else stamp
             if spec.encoding == "compressed":
                 data, fmt = encoded_of(station) if station is not None else encoded_of(-1)
-                w.write(spec.image_topic, "sensor_msgs/msg/CompressedImage", stamp, msgs.compressed(stamp, data, fmt))
+                w.write(spec.image_topic, "sensor_msgs/msg/CompressedImage", stamp, msgs.compressed(hs, data, fmt))
             else:
                 grey = image_of(station) if station is not None else blank
-                w.write(spec.image_topic, "sensor_msgs/msg/Image", stamp, msgs.image(stamp, grey, spec.encoding))
+                w.write(spec.image_topic, "sensor_msgs/msg/Image", stamp, msgs.image(hs, grey, spec.encoding))
     w.close()
     return {"stills_ns": [(ns(a), ns(b)) for a, b in stills], "n_images": n_images}
 

@@ -201,3 +201,9 @@ def test_cli_bad_result_and_format(tmp_path, capsys):
     assert cli.main(["export", str(tmp_path / "r.yaml"), "--as", "sdf"]) == 2
     with pytest.raises(InvalidInputError, match="unknown format 'sdf'"):
         export(None, "sdf")  # type: ignore[arg-type]
+
+
+def test_cli_offers_every_format():
+    sub = next(a for a in cli.build_parser()._actions if a.dest == "command")
+    fmt = next(a for a in sub.choices["export"]._actions if a.dest == "fmt")
+    assert tuple(fmt.choices) == FORMATS

@@ -157,6 +157,15 @@ def test_distortion_and_uncalibrated_camera_info(scene, tmp_path):
     assert not (tmp_path / "odd").exists()
 
 
+def test_unstamped_images_use_the_receive_time(scene, tmp_path):
+    bag = scene.bag(tmp_path / "cap.bag", n=3, zero_image_stamps=True)
+    res = import_bag(bag, tmp_path / "ds", ImportOptions(marker=ARUCO))
+    assert len(res.stations) == 3 and any("receive times" in n for n in res.notes)
+    for k, st in enumerate(res.dataset.stations):  # 1 ms late: the same still pose
+        assert np.abs(st.base_T_flange - scene.base_T_flange[k]).max() < 1e-3
+        assert np.array_equal(read_image(res.dataset_path.parent / st.image), scene.images[k])
+
+
 def test_skipped_stretches_are_named(scene, tmp_path, capsys):
     scene.bag(tmp_path / "cap.bag", n=4, drop_images_of=(2,))
     assert cli.main(["import-bag", str(tmp_path / "cap.bag"), "-o", str(tmp_path / "ds"), "--marker", "aruco"]) == 0
