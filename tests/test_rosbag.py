@@ -155,6 +155,12 @@ def test_distortion_and_uncalibrated_camera_info(scene, tmp_path):
     with pytest.raises(InvalidInputError, match=r"/camera/camera_info: field distortion_model: 'kannala'"):
         run("odd", camera_info_of(scene.truth.intrinsics.K(), SIZE, D=(0.1,) * 4, model="kannala"))
     assert not (tmp_path / "odd").exists()
+    with pytest.raises(InvalidInputError, match=r"/camera/camera_info: camera_info is 800x600, the images on "
+                                                r"/camera/image_raw are 640x480"):
+        run("size", camera_info_of(scene.truth.intrinsics.K(), (800, 600)))
+    with pytest.raises(InvalidInputError, match=r"field D: plumb_bob takes 4 or 5 coefficients, got 3"):
+        run("count", camera_info_of(scene.truth.intrinsics.K(), SIZE, D=(0.1, 0.0, 0.0)))
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_dir()) == ["lens", "rational", "zero"]
 
 
 def test_unstamped_images_use_the_receive_time(scene, tmp_path):
