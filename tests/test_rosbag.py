@@ -4,7 +4,6 @@ compressed images of a simulated scene, imported, calibrated, and compared with 
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +104,11 @@ def test_import_then_calibrate_recovers_the_truth(scene, tmp_path, kind, encodin
     assert cal.n_used >= n - 1  # at 0.04 px a station may be rejected by the outlier test (a false alarm)
     z = _within_3_sigma(cal, scene.truth)
     assert np.all(z < 3.0), z
+    if kind == "ros1":  # and on to ROS: the exported static transform is the calibrated one
+        cal.save(tmp_path / "result.yaml")
+        assert cli.main(["export", str(tmp_path / "result.yaml"), "--as", "tf-yaml", "-o", str(tmp_path / "tf.yaml")]) == 0
+        tf = files.read_document(tmp_path / "tf.yaml")["transform"]
+        assert np.allclose([tf["translation"][k] for k in "xyz"], cal.m_T_camera[:3, 3], rtol=0, atol=1e-12)
     if not camera_info:
         zK = np.abs(cal.intrinsics.vector() - scene.truth.intrinsics.vector()) / np.sqrt(np.diag(cal.cov_intrinsics))
         assert np.all(zK < 3.0), zK
