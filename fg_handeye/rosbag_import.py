@@ -117,6 +117,7 @@ class BagImport:
     image_topic: str
     pose_source: str
     camera_note: str
+    image_frame: str | None = None   # the images' header.frame_id: the export's child frame
     notes: tuple[str, ...] = ()
     timings_s: dict[str, float] = field(default_factory=dict)  # poses_and_stamps, images [s]
 
@@ -130,6 +131,9 @@ class BagImport:
         for k in self.skipped:
             lines.append(f"  skipped stretch {k.start_s:.2f}-{k.end_s:.2f} s: {k.reason}")
         lines += [f"note: {n}" for n in self.notes]
+        if self.image_frame:
+            lines.append(f"the images are in frame {self.image_frame}: export the result with "
+                         f"--child-frame {self.image_frame}")
         lines.append(f"wrote {self.dataset_path}")
         return "\n".join(lines)
 
@@ -296,6 +300,7 @@ class _Pass1:
     static: dict[tuple[str, str], Array] = field(default_factory=dict)   # (parent, child) -> parent_T_child
     image_stamps: array = field(default_factory=lambda: array("q"))
     image_times: array = field(default_factory=lambda: array("q"))       # bag times, for pass 2
+    image_frame: str | None = None     # header.frame_id of the first image
     camera_info: Any = None
     camera_info_changed: bool = False
     pose_frame: str | None = None
@@ -316,6 +321,8 @@ def _read_poses_and_stamps(bag: _Bag, opt: ImportOptions, image_conns: list[Any]
                 _check_raw(bag, conn.topic, stamp, msg)
             p.image_stamps.append(stamp)
             p.image_times.append(t_bag)
+            if p.image_frame is None:
+                p.image_frame = _frame(msg.header.frame_id)
         elif cid in info_ids:
             if p.camera_info is None:
                 p.camera_info = msg
@@ -759,6 +766,8 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
         doc = dataset_to_document(ds)
         if camera is not None and "distortion" in camera:
             doc["camera"]["distortion"] = camera["distortion"]
+        doc["bag"] = {"path": str(bag.path), "image_topic": image_topic, "camera_info_topic": info_topic,
+                      "image_frame": p1.image_frame, "poses": pose_source}  # extra key: where it came from
         infos = []
         for st_doc, (idx, dur, offset) in zip(doc["stations"], chosen):
             del st_doc["pixel"]  # no pixel yet: the image is detected at calibration
@@ -776,6 +785,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
     return BagImport(bag=bag.path, dataset_path=path, dataset=replace(ds, path=path), stations=tuple(infos),
                      skipped=tuple(skipped), n_images=len(stamps), n_pose_samples=len(grid),
                      image_topic=image_topic, pose_source=pose_source, camera_note=camera_note,
+                     image_frame=p1.image_frame,
                      notes=tuple(notes), timings_s=timings)
 
 

@@ -95,6 +95,8 @@ def test_import_then_calibrate_recovers_the_truth(scene, tmp_path, kind, encodin
             assert np.array_equal(img, scene.images[k])
         assert st.image.endswith(".jpg" if encoding == "compressed" else ".png")
     doc = files.read_document(res.dataset_path)
+    assert doc["bag"]["image_topic"] == "/camera/image_raw" and doc["bag"]["image_frame"] == "camera_optical_frame"
+    assert "--child-frame camera_optical_frame" in res.summary()
     for s in doc["stations"]:
         assert set(s["bag"]) == {"stamp_ns", "pose_offset_ms", "still_s"}
         assert s["bag"]["pose_offset_ms"] <= 10.0 + 1e-6       # images 10 ms off the 50 Hz tf ticks
