@@ -363,3 +363,49 @@ def write_simulation(out_dir: str | os.PathLike, ds: Dataset, truth: Truth,
 def load_truth(path: str | os.PathLike) -> dict[str, Any]:
     """Read a truth file written by :func:`write_simulation` (as a plain document)."""
     return files.read_document(path, "truth file")
+
+
+def observe(*, setup: Setup | str, base_T_flange: Array, m_T_camera: Array, intrinsics: Intrinsics,
+            w_p_point: Array, image_size: tuple[int, int], sigma_px: float = 0.5,
+            robot_sigma: RobotSigma | None = None, ids: list[str] | None = None,
+            motions: list[str | None] | None = None, length_unit: str = "m",
+            rng: np.random.Generator | None = None, seed: int | None = 0) -> tuple[Dataset, Truth]:
+    """Simulate a capture at given commanded poses (e.g. a plan): the robot reaches
+    ``base_T_flange[i] @ exp(xi)`` (``xi ~ N(0, robot_sigma^2)`` per axis, if given), the camera
+    sees the point there, plus Gaussian pixel noise of ``sigma_px``; the dataset keeps the
+    commanded poses.  A point behind a camera or outside the image gets no pixel (the station is
+    then skipped by calibrate, and named).
+
+    Parameters
+    ----------
+    base_T_flange : array, shape (n, 4, 4)
+        Commanded flange poses in base [m].
+    m_T_camera, intrinsics, w_p_point
+        The true hand-eye (flange_T_camera or base_T_camera), intrinsics and point (base or flange).
+    """
+    setup = Setup(setup)
+    rng = rng if rng is not None else np.random.default_rng(seed)
+    cmd = np.asarray(base_T_flange, dtype=np.float64)
+    n = len(cmd)
+    reached = cmd.copy()
+    if robot_sigma is not None:
+        sig = np.r_[[robot_sigma.rotation_rad] * 3, [robot_sigma.translation_m] * 3]
+        for i in range(n):
+            reached[i] = cmd[i] @ exp_se3(rng.normal(size=6) * sig)
+    c_T_w = inv_T(moving_frame(setup, reached) @ m_T_camera)
+    c_p = np.einsum("nij,j->ni", c_T_w[:, :3, :3], np.asarray(w_p_point, float)) + c_T_w[:, :3, 3]
+    uv_true = project(intrinsics.K(), c_p)
+    uv = uv_true + rng.normal(scale=sigma_px, size=uv_true.shape) if sigma_px > 0 else uv_true.copy()
+    w, h = image_size
+    seen = (c_p[:, 2] > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+    ids = ids if ids is not None else [f"s{k:03d}" for k in range(n)]
+    motions = motions if motions is not None else [None] * n
+    stations = tuple(Station(id=ids[i], base_T_flange=cmd[i], uv_px=uv[i] if seen[i] else None, motion=motions[i])
+                     for i in range(n))
+    ds = Dataset(setup=setup, image_size=(int(w), int(h)), stations=stations,
+                 pixel_sigma=float(sigma_px) if sigma_px > 0 else None, robot_sigma=robot_sigma,
+                 length_unit=length_unit)
+    truth = Truth(setup=setup, m_T_camera=np.asarray(m_T_camera, float), intrinsics=intrinsics,
+                  w_p_point=np.asarray(w_p_point, float), uv_true_px=uv_true, base_T_flange_reached=reached,
+                  pixel_sigma=float(sigma_px), seed=seed)
+    return ds, truth
