@@ -136,6 +136,70 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from .plan import load_request, plan, plan_additions, prediction_path, write_plan
+
+    if args.add is None and args.request is None:
+        raise InvalidInputError("plan: give a REQUEST, or --add N --from DATASET --result RESULT")
+    if args.add is not None and (args.source is None or args.result is None):
+        raise InvalidInputError("plan --add: needs --from DATASET and --result RESULT (the capture and its calibration)")
+    if args.add is None and (args.source is not None or args.result is not None):
+        raise InvalidInputError("plan: --from and --result go with --add N")
+    for out in (args.output, args.csv):
+        _check_output(out)
+    request = load_request(args.request) if args.request is not None else None
+    if args.add is not None:
+        from .dataset import load_dataset
+        from .result import load_result
+
+        p = plan_additions(load_dataset(args.source), load_result(args.result), args.add, request=request,
+                           seed=args.seed)
+    else:
+        p = plan(request, seed=args.seed)
+    written = write_plan(p, args.output, args.csv)
+    what = "new stations to add to the capture" if args.add is not None else "stations"
+    print(f"planned {len(p.dataset.stations)} {what} from {p.pool['candidates']} feasible candidates "
+          f"in {p.timings_s['total']:.2f} s")
+    print(p.prediction.summary())
+    print("wrote " + ", ".join(str(w) for w in written))
+    assert written[1] == prediction_path(args.output)
+    return 0
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    from .files import write_document
+    from .plan import predict_file
+
+    _check_output(args.output)
+    if args.hand_eye_guess is not None and args.result is not None:
+        raise InvalidInputError("predict: give --hand-eye-guess or --result, not both")
+    pred = predict_file(args.dataset, hand_eye_guess=args.hand_eye_guess, result=args.result)
+    print(pred.summary())
+    if args.output:
+        write_document(pred.to_document(), args.output)
+        print(f"prediction written to {args.output}")
+    return 0
+
+
+def _add_plan_parsers(sub: argparse._SubParsersAction) -> None:
+    pl = sub.add_parser("plan", help="plan the stations to command, and predict their accuracy")
+    pl.add_argument("request", nargs="?", help="plan request (shared/spec/plan-v1.md; YAML or JSON)")
+    pl.add_argument("-o", "--output", required=True, help="the plan (a dataset v1 without pixels); the "
+                    "prediction goes beside it (plan.prediction.yaml)")
+    pl.add_argument("--csv", metavar="FILE", help="also write x,y,z,qx,qy,qz,qw per station (base_T_flange, m)")
+    pl.add_argument("--add", type=int, metavar="N", help="plan N stations that most improve an existing capture")
+    pl.add_argument("--from", dest="source", metavar="DATASET", help="with --add: the capture")
+    pl.add_argument("--result", metavar="RESULT", help="with --add: its calibration (the guess)")
+    pl.add_argument("--seed", type=int, default=0, help="seed of the candidate pool (default 0)")
+    pl.set_defaults(func=_cmd_plan)
+    pr = sub.add_parser("predict", help="predict the accuracy of a capture or a plan (no pixels needed)")
+    pr.add_argument("dataset", help="dataset v1 or plan")
+    pr.add_argument("-o", "--output", help="write the prediction here (YAML, or JSON for .json)")
+    pr.add_argument("--hand-eye-guess", metavar="FILE", help="{translation, quaternion_xyzw} (or a plan request)")
+    pr.add_argument("--result", metavar="RESULT", help="take the hand-eye, intrinsics and point from a result")
+    pr.set_defaults(func=_cmd_predict)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fg-handeye", description="Hand-eye calibration from one fixed point, "
                                 "with covariances (closed form + GTSAM factor graph).")
@@ -192,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", type=float, default=2.0, help="image noise, 1 sigma [grey levels]")
     s.add_argument("--image-format", choices=["png", "jpg"], default="png")
     s.set_defaults(func=_cmd_simulate)
+    _add_plan_parsers(sub)
     return p
 
 

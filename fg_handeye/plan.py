@@ -573,8 +573,9 @@ def candidate_pool(setup: Setup, guess: Guess, image_size: tuple[int, int], work
     w_R_m0 = moving_frame(setup, T0[None])[0][:3, :3]
     kept_T, kept_t, kept_uv = [T0[None]], [np.array([True])], [uv0[None]]
     drawn, rejected = 0, {"box": 0, "view": 0}
-    tilt_lo = min(MIN_TILT_RAD, 0.5 * workspace.max_tilt_rad)
-    for is_t, want in ((True, n_translations), (False, n_rotations)):
+    # rotations count for the closed form from MIN_ROTATION_RAD on: keep twice that at least
+    tilt_lo = max(min(MIN_TILT_RAD, 0.5 * workspace.max_tilt_rad), 2 * MIN_ROTATION_RAD)
+    for is_t, want in ((True, n_translations), (False, n_rotations if tilt_lo <= workspace.max_tilt_rad else 0)):
         found, batch = 0, max(want, 200)
         for _ in range(MAX_DRAWS_FACTOR * max(want, 1) // batch + 1):
             if found >= want:
@@ -1067,6 +1068,22 @@ def random_request(rng: np.random.Generator, *, setup: Setup | str | None = None
                        workspace=ws, margin_px=float(rng.uniform(20, 50)),
                        pixel_sigma=float(pixel_sigma if pixel_sigma is not None else rng.uniform(0.3, 1.0)),
                        robot_sigma=robot_sigma, stations=stations)
+
+
+def perturbed_truth(request: PlanRequest, rng: np.random.Generator, rough: Roughness = Roughness()) -> Guess:
+    """A truth as far from the request's guess as ``rough`` allows (the distance excepted): the
+    hand-eye turned by ``rough.rotation_rad`` about a random axis and moved by
+    ``rough.translation_m`` in a random direction, both focal lengths scaled by ``1 +- rough.focal``,
+    and the point where the start observation then puts it."""
+    a, t = rng.normal(size=3), rng.normal(size=3)
+    dT = make_T(exp_so3(a / np.linalg.norm(a) * rough.rotation_rad), t / np.linalg.norm(t) * rough.translation_m)
+    m_T_c = request.m_T_camera_guess @ dT
+    K = request.intrinsics.vector()
+    K[:2] *= 1.0 + rough.focal * rng.choice([-1.0, 1.0])
+    intr = Intrinsics.from_vector(K)
+    w_p = guess_point(request.setup, request.base_T_flange_start, m_T_c, intr, request.point_pixel,
+                      request.point_distance_m)
+    return Guess(m_T_camera=m_T_c, intrinsics=intr, w_p_point=w_p)
 
 
 def request_to_document(r: PlanRequest) -> dict[str, Any]:
