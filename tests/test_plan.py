@@ -1,0 +1,408 @@
+"""Planning the capture (issue 12): constraints rechecked independently at perturbed truths, the
+planned capture calibrates within its predicted sigma, the prediction equals the graph's, and
+every error path of the request."""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from fg_handeye import cli
+from fg_handeye import plan as P
+from fg_handeye.calibrate import calibrate, robot_covariance
+from fg_handeye.closed_form import check_motions, classify_motions
+from fg_handeye.dataset import RobotSigma, Setup, load_dataset, moving_frame
+from fg_handeye.files import read_document, write_document
+from fg_handeye.geometry import inv_T, pose_error, project_point, quat_xyzw_to_matrix
+from fg_handeye.graph import Estimate, Problem, covariance_at
+from fg_handeye.simulate import observe, simulate
+
+from conftest import make_problem
+
+#: chi-square 6 dof at 99.73 % (the 3-sigma probability): a 6-D error "within 3 sigma"
+CHI2_6_3SIGMA = 20.06
+
+
+def run(capsys, *argv):
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def request(seed: int, setup: str, stations: int = 20, **kw) -> P.PlanRequest:
+    return P.random_request(np.random.default_rng(seed), setup=setup, stations=stations, **kw)
+
+
+# --------------------------------------------------------------------------- the constraints
+
+
+def _independent_check(req: P.PlanRequest, b_T_f: np.ndarray, truth: P.Guess) -> None:
+    """Every constraint of the plan, rechecked from the poses alone with geometry.project_point."""
+    w, h = req.image_size
+    m = req.margin_px
+    w_T_m = b_T_f if req.setup is Setup.EYE_IN_HAND else inv_T(b_T_f)
+    uv, z = project_point(w_T_m, truth.m_T_camera, truth.intrinsics.vector(), truth.w_p_point)
+    assert np.all(z > 0), "point behind a camera"
+    assert np.all((uv[:, 0] >= m) & (uv[:, 0] <= w - 1 - m) & (uv[:, 1] >= m) & (uv[:, 1] <= h - 1 - m)), \
+        f"point outside the image by the margin: worst {np.min(np.minimum.reduce([uv[:, 0], uv[:, 1], w - 1 - uv[:, 0], h - 1 - uv[:, 1]])):.1f} px < {m:.1f}"
+
+
+def _check_static(req: P.PlanRequest, plan: P.Plan) -> None:
+    b_T_f = plan.dataset.base_T_flange()
+    assert len(b_T_f) == req.stations
+    np.testing.assert_allclose(b_T_f[0], req.base_T_flange_start, atol=1e-12)   # the start comes first
+    pos = b_T_f[:, :3, 3]
+    assert np.all(pos >= req.workspace.box_min - 1e-9) and np.all(pos <= req.workspace.box_max + 1e-9)
+    # tilt from the quaternions: angle = 2 acos |q0 . qi|
+    from fg_handeye.geometry import matrix_to_quat_xyzw
+
+    q = np.stack([matrix_to_quat_xyzw(T[:3, :3]) for T in b_T_f])
+    tilt = 2 * np.arccos(np.clip(np.abs(q @ q[0]), 0, 1))
+    assert np.all(tilt <= req.workspace.max_tilt_rad + 1e-9)
+    # what the closed form needs, and the hints say what the poses do
+    w_T_m = moving_frame(req.setup, b_T_f)
+    mot = classify_motions(w_T_m[:, :3, :3])
+    check_motions(w_T_m, mot)
+    hints = np.array([s.motion == "translation" for s in plan.dataset.stations])
+    np.testing.assert_array_equal(hints, mot.is_translation)
+    assert np.all(mot.is_translation | mot.is_rotation)
+    assert mot.is_translation.sum() - 1 >= 5 and mot.is_rotation.sum() >= 2
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_planned_stations_satisfy_every_constraint_at_perturbed_truths(seed):
+    req = request(seed, ["eye_in_hand", "eye_to_hand"][seed % 2])
+    plan = P.plan(req, seed=seed)
+    _check_static(req, plan)
+    b_T_f = plan.dataset.base_T_flange()
+    _independent_check(req, b_T_f, plan.guess)
+    rng = np.random.default_rng(1000 + seed)
+    for _ in range(25):   # truths 2 cm / 10 deg / 10 % away from the guess in random directions
+        truth = P.perturbed_truth(req, rng)
+        # the scene is consistent with the start observation
+        uv0, _ = project_point(moving_frame(req.setup, b_T_f[:1]), truth.m_T_camera, truth.intrinsics.vector(),
+                               truth.w_p_point)
+        np.testing.assert_allclose(uv0[0], req.point_pixel, atol=1e-6)
+        _independent_check(req, b_T_f, truth)
+
+
+def test_a_looser_guess_is_not_covered():
+    """The check must be able to fail: at 3x the roughness the margin is lost somewhere."""
+    req = request(1, "eye_in_hand")
+    plan = P.plan(req, seed=1)
+    rng = np.random.default_rng(5)
+    lost = 0
+    for _ in range(25):
+        truth = P.perturbed_truth(req, rng, P.Roughness(rotation_rad=math.radians(30), translation_m=0.06, focal=0.3))
+        try:
+            _independent_check(req, plan.dataset.base_T_flange(), truth)
+        except AssertionError:
+            lost += 1
+    assert lost > 0
+
+
+# --------------------------------------------------------------------------- the prediction is right
+
+
+@pytest.mark.parametrize("setup", ["eye_in_hand", "eye_to_hand"])
+def test_planned_capture_calibrates_within_3_sigma_of_the_truth(setup):
+    rng = np.random.default_rng(7)
+    nees_pred, nees_cal = [], []
+    for seed in range(3):
+        req = request(20 + seed, setup, pixel_sigma=0.5, robot_sigma=RobotSigma(rotation_rad=math.radians(0.01),
+                                                                                 translation_m=5e-5))
+        plan = P.plan(req, seed=seed)
+        truth = P.perturbed_truth(req, rng)
+        ds, _ = observe(setup=setup, base_T_flange=plan.dataset.base_T_flange(), m_T_camera=truth.m_T_camera,
+                        intrinsics=truth.intrinsics, w_p_point=truth.w_p_point, image_size=req.image_size,
+                        sigma_px=0.5, robot_sigma=req.robot_sigma, rng=rng,
+                        motions=[s.motion for s in plan.dataset.stations], ids=[s.id for s in plan.dataset.stations])
+        assert all(s.uv_px is not None for s in ds.stations)
+        cal = calibrate(ds)
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        nees_pred.append(float(xi @ np.linalg.solve(plan.prediction.block("hand_eye"), xi)))
+        nees_cal.append(float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)))
+        # the prediction made at the guess is close to the calibration's own covariance
+        ratio = np.sqrt(np.diag(cal.cov_m_T_camera) / np.diag(plan.prediction.block("hand_eye")))
+        assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+    assert max(nees_pred) < CHI2_6_3SIGMA and max(nees_cal) < CHI2_6_3SIGMA, (nees_pred, nees_cal)
+
+
+def test_selection_model_equals_the_graph_with_robot_noise(setup):
+    """The numpy per-station information (robot noise marginalised) is the graph's covariance."""
+    req = request(3, setup.value, robot_sigma=RobotSigma(rotation_rad=math.radians(0.05), translation_m=2e-4))
+    plan = P.plan(req, seed=3)
+    b_T_f = plan.dataset.base_T_flange()
+    A = P.station_information(req.setup, b_T_f, plan.guess, req.pixel_sigma, robot_covariance(plan.dataset, b_T_f))
+    C = np.linalg.inv(np.einsum("nji,njk->ik", A, A))
+    np.testing.assert_allclose(np.sqrt(np.diag(C)), np.sqrt(np.diag(plan.prediction.covariance)), rtol=1e-4)
+
+
+def test_predict_on_a_simulated_dataset_is_covariance_at_the_truth(setup):
+    ds, truth = make_problem(4, 10, 10, 0.5, setup=setup, robot_sigma=RobotSigma(rotation_rad=1e-4, translation_m=1e-4))
+    guess = P.Guess(m_T_camera=truth.m_T_camera, intrinsics=truth.intrinsics, w_p_point=truth.w_p_point)
+    pred = P.predict_capture(ds, guess)
+    b_T_f = ds.base_T_flange()
+    want = covariance_at(Problem(w_T_m=moving_frame(setup, b_T_f), uv_px=ds.uv_px(), pixel_sigma=0.5,
+                                 cov_w_T_m=robot_covariance(ds, b_T_f)),
+                         Estimate(m_T_c=truth.m_T_camera, K=truth.intrinsics.vector(), w_p=truth.w_p_point))
+    np.testing.assert_allclose(pred.covariance, want, rtol=1e-9, atol=1e-18)
+
+
+def test_predict_cli_with_a_result_and_with_a_hand_eye_guess(tmp_path, capsys):
+    ds, truth = make_problem(2, 10, 10, 0.5)
+    src = tmp_path / "d.yaml"
+    from fg_handeye.dataset import save_dataset
+
+    save_dataset(ds, src)
+    assert run(capsys, "calibrate", src, "-o", tmp_path / "r.yaml")[0] == 0
+    code, out, err = run(capsys, "predict", src, "--result", tmp_path / "r.yaml", "-o", tmp_path / "p.yaml")
+    assert code == 0, err
+    doc = yaml.safe_load((tmp_path / "p.yaml").read_text())
+    for key in ("fg_handeye_prediction", "setup", "stations", "hand_eye", "intrinsics", "point"):
+        assert key in doc
+    assert doc["hand_eye"]["frame"] == "flange_T_camera" and len(doc["hand_eye"]["std"]["rotation_deg"]) == 3
+    from fg_handeye.result import load_result
+
+    cal = load_result(tmp_path / "r.yaml")
+    want = covariance_at(Problem(w_T_m=ds.base_T_flange(), uv_px=ds.uv_px(), pixel_sigma=0.5),
+                         Estimate(m_T_c=cal.m_T_camera, K=cal.intrinsics.vector(), w_p=cal.w_p_point))
+    np.testing.assert_allclose(np.array(doc["hand_eye"]["covariance"]), want[:6, :6], rtol=1e-6)
+    # a hand-eye guess: the intrinsics from the dataset's camera (held fixed), the point triangulated
+    ds_cam = replace(ds, camera=__import__("fg_handeye.dataset", fromlist=["CameraPrior"]).CameraPrior(
+        intrinsics=truth.intrinsics))
+    save_dataset(ds_cam, tmp_path / "dc.yaml")
+    from fg_handeye.geometry import matrix_to_quat_xyzw
+
+    write_document({"translation": truth.m_T_camera[:3, 3].tolist(),
+                    "quaternion_xyzw": matrix_to_quat_xyzw(truth.m_T_camera[:3, :3]).tolist()}, tmp_path / "g.yaml")
+    code, out, err = run(capsys, "predict", tmp_path / "dc.yaml", "--hand-eye-guess", tmp_path / "g.yaml")
+    assert code == 0, err
+    assert "predicted 1 sigma" in out
+    code, _, err = run(capsys, "predict", src, "--hand-eye-guess", tmp_path / "g.yaml")
+    assert code == 2 and "field camera" in err
+    code, _, err = run(capsys, "predict", src, "--hand-eye-guess", tmp_path / "g.yaml", "--result", tmp_path / "r.yaml")
+    assert code == 2 and "not both" in err
+
+
+# --------------------------------------------------------------------------- the command line
+
+
+def _write_request(tmp_path: Path, doc: dict, name: str = "req.yaml") -> Path:
+    path = tmp_path / name
+    write_document(doc, path)
+    return path
+
+
+def test_plan_cli_writes_plan_prediction_and_csv(tmp_path, capsys):
+    req = request(11, "eye_in_hand", stations=16)
+    src = _write_request(tmp_path, P.request_to_document(req))
+    code, out, err = run(capsys, "plan", src, "-o", tmp_path / "plan.json", "--csv", tmp_path / "plan.csv")
+    assert code == 0, err
+    assert "predicted 1 sigma" in out and "hand-eye flange_T_camera" in out and "intrinsics" in out and "point" in out
+    plan_ds = load_dataset(tmp_path / "plan.json")
+    assert len(plan_ds.stations) == 16 and all(s.uv_px is None for s in plan_ds.stations)
+    assert all(s.motion in ("translation", "rotation") for s in plan_ds.stations)
+    raw = read_document(tmp_path / "plan.json")
+    assert all("pixel" not in s for s in raw["stations"])
+    pred = read_document(tmp_path / "plan.prediction.json")
+    assert pred["fg_handeye_prediction"] == 1 and pred["stations"] == 16
+    assert np.array(pred["hand_eye"]["covariance"]).shape == (6, 6)
+    assert np.array(pred["intrinsics"]["covariance"]).shape == (5, 5)
+    assert np.array(pred["point"]["covariance"]).shape == (3, 3)
+    # the CSV is the plan's base_T_flange, in metres
+    rows = np.loadtxt(tmp_path / "plan.csv", delimiter=",", skiprows=1)
+    assert (tmp_path / "plan.csv").read_text().splitlines()[0] == "x,y,z,qx,qy,qz,qw"
+    b_T_f = plan_ds.base_T_flange()
+    np.testing.assert_allclose(rows[:, :3], b_T_f[:, :3, 3], atol=1e-12)
+    np.testing.assert_allclose(quat_xyzw_to_matrix(rows[:, 3:]), b_T_f[:, :3, :3], atol=1e-12)
+    # predict on the plan gives the plan's prediction
+    code, _, err = run(capsys, "predict", tmp_path / "plan.json", "-o", tmp_path / "again.json")
+    assert code == 0, err
+    np.testing.assert_allclose(read_document(tmp_path / "again.json")["hand_eye"]["covariance"],
+                               pred["hand_eye"]["covariance"], rtol=1e-9)
+
+
+def test_plan_in_millimetres_is_the_plan_in_metres(tmp_path, capsys):
+    req = request(12, "eye_to_hand", stations=12)
+    doc = P.request_to_document(req)
+    mm = copy.deepcopy(doc)
+    mm["length_unit"] = "mm"
+    for keys in (("hand_eye_guess", "translation"), ("start", "base_T_flange", "translation"),
+                 ("workspace", "box_min"), ("workspace", "box_max")):
+        d = mm
+        for k in keys[:-1]:
+            d = d[k]
+        d[keys[-1]] = [v * 1e3 for v in d[keys[-1]]]
+    mm["start"]["point_distance"] *= 1e3
+    a = P.plan(P.parse_request(doc, "a.yaml"), seed=0)
+    b = P.plan(P.parse_request(mm, "b.yaml"), seed=0)
+    np.testing.assert_allclose(a.dataset.base_T_flange(), b.dataset.base_T_flange(), atol=1e-9)
+    assert b.dataset.length_unit == "mm"
+
+
+def _valid_doc() -> dict:
+    return P.request_to_document(request(13, "eye_in_hand", stations=12))
+
+
+def _set(doc: dict, keys: str, value) -> dict:
+    doc = copy.deepcopy(doc)
+    d = doc
+    parts = keys.split(".")
+    for k in parts[:-1]:
+        d = d[k]
+    if value is _DELETE:
+        del d[parts[-1]]
+    else:
+        d[parts[-1]] = value(d[parts[-1]]) if callable(value) else value
+    return doc
+
+
+_DELETE = object()
+
+
+@pytest.mark.parametrize("keys,value,field", [
+    ("fg_handeye_plan_request", 2, "fg_handeye_plan_request"),
+    ("setup", "eye_on_hand", "setup"),
+    ("image_size", [1280], "image_size"),
+    ("camera", _DELETE, "field camera"),
+    ("camera.fx", -5.0, "camera.fx"),
+    ("hand_eye_guess.quaternion_xyzw", [0.0, 0.0, 0.5, 0.5], "hand_eye_guess.quaternion_xyzw"),
+    ("start.point_distance", 0.0, "start.point_distance"),
+    ("start.point_pixel", lambda uv: [uv[0], -30.0], "start.point_pixel"),          # outside the image
+    ("start.point_pixel", lambda uv: [3.0, uv[1]], "start.point_pixel"),            # inside, but within the margin
+    ("workspace.box_min", lambda lo: [lo[0] + 5.0, lo[1], lo[2]], "workspace.box_max"),   # min above max
+    ("start.base_T_flange.translation", lambda t: [t[0] + 3.0, t[1], t[2]], "cannot hold the start"),
+    ("workspace.max_tilt_deg", 270.0, "workspace.max_tilt_deg"),
+    ("margin_px", 5000.0, "margin_px"),
+    ("margin_px", -1.0, "margin_px"),
+    ("pixel_sigma", 0.0, "pixel_sigma"),
+    ("stations", 5, "field stations"),
+    ("stations", 12.5, "field stations"),
+    ("robot_sigma", {"rotation_deg": 0.01}, "robot_sigma.translation_mm"),
+    ("camera.distortion", {"model": "fisheye9", "coefficients": [0.1]}, "camera.distortion.model"),
+    ("camera.distortion", {"model": "plumb_bob", "coefficients": [0.1, 0.0]}, "camera.distortion.coefficients"),
+])
+def test_bad_requests_exit_2_naming_the_field(tmp_path, capsys, keys, value, field):
+    doc = _valid_doc()
+    if keys == "camera.distortion":
+        doc["camera"]["distortion"] = value
+    else:
+        doc = _set(doc, keys, value)
+    src = _write_request(tmp_path, doc)
+    code, out, err = run(capsys, "plan", src, "-o", tmp_path / "plan.yaml")
+    assert code == 2, (code, err)
+    assert field in err and str(src) in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "plan.yaml").exists() and not (tmp_path / "plan.prediction.yaml").exists()
+
+
+def test_camera_info_requests(tmp_path, capsys):
+    doc = _valid_doc()
+    cam = doc.pop("camera")
+    w, h = doc["image_size"]
+    info = {"image_width": w, "image_height": h, "camera_name": "cam",
+            "camera_matrix": {"rows": 3, "cols": 3, "data": [cam["fx"], cam["skew"], cam["cx"], 0.0, cam["fy"], cam["cy"], 0, 0, 1]},
+            "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0, 0, 0, 0, 0]}}
+    write_document(info, tmp_path / "ci.yaml")
+    doc["camera_info"] = "ci.yaml"
+    a = P.plan(P.parse_request(doc, tmp_path / "req.yaml"), seed=0)
+    doc2 = _valid_doc()
+    b = P.plan(P.parse_request(doc2, tmp_path / "r2.yaml"), seed=0)
+    np.testing.assert_allclose(a.dataset.base_T_flange(), b.dataset.base_T_flange(), atol=1e-12)
+    info["image_width"] = w + 2
+    write_document(info, tmp_path / "ci.yaml")
+    code, _, err = run(capsys, "plan", _write_request(tmp_path, doc), "-o", tmp_path / "plan.yaml")
+    assert code == 2 and "field camera_info" in err
+    doc["camera"] = cam
+    code, _, err = run(capsys, "plan", _write_request(tmp_path, doc), "-o", tmp_path / "plan.yaml")
+    assert code == 2 and "not both" in err
+    del doc["camera"]
+    doc["camera_info"] = "missing.yaml"
+    code, _, err = run(capsys, "plan", _write_request(tmp_path, doc), "-o", tmp_path / "plan.yaml")
+    assert code == 2 and "missing.yaml" in err
+
+
+@pytest.mark.parametrize("change,advice", [
+    ("box", "enlarge the box"),
+    ("tilt", "enlarge max_tilt_deg"),
+])
+def test_too_small_workspace_exits_3_saying_what_to_enlarge(tmp_path, capsys, change, advice):
+    doc = _valid_doc()
+    if change == "box":   # 3 mm around the start
+        t = np.array(doc["start"]["base_T_flange"]["translation"])
+        doc["workspace"]["box_min"] = (t - 0.003).tolist()
+        doc["workspace"]["box_max"] = (t + 0.003).tolist()
+    else:
+        doc["workspace"]["max_tilt_deg"] = 0.6
+    code, out, err = run(capsys, "plan", _write_request(tmp_path, doc), "-o", tmp_path / "plan.yaml")
+    assert code == 3, err
+    assert "too small" in err and advice in err
+    assert not (tmp_path / "plan.yaml").exists()
+
+
+def test_plan_cli_usage_errors(tmp_path, capsys):
+    assert run(capsys, "plan", "-o", tmp_path / "p.yaml")[0] == 2
+    code, _, err = run(capsys, "plan", "--add", "3", "-o", tmp_path / "p.yaml")
+    assert code == 2 and "--from" in err
+    code, _, err = run(capsys, "plan", "--add", "0", "--from", "x.yaml", "--result", "r.yaml", "-o", tmp_path / "p.yaml")
+    assert code == 2
+
+
+# --------------------------------------------------------------------------- --add and the path
+
+
+def test_add_stations_to_a_weak_capture(tmp_path, capsys):
+    # a capture whose rotations are small: the hand-eye translation is weak
+    ds, truth = simulate(seed=5, n_translations=8, n_rotations=6, sigma_px=0.5, rotation_deg=(4.0, 8.0),
+                         distance_m=0.6, image_size=(1280, 720))
+    from fg_handeye.dataset import save_dataset
+
+    save_dataset(ds, tmp_path / "d.yaml")
+    assert run(capsys, "calibrate", tmp_path / "d.yaml", "-o", tmp_path / "r.yaml")[0] == 0
+    from fg_handeye.result import load_result
+
+    cal = load_result(tmp_path / "r.yaml")
+    before = P.predict_capture(ds, P.Guess(m_T_camera=cal.m_T_camera, intrinsics=cal.intrinsics, w_p_point=cal.w_p_point))
+    code, out, err = run(capsys, "plan", "--add", "6", "--from", tmp_path / "d.yaml", "--result", tmp_path / "r.yaml",
+                         "-o", tmp_path / "add.yaml")
+    assert code == 0, err
+    add = load_dataset(tmp_path / "add.yaml")
+    assert len(add.stations) == 6 and all(s.id.startswith("a") for s in add.stations)
+    after = read_document(tmp_path / "add.prediction.yaml")
+    assert after["stations"] == len(ds.stations) + 6
+    C = np.array(after["hand_eye"]["covariance"])
+    crit = lambda c: np.trace(c[3:, 3:]) + 0.6**2 * np.trace(c[:3, :3])  # noqa: E731
+    assert crit(C) < 0.5 * crit(before.block("hand_eye"))
+    # the new stations keep the true point in view, inside the capture's box
+    uv, z = project_point(add.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(), truth.w_p_point)
+    assert np.all(z > 0) and np.all((uv >= 10) & (uv <= np.array([1279, 719]) - 10))
+    pos, box = add.base_T_flange()[:, :3, 3], ds.base_T_flange()[:, :3, 3]
+    assert np.all(pos >= box.min(axis=0) - 1e-9) and np.all(pos <= box.max(axis=0) + 1e-9)
+    # the command is the pure function
+    p = P.plan_additions(ds, cal, 6)
+    assert np.allclose(p.dataset.base_T_flange(), add.base_T_flange())
+
+
+def test_order_is_a_short_path_from_the_start():
+    rng = np.random.default_rng(3)
+    req = request(14, "eye_in_hand", stations=30)
+    plan = P.plan(req, seed=0)
+    T = plan.dataset.base_T_flange()
+    assert P.path_length(T) < 0.6 * np.median([P.path_length(T[np.r_[0, 1 + rng.permutation(len(T) - 1)]])
+                                               for _ in range(20)])
+    order = P.order_path(T)
+    assert order[0] == 0 and sorted(order) == list(range(len(T)))
+    # no 2-opt move shortens it further
+    best = P.path_length(T[order])
+    for i in range(1, len(T) - 1):
+        for j in range(i + 1, len(T)):
+            o = order.copy()
+            o[i:j + 1] = o[i:j + 1][::-1]
+            assert P.path_length(T[o]) >= best - 1e-9
