@@ -901,6 +901,27 @@ def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int],
                   min_rotations=min_r, existing=existing)
 
 
+def request_pool(request: PlanRequest, seed: int = 0) -> tuple[Guess, Pool]:
+    """The guess (the point back-projected from the start) and the candidate pool of a request."""
+    r = request
+    T0 = r.base_T_flange_start
+    w_p = guess_point(r.setup, T0, r.m_T_camera_guess, r.intrinsics, r.point_pixel, r.point_distance_m)
+    guess = Guess(m_T_camera=r.m_T_camera_guess, intrinsics=r.intrinsics, w_p_point=w_p)
+    pool = candidate_pool(r.setup, guess, r.image_size, r.workspace, r.margin_px, T0, r.point_pixel,
+                          r.point_distance_m, np.random.default_rng(seed))
+    return guess, pool
+
+
+def plan_model(request: PlanRequest, base_T_flange: Array | None = None) -> Dataset:
+    """A plan dataset with the request's noise, robot and camera model (the start alone by default)."""
+    r = request
+    T = r.base_T_flange_start[None] if base_T_flange is None else base_T_flange
+    is_t = tilt_rad(T, r.base_T_flange_start[:3, :3]) < 1e-9
+    camera = None if r.camera_sigma is None else CameraPrior(intrinsics=r.intrinsics, sigma=r.camera_sigma)
+    return _plan_dataset(r.setup, r.image_size, T, ["translation" if t else "rotation" for t in is_t],
+                         r.pixel_sigma, r.robot_sigma, camera, r.length_unit)
+
+
 def plan(request: PlanRequest, *, seed: int = 0) -> Plan:
     """Plan ``request.stations`` stations (the start first) and predict their covariance.
 
@@ -911,17 +932,10 @@ def plan(request: PlanRequest, *, seed: int = 0) -> Plan:
         calibration; the message says what to enlarge.
     """
     t_start = time.perf_counter()
-    rng = np.random.default_rng(seed)
     r = request
-    T0 = r.base_T_flange_start
-    w_p = guess_point(r.setup, T0, r.m_T_camera_guess, r.intrinsics, r.point_pixel, r.point_distance_m)
-    guess = Guess(m_T_camera=r.m_T_camera_guess, intrinsics=r.intrinsics, w_p_point=w_p)
-    pool = candidate_pool(r.setup, guess, r.image_size, r.workspace, r.margin_px, T0, r.point_pixel,
-                          r.point_distance_m, rng)
+    guess, pool = request_pool(r, seed)
     t_pool = time.perf_counter()
-    camera = None if r.camera_sigma is None else CameraPrior(intrinsics=r.intrinsics, sigma=r.camera_sigma)
-    model = _plan_dataset(r.setup, r.image_size, T0[None], ["translation"], r.pixel_sigma, r.robot_sigma,
-                          camera, r.length_unit)
+    model = plan_model(r)
     chosen = _choose(r.setup, pool, guess, r.image_size, r.stations, r.point_distance_m, model, r.name)
     t_sel = time.perf_counter()
     return _finish(r.setup, r.image_size, pool, chosen, guess, model, r.name, r.distortion,
