@@ -182,3 +182,15 @@ def project_point(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array) -> tuple[Arr
     c_p = np.einsum("nji,nj->ni", R, np.asarray(w_p) - t)
     x, y = c_p[:, 0] / c_p[:, 2], c_p[:, 1] / c_p[:, 2]
     return np.column_stack([fx * x + s * y + cx, fy * y + cy]), c_p[:, 2]
+
+
+def exp_so3_many(w: Array) -> Array:
+    """Rodrigues for a stack of rotation vectors (n, 3) -> (n, 3, 3) (vectorised :func:`exp_so3`)."""
+    w = np.asarray(w, dtype=np.float64)
+    theta = np.linalg.norm(w, axis=-1)[:, None, None]
+    K = skew(w)
+    small = theta < 1e-12
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(t) / t)
+    b = np.where(small, 0.5, (1 - np.cos(t)) / t**2)
+    return np.eye(3) + a * K + b * (K @ K)

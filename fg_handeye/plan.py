@@ -47,7 +47,7 @@ from .closed_form import MIN_ROTATION_RAD, MIN_ROTATIONS, MIN_TRANSLATIONS, chec
 from .dataset import (CameraPrior, Dataset, Intrinsics, RobotSigma, Setup, Station, _choice, _Ctx, _mapping,
                       _number, _vector, dataset_to_document, moving_frame, parse_dataset)
 from .errors import DegenerateMotionError, InvalidInputError
-from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw, project_point, quat_xyzw_to_matrix
+from .geometry import exp_se3, exp_so3, exp_so3_many, inv_T, make_T, matrix_to_quat_xyzw, project_point, quat_xyzw_to_matrix
 from .observability import jacobian
 from .result import Calibration
 
@@ -85,6 +85,12 @@ MIN_PLAN_STATIONS = 1 + MIN_PLAN_TRANSLATIONS + MIN_PLAN_ROTATIONS
 PATH_M_PER_RAD = 0.3
 #: exchange passes over the selected stations at most
 MAX_EXCHANGE_PASSES = 8
+#: continuous refinement of the selected stations: passes, perturbations per station and pass,
+#: first steps (rotation rad, pixel px, relative distance) and their shrink factor per pass
+REFINE_PASSES = 6
+REFINE_TRIES = 64
+REFINE_STEPS = (math.radians(5.0), 50.0, 0.10)
+REFINE_SHRINK = 0.65
 #: intrinsics held fixed count, in the selection's numpy model, as known to this (px)
 FIXED_SELECTION_SIGMA = 1e-6
 
@@ -473,8 +479,26 @@ class _Check(NamedTuple):
     bound_px: Array      # (n, 2) first-order worst-case shift of u and v, inflated by SAFETY
 
 
+_STEPS = np.r_[[1e-5] * 3, [1e-6] * 3, 1e-6, 1e-6]   # finite-difference steps of theta
+
+
+def _scenes(setup: Setup, T0: Array, guess: Guess, uv0: Array, d0: float, rough: Roughness) -> list[tuple[Array, Array, Array]]:
+    """The perturbed scenes :func:`check_view` needs (they do not depend on the poses): 16 for the
+    central differences (+-step of each theta), then the 16 extreme single perturbations."""
+    sizes = np.r_[[rough.rotation_rad] * 3, [rough.translation_m] * 3, rough.focal, rough.distance]
+    out = []
+    for amount in (_STEPS, sizes):
+        for j in range(8):
+            for sgn in (1.0, -1.0):
+                e = np.zeros(8)
+                e[j] = sgn * amount[j]
+                out.append(_perturbed(setup, T0, guess, uv0, d0, e))
+    return out
+
+
 def check_view(setup: Setup, w_T_m: Array, guess: Guess, image_size: tuple[int, int], margin_px: float,
-               T0: Array, uv0: Array, d0: float, rough: Roughness = Roughness()) -> _Check:
+               T0: Array, uv0: Array, d0: float, rough: Roughness = Roughness(), *,
+               scenes: list[tuple[Array, Array, Array]] | None = None) -> _Check:
     """Which poses keep the point in front and inside the image by ``margin_px``, robustly.
 
     The pixel at a pose is a function of the perturbation ``theta`` of :func:`_perturbed`; its
@@ -486,29 +510,21 @@ def check_view(setup: Setup, w_T_m: Array, guess: Guess, image_size: tuple[int, 
     n = len(w_T_m)
     w, h = image_size
     uv, z = project_point(w_T_m, guess.m_T_camera, guess.intrinsics.vector(), guess.w_p_point)
-    steps = np.r_[[1e-5] * 3, [1e-6] * 3, 1e-6, 1e-6]
+    scenes = scenes if scenes is not None else _scenes(setup, T0, guess, uv0, d0, rough)
     J = np.empty((n, 3, 8))   # d(u, v, z) / d theta
     for j in range(8):
-        e = np.zeros(8)
-        e[j] = steps[j]
         out = []
-        for sgn in (1.0, -1.0):
-            m_T_c, K, w_p = _perturbed(setup, T0, guess, uv0, d0, sgn * e)
+        for m_T_c, K, w_p in scenes[2 * j:2 * j + 2]:
             uv_j, z_j = project_point(w_T_m, m_T_c, K, w_p)
             out.append(np.column_stack([uv_j, z_j]))
-        J[:, :, j] = (out[0] - out[1]) / (2 * steps[j])
+        J[:, :, j] = (out[0] - out[1]) / (2 * _STEPS[j])
     bound = (rough.rotation_rad * np.linalg.norm(J[:, :, 0:3], axis=2)
              + rough.translation_m * np.linalg.norm(J[:, :, 3:6], axis=2)
              + rough.focal * np.abs(J[:, :, 6]) + rough.distance * np.abs(J[:, :, 7])) * SAFETY
     ok = _inside(uv, z, bound[:, :2], bound[:, 2], w, h, margin_px, d0)
-    sizes = np.r_[[rough.rotation_rad] * 3, [rough.translation_m] * 3, rough.focal, rough.distance]
-    for j in range(8):
-        for sgn in (1.0, -1.0):
-            e = np.zeros(8)
-            e[j] = sgn * sizes[j]
-            m_T_c, K, w_p = _perturbed(setup, T0, guess, uv0, d0, e)
-            uv_j, z_j = project_point(w_T_m, m_T_c, K, w_p)
-            ok &= _inside(uv_j, z_j, 0.0, 0.0, w, h, margin_px, d0)
+    for m_T_c, K, w_p in scenes[16:]:
+        uv_j, z_j = project_point(w_T_m, m_T_c, K, w_p)
+        ok &= _inside(uv_j, z_j, 0.0, 0.0, w, h, margin_px, d0)
     return _Check(ok=ok, uv=uv, depth=z, bound_px=bound[:, :2])
 
 
@@ -575,6 +591,7 @@ def candidate_pool(setup: Setup, guess: Guess, image_size: tuple[int, int], work
     drawn, rejected = 0, {"box": 0, "view": 0}
     # rotations count for the closed form from MIN_ROTATION_RAD on: keep twice that at least
     tilt_lo = max(min(MIN_TILT_RAD, 0.5 * workspace.max_tilt_rad), 2 * MIN_ROTATION_RAD)
+    scenes = _scenes(setup, T0, guess, uv0, d0, rough)
     for is_t, want in ((True, n_translations), (False, n_rotations if tilt_lo <= workspace.max_tilt_rad else 0)):
         found, batch = 0, max(want, 200)
         for _ in range(MAX_DRAWS_FACTOR * max(want, 1) // batch + 1):
@@ -589,7 +606,7 @@ def candidate_pool(setup: Setup, guess: Guess, image_size: tuple[int, int], work
                 axis = rng.normal(size=(batch, 3))
                 axis /= np.linalg.norm(axis, axis=1, keepdims=True)
                 ang = rng.uniform(tilt_lo, workspace.max_tilt_rad, batch)
-                w_R_m = np.einsum("ij,njk->nik", w_R_m0, np.stack([exp_so3(a * t) for a, t in zip(axis, ang)]))
+                w_R_m = np.einsum("ij,njk->nik", w_R_m0, exp_so3_many(axis * ang[:, None]))
             T = _look(setup, w_R_m, guess, uv_t, dist)
             drawn += batch
             pos = T[:, :3, 3]
@@ -599,7 +616,8 @@ def candidate_pool(setup: Setup, guess: Guess, image_size: tuple[int, int], work
             T = T[in_box]
             if not len(T):
                 continue
-            chk = check_view(setup, moving_frame(setup, T), guess, image_size, margin_px, T0, uv0, d0, rough)
+            chk = check_view(setup, moving_frame(setup, T), guess, image_size, margin_px, T0, uv0, d0, rough,
+                             scenes=scenes)
             rejected["view"] += int((~chk.ok).sum())
             take = np.flatnonzero(chk.ok)[:want - found]
             kept_T.append(T[take])
@@ -764,6 +782,91 @@ def select(A: Array, is_translation: NDArray[np.bool_], n: int, *, prior: Array,
     return np.array(chosen, dtype=np.intp)
 
 
+def refine_stations(setup: Setup, base_T_flange: Array, is_translation: NDArray[np.bool_], guess: Guess,
+                    image_size: tuple[int, int], workspace: Workspace, margin_px: float, T0: Array, uv0: Array,
+                    d0: float, rng: np.random.Generator, *, pixel_sigma: float, model: Dataset, prior: Array,
+                    weights: Array, fixed: int = 1, existing: Array | None = None, rough: Roughness = Roughness(),
+                    passes: int | None = None, tries: int | None = None) -> tuple[Array, Array]:
+    """Move each selected station (but the first ``fixed``) in the continuous workspace, one at a
+    time, to where it lowers ``tr(W C)`` most: ``tries`` feasible perturbations of its flange
+    rotation (translations keep the start orientation), pixel and distance, steps shrinking each
+    pass.  Every candidate passes the same checks as the pool's (box, tilt, :func:`check_view`).
+
+    Returns the stations (n, 4, 4) and their pixels at the guess (n, 2).
+    """
+    passes = REFINE_PASSES if passes is None else passes
+    tries = REFINE_TRIES if tries is None else tries
+    T = base_T_flange.copy()
+    w_T_m = moving_frame(setup, T)
+    uv, _ = project_point(w_T_m, guess.m_T_camera, guess.intrinsics.vector(), guess.w_p_point)
+    cams = (w_T_m @ guess.m_T_camera)[:, :3, 3]
+    dist = np.linalg.norm(guess.w_p_point - cams, axis=1)
+    w_R_m0 = moving_frame(setup, T0[None])[0][:3, :3]
+    w, h = image_size
+
+    def info(Ts: Array) -> Array:
+        return station_information(setup, Ts, guess, pixel_sigma, robot_covariance(model, Ts))
+
+    A = info(T)
+    H = prior + (existing if existing is not None else 0.0) + np.einsum("nji,njk->ik", A, A)
+    P = np.linalg.inv(H)
+    step_rot, step_px, step_d = REFINE_STEPS
+    scenes = _scenes(setup, T0, guess, uv0, d0, rough)
+    for _ in range(passes):
+        for i in range(fixed, len(T)):
+            P_out = _add(P, A[i], -1.0)
+            if is_translation[i]:
+                R = np.broadcast_to(w_R_m0, (tries, 3, 3))
+            else:
+                dR = exp_so3_many(rng.normal(scale=step_rot, size=(tries, 3)))
+                R = w_T_m[i, :3, :3] @ dR
+                rel = np.einsum("ji,njk->nik", w_R_m0, R)   # keep within the tilt: project back if beyond
+                ang = np.arccos(np.clip((np.einsum("nii->n", rel) - 1) / 2, -1, 1))
+                over = ang > workspace.max_tilt_rad
+                if over.any():
+                    vecs = np.stack([_log_rot(r) for r in rel[over]])
+                    vecs *= (workspace.max_tilt_rad * 0.999 / np.linalg.norm(vecs, axis=1))[:, None]
+                    R = R.copy()
+                    R[over] = np.einsum("ij,njk->nik", w_R_m0, exp_so3_many(vecs))
+            uv_t = np.clip(uv[i] + rng.normal(scale=step_px, size=(tries, 2)), [margin_px, margin_px],
+                           [w - 1 - margin_px, h - 1 - margin_px])
+            d_t = dist[i] * np.exp(rng.normal(scale=step_d, size=tries))
+            Tc = _look(setup, np.asarray(R), guess, uv_t, d_t)
+            pos = Tc[:, :3, 3]
+            ok = np.all((pos >= workspace.box_min) & (pos <= workspace.box_max), axis=1)
+            ok &= tilt_rad(Tc, T0[:3, :3]) <= workspace.max_tilt_rad + 1e-9
+            if not ok.any():
+                continue
+            Tc = Tc[ok]
+            ok = check_view(setup, moving_frame(setup, Tc), guess, image_size, margin_px, T0, uv0, d0, rough,
+                            scenes=scenes).ok
+            if not ok.any():
+                continue
+            Tc = Tc[ok]
+            Ac = info(Tc)
+            g = _gains(Ac, P_out, weights)
+            g_now = float(_gains(A[i:i + 1], P_out, weights)[0])
+            k = int(np.argmax(g))
+            if g[k] <= g_now * (1 + 1e-9):
+                continue
+            T[i], A[i] = Tc[k], Ac[k]
+            w_T_m[i] = moving_frame(setup, Tc[k:k + 1])[0]
+            u, _ = project_point(w_T_m[i:i + 1], guess.m_T_camera, guess.intrinsics.vector(), guess.w_p_point)
+            uv[i] = u[0]
+            dist[i] = float(np.linalg.norm(guess.w_p_point - (w_T_m[i] @ guess.m_T_camera)[:3, 3]))
+            P = _add(P_out, A[i])
+        H = prior + (existing if existing is not None else 0.0) + np.einsum("nji,njk->ik", A, A)
+        P = np.linalg.inv(H)
+        step_rot, step_px, step_d = step_rot * REFINE_SHRINK, step_px * REFINE_SHRINK, step_d * REFINE_SHRINK
+    return T, uv
+
+
+def _log_rot(R: Array) -> Array:
+    from .geometry import log_so3
+
+    return log_so3(R)
+
+
 # --------------------------------------------------------------------------- ordering
 
 
@@ -922,8 +1025,11 @@ def plan_model(request: PlanRequest, base_T_flange: Array | None = None) -> Data
                          r.pixel_sigma, r.robot_sigma, camera, r.length_unit)
 
 
-def plan(request: PlanRequest, *, seed: int = 0) -> Plan:
+def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True) -> Plan:
     """Plan ``request.stations`` stations (the start first) and predict their covariance.
+
+    The stations are chosen from the candidate pool (:func:`select`), then, with ``refine``,
+    moved in the continuous workspace (:func:`refine_stations`).
 
     Raises
     ------
@@ -937,17 +1043,24 @@ def plan(request: PlanRequest, *, seed: int = 0) -> Plan:
     t_pool = time.perf_counter()
     model = plan_model(r)
     chosen = _choose(r.setup, pool, guess, r.image_size, r.stations, r.point_distance_m, model, r.name)
+    T, is_t, uv = pool.base_T_flange[chosen], pool.is_translation[chosen], pool.uv_px[chosen]
     t_sel = time.perf_counter()
-    return _finish(r.setup, r.image_size, pool, chosen, guess, model, r.name, r.distortion,
-                   timings={"pool": t_pool - t_start, "select": t_sel - t_pool}, t_start=t_start)
+    if refine:
+        cam = model.camera
+        T, uv = refine_stations(r.setup, T, is_t, guess, r.image_size, r.workspace, r.margin_px, T0=r.base_T_flange_start,
+                                uv0=r.point_pixel, d0=r.point_distance_m, rng=np.random.default_rng([seed, 1]),
+                                pixel_sigma=r.pixel_sigma, model=model,
+                                prior=prior_information(None if cam is None else cam.sigma, False),
+                                weights=criterion_weights(r.point_distance_m))
+    t_ref = time.perf_counter()
+    return _finish(r.setup, r.image_size, pool, T, is_t, uv, guess, model, r.name, r.distortion,
+                   timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
+                   t_start=t_start)
 
 
-def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, chosen: NDArray[np.intp], guess: Guess,
-            model: Dataset, name: str, distortion: dict[str, Any] | None, *, timings: dict[str, float],
+def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_t: NDArray[np.bool_], uv: Array,
+            guess: Guess, model: Dataset, name: str, distortion: dict[str, Any] | None, *, timings: dict[str, float],
             t_start: float, existing: Dataset | None = None, prefix: str = "p") -> Plan:
-    T = pool.base_T_flange[chosen]
-    is_t = pool.is_translation[chosen]
-    uv = pool.uv_px[chosen]
     if existing is None:
         order = order_path(T)
     else:   # start from the existing capture's last station
@@ -977,7 +1090,7 @@ def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, chosen: NDArr
 
 
 def plan_additions(dataset: Dataset, calibration: Calibration, n: int, *, request: PlanRequest | None = None,
-                   seed: int = 0) -> Plan:
+                   seed: int = 0, refine: bool = True) -> Plan:
     """The ``n`` stations that most reduce the predicted hand-eye covariance of an existing capture.
 
     The guess is the calibration; the robustness margin uses its 3-sigma (capped at the rough
@@ -1034,9 +1147,19 @@ def plan_additions(dataset: Dataset, calibration: Calibration, n: int, *, reques
                          "enlarge the box and max_tilt_deg (give a plan request), or add fewer stations")
     chosen = _choose(dataset.setup, sub, guess, dataset.image_size, n, d0, dataset, name, existing=existing,
                      fixed=(), min_t=0, min_r=0)
+    T, is_t, uv = sub.base_T_flange[chosen], sub.is_translation[chosen], sub.uv_px[chosen]
     t_sel = time.perf_counter()
-    return _finish(dataset.setup, dataset.image_size, sub, chosen, guess, dataset, name, None,
-                   timings={"pool": t_pool - t_start, "select": t_sel - t_pool}, t_start=t_start,
+    if refine:
+        cam = dataset.camera
+        T, uv = refine_stations(dataset.setup, T, is_t, guess, dataset.image_size, workspace, margin, T0=T0, uv0=uv0,
+                                d0=d0, rng=np.random.default_rng([seed, 1]), pixel_sigma=dataset.pixel_sigma,
+                                model=dataset, prior=prior_information(None if cam is None else cam.sigma,
+                                                                       cam is not None and cam.sigma is None),
+                                weights=criterion_weights(d0), fixed=0, existing=existing, rough=rough)
+    t_ref = time.perf_counter()
+    return _finish(dataset.setup, dataset.image_size, sub, T, is_t, uv, guess, dataset, name, None,
+                   timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
+                   t_start=t_start,
                    existing=replace(dataset, stations=tuple(replace(s, uv_px=None) for s in dataset.stations)),
                    prefix="a")
 

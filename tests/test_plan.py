@@ -92,6 +92,25 @@ def test_planned_stations_satisfy_every_constraint_at_perturbed_truths(seed):
         _independent_check(req, b_T_f, truth)
 
 
+def test_refinement_lowers_the_criterion_and_beats_random_captures():
+    req = request(2, "eye_in_hand")
+    guess, pool = P.request_pool(req, seed=2)
+    plain, refined = P.plan(req, seed=2, refine=False), P.plan(req, seed=2)
+    w = P.criterion_weights(req.point_distance_m)
+    crit = lambda p: float(w @ np.diag(p.prediction.covariance))  # noqa: E731
+    assert crit(refined) < 0.9 * crit(plain)
+    # random captures of the same size from the same pool (with what the closed form needs)
+    rng = np.random.default_rng(0)
+    worse = []
+    while len(worse) < 10:
+        idx = np.r_[0, 1 + rng.choice(len(pool.base_T_flange) - 1, req.stations - 1, replace=False)]
+        if pool.is_translation[idx].sum() < 7 or (~pool.is_translation[idx]).sum() < 3:
+            continue
+        q = P.predict_capture(P.plan_model(req, pool.base_T_flange[idx]), guess)
+        worse.append(q.sigma_rotation_deg() / plain.prediction.sigma_rotation_deg())
+    assert np.median(worse) > 2.0
+
+
 def test_a_looser_guess_is_not_covered():
     """The check must be able to fail: at 3x the roughness the margin is lost somewhere."""
     req = request(1, "eye_in_hand")
@@ -137,7 +156,7 @@ def test_planned_capture_calibrates_within_3_sigma_of_the_truth(setup):
 def test_selection_model_equals_the_graph_with_robot_noise(setup):
     """The numpy per-station information (robot noise marginalised) is the graph's covariance."""
     req = request(3, setup.value, robot_sigma=RobotSigma(rotation_rad=math.radians(0.05), translation_m=2e-4))
-    plan = P.plan(req, seed=3)
+    plan = P.plan(req, seed=3, refine=False)
     b_T_f = plan.dataset.base_T_flange()
     A = P.station_information(req.setup, b_T_f, plan.guess, req.pixel_sigma, robot_covariance(plan.dataset, b_T_f))
     C = np.linalg.inv(np.einsum("nji,njk->ik", A, A))
@@ -241,8 +260,8 @@ def test_plan_in_millimetres_is_the_plan_in_metres(tmp_path, capsys):
             d = d[k]
         d[keys[-1]] = [v * 1e3 for v in d[keys[-1]]]
     mm["start"]["point_distance"] *= 1e3
-    a = P.plan(P.parse_request(doc, "a.yaml"), seed=0)
-    b = P.plan(P.parse_request(mm, "b.yaml"), seed=0)
+    a = P.plan(P.parse_request(doc, "a.yaml"), seed=0, refine=False)
+    b = P.plan(P.parse_request(mm, "b.yaml"), seed=0, refine=False)
     np.testing.assert_allclose(a.dataset.base_T_flange(), b.dataset.base_T_flange(), atol=1e-9)
     assert b.dataset.length_unit == "mm"
 
@@ -312,9 +331,9 @@ def test_camera_info_requests(tmp_path, capsys):
             "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0, 0, 0, 0, 0]}}
     write_document(info, tmp_path / "ci.yaml")
     doc["camera_info"] = "ci.yaml"
-    a = P.plan(P.parse_request(doc, tmp_path / "req.yaml"), seed=0)
+    a = P.plan(P.parse_request(doc, tmp_path / "req.yaml"), seed=0, refine=False)
     doc2 = _valid_doc()
-    b = P.plan(P.parse_request(doc2, tmp_path / "r2.yaml"), seed=0)
+    b = P.plan(P.parse_request(doc2, tmp_path / "r2.yaml"), seed=0, refine=False)
     np.testing.assert_allclose(a.dataset.base_T_flange(), b.dataset.base_T_flange(), atol=1e-12)
     info["image_width"] = w + 2
     write_document(info, tmp_path / "ci.yaml")
@@ -393,7 +412,7 @@ def test_add_stations_to_a_weak_capture(tmp_path, capsys):
 def test_order_is_a_short_path_from_the_start():
     rng = np.random.default_rng(3)
     req = request(14, "eye_in_hand", stations=30)
-    plan = P.plan(req, seed=0)
+    plan = P.plan(req, seed=0, refine=False)
     T = plan.dataset.base_T_flange()
     assert P.path_length(T) < 0.6 * np.median([P.path_length(T[np.r_[0, 1 + rng.permutation(len(T) - 1)]])
                                                for _ in range(20)])
