@@ -14,7 +14,10 @@ distance, 25-40 deg of tilt, 20-50 px margin, 0.3-1 px noise) and N = 20 and 40:
    (focal) away from the guess in random directions (``plan.perturbed_truth``), ``--draws`` noise
    draws each, calibrated with ``calibrate`` (robust default); RMS error / predicted 1-sigma =
    ``sqrt(mean(|err|^2 / tr C_pred))`` over all draws (target 0.8-1.2);
-3. the time to plan (``plan.plan``: pool, selection, order, prediction; target < 10 s for 40).
+3. the time to plan (``plan.plan``: pool, selection, refinement, order, prediction; target < 10 s for 40);
+4. diagnostics: the ratio of the selection from the pool alone (``refine=False``), and its
+   criterion over the convex-relaxation lower bound of every capture of N pool stations (robot
+   noise left out of the bound's model: the random scenes have none).
 
 Usage: ``python benchmarks/plan.py [--scenes 24] [--draws 3] [--seed 0]``
 """
@@ -55,6 +58,23 @@ def random_captures(req: P.PlanRequest, pool: P.Pool, guess: P.Guess, n: int, k:
     return out
 
 
+def relaxation_bound(A: np.ndarray, w: np.ndarray, n: int, iterations: int = 300) -> float:
+    """Lower bound of ``tr(W C)`` over every capture of ``n`` pool stations (the start included):
+    the convex relaxation (weights in [0, 1] summing to n) solved by Frank-Wolfe."""
+    infos = np.einsum("nji,njk->nik", A, A)
+    c = len(A)
+    x = np.full(c, (n - 1) / (c - 1))
+    x[0] = 1.0
+    for it in range(iterations):
+        Pm = np.linalg.inv(np.einsum("n,nij->ij", x, infos))
+        grad = -np.einsum("nij,ji->n", infos, (Pm * w) @ Pm)
+        s = np.zeros(c)
+        s[0] = 1.0
+        s[1 + np.argsort(grad[1:])[:n - 1]] = 1.0
+        x += 2.0 / (it + 3) * (s - x)
+    return float(w @ np.diag(np.linalg.inv(np.einsum("n,nij->ij", x, infos))))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", type=int, default=24)
@@ -64,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     t_all = time.perf_counter()
     print(f"fg_handeye planning benchmark: {args.scenes} random scenes (seed {args.seed}), N = 20 and 40")
     print(f"{'N':>3} {'scene':>5} {'setup':<11} {'plan s':>6} {'cand':>5} {'n_t':>3} {'rot deg':>8} "
-          f"{'tra mm':>7} {'ratio rot':>9} {'ratio tra':>9}")
-    rows: dict[int, list[tuple[float, float, float]]] = {20: [], 40: []}
+          f"{'tra mm':>7} {'ratio rot':>9} {'ratio tra':>9}  {'pool only: rot':>14} {'tra':>5} {'/bound':>6}")
+    rows: dict[int, list[tuple[float, ...]]] = {20: [], 40: []}
     checks: dict[int, list[tuple[float, float]]] = {20: [], 40: []}
     failed: list[str] = []
     for n in (20, 40):
@@ -80,11 +100,18 @@ def main(argv: list[str] | None = None) -> int:
             rand = random_captures(req, pool, guess, n, 20, rng)
             r_rot = float(np.median([q.sigma_rotation_deg() for q in rand])) / pred.sigma_rotation_deg()
             r_tra = float(np.median([q.sigma_translation_mm() for q in rand])) / pred.sigma_translation_mm()
-            rows[n].append((r_rot, r_tra, t_plan))
+            # the selection alone (no refinement), and how close it is to the best any pool capture can do
+            sel = P.plan(req, seed=s, refine=False).prediction
+            s_rot = float(np.median([q.sigma_rotation_deg() for q in rand])) / sel.sigma_rotation_deg()
+            s_tra = float(np.median([q.sigma_translation_mm() for q in rand])) / sel.sigma_translation_mm()
+            w = P.criterion_weights(req.point_distance_m)
+            A = P.station_information(req.setup, pool.base_T_flange, guess, req.pixel_sigma, None)
+            gap = float(w @ np.diag(sel.covariance)) / relaxation_bound(A, w, n)
+            rows[n].append((r_rot, r_tra, t_plan, s_rot, s_tra, gap))
             n_t = sum(st.motion == "translation" for st in plan.dataset.stations)
             print(f"{n:>3} {s:>5} {req.setup.value:<11} {t_plan:>6.2f} {plan.pool['candidates']:>5} {n_t:>3} "
-                  f"{pred.sigma_rotation_deg():>8.3f} {pred.sigma_translation_mm():>7.2f} {r_rot:>9.2f} {r_tra:>9.2f}",
-                  flush=True)
+                  f"{pred.sigma_rotation_deg():>8.3f} {pred.sigma_translation_mm():>7.2f} {r_rot:>9.2f} {r_tra:>9.2f}  "
+                  f"{s_rot:>14.2f} {s_tra:>5.2f} {gap:>6.3f}", flush=True)
             truth = P.perturbed_truth(req, rng)
             C_rot, C_tra = np.trace(pred.block("rotation")), np.trace(pred.block("translation"))
             for d in range(args.draws):
@@ -114,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  prediction check ({len(c)} calibrations of simulated planned captures, truth 2 cm / 10 deg / 10 % "
               f"off the guess): RMS error / predicted 1-sigma rotation {rms[0]:.3f}, translation {rms[1]:.3f} "
               f"(target 0.8-1.2)")
+        print(f"  selection from the pool alone (no refinement): ratio rotation median {np.median(a[:, 3]):.2f}, "
+              f"translation {np.median(a[:, 4]):.2f}; its criterion / the convex-relaxation bound over the pool: "
+              f"median {np.median(a[:, 5]):.3f}, max {a[:, 5].max():.3f}")
         print(f"  time to plan: median {np.median(a[:, 2]):.2f} s, max {a[:, 2].max():.2f} s (target < 10 s at N = 40)")
         met &= bool(np.median(a[:, 0]) >= 3 and np.median(a[:, 1]) >= 3 and np.all((rms > 0.8) & (rms < 1.2)))
         met &= n != 40 or bool(a[:, 2].max() < 10)
