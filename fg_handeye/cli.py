@@ -137,7 +137,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    from .plan import load_request, plan, plan_additions, prediction_path, write_plan
+    from .plan import load_request, plan, plan_additions, write_plan
 
     if args.add is None and args.request is None:
         raise InvalidInputError("plan: give a REQUEST, or --add N --from DATASET --result RESULT")
@@ -162,7 +162,6 @@ def _cmd_plan(args: argparse.Namespace) -> int:
           f"in {p.timings_s['total']:.2f} s")
     print(p.prediction.summary())
     print("wrote " + ", ".join(str(w) for w in written))
-    assert written[1] == prediction_path(args.output)
     return 0
 
 

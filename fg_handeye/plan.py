@@ -47,9 +47,9 @@ from .closed_form import MIN_ROTATION_RAD, MIN_ROTATIONS, MIN_TRANSLATIONS, chec
 from .dataset import (CameraPrior, Dataset, Intrinsics, RobotSigma, Setup, Station, _choice, _Ctx, _mapping,
                       _number, _vector, dataset_to_document, moving_frame, parse_dataset)
 from .errors import DegenerateMotionError, InvalidInputError
-from .geometry import exp_se3, exp_so3, exp_so3_many, inv_T, make_T, matrix_to_quat_xyzw, project_point, quat_xyzw_to_matrix
+from .geometry import QUAT_NORM_TOL, exp_se3, exp_so3, exp_so3_many, inv_T, log_so3, make_T, matrix_to_quat_xyzw, project_point, quat_xyzw_to_matrix
 from .observability import jacobian
-from .result import Calibration
+from .result import JOINT_ORDER, Calibration
 
 Array = NDArray[np.float64]
 
@@ -207,7 +207,6 @@ class Prediction:
 
     def to_document(self) -> dict[str, Any]:
         """The prediction v1 document (plus the spec-allowed extra keys std and joint_covariance)."""
-        L = layout()
         doc: dict[str, Any] = {
             "fg_handeye_prediction": PREDICTION_VERSION,
             "setup": self.setup.value,
@@ -222,7 +221,6 @@ class Prediction:
             "pixel_sigma": float(self.pixel_sigma),
             "joint_covariance": {"order": _joint_names(), "matrix": self.covariance.tolist()},
         }
-        assert self.covariance.shape == (L.size, L.size)
         if self.notes:
             doc["notes"] = list(self.notes)
         return doc
@@ -243,8 +241,6 @@ class Prediction:
 
 
 def _joint_names() -> list[str]:
-    from .result import JOINT_ORDER
-
     return list(JOINT_ORDER)
 
 
@@ -292,8 +288,6 @@ def _pose(ctx: _Ctx, value: Any, name: str, scale: float) -> Array:
     t = _vector(ctx, d["translation"], 3, f"{name}.translation") * scale
     q = _vector(ctx, d["quaternion_xyzw"], 4, f"{name}.quaternion_xyzw")
     norm = float(np.linalg.norm(q))
-    from .geometry import QUAT_NORM_TOL
-
     if abs(norm - 1.0) > QUAT_NORM_TOL:
         raise ctx.fail(f"field {name}.quaternion_xyzw: norm {norm:.6g}, expected 1 (within {QUAT_NORM_TOL:g})")
     return make_T(quat_xyzw_to_matrix(q), t)
@@ -355,26 +349,21 @@ def parse_request(doc: Any, path: str | os.PathLike | None = None) -> PlanReques
     for key in ("setup", "image_size", "hand_eye_guess", "start", "workspace", "margin_px", "pixel_sigma", "stations"):
         if key not in doc:
             raise ctx.fail(f"field {key}: missing")
-    setup = Setup(_choice(ctx, doc["setup"], "setup", tuple(s.value for s in Setup)))
     unit = _choice(ctx, doc.get("length_unit") or "m", "length_unit", ("m", "mm"))
     scale = 1.0 if unit == "m" else 1e-3
-    wh = doc["image_size"]
-    if (not isinstance(wh, list) or len(wh) != 2 or any(isinstance(x, bool) or not isinstance(x, int) or x <= 0
-                                                        for x in wh)):
-        raise ctx.fail(f"field image_size: expected [width, height], two positive integers, got {wh!r}")
-    image_size = (int(wh[0]), int(wh[1]))
-
-    base = Path(path).parent if path is not None else None
     if doc.get("camera") is not None and doc.get("camera_info") is not None:
         raise ctx.fail("field camera_info: give either camera or camera_info, not both")
+    # the keys shared with dataset v1 (setup, image_size, pixel_sigma, robot_sigma, camera) are
+    # validated by the dataset reader, on a one-station document holding them
+    shared = {k: doc[k] for k in ("setup", "image_size", "pixel_sigma", "robot_sigma", "camera") if k in doc}
+    common = parse_dataset({"fg_handeye": 1, **shared, "stations": [
+        {"id": "_", "base_T_flange": {"translation": [0.5, 0.0, 0.5], "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0]}}]},
+        ctx.path)
+    setup, image_size = common.setup, common.image_size
+    base = Path(path).parent if path is not None else None
     sigma, lens = None, None
-    if doc.get("camera") is not None:
-        # the dataset-v1 camera layout: reuse its validation (a one-station dummy around it)
-        dummy = {"fg_handeye": 1, "setup": setup.value, "image_size": list(image_size), "camera": doc["camera"],
-                 "stations": [{"id": "_", "base_T_flange": {"translation": [0.5, 0, 0.5],
-                                                           "quaternion_xyzw": [0, 0, 0, 1]}}]}
-        prior = parse_dataset(dummy, ctx.path).camera
-        intr, sigma = prior.intrinsics, prior.sigma
+    if common.camera is not None:
+        intr, sigma = common.camera.intrinsics, common.camera.sigma
         if isinstance(doc["camera"], dict) and doc["camera"].get("distortion") is not None:
             lens = _distortion(ctx, doc["camera"]["distortion"], "camera.distortion")
     elif doc.get("camera_info") is not None:
@@ -421,17 +410,7 @@ def parse_request(doc: Any, path: str | os.PathLike | None = None) -> PlanReques
     if not (margin <= uv0[0] <= w - 1 - margin and margin <= uv0[1] <= h - 1 - margin):
         raise ctx.fail(f"field start.point_pixel: [{uv0[0]:g}, {uv0[1]:g}] lies outside the {w}x{h} image "
                        f"shrunk by margin_px = {margin:g}")
-    pixel_sigma = _number(ctx, doc["pixel_sigma"], "pixel_sigma", positive=True)
-    robot_sigma = None
-    if doc.get("robot_sigma") is not None:
-        rs = _mapping(ctx, doc["robot_sigma"], "robot_sigma")
-        for key in ("rotation_deg", "translation_mm"):
-            if key not in rs:
-                raise ctx.fail(f"field robot_sigma.{key}: missing")
-        rot = _number(ctx, rs["rotation_deg"], "robot_sigma.rotation_deg", nonneg=True)
-        tra = _number(ctx, rs["translation_mm"], "robot_sigma.translation_mm", nonneg=True)
-        if rot > 0 or tra > 0:
-            robot_sigma = RobotSigma(rotation_rad=math.radians(rot), translation_m=tra * 1e-3)
+    pixel_sigma, robot_sigma = common.pixel_sigma, common.robot_sigma
     n = doc["stations"]
     if isinstance(n, bool) or not isinstance(n, int) or n < MIN_PLAN_STATIONS:
         raise ctx.fail(f"field stations: expected an integer of at least {MIN_PLAN_STATIONS} (the start, "
@@ -824,7 +803,7 @@ def refine_stations(setup: Setup, base_T_flange: Array, is_translation: NDArray[
                 ang = np.arccos(np.clip((np.einsum("nii->n", rel) - 1) / 2, -1, 1))
                 over = ang > workspace.max_tilt_rad
                 if over.any():
-                    vecs = np.stack([_log_rot(r) for r in rel[over]])
+                    vecs = np.stack([log_so3(r) for r in rel[over]])
                     vecs *= (workspace.max_tilt_rad * 0.999 / np.linalg.norm(vecs, axis=1))[:, None]
                     R = R.copy()
                     R[over] = np.einsum("ij,njk->nik", w_R_m0, exp_so3_many(vecs))
@@ -859,12 +838,6 @@ def refine_stations(setup: Setup, base_T_flange: Array, is_translation: NDArray[
         P = np.linalg.inv(H)
         step_rot, step_px, step_d = step_rot * REFINE_SHRINK, step_px * REFINE_SHRINK, step_d * REFINE_SHRINK
     return T, uv
-
-
-def _log_rot(R: Array) -> Array:
-    from .geometry import log_so3
-
-    return log_so3(R)
 
 
 # --------------------------------------------------------------------------- ordering
