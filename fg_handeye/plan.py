@@ -1067,7 +1067,8 @@ def plan_additions(dataset: Dataset, calibration: Calibration, n: int, *, reques
     """The ``n`` stations that most reduce the predicted hand-eye covariance of an existing capture.
 
     The guess is the calibration; the robustness margin uses its 3-sigma (capped at the rough
-    guess' sizes).  The workspace comes from ``request`` if given, else from the capture: the box
+    guess' sizes).  The capture counts with the stations the calibration used (skipped and
+    rejected ones left out).  The workspace comes from ``request`` if given, else from the capture: the box
     of its flange positions, its largest tilt from the reference orientation, its smallest
     observed margin (at least 10 px).  The plan holds only the new stations (ids ``a000``...,
     motion hints relative to the capture's reference); its prediction is of the whole capture.
@@ -1081,6 +1082,10 @@ def plan_additions(dataset: Dataset, calibration: Calibration, n: int, *, reques
                                 f"{calibration.setup.value}")
     if dataset.pixel_sigma is None:
         dataset = replace(dataset, pixel_sigma=float(calibration.pixel_sigma))
+    used = {s.id for s in calibration.stations if s.used}
+    if used and any(s.id in used for s in dataset.stations):
+        # the information already captured is that of the stations the calibration used
+        dataset = replace(dataset, stations=tuple(s for s in dataset.stations if s.id in used))
     guess = Guess(m_T_camera=calibration.m_T_camera, intrinsics=calibration.intrinsics,
                   w_p_point=calibration.w_p_point)
     b_T_f = dataset.base_T_flange()

@@ -397,7 +397,8 @@ def test_add_stations_to_a_weak_capture(tmp_path, capsys):
     after = read_document(tmp_path / "add.prediction.yaml")
     assert after["stations"] == len(ds.stations) + 6
     C = np.array(after["hand_eye"]["covariance"])
-    crit = lambda c: np.trace(c[3:, 3:]) + 0.6**2 * np.trace(c[:3, :3])  # noqa: E731
+    L = P.layout()
+    crit = lambda c: np.trace(c[L.translation, L.translation]) + 0.6**2 * np.trace(c[L.rotation, L.rotation])  # noqa: E731
     assert crit(C) < 0.5 * crit(before.block("hand_eye"))
     # the new stations keep the true point in view, inside the capture's box
     uv, z = project_point(add.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(), truth.w_p_point)
@@ -425,3 +426,35 @@ def test_order_is_a_short_path_from_the_start():
             o = order.copy()
             o[i:j + 1] = o[i:j + 1][::-1]
             assert P.path_length(T[o]) >= best - 1e-9
+
+
+def test_add_counts_only_used_stations_and_takes_the_workspace_from_a_request(tmp_path, capsys):
+    from fg_handeye.dataset import save_dataset
+    from fg_handeye.result import load_result
+
+    ds, truth = simulate(seed=6, n_translations=8, n_rotations=8, sigma_px=0.5, distance_m=0.6)
+    ds = replace(ds, stations=ds.stations[:-1] + (replace(ds.stations[-1], uv_px=None),))   # one skipped
+    save_dataset(ds, tmp_path / "d.yaml")
+    assert run(capsys, "calibrate", tmp_path / "d.yaml", "-o", tmp_path / "r.yaml")[0] == 0
+    cal = load_result(tmp_path / "r.yaml")
+    assert cal.n_used == len(ds.stations) - 1
+    # a request whose box is the capture's box shrunk to its upper half in z
+    pos = ds.base_T_flange()[:, :3, 3]
+    lo, hi = pos.min(axis=0), pos.max(axis=0)
+    lo_z = lo.copy()
+    lo_z[2] = 0.5 * (lo[2] + hi[2])
+    ref = ds.base_T_flange()[0]
+    doc = P.request_to_document(replace(request(1, "eye_in_hand"), base_T_flange_start=ref,
+                                        workspace=P.Workspace(box_min=lo - 0.05, box_max=hi + 0.05,
+                                                              max_tilt_rad=math.radians(30)),
+                                        margin_px=30.0))
+    doc["workspace"]["box_min"] = lo_z.tolist()
+    doc["workspace"]["box_max"] = hi.tolist()
+    doc["start"]["base_T_flange"]["translation"] = [float(v) for v in np.clip(ref[:3, 3], lo_z, hi)]
+    src = _write_request(tmp_path, doc)
+    code, out, err = run(capsys, "plan", src, "--add", "4", "--from", tmp_path / "d.yaml", "--result",
+                         tmp_path / "r.yaml", "-o", tmp_path / "add.json")
+    assert code == 0, err
+    assert read_document(tmp_path / "add.prediction.json")["stations"] == cal.n_used + 4
+    z = load_dataset(tmp_path / "add.json").base_T_flange()[:, 2, 3]
+    assert np.all(z >= lo_z[2] - 1e-9) and np.all(z <= hi[2] + 1e-9)
