@@ -87,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{'tra mm':>7} {'ratio rot':>9} {'ratio tra':>9}  {'pool only: rot':>14} {'tra':>5} {'/bound':>6}")
     rows: dict[int, list[tuple[float, ...]]] = {20: [], 40: []}
     checks: dict[int, list[tuple[float, float]]] = {20: [], 40: []}
+    bounds: dict[int, list[tuple[float, float]]] = {20: [], 40: []}
     failed: list[str] = []
     for n in (20, 40):
         for s in range(args.scenes):
@@ -114,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
                   f"{s_rot:>14.2f} {s_tra:>5.2f} {gap:>6.3f}", flush=True)
             truth = P.perturbed_truth(req, rng)
             C_rot, C_tra = np.trace(pred.block("rotation")), np.trace(pred.block("translation"))
+            crb = P.predict_capture(plan.dataset, truth)      # the Cramer-Rao bound at the truth
+            bounds[n].append((np.sqrt(np.trace(crb.block("rotation")) / C_rot),
+                              np.sqrt(np.trace(crb.block("translation")) / C_tra)))
             for d in range(args.draws):
                 ds, _ = observe(setup=req.setup, base_T_flange=plan.dataset.base_T_flange(),
                                 m_T_camera=truth.m_T_camera, intrinsics=truth.intrinsics, w_p_point=truth.w_p_point,
@@ -141,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  prediction check ({len(c)} calibrations of simulated planned captures, truth 2 cm / 10 deg / 10 % "
               f"off the guess): RMS error / predicted 1-sigma rotation {rms[0]:.3f}, translation {rms[1]:.3f} "
               f"(target 0.8-1.2)")
+        b = np.array(bounds[n])
+        print(f"  the Cramer-Rao bound at the truth / the prediction at the guess (1-sigma, median over scenes): "
+              f"rotation {np.median(b[:, 0]):.3f}, translation {np.median(b[:, 1]):.3f}")
         print(f"  selection from the pool alone (no refinement): ratio rotation median {np.median(a[:, 3]):.2f}, "
               f"translation {np.median(a[:, 4]):.2f}; its criterion / the convex-relaxation bound over the pool: "
               f"median {np.median(a[:, 5]):.3f}, max {a[:, 5].max():.3f}")
