@@ -130,13 +130,13 @@ def main(argv: list[str] | None = None) -> int:
                     failed.append(f"N={n} scene {s} draw {d}: {e}")
                     continue
                 xi = pose_error(cal.m_T_camera, truth.m_T_camera)
-                checks[n].append((float(xi[:3] @ xi[:3] / C_rot), float(xi[3:] @ xi[3:] / C_tra)))
+                checks[n].append((float(xi[:3] @ xi[:3] / C_rot), float(xi[3:] @ xi[3:] / C_tra), s, cal.n_used))
     print()
     met = True
     for n in (20, 40):
         a = np.array(rows[n])
         c = np.array(checks[n])
-        rms = np.sqrt(c.mean(axis=0))
+        rms = np.sqrt(c[:, :2].mean(axis=0))
         print(f"N = {n}: ratio random/planned predicted 1-sigma over {len(a)} scenes (target >= 3):")
         print(f"  rotation    median {np.median(a[:, 0]):.2f}  min {a[:, 0].min():.2f}  max {a[:, 0].max():.2f}  "
               f"scenes >= 3: {int((a[:, 0] >= 3).sum())}/{len(a)}")
@@ -145,6 +145,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  prediction check ({len(c)} calibrations of simulated planned captures, truth 2 cm / 10 deg / 10 % "
               f"off the guess): RMS error / predicted 1-sigma rotation {rms[0]:.3f}, translation {rms[1]:.3f} "
               f"(target 0.8-1.2)")
+        worst = c[np.argsort(-c[:, 1])[:3]]
+        print("  largest translation errors / predicted 1-sigma: " + ", ".join(
+            f"{np.sqrt(w[1]):.2f} (scene {int(w[2])}, {int(w[3])}/{n} stations used)" for w in worst)
+            + f"; stations rejected as outliers in {int((c[:, 3] < n).sum())} of {len(c)} calibrations")
         b = np.array(bounds[n])
         print(f"  the Cramer-Rao bound at the truth / the prediction at the guess (1-sigma, median over scenes): "
               f"rotation {np.median(b[:, 0]):.3f}, translation {np.median(b[:, 1]):.3f}")
