@@ -138,7 +138,7 @@ class Dataset:
     marker: Marker | None = None
     length_unit: str = "m"                      # the file's unit (values here are in metres)
     path: Path | None = None                    # where it was read from
-    target: dict[str, Any] | None = None        # the optional target section, as read
+    target: Any = None                          # the parsed target section (fg_handeye.target), or None
 
     @property
     def name(self) -> str:
@@ -316,8 +316,10 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
             marker = Marker(type=mtype, polarity=pol)
 
     target = doc.get("target")
-    if target is not None:
-        target = _mapping(ctx, target, "target")
+    if target is not None:  # the parsed target object (fg_handeye.target)
+        from .target import parse_target
+
+        target = parse_target(_mapping(ctx, target, "target"), scale, ctx.fail)
 
     raw = doc.get("stations")
     if not isinstance(raw, list) or not raw:
@@ -373,6 +375,11 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
             if not isinstance(c, list) or not c:
                 raise ctx.fail(f"field corners: expected a list of [k, u, v], got {_show(c)}", sid)
             corners = np.stack([_vector(ctx, row, 3, f"corners[{j}]", sid) for j, row in enumerate(c)])
+            if target is None:
+                raise ctx.fail("field corners: given, but the dataset has no target section", sid)
+            from .target import check_corners
+
+            corners = check_corners(target, corners, sid, ctx.fail)
         fields.append((sid, motion, uv, image, corners))
 
     # units that contradict length_unit: a flange pose metres away (or within a centimetre)
@@ -393,10 +400,10 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
     stations = [Station(id=sid, base_T_flange=T_all[k], uv_px=uv, image=image, motion=motion, corners=corners)
                 for k, (sid, motion, uv, image, corners) in enumerate(fields)]
 
-    if any(s.image is not None and s.uv_px is None for s in stations) and marker is None:
+    if any(s.image is not None and s.uv_px is None for s in stations) and marker is None and target is None:
         first = next(s for s in stations if s.image is not None and s.uv_px is None)
         raise ctx.fail("field image: given without a pixel, but the dataset has no marker section "
-                       "saying what to detect", first.id)
+                       "(nor a target section) saying what to detect", first.id)
 
     return Dataset(setup=setup, image_size=image_size, stations=tuple(stations),
                    pixel_sigma=pixel_sigma, robot_sigma=robot_sigma, camera=camera, marker=marker,
@@ -436,8 +443,8 @@ def dataset_to_document(ds: Dataset) -> dict[str, Any]:
         m = ds.marker
         doc["marker"] = ({"type": "aruco", "dictionary": m.dictionary, "id": m.id} if m.type == "aruco"
                          else {"type": "dot", "polarity": m.polarity})
-    if ds.target is not None:
-        doc["target"] = ds.target
+    if ds.target is not None and ds.target.to_document() is not None:
+        doc["target"] = ds.target.to_document(scale)
     stations = []
     for s in ds.stations:
         d: dict[str, Any] = {"id": s.id}
