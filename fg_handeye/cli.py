@@ -77,6 +77,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
 
     _check_output(args.output)
     ds = load_dataset(args.dataset)
+    if ds.marker is None and ds.target is not None:  # a board: vision/board.py
+        return _detect_board(args, ds)
     if ds.marker is None:
         raise InvalidInputError(f"{args.dataset}: field marker: missing; it says what to detect in the images")
     todo = [s for s in ds.stations if s.image is not None and (s.uv_px is None or args.force)]
@@ -136,6 +138,167 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# --------------------------------------------------------------------------- boards (issue 10)
+
+
+def _save_with_images(ds, source: Path, output: str) -> None:
+    """Save a dataset to ``output`` with its image paths made relative to the output's folder."""
+    import os
+    from dataclasses import replace
+
+    from .dataset import save_dataset
+
+    src, dst = source.resolve().parent, Path(output).resolve().parent
+    stations = tuple(replace(s, image=os.path.relpath(src / s.image, dst)) if s.image else s for s in ds.stations)
+    save_dataset(replace(ds, stations=stations, path=Path(output)), output)
+
+
+def _detect_board(args: argparse.Namespace, ds) -> int:
+    from dataclasses import replace
+
+    from .vision.board import detect_dataset_boards
+
+    _check_output(args.output)
+    if args.force:
+        ds = replace(ds, stations=tuple(replace(s, corners=None) if s.image is not None else s for s in ds.stations))
+    todo = sum(1 for s in ds.stations if s.image is not None and s.corners is None)
+    out, reasons, order = detect_dataset_boards(ds, workers=args.workers, progress=_progress(args))
+    _save_with_images(out, Path(args.dataset), args.output)
+    print(f"found the {ds.target.type} in {todo - len(reasons)} of {todo} images; wrote {args.output}")
+    for sid, why in reasons.items():
+        print(f"  skipped {sid}: {why}")
+    print(order.summary())
+    return 0
+
+
+def _board_target(args: argparse.Namespace, where: str):
+    from .target import parse_target
+
+    section = {"type": args.target, "cols": args.cols, "rows": args.rows, "square": args.square}
+    if args.target == "charuco":
+        section.update(marker=args.marker_size, dictionary=args.dictionary)
+    return parse_target(section, 1.0, lambda msg, station=None: InvalidInputError(f"{where}: {msg}"))
+
+
+def _cmd_import_folder(args: argparse.Namespace) -> int:
+    from .folder_import import import_folder
+
+    _check_output(args.output)
+    target = _board_target(args, "import-folder")
+    res = import_folder(args.folder, setup=args.setup, target=target, output=args.output,
+                        image_glob=args.image_glob, pose_suffix=args.pose_suffix,
+                        pose_layout=args.pose_layout, pose_unit=args.pose_unit)
+    ds = res.dataset
+    for sid, why in res.skipped.items():
+        print(f"  skipped {sid}: {why}")
+    if args.detect:
+        from .vision.board import detect_dataset_boards
+
+        ds, reasons, order = detect_dataset_boards(ds, workers=args.workers, progress=_progress(args))
+        for sid, why in reasons.items():
+            print(f"  skipped {sid}: {why}")
+        print(f"found the {target.type} in {len(ds.stations) - len(reasons)} of {len(ds.stations)} images")
+        print(order.summary())
+    _save_with_images(ds, Path(args.output), args.output)
+    print(f"wrote {args.output} ({len(ds.stations)} stations)")
+    return 0
+
+
+def _cmd_opencv(args: argparse.Namespace) -> int:
+    from . import files
+    from .dataset import load_dataset
+    from .geometry import matrix_to_quat_xyzw
+    from .vision.opencv_handeye import opencv_methods, pose_spread, target_in_world
+
+    _check_output(args.output)
+    ds = load_dataset(args.dataset)
+    if any(s.corners is None and s.image is not None for s in ds.stations):
+        from .vision.board import detect_dataset_boards
+
+        ds, _, order = detect_dataset_boards(ds, workers=args.workers, progress=_progress(args))
+        print(order.summary())
+    run = opencv_methods(ds)
+    cam = run.inputs.camera
+    print(f"calibrateCamera on {len(run.inputs.station_ids)} stations: RMS {cam.rms_px:.3f} px, "
+          f"fx {cam.intrinsics.fx:.2f} fy {cam.intrinsics.fy:.2f} cx {cam.intrinsics.cx:.2f} "
+          f"cy {cam.intrinsics.cy:.2f}, k1..k3 {', '.join(f'{v:.5f}' for v in cam.distortion)}")
+    for sid, why in run.inputs.skipped.items():
+        print(f"  skipped {sid}: {why}")
+    frame = ds.setup.hand_eye_frame
+    print(f"{'method':<11} {frame} translation [m]      quaternion_xyzw                    "
+          f"board spread [deg, mm]")
+    doc: dict = {"fg_handeye_opencv": 1, "setup": ds.setup.value,
+                 "camera": {**cam.intrinsics.as_dict(), "distortion": {"model": "plumb_bob",
+                            "coefficients": [float(v) for v in cam.distortion]}, "rms_px": cam.rms_px},
+                 "methods": {}}
+    for name, r in run.results.items():
+        rot, tra = pose_spread(target_in_world(run.inputs, r.m_T_camera))
+        q = matrix_to_quat_xyzw(r.m_T_camera[:3, :3])
+        print(f"{name:<11} [{', '.join(f'{v:8.4f}' for v in r.m_T_camera[:3, 3])}]  "
+              f"[{', '.join(f'{v:7.4f}' for v in q)}]  {rot:6.3f} {tra:7.2f}")
+        doc["methods"][name] = {
+            "hand_eye": {"frame": frame, "translation": r.m_T_camera[:3, 3], "quaternion_xyzw": q},
+            "target": {"frame": "base_T_target" if frame == "flange_T_camera" else "flange_T_target",
+                       "translation": r.w_T_target[:3, 3], "quaternion_xyzw": matrix_to_quat_xyzw(r.w_T_target[:3, :3])},
+            "board_spread": {"rotation_deg": rot, "translation_mm": tra}}
+    if args.output:
+        files.write_document(doc, args.output)
+        print(f"wrote {args.output}")
+    return 0
+
+
+def _cmd_simulate_board(args: argparse.Namespace) -> int:
+    from .simulate_board import simulate_board, write_board_simulation
+
+    if args.stations is not None and args.stations < 3:
+        raise InvalidInputError("--stations: expected at least 3")
+    ds, truth = simulate_board(setup=args.setup, seed=args.seed, board=args.board, n_stations=args.stations,
+                               sigma_px=args.sigma)
+    ds_path, truth_path = write_board_simulation(args.output, ds, truth, images=args.images)
+    print(f"wrote {ds_path} ({len(ds.stations)} stations, {truth.target.type} "
+          f"{truth.target.cols} x {truth.target.rows}) and {truth_path}")
+    return 0
+
+
+def _add_board_commands(sub) -> None:  # noqa: ANN001
+    f = sub.add_parser("import-folder", help="a folder of images + robot pose files -> a board dataset")
+    f.add_argument("folder", help="the capture folder (one image and one pose file per station)")
+    f.add_argument("-o", "--output", required=True, help="the dataset v1 to write")
+    f.add_argument("--setup", required=True, choices=["eye_in_hand", "eye_to_hand"])
+    f.add_argument("--image-glob", default="*.jpg", help="which files are the images (default *.jpg)")
+    f.add_argument("--pose-suffix", default="_robot_pose.txt",
+                   help="pose file = image stem + this (default _robot_pose.txt)")
+    f.add_argument("--pose-layout", default="xyz_qxyzw",
+                   choices=["xyz_qxyzw", "xyz_qwxyz", "xyz_rpy", "xyz_rotvec", "matrix16"],
+                   help="the numbers in a pose file, base_T_flange (default xyz_qxyzw)")
+    f.add_argument("--pose-unit", default="m", choices=["m", "mm"], help="unit of the pose translations")
+    f.add_argument("--target", required=True, choices=["checkerboard", "charuco"])
+    f.add_argument("--cols", type=int, required=True, help="inner corners along the board's x axis")
+    f.add_argument("--rows", type=int, required=True, help="inner corners along the board's y axis")
+    f.add_argument("--square", type=float, required=True, help="square side [m]")
+    f.add_argument("--marker-size", type=float, help="charuco: marker side [m]")
+    f.add_argument("--dictionary", default="DICT_6X6_250", help="charuco: OpenCV dictionary name")
+    f.add_argument("--detect", action="store_true", help="find the corners now (else: fg-handeye detect)")
+    f.add_argument("--workers", type=int, default=2, help="processes for the detection (default 2)")
+    f.set_defaults(func=_cmd_import_folder)
+
+    o = sub.add_parser("opencv", help="OpenCV's seven hand-eye methods on a board dataset (the baselines)")
+    o.add_argument("dataset", help="dataset v1 with a target and corners (or images)")
+    o.add_argument("-o", "--output", help="write every method's hand-eye and board pose here (YAML/JSON)")
+    o.add_argument("--workers", type=int, default=2, help="processes for a detection (default 2)")
+    o.set_defaults(func=_cmd_opencv)
+
+    b = sub.add_parser("simulate-board", help="write a simulated board capture (free motions, lens) and its truth")
+    b.add_argument("-o", "--output", required=True, help="output folder (dataset.yaml + truth.yaml)")
+    b.add_argument("--setup", choices=["eye_in_hand", "eye_to_hand"], default="eye_in_hand")
+    b.add_argument("--board", choices=["checkerboard", "charuco"], default="checkerboard")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--stations", type=int, default=None, help="stations (default random 8-30)")
+    b.add_argument("--sigma", type=float, default=None, help="pixel noise [px] (default random 0.2-1)")
+    b.add_argument("--images", action="store_true", help="render the board images (the dataset then gives images)")
+    b.set_defaults(func=_cmd_simulate_board)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fg-handeye", description="Hand-eye calibration from one fixed point, "
                                 "with covariances (closed form + GTSAM factor graph).")
@@ -192,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", type=float, default=2.0, help="image noise, 1 sigma [grey levels]")
     s.add_argument("--image-format", choices=["png", "jpg"], default="png")
     s.set_defaults(func=_cmd_simulate)
+    _add_board_commands(sub)
     return p
 
 

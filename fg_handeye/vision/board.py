@@ -56,6 +56,8 @@ AMBIGUOUS_MARGIN_DEG = 3.0
 #: cornerSubPix's half window: this share of the corner spacing, at most SUBPIX_HALF_WINDOW_MAX px
 SUBPIX_WINDOW_SHARE = 0.35
 SUBPIX_HALF_WINDOW_MAX = 11
+#: ChArUco: cornerSubPix's half window, this share of the distance to the nearest marker corner
+CHARUCO_WINDOW_SHARE = 0.7
 #: a pair's angle mismatch counts at most this much in a labelling's score [deg] (robust to outliers)
 PAIR_CAP_DEG = 10.0
 
@@ -120,8 +122,12 @@ def detect_board(image: NDArray[np.uint8], target: Target) -> BoardDetection:
     if isinstance(target, Checkerboard):
         size = (target.cols, target.rows)
         detector = 1.0
-        flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-        found, uv = cv2.findChessboardCornersSB(grey, size, flags=flags)
+        # the fast pass first (0.2 s on a 1440x1080 image; CALIB_CB_ACCURACY would take 0.8 s and
+        # cornerSubPix below does as well), then the exhaustive one, then the classic detector
+        found, uv = cv2.findChessboardCornersSB(grey, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if not found:
+            found, uv = cv2.findChessboardCornersSB(grey, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
+                                                    | cv2.CALIB_CB_EXHAUSTIVE)
         if not found:
             detector = 2.0
             found, uv = cv2.findChessboardCorners(grey, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH
@@ -142,9 +148,10 @@ def detect_board(image: NDArray[np.uint8], target: Target) -> BoardDetection:
         params = cv2.aruco.CharucoParameters()
         params.tryRefineMarkers = True
         det = cv2.aruco.CharucoDetector(charuco_board(target), params)
-        ch_corners, ch_ids, _, _ = det.detectBoard(grey)
+        ch_corners, ch_ids, marker_corners, _ = det.detectBoard(grey)
         if ch_ids is None or len(ch_ids) == 0:
             return BoardDetection(corners=None, status="board not found")
+        ch_corners = _refine_charuco(grey, ch_corners.reshape(-1, 2), marker_corners)
         uv = ch_corners.reshape(-1, 2).astype(np.float64)
         ids = ch_ids.reshape(-1).astype(np.float64)
         order = np.argsort(ids)
@@ -156,6 +163,29 @@ def detect_board(image: NDArray[np.uint8], target: Target) -> BoardDetection:
     return BoardDetection(corners=corners, status="ok",
                           quality={"n_corners": float(len(corners)), "square_px": _square_px(uv),
                                    "detector": detector})
+
+
+def _refine_charuco(grey: NDArray[np.uint8], uv: Array, marker_corners: Any) -> Array:
+    """cornerSubPix again, each corner with a window that stays clear of the markers next to it.
+
+    OpenCV's own refinement window can reach into the markers beside a corner, which pulls it
+    by 0.1-1.6 px on slanted views (rendered boards); here each corner's half window is
+    ``CHARUCO_WINDOW_SHARE`` of the Chebyshev distance to the nearest detected marker corner.
+    """
+    import cv2
+
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    mk = (np.concatenate([np.asarray(m, float).reshape(-1, 2) for m in marker_corners])
+          if marker_corners is not None and len(marker_corners) else np.zeros((0, 2)))
+    out = uv.astype(np.float64).copy()
+    for k, p in enumerate(uv):
+        clear = np.abs(mk - p).max(axis=1).min() if len(mk) else 2 * SUBPIX_HALF_WINDOW_MAX
+        half = int(min(SUBPIX_HALF_WINDOW_MAX, math.floor(CHARUCO_WINDOW_SHARE * clear)))
+        if half < 2:
+            continue  # too little room: keep OpenCV's refinement
+        out[k] = cv2.cornerSubPix(grey, p.astype(np.float32).reshape(1, 1, 2), (half, half), (-1, -1),
+                                  crit).reshape(2)
+    return out
 
 
 def detect_boards(paths: list, target: Target, image_size: tuple[int, int] | None = None,
