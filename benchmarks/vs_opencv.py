@@ -1,0 +1,107 @@
+"""What users run today on board captures: OpenCV's seven hand-eye methods, on simulated scenes.
+
+Scenes: fg_handeye.simulate_board.random_board_scene (random image size 640x480-1920x1080, random
+intrinsics without skew and a plumb_bob lens with k1 in [-0.4, 0.1], k2 in [-0.1, 0.25], |p| <=
+1e-3; 8-30 free-motion stations; 0.2-1 px noise; either setup; a checkerboard, or a ChArUco board
+seen in partial views). Each scene is written to a file and read back, as a user would.
+
+Each solver is one function ``solve(dataset) -> {name: (m_T_camera, w_T_target)}`` in SOLVERS.
+OpenCV's is ``solve_opencv``: intrinsics and lens from cv2.calibrateCamera on the corners (k3
+held at 0), per-station cv2.solvePnP, then calibrateHandEye (TSAI, PARK, HORAUD, ANDREFF,
+DANIILIDIS; the board pose the mean over stations) and calibrateRobotWorldHandEye (SHAH, LI).
+fg_handeye's column plugs in as one more entry of SOLVERS (``lambda ds: {"fg_handeye":
+solve_fg(ds)}``) once the graph takes boards; every solver sees the same files.
+
+Prints, per method, over all scenes: RMS of the hand-eye's rotation error (deg) and translation
+error (mm), both from ``pose_error`` (the tangent at the estimate, split into rad and m), the
+same for the board pose, the median translation error, and failures (an exception is a result,
+not a crash).
+
+    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from fg_handeye.dataset import Dataset, load_dataset, save_dataset
+from fg_handeye.geometry import pose_error
+from fg_handeye.simulate_board import random_board_scene
+from fg_handeye.vision.opencv_handeye import opencv_methods
+
+Array = np.ndarray
+Solver = Callable[[Dataset], dict[str, tuple[Array, Array]]]
+
+
+def solve_opencv(ds: Dataset) -> dict[str, tuple[Array, Array]]:
+    """The seven OpenCV methods, their inputs from calibrateCamera + PnP on the dataset's corners."""
+    run = opencv_methods(ds)
+    return {name: (r.m_T_camera, r.w_T_target) for name, r in run.results.items()}
+
+
+SOLVERS: list[Solver] = [solve_opencv]
+
+
+def run(n_scenes: int, seed: int) -> int:
+    rng = np.random.default_rng(seed)
+    errors: dict[str, list[tuple[float, float, float, float]]] = {}
+    failures: dict[str, list[str]] = {}
+    kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
+    n_stations = []
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(n_scenes):
+            ds, truth = random_board_scene(rng)
+            kinds[truth.target.type] += 1
+            kinds[ds.setup.value] += 1
+            n_stations.append(len(ds.stations))
+            path = Path(tmp) / f"scene{k}.yaml"
+            save_dataset(ds, path)
+            ds = load_dataset(path)
+            for solve in SOLVERS:
+                try:
+                    out = solve(ds)
+                except Exception as e:  # noqa: BLE001 - a failure is a result of the benchmark
+                    failures.setdefault(solve.__name__, []).append(f"scene {k}: {type(e).__name__}: {e}")
+                    continue
+                for name, (m_T_camera, w_T_target) in out.items():
+                    xi = pose_error(m_T_camera, truth.m_T_camera)
+                    xt = pose_error(w_T_target, truth.w_T_target)
+                    errors.setdefault(name, []).append((np.degrees(np.linalg.norm(xi[:3])), 1e3 * np.linalg.norm(xi[3:]),
+                                                        np.degrees(np.linalg.norm(xt[:3])), 1e3 * np.linalg.norm(xt[3:])))
+    dt = time.perf_counter() - t0
+    print(f"{n_scenes} simulated board captures (seed {seed}): {kinds['checkerboard']} checkerboard, "
+          f"{kinds['charuco']} ChArUco (partial views); {kinds['eye_in_hand']} eye-in-hand, {kinds['eye_to_hand']} "
+          f"eye-to-hand; {min(n_stations)}-{max(n_stations)} stations; {dt:.1f} s")
+    print("errors of the hand-eye (m_T_camera) and of the board pose (w_T_target), RMS over scenes")
+    print(f"{'method':<12} {'scenes':>6} {'rot deg':>9} {'trans mm':>9} {'median mm':>10} "
+          f"{'board deg':>10} {'board mm':>9}")
+    for name, rows in errors.items():
+        e = np.array(rows)
+        rms = np.sqrt(np.mean(e ** 2, axis=0))
+        print(f"{name:<12} {len(e):>6} {rms[0]:>9.4f} {rms[1]:>9.3f} {np.median(e[:, 1]):>10.3f} "
+              f"{rms[2]:>10.4f} {rms[3]:>9.3f}")
+    for solver, msgs in failures.items():
+        print(f"{solver}: {len(msgs)} failures")
+        for m in msgs[:10]:
+            print(f"  {m}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", type=int, default=120)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    return run(args.scenes, args.seed)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
