@@ -17,7 +17,11 @@ error (mm), both from ``pose_error`` (the tangent at the estimate, split into ra
 same for the board pose, the median translation error, and failures (an exception is a result,
 not a crash).
 
-    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0]
+With ``--images`` every station is rendered (vision/render_board.py: through the lens, blur 0.7 px,
+noise 2 grey levels) and the corners found by vision/board.py (order made consistent), end to end;
+the board pose is then compared up to the board's symmetries (the detected order defines the frame).
+
+    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images]
 """
 
 from __future__ import annotations
@@ -33,7 +37,8 @@ import numpy as np
 
 from fg_handeye.dataset import Dataset, load_dataset, save_dataset
 from fg_handeye.geometry import pose_error
-from fg_handeye.simulate_board import random_board_scene
+from fg_handeye.simulate_board import random_board_scene, write_board_simulation
+from fg_handeye.vision.board import detect_dataset_boards, symmetry_pose
 from fg_handeye.vision.opencv_handeye import opencv_methods
 
 Array = np.ndarray
@@ -49,8 +54,23 @@ def solve_opencv(ds: Dataset) -> dict[str, tuple[Array, Array]]:
 SOLVERS: list[Solver] = [solve_opencv]
 
 
-def run(n_scenes: int, seed: int) -> int:
+def board_frames(target) -> list[Array]:  # noqa: ANN001
+    """The target frames a detector's corner order may define: one per symmetry of the board."""
+    return [np.linalg.inv(symmetry_pose(target.all_points(), p)) for p in target.symmetries()]
+
+
+def _corner_errors(ds: Dataset, truth) -> list[float]:  # noqa: ANN001
+    """Distances [px] of the detected corners to the true projections (each matched to the nearest)."""
+    out = []
+    for s, t in zip(ds.stations, truth.corners_true):
+        if s.corners is not None:
+            out.extend(np.linalg.norm(s.corners[:, None, 1:] - t[None, :, 1:], axis=2).min(axis=1))
+    return out
+
+
+def run(n_scenes: int, seed: int, images: bool = False) -> int:
     rng = np.random.default_rng(seed)
+    n_lost, det_err = 0, []
     errors: dict[str, list[tuple[float, float, float, float]]] = {}
     failures: dict[str, list[str]] = {}
     kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
@@ -62,9 +82,16 @@ def run(n_scenes: int, seed: int) -> int:
             kinds[truth.target.type] += 1
             kinds[ds.setup.value] += 1
             n_stations.append(len(ds.stations))
-            path = Path(tmp) / f"scene{k}.yaml"
-            save_dataset(ds, path)
-            ds = load_dataset(path)
+            if images:  # render, then find the corners as from a real capture
+                folder = Path(tmp) / f"scene{k}"
+                write_board_simulation(folder, ds, truth, images=True, rng=rng)
+                ds, lost, _ = detect_dataset_boards(load_dataset(folder / "dataset.yaml"), workers=2)
+                n_lost += len(lost)
+                det_err.extend(_corner_errors(ds, truth))
+            else:
+                path = Path(tmp) / f"scene{k}.yaml"
+                save_dataset(ds, path)
+                ds = load_dataset(path)
             for solve in SOLVERS:
                 try:
                     out = solve(ds)
@@ -73,13 +100,19 @@ def run(n_scenes: int, seed: int) -> int:
                     continue
                 for name, (m_T_camera, w_T_target) in out.items():
                     xi = pose_error(m_T_camera, truth.m_T_camera)
-                    xt = pose_error(w_T_target, truth.w_T_target)
+                    xt = min((pose_error(w_T_target, truth.w_T_target @ S) for S in board_frames(truth.target)),
+                             key=lambda x: float(np.linalg.norm(x[:3])))  # the board frame up to its symmetries
                     errors.setdefault(name, []).append((np.degrees(np.linalg.norm(xi[:3])), 1e3 * np.linalg.norm(xi[3:]),
                                                         np.degrees(np.linalg.norm(xt[:3])), 1e3 * np.linalg.norm(xt[3:])))
     dt = time.perf_counter() - t0
     print(f"{n_scenes} simulated board captures (seed {seed}): {kinds['checkerboard']} checkerboard, "
           f"{kinds['charuco']} ChArUco (partial views); {kinds['eye_in_hand']} eye-in-hand, {kinds['eye_to_hand']} "
           f"eye-to-hand; {min(n_stations)}-{max(n_stations)} stations; {dt:.1f} s")
+    if images:
+        e = np.array(det_err)
+        print(f"from rendered images (blur 0.7 px, noise 2 grey levels): {len(e)} corners found, RMS "
+              f"{np.sqrt(np.mean(e ** 2)):.3f} px from the true projections (max {e.max():.2f} px); {n_lost} "
+              f"stations without the board")
     print("errors of the hand-eye (m_T_camera) and of the board pose (w_T_target), RMS over scenes")
     print(f"{'method':<12} {'scenes':>6} {'rot deg':>9} {'trans mm':>9} {'median mm':>10} "
           f"{'board deg':>10} {'board mm':>9}")
@@ -99,8 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenes", type=int, default=120)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--images", action="store_true", help="render every station and detect the corners in it")
     args = p.parse_args(argv)
-    return run(args.scenes, args.seed)
+    return run(args.scenes, args.seed, args.images)
 
 
 if __name__ == "__main__":

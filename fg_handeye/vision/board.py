@@ -264,7 +264,7 @@ class OrderReport:
         return text
 
 
-def _symmetry_pose(points: Array, perm: NDArray[np.intp]) -> Array:
+def symmetry_pose(points: Array, perm: NDArray[np.intp]) -> Array:
     """``S`` with ``points[perm] = S(points)`` (Kabsch)."""
     a, b = points, points[perm]
     ca, cb = a.mean(axis=0), b.mean(axis=0)
@@ -306,7 +306,7 @@ def consistent_order(ds: Dataset, camera: Any = None) -> tuple[Dataset, OrderRep
                                     f"{len(used)} stations with corners (needs at least 3)")
     camera = camera if camera is not None else calibrate_camera(ds, used)
     pts = target.all_points()
-    S = [_symmetry_pose(pts, p) for p in perms]
+    S = [symmetry_pose(pts, p) for p in perms]
     n, m = len(used), len(perms)
     # R_cam[i, s]: camera_R_target of station i relabelled by symmetry s
     R_cam = np.empty((n, m, 3, 3))

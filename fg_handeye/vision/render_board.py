@@ -2,7 +2,7 @@
 
 Inverse mapping per output pixel: every pixel corner is undistorted to the normalised image
 plane (``cv2.undistortPoints`` with tight criteria: 50 iterations, 1e-14; it re-projects within
-1e-9 px), sub-samples inside each pixel are interpolated bilinearly from its corners (the
+1e-9 px; exact on every other corner, bilinear between, within 0.005 px), sub-samples inside each pixel are interpolated bilinearly from its corners (the
 undistortion map is smooth: the interpolation error is far below 1e-3 px), and each sub-sample
 goes to the board's plane through the homography ``H = [r1 r2 t]`` of ``camera_T_target``
 (``x ~ H [X, Y, 1]``).  The board's pattern is evaluated there (the squares exactly; ChArUco's
@@ -32,6 +32,9 @@ MARGIN_SQUARES = 0.75   # white paper round the outer squares, in squares
 SUBSAMPLES = 4          # sub-samples per pixel and axis (16 per pixel)
 TEXTURE_PX = 64         # ChArUco marker texture: pixels per square
 _UNDISTORT = (50, 1e-14)  # iterations, epsilon of cv2.undistortPoints
+#: the undistortion is exact on every GRID_STEP-th pixel corner, bilinear between: at most
+#: 0.005 px off for k1 = -0.4, k2 = 0.25 at 1920x1080 (measured; 4 px would give 0.015 px)
+GRID_STEP = 2
 
 
 def render_board(target: Target, *, camera_T_target: Array, intrinsics: Intrinsics, distortion: Array,
@@ -48,11 +51,18 @@ def render_board(target: Target, *, camera_T_target: Array, intrinsics: Intrinsi
         raise ValueError(f"render_board: a checkerboard or charuco target, got {target.type}")
     w, h = int(image_size[0]), int(image_size[1])
     K = intrinsics.K()
-    # exact normalised coordinates of every pixel corner (pixel centres are integers)
-    gu, gv = np.meshgrid(np.arange(w + 1) - 0.5, np.arange(h + 1) - 0.5)
-    pts = np.stack([gu.ravel(), gv.ravel()], axis=1).reshape(-1, 1, 2)
+    # normalised coordinates of every pixel corner (pixel centres are integers): exact on every
+    # GRID_STEP-th corner, bilinear in between
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, _UNDISTORT[0], _UNDISTORT[1])
-    xy = cv2.undistortPoints(pts, K, np.asarray(distortion, float), criteria=crit).reshape(h + 1, w + 1, 2)
+    su, sv = np.arange(0, w + GRID_STEP, GRID_STEP), np.arange(0, h + GRID_STEP, GRID_STEP)
+    gu, gv = np.meshgrid(su - 0.5, sv - 0.5)
+    pts = np.stack([gu.ravel(), gv.ravel()], axis=1).reshape(-1, 1, 2)
+    grid = cv2.undistortPoints(pts, K, np.asarray(distortion, float), criteria=crit).reshape(len(sv), len(su), 2)
+    fu, fv = np.arange(w + 1) / GRID_STEP, np.arange(h + 1) / GRID_STEP
+    j, i = np.minimum(fu.astype(np.intp), len(su) - 2), np.minimum(fv.astype(np.intp), len(sv) - 2)
+    b, a = (fu - j)[None, :, None], (fv - i)[:, None, None]
+    along_u = (1 - b) * grid[:, j] + b * grid[:, j + 1]          # separable bilinear: u, then v
+    xy = (1 - a) * along_u[i] + a * along_u[i + 1]
     Hinv = np.linalg.inv(np.column_stack([camera_T_target[:3, 0], camera_T_target[:3, 1], camera_T_target[:3, 3]]))
 
     def shade(p: Array) -> Array:  # grey level at normalised image points (..., 2)
