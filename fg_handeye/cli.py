@@ -44,6 +44,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     _check_output(args.rerun)
     _check_output(args.report)
     ds = load_dataset(path)
+    if ds.marker is None and any(s.image is not None and s.uv_px is None for s in ds.stations):
+        # a board dataset (issue 10): calibrate.detect_dataset knows markers only
+        raise HandEyeError(f"{path}: calibration from a board target is not implemented yet (its stations "
+                           f"give board images, no marker section); 'fg-handeye opencv {path}' runs "
+                           f"OpenCV's methods on it")
     cal = calibrate(ds, Options(robust=not args.no_robust, workers=args.workers,
                                 progress=_progress(args)))
     if args.output:

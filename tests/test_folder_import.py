@@ -109,6 +109,11 @@ def test_import_folder_orders_skips_and_names(tmp_path, capsys):
     assert "skipped 5: no pose file 5_robot_pose.txt beside 5.jpg" in capsys.readouterr().out
     ds = load_dataset(out / "d.yaml")
     assert ds.target == Checkerboard(11, 9, 0.0424) and len(ds.stations) == 11
+    # the graph does not take boards yet: calibrate says so in one line (no traceback)
+    code = cli.main(["calibrate", str(out / "d.yaml")])
+    err = capsys.readouterr().err
+    assert code == 1 and "calibration from a board target is not implemented yet" in err
+    assert "Traceback" not in err
 
 
 @pytest.mark.parametrize("args, match", [
