@@ -58,6 +58,8 @@ SUBPIX_WINDOW_SHARE = 0.35
 SUBPIX_HALF_WINDOW_MAX = 11
 #: ChArUco: cornerSubPix's half window, this share of the distance to the nearest marker corner
 CHARUCO_WINDOW_SHARE = 0.7
+#: at most this many candidate reference stations (a large capture's work stays O(n^2))
+MAX_REFERENCES = 25
 #: a pair's angle mismatch counts at most this much in a labelling's score [deg] (robust to outliers)
 PAIR_CAP_DEG = 10.0
 
@@ -255,12 +257,13 @@ class OrderReport:
     def summary(self) -> str:
         if self.reference is None:
             return "corner order: nothing to decide (the board's corners have one order)"
+        items = [f"{k}: {v} deg" for k, v in self.changed.items()]
+        listed = ", ".join(items[:10]) + (f", ... ({len(items) - 10} more)" if len(items) > 10 else "")
         text = (f"corner order: {len(self.changed)} of {self.n_stations} stations relabelled to agree with "
-                f"station {self.reference}" + (f" ({', '.join(f'{k}: {v} deg' for k, v in self.changed.items())})"
-                                                if self.changed else "")
+                f"station {self.reference}" + (f" ({listed})" if self.changed else "")
                 + f"; camera and flange rotation angles then agree to {self.mismatch_deg:.2f} deg RMS")
         if self.ambiguous:
-            text += f"; weakly decided: {', '.join(self.ambiguous)}"
+            text += f"; weakly decided: {', '.join(self.ambiguous[:10])}" + (", ..." if len(self.ambiguous) > 10 else "")
         return text
 
 
@@ -318,7 +321,9 @@ def consistent_order(ds: Dataset, camera: Any = None) -> tuple[Dataset, OrderRep
     d_B = _angle(R_fl[:, None], R_fl[None, :])                        # (n, n)
     cap = math.radians(PAIR_CAP_DEG)
     best = None
-    for r in range(n):
+    # every station a candidate reference (n^3 work); spread over MAX_REFERENCES in a large capture
+    refs = range(n) if n <= MAX_REFERENCES else np.unique(np.linspace(0, n - 1, MAX_REFERENCES).astype(int))
+    for r in refs:
         # error of each station's choice against the reference r (with the reference's order kept)
         err = np.abs(_angle(R_cam[r, 0][None, None], R_cam) - d_B[r][:, None])  # (n, m)
         choice = np.argmin(err, axis=1)
