@@ -21,7 +21,10 @@ With ``--images`` every station is rendered (vision/render_board.py: through the
 noise 2 grey levels) and the corners found by vision/board.py (order made consistent), end to end;
 the board pose is then compared up to the board's symmetries (the detected order defines the frame).
 
-    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images]
+With ``--true-camera`` the seven methods also run given the true intrinsics and lens (rows
+marked ``*``): the share of their error that comes from calibrateCamera.
+
+    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images] [--true-camera]
 """
 
 from __future__ import annotations
@@ -54,6 +57,18 @@ def solve_opencv(ds: Dataset) -> dict[str, tuple[Array, Array]]:
 SOLVERS: list[Solver] = [solve_opencv]
 
 
+def opencv_with_true_camera(truth) -> Solver:  # noqa: ANN001
+    """The seven methods given the TRUE intrinsics and lens (``--true-camera``): how much of
+    their error comes from calibrateCamera."""
+    from fg_handeye.vision.opencv_handeye import CameraModel
+
+    def solve_opencv_true_camera(ds: Dataset) -> dict[str, tuple[Array, Array]]:
+        run = opencv_methods(ds, CameraModel(intrinsics=truth.intrinsics, distortion=truth.distortion))
+        return {f"{name}*": (r.m_T_camera, r.w_T_target) for name, r in run.results.items()}
+
+    return solve_opencv_true_camera
+
+
 def board_frames(target) -> list[Array]:  # noqa: ANN001
     """The target frames a detector's corner order may define: one per symmetry of the board."""
     return [np.linalg.inv(symmetry_pose(target.all_points(), p)) for p in target.symmetries()]
@@ -68,7 +83,7 @@ def _corner_errors(ds: Dataset, truth) -> list[float]:  # noqa: ANN001
     return out
 
 
-def run(n_scenes: int, seed: int, images: bool = False) -> int:
+def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = False) -> int:
     rng = np.random.default_rng(seed)
     n_lost, det_err = 0, []
     errors: dict[str, list[tuple[float, float, float, float]]] = {}
@@ -92,7 +107,7 @@ def run(n_scenes: int, seed: int, images: bool = False) -> int:
                 path = Path(tmp) / f"scene{k}.yaml"
                 save_dataset(ds, path)
                 ds = load_dataset(path)
-            for solve in SOLVERS:
+            for solve in SOLVERS + ([opencv_with_true_camera(truth)] if true_camera else []):
                 try:
                     out = solve(ds)
                 except Exception as e:  # noqa: BLE001 - a failure is a result of the benchmark
@@ -133,8 +148,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenes", type=int, default=120)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--images", action="store_true", help="render every station and detect the corners in it")
+    p.add_argument("--true-camera", action="store_true",
+                   help="also the seven methods given the true camera (rows marked *)")
     args = p.parse_args(argv)
-    return run(args.scenes, args.seed, args.images)
+    return run(args.scenes, args.seed, args.images, args.true_camera)
 
 
 if __name__ == "__main__":
