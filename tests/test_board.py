@@ -119,3 +119,10 @@ def test_board_never_found_exits_3_and_one_missing_is_named(tmp_path, capsys):
     assert code == 3 and "was found in none of the 5 images" in err and not (tmp_path / "g.yaml").exists()
     with pytest.raises(DegenerateMotionError, match="check target.cols/rows"):
         detect_dataset_boards(load_dataset(tmp_path / "dataset.yaml"), workers=1)
+
+
+def test_order_with_too_few_stations_is_not_checked_and_says_so():
+    ds, _ = simulate_board(seed=3, board=Checkerboard(9, 7, 0.025), n_stations=8)
+    out, report = consistent_order(replace(ds, stations=ds.stations[:2]))
+    assert report.reference is None and "NOT checked: 2 stations with corners" in report.summary()
+    assert out.stations == ds.stations[:2]

@@ -253,8 +253,11 @@ class OrderReport:
     ambiguous: tuple[str, ...] = ()       # stations whose order the motions barely decide
     mismatch_deg: float = math.nan        # RMS over pairs of |angle(camera motion) - angle(flange motion)|
     n_stations: int = 0
+    note: str = ""                        # set where the order could not be checked
 
     def summary(self) -> str:
+        if self.note:
+            return self.note
         if self.reference is None:
             return "corner order: nothing to decide (the board's corners have one order)"
         items = [f"{k}: {v} deg" for k, v in self.changed.items()]
@@ -305,8 +308,11 @@ def consistent_order(ds: Dataset, camera: Any = None) -> tuple[Dataset, OrderRep
     if len(perms) < 2:
         return ds, OrderReport(reference=None, n_stations=len(used))
     if len(used) < 3:
-        raise DegenerateMotionError(f"{ds.name}: the board's corner order cannot be made consistent from "
-                                    f"{len(used)} stations with corners (needs at least 3)")
+        report = OrderReport(reference=None, n_stations=len(used),
+                             note=f"corner order: NOT checked: {len(used)} stations with corners, the check "
+                                  f"needs at least 3 (the detected orders are kept)")
+        log.warning("%s", report.note)
+        return ds, report
     camera = camera if camera is not None else calibrate_camera(ds, used)
     pts = target.all_points()
     S = [symmetry_pose(pts, p) for p in perms]
@@ -314,7 +320,7 @@ def consistent_order(ds: Dataset, camera: Any = None) -> tuple[Dataset, OrderRep
     # R_cam[i, s]: camera_R_target of station i relabelled by symmetry s
     R_cam = np.empty((n, m, 3, 3))
     for a, i in enumerate(used):
-        T = solve_pnp(ds.stations[i].corners, target, camera)
+        T = solve_pnp(ds.stations[i].corners, target, camera, ds.stations[i].id)
         for s in range(m):
             R_cam[a, s] = (T @ inv_T(S[s]))[:3, :3]
     R_fl = np.stack([ds.stations[i].base_T_flange[:3, :3] for i in used])

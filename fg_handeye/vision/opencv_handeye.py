@@ -218,13 +218,17 @@ def calibrate_camera(ds: Dataset, idx: list[int] | None = None, *, fix_k3: bool 
                                     f"calibration needs at least {MIN_STATIONS}")
     obj, img = _object_image(ds, idx)
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(ds.image_size), None, None, flags=flags)
+    try:
+        rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(ds.image_size), None, None, flags=flags)
+    except cv2.error as e:
+        raise DegenerateMotionError(f"{ds.name}: cv2.calibrateCamera failed on the corners of {len(idx)} "
+                                    f"stations: {str(e).strip().splitlines()[-1]}") from None
     d = np.zeros(5)
     d[:min(5, dist.size)] = dist.reshape(-1)[:5]
     return CameraModel(intrinsics=Intrinsics.from_K(K), distortion=d, rms_px=float(rms))
 
 
-def solve_pnp(corners: Array, target: Target, camera: CameraModel) -> Array:
+def solve_pnp(corners: Array, target: Target, camera: CameraModel, station: str | None = None) -> Array:
     """``camera_T_target`` of one station (``cv2.solvePnP``: IPPE for a planar board, else
     iterative, then Levenberg-Marquardt refinement)."""
     import cv2
@@ -233,10 +237,17 @@ def solve_pnp(corners: Array, target: Target, camera: CameraModel) -> Array:
     img = np.ascontiguousarray(corners[:, 1:3]).reshape(-1, 1, 2)
     planar = np.ptp(obj[:, 2]) == 0
     method = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_ITERATIVE
-    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K(), camera.distortion, flags=method)
+    try:
+        ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K(), camera.distortion, flags=method)
+        if ok:
+            rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K(), camera.distortion, rvec, tvec)
+    except cv2.error as e:
+        raise DegenerateMotionError(f"{'' if station is None else f'station {station}: '}cv2.solvePnP failed on "
+                                    f"{len(obj)} corners: "
+                                    f"{str(e).strip().splitlines()[-1]}") from None
     if not ok:
-        raise DegenerateMotionError("solvePnP failed")
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K(), camera.distortion, rvec, tvec)
+        raise DegenerateMotionError(f"{'' if station is None else f'station {station}: '}cv2.solvePnP found no "
+                                    f"board pose from {len(obj)} corners")
     return make_T(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
 
 
@@ -258,7 +269,7 @@ def opencv_inputs(ds: Dataset, camera: CameraModel | None = None, *, idx: list[i
                                     f"found in too few images); hand-eye calibration needs at least "
                                     f"{MIN_STATIONS} (and rotations about two axes)")
     camera = camera if camera is not None else calibrate_camera(ds, usable)
-    T = np.stack([solve_pnp(ds.stations[i].corners, ds.target, camera) for i in usable])
+    T = np.stack([solve_pnp(ds.stations[i].corners, ds.target, camera, ds.stations[i].id) for i in usable])
     return OpenCVInputs(setup=ds.setup, station_ids=tuple(ds.stations[i].id for i in usable),
                         base_T_flange=np.stack([ds.stations[i].base_T_flange for i in usable]),
                         camera_T_target=T, camera=camera, skipped=skipped)
