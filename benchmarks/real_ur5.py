@@ -27,9 +27,11 @@ fg_handeye's row plugs in as one more entry of SOLVERS once the graph takes boar
 from __future__ import annotations
 
 import argparse
+import struct
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 from typing import Callable
 
@@ -59,6 +61,71 @@ def solve_opencv(ds: Dataset, idx: list[int]) -> dict[str, Result]:
 SOLVERS: list[Callable[[Dataset, list[int]], dict[str, Result]]] = [solve_opencv]
 
 
+# --- the author's MATLAB files (MAT v5, zlib-compressed elements): read here, nowhere else
+
+
+def _elements(buf: bytes):  # noqa: ANN202
+    k = 0
+    while k + 8 <= len(buf):
+        t, n = struct.unpack_from("<II", buf, k)
+        if t >> 16:  # small data element: type and size packed in 4 bytes
+            yield t & 0xFFFF, buf[k + 4:k + 4 + (t >> 16)]
+            k += 8
+            continue
+        yield t, buf[k + 8:k + 8 + n]
+        k += 8 + n + (-n % 8 if t != 15 else 0)
+
+_DT = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 9: "f8", 12: "i8", 13: "u8"}
+
+def read_mat(path: Path) -> dict:
+    data = open(path, "rb").read()[128:]
+    out = {}
+    for t, body in _elements(data):
+        if t == 15:
+            body = zlib.decompress(body)
+            t, body = next(_elements(body))
+        if t != 14:
+            continue
+        sub = list(_elements(body))
+        dims = np.frombuffer(sub[1][1], "<i4")
+        name = sub[2][1].decode()
+        if len(sub) > 3 and sub[3][0] in _DT:
+            arr = np.frombuffer(sub[3][1], "<" + _DT[sub[3][0]]).astype(float)
+            out[name] = arr.reshape(tuple(dims), order="F")
+        else:
+            out[name] = None
+    return out
+
+
+
+def matlab_comparison(data: Path, ds: Dataset, cam: CameraModel) -> None:
+    """Our corners and camera against the author's MATLAB cameraCalibrator (sample_output/*.mat)."""
+    out = data / "sample_data" / "sample_output"
+    if not (out / "imagePoints.mat").is_file():
+        return
+    # MATLAB: 1-based pixels; its image order is the file names' lexicographic order (SOURCE.txt)
+    pts = read_mat(out / "imagePoints.mat")["imagePoints"] - 1.0
+    names = sorted(s.id for s in ds.stations)
+    d = []
+    for k, name in enumerate(names):
+        mine = next(s for s in ds.stations if s.id == name).corners[:, 1:]
+        theirs = pts[:, :, k][np.isfinite(pts[:, :, k]).all(axis=1)]
+        d.extend(np.linalg.norm(theirs[:, None] - mine[None], axis=2).min(axis=1))
+    d = np.array(d)
+    print(f"corners vs MATLAB's detectCheckerboardPoints (imagePoints.mat, {len(d)} corners, NaN skipped, "
+          f"matched by nearest): RMS {np.sqrt(np.mean(d ** 2)):.3f} px, max {d.max():.3f} px")
+    K = read_mat(out / "camera_params.mat")["K"]
+    rad = read_mat(out / "camera_params.mat")["radial_distortion"].ravel()
+    print(f"MATLAB camera (0-based): fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2] - 1:.2f} cy {K[1, 2] - 1:.2f}; "
+          f"k1 {rad[0]:.4f} k2 {rad[1]:.4f}, no tangential")
+    from fg_handeye.vision.opencv_handeye import calibrate_camera
+
+    zt = calibrate_camera(ds, zero_tangent=True)
+    i = zt.intrinsics
+    print(f"calibrateCamera with p1 = p2 = 0 (MATLAB's model): RMS {zt.rms_px:.3f} px; fx {i.fx:.2f} fy {i.fy:.2f} "
+          f"cx {i.cx:.2f} cy {i.cy:.2f}; k1 {zt.distortion[0]:.4f} k2 {zt.distortion[1]:.4f}")
+
+
 def _rms(residuals: list[np.ndarray]) -> float:
     r = np.concatenate(residuals)
     return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1))))
@@ -81,6 +148,7 @@ def run(data: Path) -> int:
     print(f"calibrateCamera (20 stations): RMS {cam.rms_px:.3f} px; fx {cam.intrinsics.fx:.2f} fy "
           f"{cam.intrinsics.fy:.2f} cx {cam.intrinsics.cx:.2f} cy {cam.intrinsics.cy:.2f}; "
           f"k1 {cam.distortion[0]:.4f} k2 {cam.distortion[1]:.4f} p1 {cam.distortion[2]:.5f} p2 {cam.distortion[3]:.5f}")
+    matlab_comparison(data, ds, cam)
     loo: dict[str, list[np.ndarray]] = {}
     for i in range(n):
         rest = [j for j in every if j != i]

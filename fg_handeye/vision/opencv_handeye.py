@@ -202,11 +202,13 @@ def _object_image(ds: Dataset, idx: list[int]) -> tuple[list[Array], list[Array]
     return obj, img
 
 
-def calibrate_camera(ds: Dataset, idx: list[int] | None = None, *, fix_k3: bool = True) -> CameraModel:
+def calibrate_camera(ds: Dataset, idx: list[int] | None = None, *, fix_k3: bool = True,
+                     zero_tangent: bool = False) -> CameraModel:
     """Intrinsics and plumb_bob lens from ``cv2.calibrateCamera`` on the stations' corners.
 
     ``fix_k3`` (default) holds k3 at 0, as most users do for ordinary lenses (it is poorly
-    determined and the simulator's lenses have none).  Raises DegenerateMotionError with
+    determined and the simulator's lenses have none); ``zero_tangent`` holds p1 = p2 = 0
+    (MATLAB's default model).  Raises DegenerateMotionError with
     fewer than 3 usable stations.
     """
     import cv2
@@ -217,7 +219,7 @@ def calibrate_camera(ds: Dataset, idx: list[int] | None = None, *, fix_k3: bool 
         raise DegenerateMotionError(f"{ds.name}: {len(idx)} stations with board corners; the camera "
                                     f"calibration needs at least {MIN_STATIONS}")
     obj, img = _object_image(ds, idx)
-    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    flags = (cv2.CALIB_FIX_K3 if fix_k3 else 0) | (cv2.CALIB_ZERO_TANGENT_DIST if zero_tangent else 0)
     try:
         rms, K, dist, _, _ = cv2.calibrateCamera(obj, img, tuple(ds.image_size), None, None, flags=flags)
     except cv2.error as e:
