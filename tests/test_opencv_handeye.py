@@ -116,3 +116,23 @@ def test_too_few_stations_and_unknown_method():
         opencv_methods(few)
     with pytest.raises(InvalidInputError, match="expected one of TSAI"):
         run_method(opencv_inputs(ds, camera), "MAGIC")
+
+
+def test_cli_opencv_writes_every_method(tmp_path, capsys):
+    from fg_handeye import cli, files
+    from fg_handeye.dataset import save_dataset
+    from fg_handeye.geometry import make_T, quat_xyzw_to_matrix
+
+    ds, truth = simulate_board(seed=8, setup="eye_to_hand", board="charuco", n_stations=20, sigma_px=0.3)
+    save_dataset(ds, tmp_path / "d.yaml")
+    assert cli.main(["opencv", str(tmp_path / "d.yaml"), "-o", str(tmp_path / "o.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "calibrateCamera on 20 stations" in out and all(m in out for m in METHODS)
+    doc = files.read_document(tmp_path / "o.yaml")
+    assert set(doc["methods"]) == set(METHODS) and doc["setup"] == "eye_to_hand"
+    park = doc["methods"]["PARK"]
+    assert park["hand_eye"]["frame"] == "base_T_camera" and park["target"]["frame"] == "flange_T_target"
+    T = make_T(quat_xyzw_to_matrix(park["hand_eye"]["quaternion_xyzw"]), park["hand_eye"]["translation"])
+    rot, tra = _errors(T, truth.m_T_camera)
+    assert rot < 0.5 and tra < 10.0  # base_T_camera about a metre away, 0.3 px, 20 stations
+    assert cli.main(["opencv", str(tmp_path / "d.yaml"), "-o", str(tmp_path / "nope" / "o.yaml")]) == 2
