@@ -379,7 +379,7 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
                 raise ctx.fail("field corners: given, but the dataset has no target section", sid)
             from .target import check_corners
 
-            corners = check_corners(target, corners, sid, ctx.fail)
+            corners = check_corners(target, corners, sid, ctx.fail, image_size)
         fields.append((sid, motion, uv, image, corners))
 
     # units that contradict length_unit: a flange pose metres away (or within a centimetre)

@@ -243,13 +243,23 @@ def parse_target(section: Any, scale: float = 1.0, fail: Fail = _default_fail) -
     return Charuco(cols, rows, square, marker=marker, dictionary=dictionary)
 
 
-def check_corners(target: Target, corners: Array, station: str, fail: Fail = _default_fail) -> Array:
+def check_corners(target: Target, corners: Array, station: str, fail: Fail = _default_fail,
+                  image_size: tuple[int, int] | None = None) -> Array:
     """Validate a station's ``corners`` (k, 3) rows ``[id, u, v]`` against the target.
 
     Returns the rows (a fresh float64 array).  Raises an :class:`InvalidInputError` naming the
-    station for an id that is not an integer, not one of the target's, or given twice.
+    station for an id that is not an integer, not one of the target's, or given twice, and (with
+    ``image_size``) for a corner outside the image (the half-pixel border allowed, as for ``pixel``).
     """
     corners = np.array(corners, dtype=np.float64, copy=True)
+    if image_size is not None:
+        w, h = image_size
+        out = ((corners[:, 1] < -0.5) | (corners[:, 1] > w - 0.5) | (corners[:, 2] < -0.5)
+               | (corners[:, 2] > h - 0.5))
+        if out.any():
+            j = int(np.argmax(out))
+            raise fail(f"field corners[{j}]: [{corners[j, 1]:g}, {corners[j, 2]:g}] lies outside the "
+                       f"{w}x{h} image", station)
     ids = corners[:, 0]
     bad = ids != np.round(ids)
     if bad.any():

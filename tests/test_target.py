@@ -100,6 +100,7 @@ def test_board_dataset_round_trip(tmp_path):
     (lambda st: st["corners"].__setitem__(0, [1.5, 10.0, 10.0]), "corner id 1.5 is not an integer"),
     (lambda st: st["corners"].__setitem__(1, list(st["corners"][0])), "corner id .* given twice"),
     (lambda st: st["corners"].__setitem__(0, [1, 10.0]), r"corners\[0\]: expected a list of 3 numbers"),
+    (lambda st: st["corners"].__setitem__(2, [st["corners"][2][0], -3.0, 10.0]), r"corners\[2\]: \[-3, 10\] lies outside"),
 ])
 def test_bad_corners_are_input_errors(tmp_path, edit, match):
     doc = _board_doc(tmp_path)
