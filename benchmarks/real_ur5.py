@@ -1,0 +1,182 @@
+"""OpenCV's seven hand-eye methods on the real UR5 capture (20 stations, eye-in-hand, 11 x 9 corners).
+
+The capture (../shared/datasets/ur5_checkerboard_chjohnkim, see its SOURCE.txt) is converted
+with fg_handeye.folder_import (poses "x, y, z, qx, qy, qz, qw" in metres = base_T_flange) and its
+corners found by fg_handeye.vision.board (order made consistent across stations), into a
+temporary folder: nothing is copied into the repository.
+
+Per method (intrinsics and lens from cv2.calibrateCamera on all 20 stations, k3 held at 0):
+
+- board-in-base spread: base_T_target[i] = base_T_flange[i] @ flange_T_camera @ camera_T_target[i]
+  (camera_T_target from solvePnP), RMS rotation (deg) and translation (mm) about their mean;
+- reprojection RMS (px): every corner of every station predicted from the method's hand-eye and
+  board pose (its own for SHAH/LI, the mean over stations for calibrateHandEye) through
+  calibrateCamera's intrinsics and lens, RMS of the 2-D residuals;
+- leave-one-out prediction error (px): for each station i, calibrateCamera, PnP and the method
+  without station i; station i's corners predicted with the mean board-in-base of the OTHER
+  stations; RMS of the 2-D residuals over all corners of all stations;
+- the difference of the method's flange_T_camera from the author's shipped result (ViSP,
+  sample_output/hand2eye_transform.yaml): rotation (deg) and translation (mm).
+
+fg_handeye's row plugs in as one more entry of SOLVERS once the graph takes boards (a function
+``solve(dataset, idx) -> {name: (flange_T_camera, base_T_target, camera)}`` on the stations idx).
+
+    python benchmarks/real_ur5.py [--data ../shared/datasets/ur5_checkerboard_chjohnkim]
+"""
+
+from __future__ import annotations
+
+import argparse
+import struct
+import sys
+import tempfile
+import time
+import zlib
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from fg_handeye.dataset import Dataset
+from fg_handeye.folder_import import import_folder
+from fg_handeye.geometry import make_T, pose_error, quat_xyzw_to_matrix
+from fg_handeye.target import Checkerboard
+from fg_handeye.vision.board import detect_dataset_boards
+from fg_handeye.vision.opencv_handeye import (CameraModel, mean_pose, opencv_methods, pose_spread, predict_corners,
+                                              target_in_world)
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT = ROOT / ".." / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
+AUTHOR = make_T(quat_xyzw_to_matrix([-0.513082, 0.495940, 0.497788, 0.492948]), [0.336266, -0.464124, 0.025891])
+
+Result = tuple[np.ndarray, np.ndarray, CameraModel, np.ndarray]  # m_T_camera, w_T_target, camera, per-station w_T_target
+
+
+def solve_opencv(ds: Dataset, idx: list[int]) -> dict[str, Result]:
+    run = opencv_methods(ds, idx=idx)
+    return {name: (r.m_T_camera, r.w_T_target, run.inputs.camera, target_in_world(run.inputs, r.m_T_camera))
+            for name, r in run.results.items()}
+
+
+SOLVERS: list[Callable[[Dataset, list[int]], dict[str, Result]]] = [solve_opencv]
+
+
+# --- the author's MATLAB files (MAT v5, zlib-compressed elements): read here, nowhere else
+
+
+def _elements(buf: bytes):  # noqa: ANN202
+    k = 0
+    while k + 8 <= len(buf):
+        t, n = struct.unpack_from("<II", buf, k)
+        if t >> 16:  # small data element: type and size packed in 4 bytes
+            yield t & 0xFFFF, buf[k + 4:k + 4 + (t >> 16)]
+            k += 8
+            continue
+        yield t, buf[k + 8:k + 8 + n]
+        k += 8 + n + (-n % 8 if t != 15 else 0)
+
+_DT = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 9: "f8", 12: "i8", 13: "u8"}
+
+def read_mat(path: Path) -> dict:
+    data = open(path, "rb").read()[128:]
+    out = {}
+    for t, body in _elements(data):
+        if t == 15:
+            body = zlib.decompress(body)
+            t, body = next(_elements(body))
+        if t != 14:
+            continue
+        sub = list(_elements(body))
+        dims = np.frombuffer(sub[1][1], "<i4")
+        name = sub[2][1].decode()
+        if len(sub) > 3 and sub[3][0] in _DT:
+            arr = np.frombuffer(sub[3][1], "<" + _DT[sub[3][0]]).astype(float)
+            out[name] = arr.reshape(tuple(dims), order="F")
+        else:
+            out[name] = None
+    return out
+
+
+
+def matlab_comparison(data: Path, ds: Dataset, cam: CameraModel) -> None:
+    """Our corners and camera against the author's MATLAB cameraCalibrator (sample_output/*.mat)."""
+    out = data / "sample_data" / "sample_output"
+    if not (out / "imagePoints.mat").is_file():
+        return
+    # MATLAB: 1-based pixels; its image order is the file names' lexicographic order (SOURCE.txt)
+    pts = read_mat(out / "imagePoints.mat")["imagePoints"] - 1.0
+    names = sorted(s.id for s in ds.stations)
+    d = []
+    for k, name in enumerate(names):
+        mine = next(s for s in ds.stations if s.id == name).corners[:, 1:]
+        theirs = pts[:, :, k][np.isfinite(pts[:, :, k]).all(axis=1)]
+        d.extend(np.linalg.norm(theirs[:, None] - mine[None], axis=2).min(axis=1))
+    d = np.array(d)
+    print(f"corners vs MATLAB's detectCheckerboardPoints (imagePoints.mat, {len(d)} corners, NaN skipped, "
+          f"matched by nearest): RMS {np.sqrt(np.mean(d ** 2)):.3f} px, max {d.max():.3f} px")
+    K = read_mat(out / "camera_params.mat")["K"]
+    rad = read_mat(out / "camera_params.mat")["radial_distortion"].ravel()
+    print(f"MATLAB camera (0-based): fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2] - 1:.2f} cy {K[1, 2] - 1:.2f}; "
+          f"k1 {rad[0]:.4f} k2 {rad[1]:.4f}, no tangential")
+    from fg_handeye.vision.opencv_handeye import calibrate_camera
+
+    zt = calibrate_camera(ds, zero_tangent=True)
+    i = zt.intrinsics
+    print(f"calibrateCamera with p1 = p2 = 0 (MATLAB's model): RMS {zt.rms_px:.3f} px; fx {i.fx:.2f} fy {i.fy:.2f} "
+          f"cx {i.cx:.2f} cy {i.cy:.2f}; k1 {zt.distortion[0]:.4f} k2 {zt.distortion[1]:.4f}")
+
+
+def _rms(residuals: list[np.ndarray]) -> float:
+    r = np.concatenate(residuals)
+    return float(np.sqrt(np.mean(np.sum(r ** 2, axis=1))))
+
+
+def run(data: Path) -> int:
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        res = import_folder(data / "sample_data", setup="eye_in_hand", target=Checkerboard(11, 9, 0.0424),
+                            output=Path(tmp) / "ur5.yaml", image_glob="*.jpg", pose_suffix="_robot_pose.txt",
+                            pose_layout="xyz_qxyzw", pose_unit="m")
+        ds, reasons, order = detect_dataset_boards(res.dataset, workers=2)
+    n = len(ds.stations)
+    print(f"UR5 capture: {n} stations, board found in {n - len(reasons)}; {order.summary()}")
+    every = list(range(n))
+    full: dict[str, Result] = {}
+    for solve in SOLVERS:
+        full.update(solve(ds, every))
+    cam = next(iter(full.values()))[2]
+    print(f"calibrateCamera (20 stations): RMS {cam.rms_px:.3f} px; fx {cam.intrinsics.fx:.2f} fy "
+          f"{cam.intrinsics.fy:.2f} cx {cam.intrinsics.cx:.2f} cy {cam.intrinsics.cy:.2f}; "
+          f"k1 {cam.distortion[0]:.4f} k2 {cam.distortion[1]:.4f} p1 {cam.distortion[2]:.5f} p2 {cam.distortion[3]:.5f}")
+    matlab_comparison(data, ds, cam)
+    loo: dict[str, list[np.ndarray]] = {}
+    for i in range(n):
+        rest = [j for j in every if j != i]
+        for solve in SOLVERS:
+            for name, (m_T_c, _, cam_i, w_T_t_rest) in solve(ds, rest).items():
+                uv = predict_corners(ds.stations[i], ds.target, ds.setup, m_T_c, mean_pose(w_T_t_rest), cam_i)
+                loo.setdefault(name, []).append(uv - ds.stations[i].corners[:, 1:])
+    print(f"{'method':<12} {'spread deg':>10} {'spread mm':>10} {'reproj px':>10} {'LOO px':>8} "
+          f"{'vs author deg':>13} {'vs author mm':>12}")
+    for name, (m_T_c, w_T_t, cam, per_station) in full.items():
+        rot, tra = pose_spread(per_station)
+        reproj = [predict_corners(s, ds.target, ds.setup, m_T_c, w_T_t, cam) - s.corners[:, 1:] for s in ds.stations]
+        xi = pose_error(m_T_c, AUTHOR)
+        print(f"{name:<12} {rot:>10.3f} {tra:>10.2f} {_rms(reproj):>10.3f} {_rms(loo[name]):>8.3f} "
+              f"{np.degrees(np.linalg.norm(xi[:3])):>13.3f} {1e3 * np.linalg.norm(m_T_c[:3, 3] - AUTHOR[:3, 3]):>12.2f}")
+    print(f"({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", type=Path, default=DEFAULT)
+    args = p.parse_args(argv)
+    if not (args.data / "sample_data").is_dir():
+        print(f"the UR5 capture is not at {args.data}", file=sys.stderr)
+        return 2
+    return run(args.data)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

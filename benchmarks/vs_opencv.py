@@ -1,0 +1,158 @@
+"""What users run today on board captures: OpenCV's seven hand-eye methods, on simulated scenes.
+
+Scenes: fg_handeye.simulate_board.random_board_scene (random image size 640x480-1920x1080, random
+intrinsics without skew and a plumb_bob lens with k1 in [-0.4, 0.1], k2 in [-0.1, 0.25], |p| <=
+1e-3; 8-30 free-motion stations; 0.2-1 px noise; either setup; a checkerboard, or a ChArUco board
+seen in partial views). Each scene is written to a file and read back, as a user would.
+
+Each solver is one function ``solve(dataset) -> {name: (m_T_camera, w_T_target)}`` in SOLVERS.
+OpenCV's is ``solve_opencv``: intrinsics and lens from cv2.calibrateCamera on the corners (k3
+held at 0), per-station cv2.solvePnP, then calibrateHandEye (TSAI, PARK, HORAUD, ANDREFF,
+DANIILIDIS; the board pose the mean over stations) and calibrateRobotWorldHandEye (SHAH, LI).
+fg_handeye's column plugs in as one more entry of SOLVERS (``lambda ds: {"fg_handeye":
+solve_fg(ds)}``) once the graph takes boards; every solver sees the same files.
+
+Prints, per method, over all scenes: RMS of the hand-eye's rotation error (deg) and translation
+error (mm), both from ``pose_error`` (the tangent at the estimate, split into rad and m), the
+same for the board pose, the median translation error, and failures (an exception is a result,
+not a crash).
+
+With ``--images`` every station is rendered (vision/render_board.py: through the lens, blur 0.7 px,
+noise 2 grey levels) and the corners found by vision/board.py (order made consistent), end to end;
+the board pose is then compared up to the board's symmetries (the detected order defines the frame).
+
+With ``--true-camera`` the seven methods also run given the true intrinsics and lens (rows
+marked ``*``): the share of their error that comes from calibrateCamera.
+
+    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images] [--true-camera]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from fg_handeye.dataset import Dataset, load_dataset, save_dataset
+from fg_handeye.geometry import pose_error
+from fg_handeye.simulate_board import random_board_scene, write_board_simulation
+from fg_handeye.vision.board import detect_dataset_boards, symmetry_pose
+from fg_handeye.vision.opencv_handeye import opencv_methods
+
+Array = np.ndarray
+Solver = Callable[[Dataset], dict[str, tuple[Array, Array]]]
+
+
+def solve_opencv(ds: Dataset) -> dict[str, tuple[Array, Array]]:
+    """The seven OpenCV methods, their inputs from calibrateCamera + PnP on the dataset's corners."""
+    run = opencv_methods(ds)
+    return {name: (r.m_T_camera, r.w_T_target) for name, r in run.results.items()}
+
+
+SOLVERS: list[Solver] = [solve_opencv]
+
+
+def opencv_with_true_camera(truth) -> Solver:  # noqa: ANN001
+    """The seven methods given the TRUE intrinsics and lens (``--true-camera``): how much of
+    their error comes from calibrateCamera."""
+    from fg_handeye.vision.opencv_handeye import CameraModel
+
+    def solve_opencv_true_camera(ds: Dataset) -> dict[str, tuple[Array, Array]]:
+        run = opencv_methods(ds, CameraModel(intrinsics=truth.intrinsics, distortion=truth.distortion))
+        return {f"{name}*": (r.m_T_camera, r.w_T_target) for name, r in run.results.items()}
+
+    return solve_opencv_true_camera
+
+
+def board_frames(target) -> list[Array]:  # noqa: ANN001
+    """The target frames a detector's corner order may define: one per symmetry of the board."""
+    return [np.linalg.inv(symmetry_pose(target.all_points(), p)) for p in target.symmetries()]
+
+
+def _corner_errors(ds: Dataset, truth) -> list[float]:  # noqa: ANN001
+    """Distances [px] of the detected corners to the true projections (each matched to the nearest)."""
+    out = []
+    for s, t in zip(ds.stations, truth.corners_true):
+        if s.corners is not None:
+            out.extend(np.linalg.norm(s.corners[:, None, 1:] - t[None, :, 1:], axis=2).min(axis=1))
+    return out
+
+
+def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = False) -> int:
+    rng = np.random.default_rng(seed)
+    n_lost, det_err = 0, []
+    errors: dict[str, list[tuple[float, float, float, float]]] = {}
+    failures: dict[str, list[str]] = {}
+    kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
+    n_stations = []
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(n_scenes):
+            ds, truth = random_board_scene(rng)
+            kinds[truth.target.type] += 1
+            kinds[ds.setup.value] += 1
+            n_stations.append(len(ds.stations))
+            if images:  # render, then find the corners as from a real capture
+                folder = Path(tmp) / f"scene{k}"
+                write_board_simulation(folder, ds, truth, images=True, rng=rng)
+                ds, lost, _ = detect_dataset_boards(load_dataset(folder / "dataset.yaml"), workers=2)
+                n_lost += len(lost)
+                det_err.extend(_corner_errors(ds, truth))
+            else:
+                path = Path(tmp) / f"scene{k}.yaml"
+                save_dataset(ds, path)
+                ds = load_dataset(path)
+            for solve in SOLVERS + ([opencv_with_true_camera(truth)] if true_camera else []):
+                try:
+                    out = solve(ds)
+                except Exception as e:  # noqa: BLE001 - a failure is a result of the benchmark
+                    failures.setdefault(solve.__name__, []).append(f"scene {k}: {type(e).__name__}: {e}")
+                    continue
+                for name, (m_T_camera, w_T_target) in out.items():
+                    xi = pose_error(m_T_camera, truth.m_T_camera)
+                    xt = min((pose_error(w_T_target, truth.w_T_target @ S) for S in board_frames(truth.target)),
+                             key=lambda x: float(np.linalg.norm(x[:3])))  # the board frame up to its symmetries
+                    errors.setdefault(name, []).append((np.degrees(np.linalg.norm(xi[:3])), 1e3 * np.linalg.norm(xi[3:]),
+                                                        np.degrees(np.linalg.norm(xt[:3])), 1e3 * np.linalg.norm(xt[3:])))
+    dt = time.perf_counter() - t0
+    print(f"{n_scenes} simulated board captures (seed {seed}): {kinds['checkerboard']} checkerboard, "
+          f"{kinds['charuco']} ChArUco (partial views); {kinds['eye_in_hand']} eye-in-hand, {kinds['eye_to_hand']} "
+          f"eye-to-hand; {min(n_stations)}-{max(n_stations)} stations; {dt:.1f} s")
+    if images:
+        e = np.array(det_err)
+        print(f"from rendered images (blur 0.7 px, noise 2 grey levels): {len(e)} corners found, RMS "
+              f"{np.sqrt(np.mean(e ** 2)):.3f} px from the true projections (max {e.max():.2f} px); {n_lost} "
+              f"stations without the board")
+    print("errors of the hand-eye (m_T_camera) and of the board pose (w_T_target), RMS over scenes")
+    print(f"{'method':<12} {'scenes':>6} {'rot deg':>9} {'trans mm':>9} {'median mm':>10} "
+          f"{'board deg':>10} {'board mm':>9}")
+    for name, rows in errors.items():
+        e = np.array(rows)
+        rms = np.sqrt(np.mean(e ** 2, axis=0))
+        print(f"{name:<12} {len(e):>6} {rms[0]:>9.4f} {rms[1]:>9.3f} {np.median(e[:, 1]):>10.3f} "
+              f"{rms[2]:>10.4f} {rms[3]:>9.3f}")
+    for solver, msgs in failures.items():
+        print(f"{solver}: {len(msgs)} failures")
+        for m in msgs[:10]:
+            print(f"  {m}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenes", type=int, default=120)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--images", action="store_true", help="render every station and detect the corners in it")
+    p.add_argument("--true-camera", action="store_true",
+                   help="also the seven methods given the true camera (rows marked *)")
+    args = p.parse_args(argv)
+    return run(args.scenes, args.seed, args.images, args.true_camera)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
