@@ -180,7 +180,7 @@ class LensModel:
         Points beyond it are not reliably images of this lens: refuse them."""
         raise NotImplementedError
 
-    def undistort(self, xy_d: Any, c: Any) -> Array:
+    def undistort(self, xy_d: Any, c: Any, r_max: float | None = None) -> Array:
         """Ideal normalised coordinates ``(n, 2)`` of distorted ones, NaN where there are none.
 
         Damped Newton on the analytic Jacobian, started from ``xy_d`` scaled by the exact
@@ -191,7 +191,7 @@ class LensModel:
         non-invertible map); every other point is NaN, never a wrong value.
         """
         xy_d, c = self._check(xy_d, c)
-        r_max = self.monotonic_radius(c)
+        r_max = self.monotonic_radius(c) if r_max is None else r_max  # (a Lens knows it)
         with np.errstate(all="ignore"):
             # start: the radial part inverted exactly on [0, r_max) (unique there), then Newton
             # on the whole map; a start at xy_d itself can fall into the far branch
@@ -471,6 +471,7 @@ class Lens:
         object.__setattr__(self, "model", model)
         object.__setattr__(self, "coefficients", c)
         object.__setattr__(self, "sigma", sigma)
+        object.__setattr__(self, "_r_max", model.monotonic_radius(c))  # computed once
 
     def __eq__(self, other: object) -> bool:
         return (isinstance(other, Lens) and other.model == self.model
@@ -494,10 +495,11 @@ class Lens:
         return self.model.distort(xy, self.coefficients)
 
     def undistort(self, xy_d: Any) -> Array:
-        return self.model.undistort(xy_d, self.coefficients)
+        return self.model.undistort(xy_d, self.coefficients, self._r_max)  # type: ignore[attr-defined]
 
     def monotonic_radius(self) -> float:
-        return self.model.monotonic_radius(self.coefficients)
+        """:meth:`LensModel.monotonic_radius` of this lens."""
+        return self._r_max  # type: ignore[attr-defined]
 
     def as_dict(self, sigma: bool = True) -> dict[str, Any]:
         """``{model, coefficients[, sigma]}``: the spec's ``distortion`` mapping."""

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .camera import Lens, project, undistort_pixels
+from .camera import Intrinsics, Lens, project, undistort_pixels
 from .dataset import Marker
 from .errors import InvalidInputError
 
@@ -106,7 +106,7 @@ def undistort_image(image: NDArray[np.uint8], K: NDArray[np.float64], lens: Lens
     if img.ndim != 2:
         raise InvalidInputError(f"image: expected a grey (height, width) image, got shape {img.shape}")
     height, width = img.shape
-    K5 = np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+    K5 = Intrinsics.from_K(K).vector()
     V, U = np.mgrid[0:height, 0:width]
     y = (V.ravel() - K5[4]) / K5[1]
     x = (U.ravel() - K5[3] - K5[2] * y) / K5[0]
@@ -123,7 +123,7 @@ def make_lens_map(K: NDArray[np.float64], lens: Lens, image_size: tuple[int, int
     :data:`MAX_CANVAS_OVERHANG` image sizes beyond the image on each side."""
     K = _intrinsics(K)
     width, height = _size(image_size)
-    K5 = np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+    K5 = Intrinsics.from_K(K).vector()
     V, U = np.mgrid[0:height, 0:width]
     ideal, _ = undistort_pixels(np.c_[U.ravel(), V.ravel()].astype(np.float64), K5, lens)
     lo = np.array([-MAX_CANVAS_OVERHANG * width, -MAX_CANVAS_OVERHANG * height])
@@ -237,7 +237,7 @@ def render_marker(*, camera_T_marker: NDArray[np.float64], K: NDArray[np.float64
                          marker_size_m, supersample)
     else:
         m = lens_map if lens_map is not None else make_lens_map(K, lens, (width, height))
-        K5 = np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+        K5 = Intrinsics.from_K(K).vector()
         if m.lens != lens or m.image_size != (width, height) or not np.array_equal(m.K5, K5):
             raise InvalidInputError("lens_map: made for another camera (K, lens or image size differ)")
         uv_true = project(T[:3, 3][None], K5, lens)[0]

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
-from .camera import MODELS, Lens, make_lens, undistort_pixels
+from .camera import MODELS, Lens, make_lens
 from .camera import project as project_lens
 from .dataset import (CameraPrior, Dataset, Intrinsics, Marker, RobotSigma, Setup, Station, moving_frame,
                       save_dataset)
@@ -106,8 +106,8 @@ def _look_at(w_p: Array, dir_from_point: Array, dist: float, uv_target: Array, r
     """Camera pose ``w_T_c`` at ``w_p + dist * dir`` that sees ``w_p`` at pixel ``uv_target``
     (through ``lens``; None where that pixel is no image of the lens)."""
     if lens is not None:
-        uv_target = undistort_pixels(uv_target, _K5(K), lens)[0][0]
-        if not np.isfinite(uv_target).all():
+        uv_target = _aim(uv_target, K, lens)
+        if uv_target is None:
             return None
     z = -dir_from_point / np.linalg.norm(dir_from_point)
     helper = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
@@ -126,8 +126,26 @@ def _look_at(w_p: Array, dir_from_point: Array, dist: float, uv_target: Array, r
     return make_T(w_R_c, C)
 
 
-def _K5(K: Array) -> Array:
-    return np.array([K[0, 0], K[1, 1], K[0, 1], K[0, 2], K[1, 2]])
+def _aim(uv_target: Array, K: Array, lens: Lens) -> Array | None:
+    """The ideal pixel to aim at so that the point appears near ``uv_target`` through the lens.
+
+    Fixed-point iterations ``x <- x + (x_d - distort(x))`` (cheap for one point): the point
+    need not land exactly on the target (its pixel is projected through the lens afterwards
+    and checked by :func:`_in_view`); None where they do not settle."""
+    K5 = Intrinsics.from_K(K).vector()
+    fx, fy, s, cx, cy = K5
+    y_d = (uv_target[1] - cy) / fy
+    xy_d = np.array([[(uv_target[0] - cx - s * y_d) / fx, y_d]])
+    xy = xy_d.copy()
+    with np.errstate(all="ignore"):
+        for _ in range(30):
+            step = xy_d - lens.distort(xy)
+            if not np.abs(step).max() > 1e-9:  # NaN too
+                break
+            xy = xy + step
+        if not (np.isfinite(xy).all() and np.abs(step).max() < 1e-6):
+            return None
+    return np.array([fx * xy[0, 0] + s * xy[0, 1] + cx, fy * xy[0, 1] + cy])
 
 
 def _in_view(K: Array, image_size: tuple[int, int], c_T_w: Array | None, w_p: Array,
@@ -142,7 +160,7 @@ def _in_view(K: Array, image_size: tuple[int, int], c_T_w: Array | None, w_p: Ar
     else:
         if not math.hypot(c_p[0] / c_p[2], c_p[1] / c_p[2]) < LENS_RADIUS_FRACTION * lens.monotonic_radius():
             return False
-        u, v = project_lens(c_p[None], _K5(K), lens)[0]
+        u, v = project_lens(c_p[None], Intrinsics.from_K(K).vector(), lens)[0]
     w, h = image_size
     return MARGIN * w <= u <= (1 - MARGIN) * w and MARGIN * h <= v <= (1 - MARGIN) * h
 
@@ -309,7 +327,7 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
     if lens is None:
         uv_true = project(K, c_p)
     else:
-        uv_true = project_lens(c_p, _K5(K), lens)
+        uv_true = project_lens(c_p, Intrinsics.from_K(K).vector(), lens)
         r = np.hypot(c_p[:, 0] / c_p[:, 2], c_p[:, 1] / c_p[:, 2])
         bad = ~(r < LENS_RADIUS_FRACTION * lens.monotonic_radius()) | (uv_true < -0.5).any(axis=1) \
             | (uv_true[:, 0] > w - 0.5) | (uv_true[:, 1] > h - 0.5) | (c_p[:, 2] <= 0)
