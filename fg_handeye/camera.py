@@ -275,16 +275,16 @@ def _rational(xy: Array, k8: Array, jacobians: bool) -> tuple[Array, Array | Non
     r2 = x * x + y * y
     r4 = r2 * r2
     r6 = r4 * r2
-    a = 1 + k1 * r2 + k2 * r4 + k3 * r6
-    b = 1 + k4 * r2 + k5 * r4 + k6 * r6
+    a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
     R = a / b
     xy_ = 2 * x * y
     out = np.stack([x * R + p1 * xy_ + p2 * (r2 + 2 * x * x),
                     y * R + p1 * (r2 + 2 * y * y) + p2 * xy_], axis=1)
     if not jacobians:
         return out, None, None
-    da = k1 + 2 * k2 * r2 + 3 * k3 * r4          # d a / d r2
-    db = k4 + 2 * k5 * r2 + 3 * k6 * r4          # d b / d r2
+    da = k1 + r2 * (2 * k2 + 3 * k3 * r2)        # d a / d r2
+    db = k4 + r2 * (2 * k5 + 3 * k6 * r2)        # d b / d r2
     dR = (da - R * db) / b                        # d R / d r2
     J_xy = np.empty((xy.shape[0], 2, 2))
     J_xy[:, 0, 0] = R + 2 * x * x * dR + 2 * p1 * y + 6 * p2 * x
@@ -306,8 +306,8 @@ def _rational(xy: Array, k8: Array, jacobians: bool) -> tuple[Array, Array | Non
 def _rational_radial(r: Array, k8: Array) -> tuple[Array, Array]:
     k1, k2, _, _, k3, k4, k5, k6 = k8
     s = r * r
-    a, b = 1 + k1 * s + k2 * s * s + k3 * s ** 3, 1 + k4 * s + k5 * s * s + k6 * s ** 3
-    da, db = k1 + 2 * k2 * s + 3 * k3 * s * s, k4 + 2 * k5 * s + 3 * k6 * s * s
+    a, b = 1 + s * (k1 + s * (k2 + s * k3)), 1 + s * (k4 + s * (k5 + s * k6))   # Horner: no powers
+    da, db = k1 + s * (2 * k2 + 3 * k3 * s), k4 + s * (2 * k5 + 3 * k6 * s)
     return r * a / b, a / b + 2 * s * (da * b - a * db) / (b * b)
 
 
@@ -380,13 +380,13 @@ class Equidistant(LensModel):
         rs = np.where(small, 1.0, r)
         th = np.arctan(r)
         t2 = th * th
-        poly = 1 + k1 * t2 + k2 * t2 ** 2 + k3 * t2 ** 3 + k4 * t2 ** 4
+        poly = 1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
         th_over_r = np.where(small, 1.0 - r2 / 3.0, th / rs)          # atan(r) / r
         s = th_over_r * poly                                           # theta_d / r
         out = xy * s[:, None]
         if not jacobians:
             return out, None, None
-        dthd_dth = 1 + 3 * k1 * t2 + 5 * k2 * t2 ** 2 + 7 * k3 * t2 ** 3 + 9 * k4 * t2 ** 4
+        dthd_dth = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
         # g = (ds/dr) / r, with ds/dr = (theta_d'(theta) / (1 + r^2) - s) / r;
         # its series at r = 0 is 2 (k1 - 1/3)
         g = np.where(small, 2.0 * (k1 - 1.0 / 3.0), (dthd_dth / (1 + r2) - s) / (rs * rs))
@@ -407,8 +407,8 @@ class Equidistant(LensModel):
         k1, k2, k3, k4 = c
         th = np.arctan(r)
         t2 = th * th
-        thd = th * (1 + k1 * t2 + k2 * t2 ** 2 + k3 * t2 ** 3 + k4 * t2 ** 4)
-        dthd = 1 + 3 * k1 * t2 + 5 * k2 * t2 ** 2 + 7 * k3 * t2 ** 3 + 9 * k4 * t2 ** 4
+        thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        dthd = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
         return thd, dthd / (1 + r * r)
 
     def monotonic_radius(self, c):
