@@ -271,3 +271,33 @@ def test_with_camera_info_is_the_command_line_variant(tmp_path):
     (tmp_path / "small.yaml").write_text(OST_ROS1)
     with pytest.raises(InvalidInputError, match="small.yaml is for 640x480 images, the dataset's image_size is 1280x720"):
         with_camera_info(ds, tmp_path / "small.yaml")
+
+
+@pytest.mark.parametrize("seed", range(300))
+def test_mutated_lens_sections_fail_only_with_one_line(tmp_path, seed):
+    # hostile variants of the camera / distortion / camera_info sections: a dataset or a one-line
+    # InvalidInputError, never another exception
+    import random
+
+    from fuzzing import mutate_document
+
+    rng = random.Random(seed)
+    (tmp_path / "ci.yaml").write_text(OST_ROS1)
+    if seed % 2:
+        doc = _with_distortion({"model": "rational_polynomial", "coefficients": [0.1] * 8, "sigma": [0.01] * 8})
+        sub = doc["camera"]
+    else:
+        doc = _doc(camera_info="ci.yaml")
+        del doc["camera"]
+        sub = yaml.safe_load(OST_ROS1)
+    mutated = mutate_document(sub, rng, n_mutations=rng.randint(1, 4))
+    if seed % 2:
+        doc["camera"] = mutated
+        p = _write(tmp_path, doc)
+    else:
+        (tmp_path / "ci.yaml").write_text(yaml.safe_dump(mutated))
+        p = _write(tmp_path, doc)
+    try:
+        load_dataset(p)
+    except InvalidInputError as e:
+        assert "\n" not in str(e) and str(e).startswith(str(p))
