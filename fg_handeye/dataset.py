@@ -229,7 +229,10 @@ def _camera_info(ctx: _Ctx, value: Any, path: str | os.PathLike | None,
     if info.image_size != image_size:
         raise ctx.fail(f"{field}: {value} is for {info.image_size[0]}x{info.image_size[1]} "
                        f"images, the dataset's image_size is {image_size[0]}x{image_size[1]}")
-    return CameraPrior(intrinsics=info.intrinsics, sigma=None, lens=info.lens)
+    # held fixed, the lens too: a file without distortion says "no lens", so the dataset carries
+    # an explicit zero plumb_bob rather than None (None leaves the lens to the calibration)
+    lens = info.lens if info.lens is not None else make_lens("plumb_bob", [0.0] * 5)
+    return CameraPrior(intrinsics=info.intrinsics, sigma=None, lens=lens)
 
 
 def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:

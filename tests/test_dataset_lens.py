@@ -157,10 +157,14 @@ def test_camera_info_ros2_rational_and_the_variants(tmp_path):
     doc["distortion_coefficients"] = {"rows": 1, "cols": 4, "data": [-0.1, 0.01, 0.0, 0.0]}
     p.write_text(yaml.safe_dump(doc))
     assert read_camera_info(p).lens.coefficients.tolist() == [-0.1, 0.01, 0, 0, 0]
-    # an empty distortion: an ideal pinhole
+    # an empty distortion: an ideal pinhole; in a dataset, held fixed as an explicit zero lens
     doc["distortion_coefficients"] = {"rows": 1, "cols": 0, "data": []}
     p.write_text(yaml.safe_dump(doc))
     assert read_camera_info(p).lens is None
+    ds_doc = _doc(camera_info="cam.yaml", image_size=[1280, 720])
+    del ds_doc["camera"]
+    ds = load_dataset(_write(tmp_path, ds_doc))
+    assert ds.camera.lens == make_lens("plumb_bob", [0, 0, 0, 0, 0]) and ds.camera.lens.sigma is None
     # fisheye, skew in K[0, 1]
     doc.update(distortion_model="equidistant",
                distortion_coefficients={"rows": 4, "cols": 1, "data": [0.01, -0.002, 0.0003, 0.0]})
