@@ -93,23 +93,33 @@ def _bilinear(image: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.
 
 
 def undistort_image(image: NDArray[np.uint8], K: NDArray[np.float64], lens: Lens,
-                    fill: float = BACKGROUND) -> NDArray[np.uint8]:
+                    fill: float = BACKGROUND, origin: tuple[int, int] = (0, 0),
+                    size: tuple[int, int] | None = None) -> NDArray[np.uint8]:
     """The ideal (pinhole, same ``K``) image of an image taken through ``lens``.
 
     Every ideal pixel samples ``image`` bilinearly at its distorted pixel ``project(...)``;
     ideal pixels beyond the lens' monotonic radius, or whose distorted pixel is off the image,
     get ``fill``.  A marker detected in it lies at the ideal pixel of its centre (straight
     edges again: detect.py's edge fit assumes them); ``project`` it through the lens for the
-    observed pixel."""
+    observed pixel.
+
+    Parameters
+    ----------
+    origin, size : (int, int)
+        The ideal pixel of the output's pixel (0, 0), and the output's (width, height)
+        (default: the image's).  Barrel distortion shows more than the ideal image of the same
+        size: for the whole field of view pass ``origin=m.origin, size=m.canvas_size`` of
+        ``m = make_lens_map(K, lens, image_size)``, and add ``origin`` to a detected pixel.
+    """
     K = _intrinsics(K)
     img = np.asarray(image)
     if img.ndim != 2:
         raise InvalidInputError(f"image: expected a grey (height, width) image, got shape {img.shape}")
-    height, width = img.shape
+    width, height = (img.shape[1], img.shape[0]) if size is None else _size(size)
     K5 = Intrinsics.from_K(K).vector()
     V, U = np.mgrid[0:height, 0:width]
-    y = (V.ravel() - K5[4]) / K5[1]
-    x = (U.ravel() - K5[3] - K5[2] * y) / K5[0]
+    y = (V.ravel() + origin[1] - K5[4]) / K5[1]
+    x = (U.ravel() + origin[0] - K5[3] - K5[2] * y) / K5[0]
     uv = project(np.c_[x, y, np.ones_like(x)], K5, lens)
     uv[np.hypot(x, y) >= lens.monotonic_radius()] = np.nan
     out = _bilinear(img.astype(np.float64), uv[:, 0].reshape(height, width), uv[:, 1].reshape(height, width), fill)

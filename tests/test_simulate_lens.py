@@ -188,3 +188,26 @@ def test_simulated_images_go_through_the_lens(tmp_path):
         assert det.ok, (st.id, det.status)
         x = np.linalg.solve(K_true, [det.uv_px[0], det.uv_px[1], 1.0])
         assert np.linalg.norm(project(x[None], truth.intrinsics.vector(), BARREL)[0] - uv_true) < 0.1, st.id
+
+
+def test_a_marker_in_the_corner_of_a_barrel_image_is_found_on_the_ideal_canvas(barrel_map):
+    # the image's corner sees ideal pixels beyond the ideal image of the same size: on the
+    # canvas of the lens map the marker is whole, and its centre maps back to the observed pixel
+    from fg_handeye.camera import undistort_pixels
+
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    uv_ideal, _ = undistort_pixels([[34.0, 30.0]], K5, BARREL)    # near the distorted image's corner
+    ray = np.linalg.solve(K, [uv_ideal[0, 0], uv_ideal[0, 1], 1.0])
+    T[:3, 3] = ray * 0.5
+    image, uv_true = render_marker(camera_T_marker=T, K=K, image_size=SIZE, marker=ARUCO, marker_size_m=0.03,
+                                   lens=BARREL, lens_map=barrel_map)
+    np.testing.assert_allclose(uv_true, [34.0, 30.0], atol=1e-9)
+    assert uv_ideal[0, 0] < 20 and uv_ideal[0, 1] < 20                  # its ideal pixel: near the edge
+    assert detect_marker(image, ARUCO).ok                                # whole in the distorted image
+    assert not detect_marker(undistort_image(image, K, BARREL), ARUCO).ok   # cut on the same-size one
+    canvas = undistort_image(image, K, BARREL, origin=barrel_map.origin, size=barrel_map.canvas_size)
+    det = detect_marker(canvas, ARUCO)
+    assert det.ok, det.status
+    uv_ideal = det.uv_px + barrel_map.origin
+    assert np.linalg.norm(_ideal_to_observed(uv_ideal) - uv_true) < 0.1
