@@ -125,7 +125,8 @@ def _grey(image: Any) -> NDArray[np.uint8]:
 # --------------------------------------------------------------------------- entry points
 
 
-def detect_marker(image: NDArray[np.uint8], marker: Marker) -> Detection:
+def detect_marker(image: NDArray[np.uint8], marker: Marker, *, lens: Any = None,
+                  K5: Any = None) -> Detection:
     """Find the fixed point of ``marker`` in an image.
 
     Parameters
@@ -133,11 +134,17 @@ def detect_marker(image: NDArray[np.uint8], marker: Marker) -> Detection:
     image : array of uint8, shape (h, w) grey or (h, w, 3) BGR
     marker : Marker
         What to look for (the dataset's ``marker`` section).
+    lens : camera.Lens, optional
+        The camera's (known) lens, with its ``K5 = [fx, fy, skew, cx, cy]``: the marker is
+        found in the image, then found again in the window of the undistorted image around it
+        (straight edges again: the edge fit assumes them; in the distorted image it is biased
+        by up to 0.35 px RMS, docs/lens.md), and its centre projected back through the lens.
 
     Returns
     -------
     Detection
-        ``uv_px`` with status ``"ok"``, or None with the reason.
+        ``uv_px`` (observed pixels, through the lens where there is one) with status ``"ok"``,
+        or None with the reason.
 
     Raises
     ------
@@ -145,6 +152,10 @@ def detect_marker(image: NDArray[np.uint8], marker: Marker) -> Detection:
         ``image`` is not a uint8 image, or ``marker`` is malformed.
     """
     image = _grey(image)
+    if lens is not None:
+        if K5 is None:
+            raise InvalidInputError("K5: needed with a lens ([fx, fy, skew, cx, cy])")
+        return _detect_through_lens(image, marker, np.asarray(K5, dtype=np.float64), lens)
     if marker.type == "aruco":
         return _detect_aruco(image, marker)
     if marker.type == "dot":
@@ -154,8 +165,41 @@ def detect_marker(image: NDArray[np.uint8], marker: Marker) -> Detection:
     raise InvalidInputError(f"marker.type: expected aruco or dot, got {marker.type!r}")
 
 
+def _detect_through_lens(image: NDArray[np.uint8], marker: Marker, K5: NDArray[np.float64],
+                         lens: Any) -> Detection:
+    """:func:`detect_marker` through a known lens (see there)."""
+    from .camera import Intrinsics, project, undistort_pixels
+    from .render import undistort_image
+
+    first = detect_marker(image, marker)   # where it is: near enough, straight edges or not
+    if not first.ok:
+        return first
+    ideal, J = undistort_pixels(first.uv_px[None], K5, lens)
+    if not np.isfinite(ideal).all():
+        return _fail("beyond the lens' monotonic radius", **first.quality)
+    q = first.quality
+    extent = q.get("side_px", 0.0) if marker.type == "aruco" else 2.0 * q.get("diameter_px", 0.0)
+    stretch = float(np.linalg.svd(J[0], compute_uv=False)[0])   # the largest local magnification
+    half = int(math.ceil(1.5 * extent * stretch)) + 10           # the quiet zone and a margin
+    origin = (int(math.floor(ideal[0, 0])) - half, int(math.floor(ideal[0, 1])) - half)
+    window = undistort_image(image, Intrinsics.from_vector(K5).K(), lens, fill=float(np.median(image)),
+                             origin=origin, size=(2 * half + 1, 2 * half + 1))
+    d = detect_marker(window, marker)
+    if not d.ok:
+        return _fail(f"{d.status} (in the undistorted image)", **d.quality)
+    fx, fy, s, cx, cy = K5
+    u, v = d.uv_px + origin                                        # the ideal pixel
+    y = (v - cy) / fy
+    uv = project([[(u - cx - s * y) / fx, y, 1.0]], K5, lens)[0]
+    quality = dict(d.quality)
+    if "uv_sigma_px" in quality:                                   # measured in the ideal window
+        quality["uv_sigma_px"] = float(quality["uv_sigma_px"] / math.sqrt(abs(np.linalg.det(J[0]))))
+    return Detection(uv_px=uv, status="ok", quality=quality)
+
+
 def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | None = None,
-                  workers: int = 2, progress: bool = False) -> list[Detection]:
+                  workers: int = 2, progress: bool = False, *, lens: Any = None,
+                  K5: Any = None) -> list[Detection]:
     """Detect the marker in many image files, on ``workers`` processes, in order.
 
     Parameters
@@ -173,6 +217,8 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
         detected in this process, with a logged warning.
     progress : bool
         Show a progress line on stderr.
+    lens, K5 : camera.Lens and (5,), optional
+        A known lens: as in :func:`detect_marker`.
 
     Returns
     -------
@@ -183,6 +229,9 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
     """
     paths = [str(p) for p in paths]
     size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+    if lens is not None and K5 is None:
+        raise InvalidInputError("K5: needed with a lens ([fx, fy, skew, cx, cy])")
+    camera = None if lens is None else (np.asarray(K5, dtype=np.float64), lens)
     n = len(paths)
     bar = _Progress(n) if progress else None
     # chunks amortise the inter-process traffic; several per worker balance the load
@@ -196,7 +245,8 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
         try:
             with cf.ProcessPoolExecutor(max_workers=min(workers, len(chunks)), mp_context=_mp_context(),
                                         initializer=_worker_init) as pool:
-                futures = {pool.submit(_detect_chunk, c, marker, size): k for k, c in enumerate(chunks)}
+                futures = {pool.submit(_detect_chunk, c, marker, size, None, camera): k
+                           for k, c in enumerate(chunks)}
                 for fut in cf.as_completed(futures):
                     k = futures[fut]
                     results[k] = fut.result()
@@ -211,7 +261,7 @@ def detect_images(paths: list, marker: Marker, image_size: tuple[int, int] | Non
                          sum(len(c) for c, r in zip(chunks, results) if r is None))
     for k, c in enumerate(chunks):
         if results[k] is None:
-            results[k] = _detect_chunk(c, marker, size, bar)
+            results[k] = _detect_chunk(c, marker, size, bar, camera)
     if bar:
         bar.close()
     return [d for r in results for d in r]  # type: ignore[union-attr]
@@ -240,22 +290,25 @@ def _worker_init() -> None:
 
 
 def _detect_chunk(paths: list[str], marker: Marker, size: tuple[int, int] | None,
-                  bar: _Progress | None = None) -> list[Detection]:
+                  bar: _Progress | None = None, camera: tuple | None = None) -> list[Detection]:
     out = []
     for p in paths:
-        out.append(_detect_file(p, marker, size))
+        out.append(_detect_file(p, marker, size, camera))
         if bar:
             bar.step(1)
     return out
 
 
-def _detect_file(path: str, marker: Marker, size: tuple[int, int] | None) -> Detection:
+def _detect_file(path: str, marker: Marker, size: tuple[int, int] | None,
+                 camera: tuple | None = None) -> Detection:
     try:
         image = read_image(path)
     except InvalidInputError as e:
         return _fail(f"unreadable image: {e}")
     if size is not None and (image.shape[1], image.shape[0]) != size:
         return _fail(f"wrong image size {image.shape[1]}x{image.shape[0]}, expected {size[0]}x{size[1]}")
+    if camera is not None:
+        return detect_marker(image, marker, K5=camera[0], lens=camera[1])
     return detect_marker(image, marker)
 
 

@@ -211,3 +211,31 @@ def test_a_marker_in_the_corner_of_a_barrel_image_is_found_on_the_ideal_canvas(b
     assert det.ok, det.status
     uv_ideal = det.uv_px + barrel_map.origin
     assert np.linalg.norm(_ideal_to_observed(uv_ideal) - uv_true) < 0.1
+
+
+def test_detect_marker_through_a_known_lens(barrel_map):
+    # detect.py with the lens: found in the distorted image, refined in the undistorted window
+    err = []
+    for image, uv_true in _renders(barrel_map, (40, 160), 20, seed=4):
+        det = detect_marker(image, ARUCO, lens=BARREL, K5=K5)
+        assert det.ok, det.status
+        err.append(np.linalg.norm(det.uv_px - uv_true))
+    assert np.sqrt(np.mean(np.square(err))) < 0.05
+    with pytest.raises(InvalidInputError, match="K5: needed with a lens"):
+        detect_marker(image, ARUCO, lens=BARREL)
+
+
+def test_detect_images_through_a_known_lens_on_two_workers(tmp_path, barrel_map):
+    from fg_handeye.detect import detect_images
+    from fg_handeye.render import write_image
+
+    paths, truth = [], []
+    for k, (image, uv_true) in enumerate(_renders(barrel_map, (40, 120), 6, seed=5)):
+        write_image(tmp_path / f"{k}.png", image)
+        paths.append(tmp_path / f"{k}.png")
+        truth.append(uv_true)
+    one = detect_images(paths, ARUCO, SIZE, workers=1, lens=BARREL, K5=K5)
+    two = detect_images(paths, ARUCO, SIZE, workers=2, lens=BARREL, K5=K5)
+    assert [d.status for d in one] == ["ok"] * 6
+    np.testing.assert_array_equal(np.array([d.uv_px for d in one]), np.array([d.uv_px for d in two]))
+    assert np.sqrt(np.mean(np.sum((np.array([d.uv_px for d in one]) - truth) ** 2, axis=1))) < 0.05
