@@ -10,9 +10,9 @@ Prints:
      (NaN), and the time per million points.
   3. make_lens_map (undistort_pixels of every pixel) for 640x480 and 1280x720.
   4. ArUco markers rendered through a lens (640x480, f = 600 px), detected with detect.py
-     directly in the distorted image and in render.undistort_image(...) (the detected ideal
-     centre projected back through the lens): RMS / largest error against project() of the
-     true centre, per marker size bin.
+     directly in the distorted image, in render.undistort_image(...) (the detected ideal
+     centre projected back through the lens), and by detect_marker(..., lens=, K5=): RMS /
+     largest error against project() of the true centre, per marker size bin.
 
     python benchmarks/lens.py [--sets 200] [--poses 30] [--seed 0]
 """
@@ -106,7 +106,7 @@ def section_detect(rng, poses: int) -> None:
     for label, lens in lenses:
         m = make_lens_map(K, lens, size)
         for lo, hi in ((20, 40), (40, 80), (80, 160)):
-            direct, via = [], []
+            direct, via, known = [], [], []
             for _ in range(poses):
                 T = random_camera_T_marker(rng, K=K, image_size=size, marker=marker, marker_size_m=0.04,
                                            size_px=(lo, hi))
@@ -120,11 +120,12 @@ def section_detect(rng, poses: int) -> None:
                     via.append(np.linalg.norm(project(x[None], K5, lens)[0] - uv))
                 else:
                     via.append(np.nan)
-            direct, via = np.array(direct), np.array(via)
-            print(f"   {label:30s} side {lo:3d}-{hi:3d} px: direct RMS {np.sqrt(np.nanmean(direct ** 2)):.4f} "
-                  f"max {np.nanmax(direct):.4f} | undistorted image RMS {np.sqrt(np.nanmean(via ** 2)):.4f} "
-                  f"max {np.nanmax(via):.4f} | failed {int(np.isnan(direct).sum())}, {int(np.isnan(via).sum())} "
-                  f"of {poses}")
+                d = detect_marker(image, marker, lens=lens, K5=K5)
+                known.append(np.linalg.norm(d.uv_px - uv) if d.ok else np.nan)
+            print(f"   {label:30s} side {lo:3d}-{hi:3d} px: " + " | ".join(
+                f"{name} RMS {np.sqrt(np.nanmean(np.square(e))):.4f} max {np.nanmax(e):.4f} "
+                f"failed {int(np.isnan(e).sum())}" for name, e in
+                (("direct", direct), ("undistort_image", via), ("detect(lens=)", known))) + f" (of {poses})")
 
 
 def main() -> None:
