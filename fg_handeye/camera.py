@@ -146,8 +146,9 @@ class LensModel:
         raise NotImplementedError
 
     def _invert_radial(self, rd: Array, c: Array, r_max: float) -> Array:
-        """The ``r`` in ``[0, r_max)`` with ``r_d(r) = rd`` (safeguarded Newton in a bracket);
-        NaN where there is none."""
+        """The ``r`` in ``[0, r_max)`` with ``r_d(r) = rd`` (safeguarded Newton in a bracket), to
+        1e-10: a start for the 2-D Newton.  Where there is none (``rd`` beyond ``r_d(r_max)``)
+        it ends near ``r_max``, and :meth:`undistort`'s check refuses the point."""
         hi = np.where(np.isfinite(r_max), r_max, np.maximum(2.0 * rd, 1.0))
         for _ in range(64):  # grow the bracket where r_max is infinite
             short = np.isfinite(hi) & (self._radial(hi, c)[0] < rd)
@@ -185,8 +186,8 @@ class LensModel:
 
         Damped Newton on the analytic Jacobian, started from ``xy_d`` scaled by the exact
         inverse of the model's radial part on ``[0, monotonic_radius)`` (a start at ``xy_d``
-        itself can fall into the far branch of a strongly distorting lens).  A point is accepted only
-        where the re-distorted solution lies within :data:`UNDISTORT_TOL` of ``xy_d`` and
+        itself can fall into the far branch of a strongly distorting lens).  A point is accepted
+        only where the re-distorted solution lies within :data:`UNDISTORT_TOL` of ``xy_d`` and
         inside :meth:`monotonic_radius` (a solution beyond it would be the wrong branch of a
         non-invertible map); every other point is NaN, never a wrong value.
         """
