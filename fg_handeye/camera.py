@@ -205,36 +205,39 @@ class LensModel:
             f, J, _ = self._map(x, c, _XY_ONLY)
             res = f - xy_d
             err = np.sqrt(np.einsum("ni,ni->n", res, res))
-            active = np.isfinite(err) & (err > at_rounding)
+            # the points still moving, compacted (they shrink as points converge)
+            ida = np.flatnonzero(np.isfinite(err) & (err > at_rounding))
+            xa, ra, ea, Ja, xda, tol = x[ida], res[ida], err[ida], J[ida], xy_d[ida], at_rounding[ida]
             for _ in range(UNDISTORT_ITERATIONS):
-                idx = np.flatnonzero(active)
-                if idx.size == 0:
+                if ida.size == 0:
                     break
-                step = _solve2(J[idx], res[idx])
-                cand = x[idx] - step
+                step = _solve2(Ja, ra)
+                cand = xa - step
                 fc, Jc, _ = self._map(cand, c, _XY_ONLY)
-                rc = fc - xy_d[idx]
+                rc = fc - xda
                 ec = np.sqrt(np.einsum("ni,ni->n", rc, rc))
                 ec[np.hypot(cand[:, 0], cand[:, 1]) >= r_max] = np.inf  # stay on this branch
                 # backtracking: halve the step where it does not decrease the residual
-                t = np.ones(idx.size)
+                t = np.ones(ida.size)
                 for _ in range(20):
-                    worse = np.flatnonzero(~(ec < err[idx]))  # NaN included
+                    worse = np.flatnonzero(~(ec < ea))  # NaN included
                     if worse.size == 0:
                         break
                     t[worse] *= 0.5
-                    cw = x[idx[worse]] - t[worse, None] * step[worse]
+                    cw = xa[worse] - t[worse, None] * step[worse]
                     fw, Jw, _ = self._map(cw, c, _XY_ONLY)
-                    rw = fw - xy_d[idx[worse]]
+                    rw = fw - xda[worse]
                     ew = np.sqrt(np.einsum("ni,ni->n", rw, rw))
                     ew[np.hypot(cw[:, 0], cw[:, 1]) >= r_max] = np.inf
                     cand[worse], Jc[worse], rc[worse], ec[worse] = cw, Jw, rw, ew
-                good = ec < err[idx]
-                upd = idx[good]
-                x[upd], res[upd], err[upd], J[upd] = cand[good], rc[good], ec[good], Jc[good]
+                good = ec < ea
+                xa[good], ra[good], ea[good], Ja[good] = cand[good], rc[good], ec[good], Jc[good]
                 # done: no decrease possible any more, or the residual is at rounding level
-                active[idx[~good]] = False
-                active[upd[ec[good] <= at_rounding[upd]]] = False
+                keep = good & (ec > tol)
+                done = ~keep
+                x[ida[done]], err[ida[done]] = xa[done], ea[done]
+                ida, xa, ra, ea, Ja, xda, tol = ida[keep], xa[keep], ra[keep], ea[keep], Ja[keep], xda[keep], tol[keep]
+            x[ida], err[ida] = xa, ea  # out of iterations: as far as they got
             ok = (err <= UNDISTORT_TOL * scale_d) \
                 & (np.hypot(x[:, 0], x[:, 1]) < r_max) & np.isfinite(x).all(axis=1)
         x[~ok] = np.nan
