@@ -391,9 +391,10 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
 
     # units that contradict length_unit: a flange pose metres away (or within a centimetre)
     with np.errstate(over="ignore"):
-        reach = float(np.max(np.linalg.norm(t_all, axis=1)))
+        reaches = np.linalg.norm(t_all, axis=1)
+    reach = float(np.max(reaches))
     if unit == "m" and reach > MAX_REACH_M:
-        far = fields[int(np.argmax(np.linalg.norm(t_all, axis=1)))][0]
+        far = fields[int(np.argmax(reaches))][0]
         raise ctx.fail(f"field length_unit: the translations reach {reach:.4g} m (station {far}), which "
                        f"looks like millimetres: set length_unit: mm")
     if unit == "mm" and reach < MIN_REACH_MM:
