@@ -146,8 +146,9 @@ class LensModel:
         raise NotImplementedError
 
     def _invert_radial(self, rd: Array, c: Array, r_max: float) -> Array:
-        """The ``r`` in ``[0, r_max)`` with ``r_d(r) = rd`` (safeguarded Newton in a bracket);
-        NaN where there is none."""
+        """The ``r`` in ``[0, r_max)`` with ``r_d(r) = rd`` (safeguarded Newton in a bracket), to
+        1e-10: a start for the 2-D Newton.  Where there is none (``rd`` beyond ``r_d(r_max)``)
+        it ends near ``r_max``, and :meth:`undistort`'s check refuses the point."""
         hi = np.where(np.isfinite(r_max), r_max, np.maximum(2.0 * rd, 1.0))
         for _ in range(64):  # grow the bracket where r_max is infinite
             short = np.isfinite(hi) & (self._radial(hi, c)[0] < rd)
@@ -180,18 +181,18 @@ class LensModel:
         Points beyond it are not reliably images of this lens: refuse them."""
         raise NotImplementedError
 
-    def undistort(self, xy_d: Any, c: Any) -> Array:
+    def undistort(self, xy_d: Any, c: Any, r_max: float | None = None) -> Array:
         """Ideal normalised coordinates ``(n, 2)`` of distorted ones, NaN where there are none.
 
         Damped Newton on the analytic Jacobian, started from ``xy_d`` scaled by the exact
         inverse of the model's radial part on ``[0, monotonic_radius)`` (a start at ``xy_d``
-        itself can fall into the far branch of a strongly distorting lens).  A point is accepted only
-        where the re-distorted solution lies within :data:`UNDISTORT_TOL` of ``xy_d`` and
+        itself can fall into the far branch of a strongly distorting lens).  A point is accepted
+        only where the re-distorted solution lies within :data:`UNDISTORT_TOL` of ``xy_d`` and
         inside :meth:`monotonic_radius` (a solution beyond it would be the wrong branch of a
         non-invertible map); every other point is NaN, never a wrong value.
         """
         xy_d, c = self._check(xy_d, c)
-        r_max = self.monotonic_radius(c)
+        r_max = self.monotonic_radius(c) if r_max is None else r_max  # (a Lens knows it)
         with np.errstate(all="ignore"):
             # start: the radial part inverted exactly on [0, r_max) (unique there), then Newton
             # on the whole map; a start at xy_d itself can fall into the far branch
@@ -204,36 +205,39 @@ class LensModel:
             f, J, _ = self._map(x, c, _XY_ONLY)
             res = f - xy_d
             err = np.sqrt(np.einsum("ni,ni->n", res, res))
-            active = np.isfinite(err) & (err > at_rounding)
+            # the points still moving, compacted (they shrink as points converge)
+            ida = np.flatnonzero(np.isfinite(err) & (err > at_rounding))
+            xa, ra, ea, Ja, xda, tol = x[ida], res[ida], err[ida], J[ida], xy_d[ida], at_rounding[ida]
             for _ in range(UNDISTORT_ITERATIONS):
-                idx = np.flatnonzero(active)
-                if idx.size == 0:
+                if ida.size == 0:
                     break
-                step = _solve2(J[idx], res[idx])
-                cand = x[idx] - step
+                step = _solve2(Ja, ra)
+                cand = xa - step
                 fc, Jc, _ = self._map(cand, c, _XY_ONLY)
-                rc = fc - xy_d[idx]
+                rc = fc - xda
                 ec = np.sqrt(np.einsum("ni,ni->n", rc, rc))
                 ec[np.hypot(cand[:, 0], cand[:, 1]) >= r_max] = np.inf  # stay on this branch
                 # backtracking: halve the step where it does not decrease the residual
-                t = np.ones(idx.size)
+                t = np.ones(ida.size)
                 for _ in range(20):
-                    worse = np.flatnonzero(~(ec < err[idx]))  # NaN included
+                    worse = np.flatnonzero(~(ec < ea))  # NaN included
                     if worse.size == 0:
                         break
                     t[worse] *= 0.5
-                    cw = x[idx[worse]] - t[worse, None] * step[worse]
+                    cw = xa[worse] - t[worse, None] * step[worse]
                     fw, Jw, _ = self._map(cw, c, _XY_ONLY)
-                    rw = fw - xy_d[idx[worse]]
+                    rw = fw - xda[worse]
                     ew = np.sqrt(np.einsum("ni,ni->n", rw, rw))
                     ew[np.hypot(cw[:, 0], cw[:, 1]) >= r_max] = np.inf
                     cand[worse], Jc[worse], rc[worse], ec[worse] = cw, Jw, rw, ew
-                good = ec < err[idx]
-                upd = idx[good]
-                x[upd], res[upd], err[upd], J[upd] = cand[good], rc[good], ec[good], Jc[good]
+                good = ec < ea
+                xa[good], ra[good], ea[good], Ja[good] = cand[good], rc[good], ec[good], Jc[good]
                 # done: no decrease possible any more, or the residual is at rounding level
-                active[idx[~good]] = False
-                active[upd[ec[good] <= at_rounding[upd]]] = False
+                keep = good & (ec > tol)
+                done = ~keep
+                x[ida[done]], err[ida[done]] = xa[done], ea[done]
+                ida, xa, ra, ea, Ja, xda, tol = ida[keep], xa[keep], ra[keep], ea[keep], Ja[keep], xda[keep], tol[keep]
+            x[ida], err[ida] = xa, ea  # out of iterations: as far as they got
             ok = (err <= UNDISTORT_TOL * scale_d) \
                 & (np.hypot(x[:, 0], x[:, 1]) < r_max) & np.isfinite(x).all(axis=1)
         x[~ok] = np.nan
@@ -275,16 +279,16 @@ def _rational(xy: Array, k8: Array, jacobians: bool) -> tuple[Array, Array | Non
     r2 = x * x + y * y
     r4 = r2 * r2
     r6 = r4 * r2
-    a = 1 + k1 * r2 + k2 * r4 + k3 * r6
-    b = 1 + k4 * r2 + k5 * r4 + k6 * r6
+    a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
     R = a / b
     xy_ = 2 * x * y
     out = np.stack([x * R + p1 * xy_ + p2 * (r2 + 2 * x * x),
                     y * R + p1 * (r2 + 2 * y * y) + p2 * xy_], axis=1)
     if not jacobians:
         return out, None, None
-    da = k1 + 2 * k2 * r2 + 3 * k3 * r4          # d a / d r2
-    db = k4 + 2 * k5 * r2 + 3 * k6 * r4          # d b / d r2
+    da = k1 + r2 * (2 * k2 + 3 * k3 * r2)        # d a / d r2
+    db = k4 + r2 * (2 * k5 + 3 * k6 * r2)        # d b / d r2
     dR = (da - R * db) / b                        # d R / d r2
     J_xy = np.empty((xy.shape[0], 2, 2))
     J_xy[:, 0, 0] = R + 2 * x * x * dR + 2 * p1 * y + 6 * p2 * x
@@ -306,8 +310,8 @@ def _rational(xy: Array, k8: Array, jacobians: bool) -> tuple[Array, Array | Non
 def _rational_radial(r: Array, k8: Array) -> tuple[Array, Array]:
     k1, k2, _, _, k3, k4, k5, k6 = k8
     s = r * r
-    a, b = 1 + k1 * s + k2 * s * s + k3 * s ** 3, 1 + k4 * s + k5 * s * s + k6 * s ** 3
-    da, db = k1 + 2 * k2 * s + 3 * k3 * s * s, k4 + 2 * k5 * s + 3 * k6 * s * s
+    a, b = 1 + s * (k1 + s * (k2 + s * k3)), 1 + s * (k4 + s * (k5 + s * k6))   # Horner: no powers
+    da, db = k1 + s * (2 * k2 + 3 * k3 * s), k4 + s * (2 * k5 + 3 * k6 * s)
     return r * a / b, a / b + 2 * s * (da * b - a * db) / (b * b)
 
 
@@ -380,13 +384,13 @@ class Equidistant(LensModel):
         rs = np.where(small, 1.0, r)
         th = np.arctan(r)
         t2 = th * th
-        poly = 1 + k1 * t2 + k2 * t2 ** 2 + k3 * t2 ** 3 + k4 * t2 ** 4
+        poly = 1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))
         th_over_r = np.where(small, 1.0 - r2 / 3.0, th / rs)          # atan(r) / r
         s = th_over_r * poly                                           # theta_d / r
         out = xy * s[:, None]
         if not jacobians:
             return out, None, None
-        dthd_dth = 1 + 3 * k1 * t2 + 5 * k2 * t2 ** 2 + 7 * k3 * t2 ** 3 + 9 * k4 * t2 ** 4
+        dthd_dth = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
         # g = (ds/dr) / r, with ds/dr = (theta_d'(theta) / (1 + r^2) - s) / r;
         # its series at r = 0 is 2 (k1 - 1/3)
         g = np.where(small, 2.0 * (k1 - 1.0 / 3.0), (dthd_dth / (1 + r2) - s) / (rs * rs))
@@ -407,8 +411,8 @@ class Equidistant(LensModel):
         k1, k2, k3, k4 = c
         th = np.arctan(r)
         t2 = th * th
-        thd = th * (1 + k1 * t2 + k2 * t2 ** 2 + k3 * t2 ** 3 + k4 * t2 ** 4)
-        dthd = 1 + 3 * k1 * t2 + 5 * k2 * t2 ** 2 + 7 * k3 * t2 ** 3 + 9 * k4 * t2 ** 4
+        thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        dthd = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
         return thd, dthd / (1 + r * r)
 
     def monotonic_radius(self, c):
@@ -471,6 +475,7 @@ class Lens:
         object.__setattr__(self, "model", model)
         object.__setattr__(self, "coefficients", c)
         object.__setattr__(self, "sigma", sigma)
+        object.__setattr__(self, "_r_max", model.monotonic_radius(c))  # computed once
 
     def __eq__(self, other: object) -> bool:
         return (isinstance(other, Lens) and other.model == self.model
@@ -494,10 +499,11 @@ class Lens:
         return self.model.distort(xy, self.coefficients)
 
     def undistort(self, xy_d: Any) -> Array:
-        return self.model.undistort(xy_d, self.coefficients)
+        return self.model.undistort(xy_d, self.coefficients, self._r_max)  # type: ignore[attr-defined]
 
     def monotonic_radius(self) -> float:
-        return self.model.monotonic_radius(self.coefficients)
+        """:meth:`LensModel.monotonic_radius` of this lens."""
+        return self._r_max  # type: ignore[attr-defined]
 
     def as_dict(self, sigma: bool = True) -> dict[str, Any]:
         """``{model, coefficients[, sigma]}``: the spec's ``distortion`` mapping."""

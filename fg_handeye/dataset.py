@@ -229,7 +229,10 @@ def _camera_info(ctx: _Ctx, value: Any, path: str | os.PathLike | None,
     if info.image_size != image_size:
         raise ctx.fail(f"{field}: {value} is for {info.image_size[0]}x{info.image_size[1]} "
                        f"images, the dataset's image_size is {image_size[0]}x{image_size[1]}")
-    return CameraPrior(intrinsics=info.intrinsics, sigma=None, lens=info.lens)
+    # held fixed, the lens too: a file without distortion says "no lens", so the dataset carries
+    # an explicit zero plumb_bob rather than None (None leaves the lens to the calibration)
+    lens = info.lens if info.lens is not None else make_lens("plumb_bob", [0.0] * 5)
+    return CameraPrior(intrinsics=info.intrinsics, sigma=None, lens=lens)
 
 
 def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
@@ -395,9 +398,10 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
 
     # units that contradict length_unit: a flange pose metres away (or within a centimetre)
     with np.errstate(over="ignore"):
-        reach = float(np.max(np.linalg.norm(t_all, axis=1)))
+        reaches = np.linalg.norm(t_all, axis=1)
+    reach = float(np.max(reaches))
     if unit == "m" and reach > MAX_REACH_M:
-        far = fields[int(np.argmax(np.linalg.norm(t_all, axis=1)))][0]
+        far = fields[int(np.argmax(reaches))][0]
         raise ctx.fail(f"field length_unit: the translations reach {reach:.4g} m (station {far}), which "
                        f"looks like millimetres: set length_unit: mm")
     if unit == "mm" and reach < MIN_REACH_MM:
