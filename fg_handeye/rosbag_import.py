@@ -761,8 +761,10 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
                          for idx, T in zip(idxs.tolist(), T_st))
         prior = (None if camera is None else
                  CameraPrior(intrinsics=Intrinsics(**{n: camera[n] for n in Intrinsics.NAMES})))
+        from .target import parse_target
+
         ds = Dataset(setup=Setup(opt.setup), image_size=size, stations=stations, camera=prior,
-                     marker=opt.marker, target=opt.target)
+                     marker=opt.marker, target=None if opt.target is None else parse_target(opt.target))
         doc = dataset_to_document(ds)
         if camera is not None and "distortion" in camera:
             doc["camera"]["distortion"] = camera["distortion"]
