@@ -82,13 +82,18 @@ def detect_dataset(ds: Dataset, *, workers: int = 2, progress: bool = False) -> 
     stations where the marker was not found, the reason, by station id.
     """
     need = [i for i, s in enumerate(ds.stations) if s.uv_px is None and s.image is not None]
-    if not need:
+    if not need or ds.marker is None:   # no marker: board images, which calibrate() names
         return ds, {}
     from .detect import detect_images  # OpenCV lives there
 
     folder = ds.path.parent if ds.path is not None else Path(".")
+    # through a known lens the marker is found on an undistorted window (detect.py): its straight
+    # edges are straight there
+    cam = ds.camera
+    lens_kw = ({"lens": cam.lens, "K5": cam.intrinsics.vector()} if cam is not None and cam.lens is not None
+               and np.any(cam.lens.coefficients != 0) else {})
     dets = detect_images([folder / ds.stations[i].image for i in need], ds.marker, ds.image_size,
-                         workers=workers, progress=progress)
+                         workers=workers, progress=progress, **lens_kw)
     stations = list(ds.stations)
     reasons: dict[str, str] = {}
     for i, d in zip(need, dets):
@@ -505,8 +510,9 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     """
     ds, reasons = detect_dataset(dataset, workers=options.workers, progress=options.progress)
     for st in ds.stations:
-        if st.uv_px is None and st.corners is not None and st.id not in reasons:
-            reasons[st.id] = "corners only: calibration from a board target is not implemented yet"
+        board = st.corners is not None or (st.image is not None and ds.marker is None)
+        if st.uv_px is None and board and st.id not in reasons:
+            reasons[st.id] = "board corners only: calibration from a board target is not implemented yet"
             log.warning("skipped station %s: %s", st.id, reasons[st.id])
     uv_all = ds.uv_px()
     used = np.all(np.isfinite(uv_all), axis=1)
