@@ -5,7 +5,10 @@ linearly (10,000 costs at most 15x of 1,000). Each size is a simulated eye-in-ha
 translations, half rotations, 0.5 px), written as YAML and as JSON and calibrated from the file;
 the best of --repeat runs is reported.
 
-    python benchmarks/scale.py [--sizes 100 1000 10000] [--repeat 3]
+With --lens, every pixel goes through a plumb_bob lens (k1 -0.28, k2 0.19, p1 5e-4, p2 -3e-4) and
+the calibration estimates it (--distortion plumb_bob: Cal3DS2 in the graph).
+
+    python benchmarks/scale.py [--sizes 100 1000 10000] [--repeat 3] [--lens]
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import time
 from pathlib import Path
 
 from fg_handeye import calibrate, load_dataset
+from fg_handeye.calibrate import Options
+from fg_handeye.camera import make_lens
 from fg_handeye.dataset import save_dataset
 from fg_handeye.simulate import simulate
 
@@ -25,13 +30,16 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", type=int, nargs="+", default=[100, 1000, 10000])
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--lens", action="store_true", help="pixels through a lens, estimated")
     a = p.parse_args()
+    lens = make_lens("plumb_bob", [-0.28, 0.19, 5e-4, -3e-4, 0.0]) if a.lens else None
+    options = Options(distortion="plumb_bob") if a.lens else Options()
     totals: dict[tuple[str, int], float] = {}
     print(f"{'stations':>9s} {'format':>6s} {'load':>7s} {'closed':>7s} {'LM':>7s} {'cov':>7s} {'total':>7s}  [s]")
     with tempfile.TemporaryDirectory() as tmp:
         for n in a.sizes:
             half = max((n - 1) // 2, 5)
-            ds, _ = simulate(seed=n, n_translations=half, n_rotations=n - 1 - half, sigma_px=0.5)
+            ds, _ = simulate(seed=n, n_translations=half, n_rotations=n - 1 - half, sigma_px=0.5, lens=lens)
             for fmt in ("yaml", "json"):
                 path = Path(tmp) / f"d{n}.{fmt}"
                 save_dataset(ds, path)
@@ -40,7 +48,7 @@ def main() -> int:
                     t0 = time.perf_counter()
                     loaded = load_dataset(path)
                     t1 = time.perf_counter()
-                    cal = calibrate(loaded)
+                    cal = calibrate(loaded, options)
                     t2 = time.perf_counter()
                     row = (t1 - t0, cal.timings_s["closed_form"], cal.timings_s["lm"],
                            cal.timings_s["covariance"], t2 - t0)

@@ -543,8 +543,9 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
 #: where a dataset gives no lens, ``--distortion`` estimates these coefficients (GTSAM's Cal3DS2)
 DISTORTION_MODES = {"none": (), "k1": ("k1",), "k1k2": ("k1", "k2"), "plumb_bob": ("k1", "k2", "p1", "p2"),
                     "auto": ()}
-#: the level of the tests that choose the lens under ``--distortion auto``
-LENS_TEST_ALPHA = 1e-3
+#: the level of the tests that choose the lens under ``--distortion auto``: 1 % false lenses on
+#: pinhole captures, for more power on real lenses (a lens the test misses biases the answer)
+LENS_TEST_ALPHA = 1e-2
 
 
 def _requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[str, ...], str]:

@@ -55,7 +55,7 @@ def _key_x(i: int) -> int:
 class Params:
     """Levenberg-Marquardt settings."""
 
-    max_iterations: int = 100
+    max_iterations: int = 300        # an estimated lens can take 100+ iterations on weak directions
     relative_error_tol: float = 1e-10
     absolute_error_tol: float = 1e-12
 
