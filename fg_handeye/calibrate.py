@@ -471,8 +471,11 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
         mask = new_mask
     chi2 = float(np.sum(fin.ref.residuals_px**2) / fin.sigma**2)
     cal = _assemble(cap, cand, fin, mask, [], timings)
-    if any(d.undetermined for d in weak_blocks(cal, ds.image_size)):
-        raise DegenerateMotionError(f"{ds.name}: the inliers of this start do not determine the calibration")
+    undetermined = [d for d in weak_blocks(cal, ds.image_size) if d.undetermined]
+    if undetermined:
+        d = undetermined[0]
+        raise DegenerateMotionError(f"{ds.name}: the inliers of this start do not determine {d.description} "
+                                    f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
     return (int(mask.sum()), -chi2), mask, fin, cand
 
 

@@ -167,8 +167,8 @@ def _corner_sensitivity(cal: Calibration, image_size: tuple[int, int]) -> Array:
     corners = np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]])
     ideal, _ = undistort_pixels(corners, K5, cal.lens)
     ok = np.all(np.isfinite(ideal), axis=1)
-    if not ok.any():
-        return np.full(cal.lens.model.n, np.inf)
+    if not ok.any():   # an estimated lens that folds before the corner: at the corner's ideal ray
+        ideal, ok = corners, np.ones(len(corners), dtype=bool)
     fx, fy, s, cx, cy = K5
     y = (ideal[ok, 1] - cy) / fy
     x = (ideal[ok, 0] - cx - s * y) / fx

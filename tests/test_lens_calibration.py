@@ -1,0 +1,130 @@
+"""The lens in the calibration: held fixed (every model, exactly), estimated (from a prior or
+without), chosen by --distortion auto, written and read back, named where weak."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fg_handeye import cli
+from fg_handeye.calibrate import Options, calibrate
+from fg_handeye.camera import make_lens
+from fg_handeye.camera_info import write_camera_info
+from fg_handeye.dataset import save_dataset
+from fg_handeye.errors import InvalidInputError
+from fg_handeye.geometry import pose_error
+from fg_handeye.result import load_result
+from fg_handeye.simulate import random_lens, simulate
+
+STRONG = make_lens("plumb_bob", [-0.28, 0.19, 5e-4, -3e-4, 0.0])
+
+
+def _errors(cal, truth):
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    return float(np.linalg.norm(xi[:3])), float(np.linalg.norm(cal.m_T_camera[:3, 3] - truth.m_T_camera[:3, 3]))
+
+
+@pytest.mark.parametrize("model,k3", [("plumb_bob", True), ("rational_polynomial", True), ("equidistant", False)])
+def test_a_lens_held_fixed_is_exact_for_every_model(model, k3):
+    rng = np.random.default_rng(3)
+    lens = random_lens(rng, model, k3=k3)
+    ds, truth = simulate(seed=5, sigma_px=0.0, lens=lens, lens_in_file="fixed", view_spread=0.9)
+    cal = calibrate(replace(ds, pixel_sigma=0.5))
+    rot, tra = _errors(cal, truth)
+    assert rot < 1e-9 and tra < 1e-9
+    assert cal.lens.name == model and np.array_equal(cal.lens.coefficients, lens.coefficients)
+    assert not cal.lens_estimated.any() and cal.cov_lens.shape == (0, 0)
+    # the same data as a pinhole is visibly wrong: the lens matters here
+    pin = calibrate(replace(ds, pixel_sigma=0.5, camera=None), Options(distortion="none"))
+    assert _errors(pin, truth)[0] > 1e-4
+
+
+def test_a_lens_estimated_without_a_prior_recovers_the_truth_exactly():
+    ds, truth = simulate(seed=6, n_translations=15, n_rotations=15, sigma_px=0.0, lens=STRONG, view_spread=0.9)
+    cal = calibrate(replace(ds, pixel_sigma=0.5), Options(distortion="plumb_bob"))
+    rot, tra = _errors(cal, truth)
+    assert rot < 1e-8 and tra < 1e-8
+    np.testing.assert_allclose(cal.lens.coefficients, STRONG.coefficients, atol=1e-8)
+    assert list(cal.lens_estimated) == [True, True, True, True, False]
+    assert cal.cov_lens.shape == (4, 4)
+
+
+def test_auto_keeps_a_pinhole_for_a_pinhole_and_finds_a_strong_lens():
+    ds, truth = simulate(seed=7, n_translations=15, n_rotations=15, sigma_px=0.5)
+    cal = calibrate(ds)
+    assert cal.lens is None and "lens model: pinhole (--distortion auto" in cal.lens_choice
+    ds, truth = simulate(seed=7, n_translations=15, n_rotations=15, sigma_px=0.5, lens=STRONG, view_spread=0.9)
+    cal = calibrate(ds)
+    assert cal.lens is not None and cal.lens_estimated[0], cal.lens_choice
+    assert "explains the residuals significantly better" in cal.lens_choice
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5   # chi2(6) 99.9 %
+    pin = calibrate(ds, Options(distortion="none"))
+    xp = pose_error(pin.m_T_camera, truth.m_T_camera)
+    assert xp @ np.linalg.solve(pin.cov_m_T_camera, xp) > 22.5   # the pinhole's error bars are false here
+
+
+def test_an_estimated_lens_keeps_its_error_bars_honest():
+    """12 scenes, the lens estimated without a prior: the mean NEES of 12 chi2(6) draws has std 1."""
+    rng = np.random.default_rng(8)
+    nees = []
+    for seed in range(12):
+        lens = random_lens(rng)
+        ds, truth = simulate(seed=40 + seed, n_translations=15, n_rotations=15, sigma_px=0.5, lens=lens,
+                             view_spread=0.9, setup="eye_in_hand" if seed % 2 else "eye_to_hand")
+        cal = calibrate(ds, Options(distortion="plumb_bob"))
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        nees.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
+    assert 3.0 < np.mean(nees) < 9.5, nees
+
+
+def test_the_lens_is_written_and_read_back(tmp_path):
+    ds, _ = simulate(seed=9, n_translations=12, n_rotations=12, sigma_px=0.5, lens=STRONG, view_spread=0.9)
+    cal = calibrate(ds, Options(distortion="k1k2"))
+    p = tmp_path / "r.yaml"
+    cal.save(p)
+    back = load_result(p)
+    assert back.lens.name == "plumb_bob"
+    np.testing.assert_allclose(back.lens.coefficients, cal.lens.coefficients)
+    assert list(back.lens_estimated) == [True, True, False, False, False]
+    np.testing.assert_allclose(back.cov_lens, cal.cov_lens)
+    assert back.joint_order == cal.joint_order and back.covariance.shape == (18, 18)
+    assert "lens (plumb_bob, 1 sigma)" in cal.summary() and "k3 +0.00000 (held)" in cal.summary()
+
+
+def test_cli_distortion_and_camera_info(tmp_path, capsys):
+    ds, truth = simulate(seed=10, n_translations=12, n_rotations=12, sigma_px=0.5, lens=STRONG, view_spread=0.9)
+    p = tmp_path / "d.yaml"
+    save_dataset(ds, p)
+    info = tmp_path / "camera_info.yaml"
+    write_camera_info(info, truth.intrinsics, STRONG, ds.image_size, "cam")
+    out = tmp_path / "r.yaml"
+    assert cli.main(["calibrate", str(p), "-o", str(out), "--camera-info", str(info)]) == 0
+    cal = load_result(out)
+    np.testing.assert_allclose(cal.lens.coefficients, STRONG.coefficients)
+    assert "lens model: plumb_bob from the dataset (held fixed)" in cal.lens_choice
+    capsys.readouterr()
+    # a lens from the dataset and --distortion: one line, exit 2
+    assert cli.main(["calibrate", str(p), "--camera-info", str(info), "--distortion", "k1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--distortion k1: the dataset gives its lens" in err[0]
+    assert cli.main(["calibrate", str(p), "--distortion", "k9"]) == 2
+
+
+def test_a_lens_the_capture_cannot_see_is_named():
+    """The point never leaves the image centre: the lens coefficients are named as weak, with the
+    advice to spread the point over the image."""
+    ds, _ = simulate(seed=11, n_translations=12, n_rotations=12, sigma_px=0.5, view_spread=0.1,
+                     translation_extent=(0.1, 0.1, 0.25))
+    cal = calibrate(ds, Options(distortion="k1k2"))
+    weak = [n for n in cal.notes if "lens coefficient" in n]
+    assert weak and "Spread the point over the whole image" in weak[0], cal.notes
+    assert "inf" not in weak[0]
+
+
+def test_unknown_distortion_mode_in_the_api():
+    ds, _ = simulate(seed=12)
+    with pytest.raises(InvalidInputError, match="--distortion: expected one of"):
+        calibrate(ds, Options(distortion="fisheye"))
