@@ -25,7 +25,7 @@ from .geometry import adjoint
 from .projection import PINHOLE, CameraModel, camera_model, jacobians, project
 from .camera import undistort_pixels
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .noise import (FIT_TEST_ALPHA, chi2_quantile, fit_test, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
+from .noise import (FIT_TEST_ALPHA, chi2_quantile, fit_test, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
                     station_covariance, whiten)
 from .observability import information, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
@@ -110,19 +110,11 @@ def detect_dataset(ds: Dataset, *, workers: int = 2, progress: bool = False) -> 
 
 
 def robot_covariance(ds: Dataset, base_T_flange: Array) -> Array | None:
-    """(n, 6, 6) covariance of each ``w_T_m[i]`` in its tangent space, from ``robot_sigma``.
-
-    ``robot_sigma`` is per axis in the tangent of ``base_T_flange`` (right perturbation); for
-    eye-to-hand, ``inv(T Exp(xi)) = inv(T) Exp(-Ad_T xi)`` gives ``Ad_T Sigma Ad_T^T``.
-    """
+    """(n, 6, 6) covariance of each ``w_T_m[i]`` in its tangent space, from ``robot_sigma``
+    (:func:`noise.pose_covariance`), or None where the dataset gives none."""
     if ds.robot_sigma is None:
         return None
-    rs = ds.robot_sigma
-    sig = np.diag(np.r_[[max(rs.rotation_rad, 1e-12) ** 2] * 3, [max(rs.translation_m, 1e-12) ** 2] * 3])
-    if ds.setup is Setup.EYE_IN_HAND:
-        return np.broadcast_to(sig, (len(base_T_flange), 6, 6)).copy()
-    Ad = np.stack([adjoint(T) for T in base_T_flange])
-    return Ad @ sig @ np.swapaxes(Ad, 1, 2)
+    return pose_covariance(ds.setup, base_T_flange, ds.robot_sigma.rotation_rad, ds.robot_sigma.translation_m)
 
 
 class _Capture:
@@ -511,6 +503,8 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     DegenerateMotionError
         The data cannot determine the answer.
     """
+    if _is_board(dataset):
+        return _calibrate_board(dataset, options)
     ds, reasons = detect_dataset(dataset, workers=options.workers, progress=options.progress)
     for st in ds.stations:
         board = st.corners is not None or (st.image is not None and ds.marker is None)
@@ -541,6 +535,41 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
         log.warning("%s", note) if not note.startswith("lens model:") else log.info("%s", note)
     cal = replace(cal, notes=tuple(notes), lens_choice=lens_note)
     return _judge(cal, ds)
+
+
+def _is_board(ds: Dataset) -> bool:
+    """A board dataset: a target section (not the fixed point) whose stations give corners or
+    images to find the board in, and no marker to calibrate from instead."""
+    t = ds.target
+    if t is None or getattr(t, "type", "point") in ("point", "fixed_point"):
+        return False
+    return any(s.corners is not None or (s.image is not None and s.uv_px is None and ds.marker is None)
+               for s in ds.stations)
+
+
+def _calibrate_board(ds: Dataset, options: Options) -> Calibration:
+    """A board dataset: the board found in the images where needed, then the board calibration."""
+    from .board_calibrate import calibrate_board
+
+    if options.distortion not in ("auto", "plumb_bob"):
+        raise InvalidInputError(f"{ds.name}: --distortion {options.distortion}: a board calibration estimates "
+                                f"its lens (k1 k2 p1 p2) unless the dataset gives one")
+    need = [s for s in ds.stations if s.corners is None and s.image is not None]
+    notes: list[str] = []
+    if need:
+        from .vision.board import detect_dataset_boards   # OpenCV lives there
+
+        ds, reasons, report = detect_dataset_boards(ds, workers=options.workers, progress=options.progress)
+        for sid, why in reasons.items():
+            log.warning("skipped station %s: %s", sid, why)
+        summary = getattr(report, "summary", None)
+        if callable(summary):
+            notes.append(str(summary()))
+    cal = calibrate_board(ds, options.lm)
+    notes += list(cal.notes)
+    for n in notes:
+        log.warning("%s", n)
+    return replace(cal, notes=tuple(notes))
 
 
 #: where a dataset gives no lens, ``--distortion`` estimates these coefficients (GTSAM's Cal3DS2)

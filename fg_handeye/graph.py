@@ -316,3 +316,177 @@ def refine(problem: Problem, start: Estimate, params: Params = Params(), *,
     return Refinement(estimate=est, covariance=cov, residuals_px=problem.uv_px - uv_hat,
                       errors=tuple(errors), error=final, iterations=iterations, converged=converged,
                       timings_s={"lm": t1 - t0, "covariance": t2 - t1})
+
+
+# --------------------------------------------------------------------------- boards
+
+KEY_B = gtsam.symbol("B", 0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoardProblem:
+    """A board calibration in numpy: every corner a fixed point of known geometry."""
+
+    w_T_m: Array                      # (n, 4, 4) commanded moving-frame poses
+    corners_uv: tuple[Array, ...]     # per station (k_i, 2) observed corners [px]
+    corners_target: tuple[Array, ...]  # per station (k_i, 3) the same corners in the target frame [m]
+    pixel_sigma: float
+    cov_w_T_m: Array | None = None    # (n, 6, 6); None = held fixed
+    camera_prior: Array | None = None
+    camera_prior_sigma: Array | None = None
+    camera_model: CameraModel = PINHOLE   # its graph_class must be "custom"
+    robust_k: float | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoardEstimate:
+    m_T_c: Array
+    K: Array
+    w_T_t: Array                      # (4, 4) the board's pose in the world frame
+    w_T_m: Array | None = None
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoardRefinement:
+    estimate: BoardEstimate
+    covariance: Array                 # joint: hand-eye 6, camera, target 6
+    residuals_px: tuple[Array, ...]   # per station (k_i, 2) observed minus reprojected
+    errors: tuple[float, ...]
+    error: float
+    iterations: int
+    converged: bool
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+def _board_corner(uv: Array, p_t: Array, noise, kx: int, model: CameraModel):  # noqa: ANN001, ANN202
+    """``project(Camera(X * T), B * p_t) - uv`` with analytic Jacobians (right perturbations;
+    the board ``B = w_T_target`` moves the world point by ``R_B (-[p_t]x db + db_t)``)."""
+    uv = np.asarray(uv, dtype=np.float64)
+    p_t = np.asarray(p_t, dtype=np.float64)
+
+    def error(this, values, H):  # noqa: ANN001, ANN202
+        X = values.atPose3(kx).matrix()
+        T = values.atPose3(KEY_T).matrix()
+        B = values.atPose3(KEY_B).matrix()
+        C = np.asarray(values.atVector(KEY_K), dtype=np.float64)
+        w_p = B[:3, :3] @ p_t + B[:3, 3]
+        c_p = camera_points(X[None], T, w_p)
+        lens = model.lens(C)
+        uv_hat = camera_models.project(c_p, C[:5], lens)[0]
+        if H is not None:
+            J_p, J_K, J_c = camera_models.project_jacobians(c_p, C[:5], lens)
+            J_p = J_p[0]
+            R_T = T[:3, :3]
+            R_wc = X[:3, :3] @ R_T
+            m_p = X[:3, :3].T @ (w_p - X[:3, 3])
+            full = np.zeros((2, model.size))
+            full[:, :5] = J_K[0]
+            if lens is not None:
+                names = lens.model.COEFFICIENTS
+                for k, name in enumerate(model.lens_names):
+                    full[:, 5 + k] = J_c[0][:, names.index(name)]
+            H[0] = J_p @ (R_T.T @ np.hstack([_skew(m_p), -np.eye(3)]))
+            H[1] = J_p @ np.hstack([_skew(c_p[0]), -np.eye(3)])
+            H[2] = J_p @ (R_wc.T @ B[:3, :3] @ np.hstack([-_skew(p_t), np.eye(3)]))
+            H[3] = full
+        return uv_hat - uv
+
+    return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_B, KEY_K]), error)
+
+
+def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    model = problem.camera_model
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    pix = gtsam.noiseModel.Isotropic.Sigma(2, problem.pixel_sigma)
+    if problem.robust_k is not None:
+        pix = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust_k), pix)
+    fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
+    start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
+    for i, (uv, pt) in enumerate(zip(problem.corners_uv, problem.corners_target)):
+        kx = _key_x(i)
+        for k in range(len(uv)):
+            graph.add(_board_corner(uv[k], pt[k], pix, kx, model))
+        noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
+        graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
+        values.insert(kx, gtsam.Pose3(start_poses[i]))
+    sig = camera_sigmas(problem)  # type: ignore[arg-type]
+    if sig is not None:
+        prior = problem.camera_prior if problem.camera_prior is not None else np.zeros(model.size)
+        graph.add(gtsam.PriorFactorVector(KEY_K, np.asarray(prior, dtype=np.float64),
+                                          gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    values.insert(KEY_T, gtsam.Pose3(est.m_T_c))
+    values.insert(KEY_B, gtsam.Pose3(est.w_T_t))
+    values.insert(KEY_K, np.asarray(est.K, dtype=np.float64))
+    return graph, values
+
+
+def _board_covariance(graph, values, model: CameraModel) -> Array:  # noqa: ANN001
+    lay = model.layout
+    size = lay.size + 3   # the board's pose (6) instead of the point (3)
+    try:
+        marginals = gtsam.Marginals(graph, values)
+        keys = [KEY_T, KEY_K, KEY_B]
+        dims = [6, model.size, 6]
+        jm = marginals.jointMarginalCovariance(gtsam.KeyVector(keys))
+        out = np.zeros((size, size))
+        off = np.cumsum([0] + dims)
+        for a, ka in enumerate(keys):
+            for b, kb in enumerate(keys):
+                out[off[a]:off[a + 1], off[b]:off[b + 1]] = jm.at(ka, kb)
+    except (RuntimeError, IndexError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise DegenerateMotionError(
+            f"the capture does not determine every unknown (singular information matrix: {first})") from e
+    out = 0.5 * (out + out.T)
+    if not np.all(np.isfinite(out)) or np.any(np.linalg.eigvalsh(out) <= 0):
+        raise DegenerateMotionError("the capture does not determine every unknown "
+                                    "(the covariance is not positive definite)")
+    return out
+
+
+def board_reproject(problem: BoardProblem, est: BoardEstimate) -> tuple[Array, ...]:
+    """Per station (k_i, 2) the corners reprojected at the estimate."""
+    model = problem.camera_model
+    poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
+    out = []
+    for i, pt in enumerate(problem.corners_target):
+        w_p = pt @ est.w_T_t[:3, :3].T + est.w_T_t[:3, 3]
+        c_p = camera_points(np.repeat(poses[i][None], len(pt), axis=0), est.m_T_c, w_p)
+        out.append(camera_models.project(c_p, est.K[:5], model.lens(est.K)))
+    return tuple(out)
+
+
+def refine_board(problem: BoardProblem, start: BoardEstimate, params: Params = Params(), *,
+                 covariance: bool = True) -> BoardRefinement:
+    """Levenberg-Marquardt on a board graph, then (if ``covariance``) the joint marginal."""
+    t0 = time.perf_counter()
+    graph, values = _build_board(problem, start)
+    lm_params = gtsam.LevenbergMarquardtParams()
+    lm_params.setMaxIterations(params.max_iterations)
+    lm_params.setRelativeErrorTol(params.relative_error_tol)
+    lm_params.setAbsoluteErrorTol(params.absolute_error_tol)
+    errors: list[float] = [float(graph.error(values))]
+    lm_params.iterationHook = lambda it, e_before, e_after: errors.append(float(e_after))
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params)
+    result = optimizer.optimize()
+    iterations = int(optimizer.iterations())
+    final = float(graph.error(result))
+    if not math.isfinite(final) or final > errors[0] * (1 + 1e-9) + 1e-12:
+        raise OptimizationError(f"the refinement diverged: graph error {errors[0]:.6g} at the start, "
+                                f"{final:.6g} at the end")
+    n = len(problem.w_T_m)
+    poses = (np.stack([result.atPose3(_key_x(i)).matrix() for i in range(n)])
+             if problem.cov_w_T_m is not None else None)
+    est = BoardEstimate(m_T_c=result.atPose3(KEY_T).matrix(), K=np.asarray(result.atVector(KEY_K), float),
+                        w_T_t=result.atPose3(KEY_B).matrix(), w_T_m=poses)
+    t1 = time.perf_counter()
+    lay_size = problem.camera_model.layout.size + 3
+    cov = _board_covariance(graph, result, problem.camera_model) if covariance else np.full((lay_size, lay_size), np.nan)
+    t2 = time.perf_counter()
+    uv_hat = board_reproject(problem, est)
+    return BoardRefinement(estimate=est, covariance=cov,
+                           residuals_px=tuple(uv - h for uv, h in zip(problem.corners_uv, uv_hat)),
+                           errors=tuple(errors), error=final, iterations=iterations,
+                           converged=iterations < params.max_iterations,
+                           timings_s={"lm": t1 - t0, "covariance": t2 - t1})

@@ -29,6 +29,19 @@ Array = NDArray[np.float64]
 FIT_TEST_ALPHA = 0.01
 
 
+def pose_covariance(setup, base_T_flange: Array, rotation_rad: float, translation_m: float) -> Array:
+    """(n, 6, 6) covariance of each ``w_T_m[i]`` in its tangent space from the robot's noise per
+    axis (``robot_sigma``: right perturbation of ``base_T_flange``, [rot; trans]); for eye-to-hand,
+    ``inv(T Exp(xi)) = inv(T) Exp(-Ad_T xi)`` gives ``Ad_T Sigma Ad_T^T``."""
+    from .geometry import adjoint
+
+    sig = np.diag(np.r_[[max(rotation_rad, 1e-12) ** 2] * 3, [max(translation_m, 1e-12) ** 2] * 3])
+    if getattr(setup, "value", setup) == "eye_in_hand":
+        return np.broadcast_to(sig, (len(base_T_flange), 6, 6)).copy()
+    Ad = np.stack([adjoint(T) for T in base_T_flange])
+    return Ad @ sig @ np.swapaxes(Ad, 1, 2)
+
+
 def station_covariance(sigma_px: float, R: Array | None, n: int) -> Array:
     """(n, 2, 2) pixel covariance of each station: ``sigma^2 I + R_i`` [px^2]."""
     C = np.broadcast_to(np.eye(2) * sigma_px**2, (n, 2, 2)).copy()

@@ -71,6 +71,9 @@ class Calibration:
     cov_lens: Array | None = None    # (k, k) over the estimated coefficients, in the model's order
     joint_order: tuple[str, ...] = JOINT_ORDER   # the order of ``covariance``
     lens_choice: str | None = None   # how the lens model was chosen (``--distortion``)
+    w_T_target: Array | None = None  # a board's pose: base_T_target (eye_in_hand) | flange_T_target
+    cov_w_T_target: Array | None = None   # (6, 6) its tangent [rx ry rz tx ty tz], right perturbation
+    robot_sigma_estimated: tuple[float, float] | None = None   # (rotation rad, translation m) per axis
 
     # ------------------------------------------------------------------ derived
     @property
@@ -136,6 +139,12 @@ class Calibration:
             # extra keys (allowed by the spec): how the covariance was obtained
             "pixel_sigma": {"value": float(self.pixel_sigma), "estimated": bool(self.pixel_sigma_estimated)},
         }
+        if self.w_T_target is not None:
+            doc["target"] = {"frame": "base_T_target" if self.setup is Setup.EYE_IN_HAND else "flange_T_target",
+                             **pose(self.w_T_target), "covariance": np.asarray(self.cov_w_T_target).tolist()}
+        if self.robot_sigma_estimated is not None:
+            doc["robot_sigma_estimated"] = {"rotation_deg": float(np.degrees(self.robot_sigma_estimated[0])),
+                                            "translation_mm": float(self.robot_sigma_estimated[1] * 1e3)}
         if self.covariance is not None:
             doc["joint_covariance"] = {"order": list(self.joint_order), "matrix": self.covariance.tolist()}
         if self.lens_choice:
@@ -275,6 +284,10 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
         lens_est = np.array(est, dtype=bool)
         cov_lens = _matrix(ctx, dist.get("covariance"), int(lens_est.sum()), "intrinsics.distortion.covariance") \
             if lens_est.any() else np.zeros((0, 0))
+    w_T_target = cov_target = None
+    if isinstance(doc.get("target"), dict):
+        w_T_target = _pose(ctx, doc["target"], "target")
+        cov_target = _matrix(ctx, doc["target"].get("covariance"), 6, "target.covariance")
     joint = None
     order = JOINT_ORDER
     jc = doc.get("joint_covariance")
@@ -297,6 +310,7 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
                        notes=tuple(notes), iterations=iters, errors=errs,
                        converged=doc.get("converged") is not False,
                        lens=lens, lens_estimated=lens_est, cov_lens=cov_lens, joint_order=order,
+                       w_T_target=w_T_target, cov_w_T_target=cov_target,
                        lens_choice=doc.get("lens_model") if isinstance(doc.get("lens_model"), str) else None,
                        dataset=doc.get("dataset") if isinstance(doc.get("dataset"), str) else None)
 
@@ -346,6 +360,15 @@ def summary(cal: Calibration) -> str:
         lines.append("  " + "  ".join(parts))
     else:
         lines.append("lens: none (ideal pinhole)")
+    if cal.w_T_target is not None:
+        frame = "base_T_target" if cal.setup is Setup.EYE_IN_HAND else "flange_T_target"
+        sd = np.sqrt(np.diag(cal.cov_w_T_target))
+        lines.append(f"board {frame} (1 sigma): translation {_vec(cal.w_T_target[:3, 3] * 1e3, '{:+.2f}')} mm, "
+                     f"rotation 1 sigma {_vec(np.degrees(sd[:3]), '{:.3f}')} deg, translation 1 sigma "
+                     f"{_vec(sd[3:] * 1e3, '{:.2f}')} mm")
+    if cal.robot_sigma_estimated is not None:
+        lines.append(f"robot noise (estimated, per axis): rotation {np.degrees(cal.robot_sigma_estimated[0]):.3g} deg, "
+                     f"translation {cal.robot_sigma_estimated[1] * 1e3:.3g} mm")
     lines.append(f"point in {cal.setup.point_frame} (1 sigma): {_vec(cal.w_p_point * 1e3, '{:+.2f}')} mm "
                  f"+- {_vec(1e3 * np.sqrt(np.diag(cal.cov_w_p_point)), '{:.2f}')} mm")
     how = ("estimated from the residuals; the covariance is scaled to match"

@@ -23,6 +23,8 @@ HAND_EYE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
 INTRINSICS_NAMES = ("fx", "fy", "skew", "cx", "cy")
 #: the fixed point's coordinates
 POINT_NAMES = ("px", "py", "pz")
+#: a board's pose (``w_T_target``) tangent, GTSAM order
+TARGET_NAMES = ("trx", "try", "trz", "ttx", "tty", "ttz")
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,7 @@ class Layout:
 HAND_EYE = Block("hand_eye", HAND_EYE_NAMES, ("rotation",) * 3 + ("translation",) * 3)
 INTRINSICS = Block("intrinsics", INTRINSICS_NAMES, ("pixel",) * 5)
 POINT = Block("point", POINT_NAMES, ("position",) * 3)
+TARGET = Block("target", TARGET_NAMES, ("rotation",) * 3 + ("translation",) * 3)
 
 
 def lens_block(coefficients: tuple[str, ...]) -> Block:
@@ -111,12 +114,13 @@ def lens_block(coefficients: tuple[str, ...]) -> Block:
     return Block("lens", tuple(coefficients), ("coefficient",) * len(coefficients))
 
 
-def joint_layout(lens_coefficients: tuple[str, ...] = ()) -> Layout:
-    """The unknowns of a fixed-point calibration: hand-eye, intrinsics, [lens], point."""
+def joint_layout(lens_coefficients: tuple[str, ...] = (), board: bool = False) -> Layout:
+    """The unknowns: hand-eye, intrinsics, [lens], and the point (fixed-point calibration) or the
+    board's pose (a calibration target)."""
     blocks = [HAND_EYE, INTRINSICS]
     if lens_coefficients:
         blocks.append(lens_block(lens_coefficients))
-    blocks.append(POINT)
+    blocks.append(TARGET if board else POINT)
     return Layout(tuple(blocks))
 
 
@@ -132,6 +136,8 @@ def kind_of(name: str) -> str:
         return "pixel"
     if name in POINT_NAMES:
         return "position"
+    if name in TARGET_NAMES:
+        return TARGET.kinds[TARGET_NAMES.index(name)]
     return "coefficient"
 
 

@@ -1,0 +1,313 @@
+"""Calibration from a board: every corner a fixed point of known geometry, free motions.
+
+The start needs no pure translations: the camera and lens from ``cv2.calibrateCamera`` on the
+corners (unless the dataset gives them), per-station PnP and OpenCV's Park AX = XB
+(``vision/opencv_handeye.py``); then the factor graph (``graph.refine_board``): one factor per
+corner, the station poses, the hand-eye, the camera (intrinsics and lens, the lens estimated by
+default: k1 k2 p1 p2) and the board's pose ``w_T_target`` as unknowns.
+
+The noise: the pixel sigma as in the fixed-point pipeline (given and tested, or estimated); the
+robot's pose error, where the dataset gives no ``robot_sigma``, estimated from the data with the
+poses as variables: the corners of one image share their station's pose error, pixel noise does
+not, so the two are separable (variance components, Foerstner: each component's residual sum of
+squares over its redundancy, iterated).  Both noise levels are reported.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .camera import MODELS, Intrinsics, make_lens
+from .dataset import Dataset, Setup, moving_frame
+from .errors import DegenerateMotionError
+from .geometry import adjoint, log_se3, inv_T
+from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, refine_board
+from .noise import chi2_quantile, fit_test, pose_covariance
+from .projection import CameraModel, jacobians
+from .result import Calibration, InitialEstimate, StationResult
+from .target import board_stations
+from .unknowns import joint_layout
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+#: the variance components stop when each changes by less than this (relative)
+VCE_TOL = 1e-3
+MAX_VCE_ROUNDS = 12
+#: the smallest robot noise the estimate reports (below it: none seen) [rad, m]
+ROBOT_FLOOR = (math.radians(1e-4), 1e-7)
+
+
+@dataclass(frozen=True)
+class _Board:
+    ds: Dataset
+    idx: list[int]
+    reasons: dict[str, str]
+    w_T_m: Array
+    uv: tuple[Array, ...]
+    pts: tuple[Array, ...]
+    model: CameraModel
+    prior_mean: Array | None
+    prior_sigma: Array | None
+
+    @property
+    def n_obs(self) -> int:
+        return 2 * sum(len(u) for u in self.uv)
+
+    def free(self) -> NDArray[np.bool_]:
+        """Over the board layout: which parameters are estimated."""
+        lay = joint_layout(self.model.lens_names, board=True)
+        keep = np.ones(lay.size, dtype=bool)
+        if self.prior_sigma is not None:
+            cam = np.r_[lay.indices("intrinsics"), lay.indices("lens")]
+            keep[cam] = self.prior_sigma > 0
+        return keep
+
+    def problem(self, sigma: float, cov_w_T_m: Array | None) -> BoardProblem:
+        return BoardProblem(w_T_m=self.w_T_m, corners_uv=self.uv, corners_target=self.pts, pixel_sigma=sigma,
+                            cov_w_T_m=cov_w_T_m, camera_prior=self.prior_mean, camera_prior_sigma=self.prior_sigma,
+                            camera_model=self.model)
+
+
+def _board(ds: Dataset) -> _Board:
+    target = ds.target
+    idx, reasons = board_stations(ds.stations, target)
+    for sid, why in reasons.items():
+        log.warning("skipped station %s: %s", sid, why)
+    cam = ds.camera
+    lens = cam.lens if cam is not None else None
+    if lens is None:
+        lm = MODELS["plumb_bob"]
+        model = CameraModel(lm, ("k1", "k2", "p1", "p2"), "custom")
+    else:
+        model = CameraModel(lens.model, lens.model.COEFFICIENTS, "custom")
+    mean = np.zeros(model.size)
+    sig = np.zeros(model.size)
+    if cam is None:
+        sig[:5] = np.inf
+        sig[2] = 0.0                      # no skew on a board calibration: OpenCV's model
+    else:
+        mean[:5] = cam.intrinsics.vector()
+        sig[:5] = 0.0 if cam.sigma is None else cam.sigma
+    if lens is None:
+        sig[5:] = np.inf
+    else:
+        mean[5:] = lens.coefficients
+        sig[5:] = 0.0 if lens.sigma is None else lens.sigma
+    w_T_m = moving_frame(ds.setup, ds.base_T_flange()[idx])
+    uv = tuple(np.asarray(ds.stations[i].corners[:, 1:3], float) for i in idx)
+    pts = tuple(target.points_target(ds.stations[i].corners[:, 0].astype(int)) for i in idx)
+    return _Board(ds=ds, idx=idx, reasons=reasons, w_T_m=w_T_m, uv=uv, pts=pts, model=model,
+                  prior_mean=mean, prior_sigma=sig)
+
+
+def _start(b: _Board) -> BoardEstimate:
+    """Camera from calibrateCamera (or the dataset), PnP per station, Park's AX = XB."""
+    from .vision import opencv_handeye as ocv   # OpenCV lives there
+
+    cam = b.ds.camera
+    if cam is None:
+        camera = ocv.calibrate_camera(b.ds, b.idx)
+    else:
+        d = np.zeros(5)
+        if cam.lens is not None and cam.lens.name == "plumb_bob":
+            d = np.asarray(cam.lens.coefficients, float)
+        camera = ocv.CameraModel(intrinsics=cam.intrinsics, distortion=d)
+    inputs = ocv.opencv_inputs(b.ds, camera, idx=b.idx)
+    res = ocv.run_method(inputs, "PARK")
+    K = np.zeros(b.model.size)
+    K[:5] = camera.intrinsics.vector()
+    if cam is not None:
+        K[:5] = cam.intrinsics.vector()
+    if cam is not None and cam.lens is not None:
+        K[5:] = cam.lens.coefficients
+    elif b.model.lens_model is not None and b.model.lens_model.name == "plumb_bob":
+        K[5:] = camera.distortion[:4]
+    return BoardEstimate(m_T_c=res.m_T_camera, K=K, w_T_t=res.w_T_target)
+
+
+def _robot_cov(b: _Board, rot: float, tra: float) -> Array:
+    return pose_covariance(b.ds.setup, b.ds.base_T_flange()[b.idx], rot, tra)
+
+
+def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: float) -> tuple[float, ...]:
+    """Foerstner's variance components (pixel, robot rotation, robot translation) at a fit: each
+    residual sum of squares over its redundancy, from the dense linearised system (poses, hand-eye,
+    camera, board)."""
+    est = ref.estimate
+    n = len(b.idx)
+    lay_free = b.free()
+    rows_pix, blocks = [], []
+    poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
+    for i in range(n):
+        w_p = b.pts[i] @ est.w_T_t[:3, :3].T + est.w_T_t[:3, 3]
+        Wm = np.repeat(poses[i][None], len(w_p), axis=0)
+        J, Bp = jacobians(Wm, est.m_T_c, est.K, w_p, b.model)
+        lay = b.model.layout
+        Jb = np.zeros((len(w_p), 2, lay.size + 3))
+        Jb[:, :, :lay.slice("point").start] = J[:, :, :lay.slice("point").start]
+        d_board = np.einsum("ij,njk->nik", est.w_T_t[:3, :3],
+                            np.concatenate([-_skew(b.pts[i]), np.broadcast_to(np.eye(3), (len(w_p), 3, 3))], axis=2))
+        Jb[:, :, lay.slice("point").start:] = np.einsum("nap,npk->nak", J[:, :, lay.slice("point")], d_board)
+        rows_pix.append((i, Jb[:, :, lay_free].reshape(-1, int(lay_free.sum())), Bp.reshape(-1, 6)))
+    p = int(lay_free.sum())
+    N_obs = sum(r[1].shape[0] for r in rows_pix)
+    A = np.zeros((N_obs + 6 * n, 6 * n + p))
+    row = 0
+    for i, Jg, Bp in rows_pix:
+        A[row:row + len(Jg), 6 * i:6 * i + 6] = Bp
+        A[row:row + len(Jg), 6 * n:] = Jg
+        row += len(Jg)
+    S = _robot_cov(b, rot, tra)
+    w = np.empty(N_obs + 6 * n)
+    w[:N_obs] = 1.0 / sigma**2
+    Linv = []
+    for i in range(n):
+        A[N_obs + 6 * i:N_obs + 6 * i + 6, 6 * i:6 * i + 6] = np.eye(6)
+        Linv.append(np.linalg.inv(np.linalg.cholesky(S[i])))
+    # whiten: pixels by 1/sigma, pose rows by S_i^-1/2
+    Aw = A.copy()
+    Aw[:N_obs] *= 1.0 / sigma
+    for i in range(n):
+        Aw[N_obs + 6 * i:N_obs + 6 * i + 6] = Linv[i] @ A[N_obs + 6 * i:N_obs + 6 * i + 6]
+    N = Aw.T @ Aw
+    pi = _prior_info(b)
+    if pi is not None:
+        N[6 * n:, 6 * n:] += pi
+    Ninv = np.linalg.inv(N)
+    h = np.einsum("ij,jk,ik->i", Aw, Ninv, Aw)
+    r_pix = N_obs - h[:N_obs].sum()
+    v_pix = np.concatenate([r.ravel() for r in ref.residuals_px])
+    # pose residuals: the refined pose off the commanded one, in its tangent
+    d = np.stack([log_se3(inv_T(b.w_T_m[i]) @ poses[i]) for i in range(n)])
+    # for eye-to-hand the covariance is Ad S Ad^T: measure the residual in the flange tangent
+    if b.ds.setup is Setup.EYE_TO_HAND:
+        bTf = b.ds.base_T_flange()[b.idx]
+        d = np.stack([-np.linalg.solve(adjoint(bTf[i]), d[i]) for i in range(n)])
+    hp = h[N_obs:].reshape(n, 6)
+    r_rot, r_tra = 3 * n - hp[:, :3].sum(), 3 * n - hp[:, 3:].sum()
+    sigma2 = float(v_pix @ v_pix / max(r_pix, 1e-9))
+    rot2 = float(np.sum(d[:, :3] ** 2) / max(r_rot, 1e-9))
+    tra2 = float(np.sum(d[:, 3:] ** 2) / max(r_tra, 1e-9))
+    return math.sqrt(sigma2), math.sqrt(max(rot2, ROBOT_FLOOR[0] ** 2)), math.sqrt(max(tra2, ROBOT_FLOOR[1] ** 2)), r_pix
+
+
+def _skew(v: Array) -> Array:
+    from .projection import _skew as sk
+
+    return sk(v)
+
+
+def _prior_info(b: _Board) -> Array | None:
+    free = b.free()
+    lay = joint_layout(b.model.lens_names, board=True)
+    info = np.zeros(lay.size)
+    cam = np.r_[lay.indices("intrinsics"), lay.indices("lens")]
+    s = b.prior_sigma
+    with np.errstate(divide="ignore"):
+        info[cam] = np.where(np.isfinite(s) & (s > 0), 1.0 / np.maximum(s, 1e-300) ** 2, 0.0)
+    info = info[free]
+    return np.diag(info) if np.any(info > 0) else None
+
+
+def calibrate_board(ds: Dataset, params: Params = Params()) -> Calibration:
+    """Calibrate from a board dataset (stations with ``corners``).
+
+    Raises
+    ------
+    DegenerateMotionError
+        Fewer than 3 stations with a usable board, or a capture that does not determine the answer.
+    """
+    b = _board(ds)
+    if len(b.idx) < 3:
+        raise DegenerateMotionError(f"{ds.name}: {len(b.idx)} stations with 4 or more board corners; a board "
+                                    f"calibration needs at least 3 (with rotations about two axes)")
+    start = _start(b)
+    notes: list[str] = []
+    timings = {"lm": 0.0, "covariance": 0.0}
+    rs = ds.robot_sigma
+    estimate_robot = rs is None
+    rot, tra = (rs.rotation_rad, rs.translation_m) if rs is not None else (math.radians(0.05), 0.5e-3)
+    sigma = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
+    estimate_sigma = ds.pixel_sigma is None
+    est = start
+    ref = None
+    for _ in range(MAX_VCE_ROUNDS):
+        ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params)
+        for k, v in ref.timings_s.items():
+            timings[k] = timings.get(k, 0.0) + v
+        est = replace(ref.estimate, w_T_m=None)
+        s_new, rot_new, tra_new, r_pix = _components(b, ref, sigma, rot, tra)
+        if not estimate_sigma:
+            s_new = sigma
+        if not estimate_robot:
+            rot_new, tra_new = rot, tra
+        done = (abs(s_new - sigma) < VCE_TOL * sigma and abs(rot_new - rot) < VCE_TOL * rot
+                and abs(tra_new - tra) < VCE_TOL * tra)
+        sigma, rot, tra = s_new, rot_new, tra_new
+        if done or not (estimate_sigma or estimate_robot):
+            break
+    ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params)
+    nu = max(r_pix, 2.5)
+    cov = ref.covariance * (nu / (nu - 2)) if estimate_sigma else ref.covariance
+    if ds.pixel_sigma is not None:
+        verdict = fit_test(2.0 * ref.error, b.n_obs - int(b.free().sum()) + (0 if estimate_robot else 0))
+        if verdict != "ok":
+            notes.append(f"the board fit's chi-square {2 * ref.error:.4g} is outside its range for pixel_sigma "
+                         f"{ds.pixel_sigma:.3g} px ({verdict.replace('_', ' ')}): the pixel noise or the robot's may be "
+                         f"misstated")
+    if estimate_robot:
+        notes.append(f"robot_sigma not given: estimated from the data (variance components: the corners of one image "
+                     f"share their station's pose error): rotation {math.degrees(rot):.3g} deg, translation "
+                     f"{tra * 1e3:.3g} mm per axis")
+    if estimate_sigma:
+        notes.append(f"pixel_sigma not given: estimated {sigma:.3f} px from the residuals ({nu:.1f} degrees of "
+                     f"freedom) beside the robot's noise")
+    if not ref.converged:
+        notes.append(f"the refinement stopped at its cap of {params.max_iterations} Levenberg-Marquardt iterations")
+    return _assemble(b, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra), estimate_robot)
+
+
+def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array, sigma: float, estimated: bool,
+              notes: list[str], timings: dict[str, float], robot: tuple[float, float], robot_estimated: bool
+              ) -> Calibration:
+    ds, est = b.ds, ref.estimate
+    lay = joint_layout(b.model.lens_names, board=True)
+    he, ki, tg = lay.slice("hand_eye"), lay.slice("intrinsics"), lay.slice("target")
+    lens = b.model.lens(est.K)
+    free = b.free()
+    lens_est = np.array([name in b.model.lens_names and bool(free[lay.index(name)])
+                         for name in lens.model.COEFFICIENTS])
+    li = [lay.index(name) for name, e in zip(lens.model.COEFFICIENTS, lens_est) if e]
+    pos = {i: k for k, i in enumerate(b.idx)}
+    stations = []
+    for i, s in enumerate(ds.stations):
+        k = pos.get(i)
+        if k is None:
+            stations.append(StationResult(id=s.id, used=False, residual_px=None,
+                                          note=b.reasons.get(s.id, "no board corners")))
+        else:
+            r = ref.residuals_px[k]
+            stations.append(StationResult(id=s.id, used=True, residual_px=np.sqrt(np.mean(r**2, axis=0))))
+    R_B = est.w_T_t[:3, :3]
+    cov_origin = R_B @ cov[tg, tg][3:, 3:] @ R_B.T
+    initial = InitialEstimate(m_T_camera=start.m_T_c, intrinsics=Intrinsics.from_vector(start.K[:5]),
+                              w_p_point=start.w_T_t[:3, 3])
+    return Calibration(
+        setup=ds.setup, m_T_camera=est.m_T_c, cov_m_T_camera=cov[he, he],
+        intrinsics=Intrinsics.from_vector(est.K[:5]), cov_intrinsics=cov[ki, ki],
+        w_p_point=est.w_T_t[:3, 3].copy(), cov_w_p_point=cov_origin,
+        lens=make_lens(lens.model, lens.coefficients), lens_estimated=lens_est, cov_lens=cov[np.ix_(li, li)],
+        joint_order=lay.names, initial=initial, stations=tuple(stations), pixel_sigma=float(sigma),
+        pixel_sigma_estimated=estimated, covariance=cov, notes=tuple(notes), iterations=ref.iterations,
+        errors=ref.errors, converged=ref.converged, dataset=ds.name if ds.path is not None else None,
+        timings_s=timings, w_T_target=est.w_T_t, cov_w_T_target=cov[tg, tg],
+        robot_sigma_estimated=robot if robot_estimated else None,
+        lens_choice=f"lens model: {lens.name} ({' '.join(b.model.lens_names)}) estimated from the board"
+        if b.ds.camera is None or b.ds.camera.lens is None else "lens model: from the dataset")
