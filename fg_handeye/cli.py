@@ -160,6 +160,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     what = "new stations to add to the capture" if args.add is not None else "stations"
     print(f"planned {len(p.dataset.stations)} {what} from {p.pool['candidates']} feasible candidates "
           f"in {p.timings_s['total']:.2f} s")
+    if p.before is not None:
+        b, a = p.before, p.prediction
+        print(f"the capture now ({b.stations} stations): hand-eye 1 sigma {b.sigma_rotation_deg():.3f} deg, "
+              f"{b.sigma_translation_mm():.2f} mm; with the new stations: {a.sigma_rotation_deg():.3f} deg, "
+              f"{a.sigma_translation_mm():.2f} mm (sqrt of the trace of each block)")
     print(p.prediction.summary())
     print("wrote " + ", ".join(str(w) for w in written))
     return 0

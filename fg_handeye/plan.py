@@ -255,6 +255,7 @@ class Plan:
     pool: dict[str, int] = field(default_factory=dict)     # candidates kept / drawn
     timings_s: dict[str, float] = field(default_factory=dict)
     request: str | None = None
+    before: Prediction | None = None       # plan --add: the capture's prediction without the new stations
 
     def to_document(self) -> dict[str, Any]:
         """The plan: a dataset v1 without pixels, plus the spec-allowed extras ``plan`` (the guess)
@@ -1111,6 +1112,7 @@ def plan_additions(dataset: Dataset, calibration: Calibration, n: int, *, reques
     rough = Roughness(rotation_rad=min(ROUGH_ROTATION_RAD, 3 * float(np.linalg.norm(sd[:3]))),
                       translation_m=min(ROUGH_TRANSLATION_M, 3 * float(np.linalg.norm(sd[3:]))),
                       focal=min(ROUGH_FOCAL, 3 * f_rel), distance=0.0)
+    before = predict_capture(dataset, guess)
     rng = np.random.default_rng(seed)
     pool = candidate_pool(dataset.setup, guess, dataset.image_size, workspace, margin, T0, uv0, d0, rng, rough=rough)
     t_pool = time.perf_counter()
@@ -1135,11 +1137,12 @@ def plan_additions(dataset: Dataset, calibration: Calibration, n: int, *, reques
                                                                        cam is not None and cam.sigma is None),
                                 weights=criterion_weights(d0), fixed=0, existing=existing, rough=rough)
     t_ref = time.perf_counter()
-    return _finish(dataset.setup, dataset.image_size, sub, T, is_t, uv, guess, dataset, name, None,
-                   timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
-                   t_start=t_start,
-                   existing=replace(dataset, stations=tuple(replace(s, uv_px=None) for s in dataset.stations)),
-                   prefix="a")
+    p = _finish(dataset.setup, dataset.image_size, sub, T, is_t, uv, guess, dataset, name, None,
+                timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
+                t_start=t_start,
+                existing=replace(dataset, stations=tuple(replace(s, uv_px=None) for s in dataset.stations)),
+                prefix="a")
+    return replace(p, before=before)
 
 
 # --------------------------------------------------------------------------- simulated requests

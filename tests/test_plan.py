@@ -230,6 +230,15 @@ def test_plan_cli_writes_plan_prediction_and_csv(tmp_path, capsys):
     assert all(s.motion in ("translation", "rotation") for s in plan_ds.stations)
     raw = read_document(tmp_path / "plan.json")
     assert all("pixel" not in s for s in raw["stations"])
+    # expected_pixel is where the guess puts the point; plan.point_guess is the start pixel back-projected
+    g = raw["plan"]
+    from fg_handeye.geometry import make_T
+
+    m_T_c = make_T(quat_xyzw_to_matrix(np.array(g["hand_eye_guess"]["quaternion_xyzw"])), g["hand_eye_guess"]["translation"])
+    K = [g["intrinsics_guess"][k] for k in ("fx", "fy", "skew", "cx", "cy")]
+    uv, _ = project_point(plan_ds.base_T_flange(), m_T_c, K, np.array(g["point_guess"]["position"]))
+    np.testing.assert_allclose(uv, [s["expected_pixel"] for s in raw["stations"]], atol=1e-6)
+    np.testing.assert_allclose(uv[0], req.point_pixel, atol=1e-6)
     pred = read_document(tmp_path / "plan.prediction.json")
     assert pred["fg_handeye_prediction"] == 1 and pred["stations"] == 16
     assert np.array(pred["hand_eye"]["covariance"]).shape == (6, 6)
@@ -392,6 +401,7 @@ def test_add_stations_to_a_weak_capture(tmp_path, capsys):
     code, out, err = run(capsys, "plan", "--add", "6", "--from", tmp_path / "d.yaml", "--result", tmp_path / "r.yaml",
                          "-o", tmp_path / "add.yaml")
     assert code == 0, err
+    assert f"the capture now ({len(ds.stations)} stations)" in out
     add = load_dataset(tmp_path / "add.yaml")
     assert len(add.stations) == 6 and all(s.id.startswith("a") for s in add.stations)
     after = read_document(tmp_path / "add.prediction.yaml")
