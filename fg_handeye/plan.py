@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from . import files
 from .calibrate import robot_covariance
 from .closed_form import MIN_ROTATION_RAD, MIN_ROTATIONS, MIN_TRANSLATIONS, check_motions, classify_motions
-from .dataset import (CameraPrior, Dataset, Intrinsics, RobotSigma, Setup, Station, _choice, _Ctx, _mapping,
+from .dataset import (MAX_REACH_M, CameraPrior, Dataset, Intrinsics, RobotSigma, Setup, Station, _choice, _Ctx, _mapping,
                       _number, _vector, dataset_to_document, moving_frame, parse_dataset)
 from .errors import DegenerateMotionError, InvalidInputError
 from .geometry import QUAT_NORM_TOL, exp_se3, exp_so3, exp_so3_many, inv_T, log_so3, make_T, matrix_to_quat_xyzw, project_point, quat_xyzw_to_matrix
@@ -286,12 +286,20 @@ def _pose(ctx: _Ctx, value: Any, name: str, scale: float) -> Array:
     for key in ("translation", "quaternion_xyzw"):
         if key not in d:
             raise ctx.fail(f"field {name}.{key}: missing")
-    t = _vector(ctx, d["translation"], 3, f"{name}.translation") * scale
+    t = _vector(ctx, d["translation"], 3, f"{name}.translation")
+    _reach(ctx, t * scale, f"{name}.translation")
     q = _vector(ctx, d["quaternion_xyzw"], 4, f"{name}.quaternion_xyzw")
-    norm = float(np.linalg.norm(q))
+    norm = float(np.hypot.reduce(q))  # no overflow for huge entries
     if abs(norm - 1.0) > QUAT_NORM_TOL:
         raise ctx.fail(f"field {name}.quaternion_xyzw: norm {norm:.6g}, expected 1 (within {QUAT_NORM_TOL:g})")
-    return make_T(quat_xyzw_to_matrix(q), t)
+    return make_T(quat_xyzw_to_matrix(q), t * scale)
+
+
+def _reach(ctx: _Ctx, t_m: Array, name: str) -> None:
+    """A translation (m) no robot reaches is an error (millimetres labelled metres, as in dataset.py)."""
+    if np.any(np.abs(t_m) > MAX_REACH_M):
+        raise ctx.fail(f"field {name}: {np.max(np.abs(t_m)):.4g} m is beyond any robot's reach ({MAX_REACH_M:g} m); "
+                       f"is length_unit right?")
 
 
 #: lens models of the spec and their coefficient counts
@@ -383,6 +391,8 @@ def parse_request(doc: Any, path: str | os.PathLike | None = None) -> PlanReques
     T0 = _pose(ctx, start["base_T_flange"], "start.base_T_flange", scale)
     uv0 = _vector(ctx, start["point_pixel"], 2, "start.point_pixel")
     dist = _number(ctx, start["point_distance"], "start.point_distance", positive=True) * scale
+    if dist > MAX_REACH_M:
+        raise ctx.fail(f"field start.point_distance: {dist:.4g} m is beyond any robot's reach; is length_unit right?")
 
     ws = _mapping(ctx, doc["workspace"], "workspace")
     for key in ("box_min", "box_max", "max_tilt_deg"):
@@ -390,6 +400,8 @@ def parse_request(doc: Any, path: str | os.PathLike | None = None) -> PlanReques
             raise ctx.fail(f"field workspace.{key}: missing")
     lo = _vector(ctx, ws["box_min"], 3, "workspace.box_min") * scale
     hi = _vector(ctx, ws["box_max"], 3, "workspace.box_max") * scale
+    _reach(ctx, lo, "workspace.box_min")
+    _reach(ctx, hi, "workspace.box_max")
     if np.any(hi <= lo):
         k = int(np.argmax(hi <= lo))
         raise ctx.fail(f"field workspace.box_max: its {'xyz'[k]} ({hi[k] / scale:g}) is not above box_min's "

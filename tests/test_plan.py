@@ -303,6 +303,8 @@ _DELETE = object()
     ("camera.fx", -5.0, "camera.fx"),
     ("hand_eye_guess.quaternion_xyzw", [0.0, 0.0, 0.5, 0.5], "hand_eye_guess.quaternion_xyzw"),
     ("start.point_distance", 0.0, "start.point_distance"),
+    ("start.point_distance", 600.0, "start.point_distance"),
+    ("workspace.box_max", lambda hi: [hi[0] * 1e3, hi[1], hi[2]], "workspace.box_max"),
     ("start.point_pixel", lambda uv: [uv[0], -30.0], "start.point_pixel"),          # outside the image
     ("start.point_pixel", lambda uv: [3.0, uv[1]], "start.point_pixel"),            # inside, but within the margin
     ("workspace.box_min", lambda lo: [lo[0] + 5.0, lo[1], lo[2]], "workspace.box_max"),   # min above max
@@ -468,3 +470,32 @@ def test_add_counts_only_used_stations_and_takes_the_workspace_from_a_request(tm
     assert read_document(tmp_path / "add.prediction.json")["stations"] == cal.n_used + 4
     z = load_dataset(tmp_path / "add.json").base_T_flange()[:, 2, 3]
     assert np.all(z >= lo_z[2] - 1e-9) and np.all(z <= hi[2] + 1e-9)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("seed", range(6))
+def test_mutated_requests_raise_only_the_projects_errors(seed):
+    """Hostile variants of a valid request: parse_request gives a request or an InvalidInputError
+    (never another exception); a parsed one plans or stops with the project's own error."""
+    import random
+
+    from fuzzing import mutate_document
+
+    from fg_handeye.errors import HandEyeError, InvalidInputError
+
+    doc = _valid_doc()
+    rng = random.Random(seed)
+    planned = 0
+    for k in range(60):
+        bad = mutate_document(doc, rng, n_mutations=1 + k % 3)
+        try:
+            req = P.parse_request(bad, "req.yaml")
+        except InvalidInputError as e:
+            assert str(e).startswith("req.yaml: ") and "\n" not in str(e)
+            continue
+        if planned < 2:   # planning is slower: a few of the accepted ones
+            planned += 1
+            try:
+                P.plan(replace(req, stations=min(req.stations, 12)), seed=0, refine=False)
+            except HandEyeError:
+                pass
