@@ -15,7 +15,10 @@ distance, 25-40 deg of tilt, 20-50 px margin, 0.3-1 px noise) and N = 20 and 40:
    draws each, calibrated with ``calibrate`` (robust default); RMS error / predicted 1-sigma =
    ``sqrt(mean(|err|^2 / tr C_pred))`` over all draws (target 0.8-1.2);
 3. the time to plan (``plan.plan``: pool, selection, refinement, order, prediction; target < 10 s for 40);
-4. diagnostics: the ratio of the selection from the pool alone (``refine=False``), and its
+4. robustness: ``--truths`` truths per plan with the hand-eye (10 deg, 2 cm), the focal length
+   (10 %) and the start distance (10 %) all off at once, in random directions: the (station,
+   truth) pairs whose point leaves the margin (target: none);
+5. diagnostics: the ratio of the selection from the pool alone (``refine=False``), and its
    criterion over the convex-relaxation lower bound of every capture of N pool stations (robot
    noise left out of the bound's model: the random scenes have none).
 
@@ -37,7 +40,8 @@ from fg_handeye import plan as P  # noqa: E402
 from fg_handeye.calibrate import calibrate  # noqa: E402
 from fg_handeye.closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
-from fg_handeye.geometry import pose_error  # noqa: E402
+from fg_handeye.dataset import moving_frame  # noqa: E402
+from fg_handeye.geometry import pose_error, project_point  # noqa: E402
 from fg_handeye.simulate import observe  # noqa: E402
 
 
@@ -80,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenes", type=int, default=24)
     ap.add_argument("--draws", type=int, default=3, help="noise draws per planned capture")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--truths", type=int, default=40, help="perturbed truths per plan for the robustness check")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     print(f"fg_handeye planning benchmark: {args.scenes} random scenes (seed {args.seed}), N = 20 and 40")
@@ -88,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[int, list[tuple[float, ...]]] = {20: [], 40: []}
     checks: dict[int, list[tuple[float, float]]] = {20: [], 40: []}
     bounds: dict[int, list[tuple[float, float]]] = {20: [], 40: []}
+    robust: dict[int, list[tuple[int, int, int, float]]] = {20: [], 40: []}
     failed: list[str] = []
     for n in (20, 40):
         for s in range(args.scenes):
@@ -113,6 +119,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{n:>3} {s:>5} {req.setup.value:<11} {t_plan:>6.2f} {plan.pool['candidates']:>5} {n_t:>3} "
                   f"{pred.sigma_rotation_deg():>8.3f} {pred.sigma_translation_mm():>7.2f} {r_rot:>9.2f} {r_tra:>9.2f}  "
                   f"{s_rot:>14.2f} {s_tra:>5.2f} {gap:>6.3f}", flush=True)
+            # robustness: truths with the hand-eye, focal length and start distance all off at once
+            T_plan = moving_frame(req.setup, plan.dataset.base_T_flange())
+            w_img, h_img = req.image_size
+            for _ in range(args.truths):
+                t = P.perturbed_truth(req, rng)
+                d = req.point_distance_m * (1 + P.ROUGH_DISTANCE * rng.choice([-1.0, 1.0]))
+                w_p = P.guess_point(req.setup, req.base_T_flange_start, t.m_T_camera, t.intrinsics, req.point_pixel, d)
+                uv, z = project_point(T_plan, t.m_T_camera, t.intrinsics.vector(), w_p)
+                inner = np.minimum.reduce([uv[:, 0], uv[:, 1], w_img - 1 - uv[:, 0], h_img - 1 - uv[:, 1]])
+                robust[n].append((int(((z <= 0) | (inner < req.margin_px)).sum()), int(((z <= 0) | (inner < 0)).sum()),
+                                  len(z), float(np.min(inner - req.margin_px))))
             truth = P.perturbed_truth(req, rng)
             C_rot, C_tra = np.trace(pred.block("rotation")), np.trace(pred.block("translation"))
             crb = P.predict_capture(plan.dataset, truth)      # the Cramer-Rao bound at the truth
@@ -155,6 +172,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  selection from the pool alone (no refinement): ratio rotation median {np.median(a[:, 3]):.2f}, "
               f"translation {np.median(a[:, 4]):.2f}; its criterion / the convex-relaxation bound over the pool: "
               f"median {np.median(a[:, 5]):.3f}, max {a[:, 5].max():.3f}")
+        rb = np.array(robust[n])
+        print(f"  robustness: {int(rb[:, 2].sum())} (station, truth) pairs, truths 10 deg / 2 cm / 10 % focal / 10 % "
+              f"distance off the guess at once: margin lost in {int(rb[:, 0].sum())}, point out of the image in "
+              f"{int(rb[:, 1].sum())}; closest to the margin: {rb[:, 3].min():+.1f} px")
+        met &= bool(rb[:, 0].sum() == 0)
         print(f"  time to plan: median {np.median(a[:, 2]):.2f} s, max {a[:, 2].max():.2f} s (target < 10 s at N = 40)")
         met &= bool(np.median(a[:, 0]) >= 3 and np.median(a[:, 1]) >= 3 and np.all((rms > 0.8) & (rms < 1.2)))
         met &= n != 40 or bool(a[:, 2].max() < 10)

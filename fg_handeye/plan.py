@@ -63,9 +63,10 @@ ROUGH_ROTATION_RAD = math.radians(10.0)
 ROUGH_TRANSLATION_M = 0.02
 ROUGH_FOCAL = 0.10
 ROUGH_DISTANCE = 0.10
-#: the first-order worst-case pixel shift is inflated by this for the second-order terms (at
-#: 10 deg they are about tan(10 deg) / 2 = 9 % of the first-order shift)
-SAFETY = 1.25
+#: the first-order worst-case pixel shift is inflated by this for the higher-order terms: with
+#: 1.25, 3 of 24,000 (planned station, truth) pairs with all four roughnesses at full size lost
+#: the margin by up to 9 px; with 1.4, none (benchmarks/plan.py measures it)
+SAFETY = 1.4
 #: the point must stay at least this fraction of the start distance in front of every camera
 MIN_DEPTH_FRACTION = 0.25
 #: candidates place the point at these multiples of the start distance
