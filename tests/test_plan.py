@@ -147,9 +147,10 @@ def test_planned_capture_calibrates_within_3_sigma_of_the_truth(setup):
         xi = pose_error(cal.m_T_camera, truth.m_T_camera)
         nees_pred.append(float(xi @ np.linalg.solve(plan.prediction.block("hand_eye"), xi)))
         nees_cal.append(float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)))
-        # the prediction made at the guess is close to the calibration's own covariance
+        # the prediction made at the guess is close to the calibration's own covariance (the truth's
+        # focal length is 10 % off the guess: that alone moves every sigma by about 10 %)
         ratio = np.sqrt(np.diag(cal.cov_m_T_camera) / np.diag(plan.prediction.block("hand_eye")))
-        assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+        assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
     assert max(nees_pred) < CHI2_6_3SIGMA and max(nees_cal) < CHI2_6_3SIGMA, (nees_pred, nees_cal)
 
 
