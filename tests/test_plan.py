@@ -98,7 +98,7 @@ def test_refinement_lowers_the_criterion_and_beats_random_captures():
     plain, refined = P.plan(req, seed=2, refine=False), P.plan(req, seed=2)
     w = P.criterion_weights(req.point_distance_m)
     crit = lambda p: float(w @ np.diag(p.prediction.covariance))  # noqa: E731
-    assert crit(refined) < 0.9 * crit(plain)
+    assert crit(refined) < 0.85 * crit(plain)       # measured 0.76 on this scene
     # random captures of the same size from the same pool (with what the closed form needs)
     rng = np.random.default_rng(0)
     worse = []
@@ -108,7 +108,7 @@ def test_refinement_lowers_the_criterion_and_beats_random_captures():
             continue
         q = P.predict_capture(P.plan_model(req, pool.base_T_flange[idx]), guess)
         worse.append(q.sigma_rotation_deg() / plain.prediction.sigma_rotation_deg())
-    assert np.median(worse) > 2.0
+    assert np.median(worse) > 2.7                   # measured 3.24 on this scene
 
 
 def test_a_looser_guess_is_not_covered():
