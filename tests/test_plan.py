@@ -412,7 +412,7 @@ def test_add_stations_to_a_weak_capture(tmp_path, capsys):
     C = np.array(after["hand_eye"]["covariance"])
     L = P.layout()
     crit = lambda c: np.trace(c[L.translation, L.translation]) + 0.6**2 * np.trace(c[L.rotation, L.rotation])  # noqa: E731
-    assert crit(C) < 0.5 * crit(before.block("hand_eye"))
+    assert crit(C) < 0.1 * crit(before.block("hand_eye"))      # measured 0.05: small rotations made it weak
     # the new stations keep the true point in view, inside the capture's box
     uv, z = project_point(add.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(), truth.w_p_point)
     assert np.all(z > 0) and np.all((uv >= 10) & (uv <= np.array([1279, 719]) - 10))
