@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from . import files
 from .calibrate import robot_covariance
 from .closed_form import MIN_ROTATION_RAD, MIN_ROTATIONS, MIN_TRANSLATIONS, check_motions, classify_motions
-from .dataset import (CameraPrior, Dataset, Intrinsics, RobotSigma, Setup, Station, _choice, _Ctx, _mapping,
+from .dataset import (MAX_REACH_M, CameraPrior, Dataset, Intrinsics, RobotSigma, Setup, Station, _choice, _Ctx, _mapping,
                       _number, _vector, dataset_to_document, moving_frame, parse_dataset)
 from .errors import DegenerateMotionError, InvalidInputError
 from .geometry import QUAT_NORM_TOL, exp_se3, exp_so3, exp_so3_many, inv_T, log_so3, make_T, matrix_to_quat_xyzw, project_point, quat_xyzw_to_matrix
@@ -63,9 +63,10 @@ ROUGH_ROTATION_RAD = math.radians(10.0)
 ROUGH_TRANSLATION_M = 0.02
 ROUGH_FOCAL = 0.10
 ROUGH_DISTANCE = 0.10
-#: the first-order worst-case pixel shift is inflated by this for the second-order terms (at
-#: 10 deg they are about tan(10 deg) / 2 = 9 % of the first-order shift)
-SAFETY = 1.25
+#: the first-order worst-case pixel shift is inflated by this for the higher-order terms: with
+#: 1.25, 3 of 24,000 (planned station, truth) pairs with all four roughnesses at full size lost
+#: the margin by up to 9 px; with 1.4, none (benchmarks/plan.py measures it)
+SAFETY = 1.4
 #: the point must stay at least this fraction of the start distance in front of every camera
 MIN_DEPTH_FRACTION = 0.25
 #: candidates place the point at these multiples of the start distance
@@ -255,6 +256,7 @@ class Plan:
     pool: dict[str, int] = field(default_factory=dict)     # candidates kept / drawn
     timings_s: dict[str, float] = field(default_factory=dict)
     request: str | None = None
+    before: Prediction | None = None       # plan --add: the capture's prediction without the new stations
 
     def to_document(self) -> dict[str, Any]:
         """The plan: a dataset v1 without pixels, plus the spec-allowed extras ``plan`` (the guess)
@@ -285,12 +287,20 @@ def _pose(ctx: _Ctx, value: Any, name: str, scale: float) -> Array:
     for key in ("translation", "quaternion_xyzw"):
         if key not in d:
             raise ctx.fail(f"field {name}.{key}: missing")
-    t = _vector(ctx, d["translation"], 3, f"{name}.translation") * scale
+    t = _vector(ctx, d["translation"], 3, f"{name}.translation")
+    _reach(ctx, t * scale, f"{name}.translation")
     q = _vector(ctx, d["quaternion_xyzw"], 4, f"{name}.quaternion_xyzw")
-    norm = float(np.linalg.norm(q))
+    norm = float(np.hypot.reduce(q))  # no overflow for huge entries
     if abs(norm - 1.0) > QUAT_NORM_TOL:
         raise ctx.fail(f"field {name}.quaternion_xyzw: norm {norm:.6g}, expected 1 (within {QUAT_NORM_TOL:g})")
-    return make_T(quat_xyzw_to_matrix(q), t)
+    return make_T(quat_xyzw_to_matrix(q), t * scale)
+
+
+def _reach(ctx: _Ctx, t_m: Array, name: str) -> None:
+    """A translation (m) no robot reaches is an error (millimetres labelled metres, as in dataset.py)."""
+    if np.any(np.abs(t_m) > MAX_REACH_M):
+        raise ctx.fail(f"field {name}: {np.max(np.abs(t_m)):.4g} m is beyond any robot's reach ({MAX_REACH_M:g} m); "
+                       f"is length_unit right?")
 
 
 #: lens models of the spec and their coefficient counts
@@ -382,6 +392,8 @@ def parse_request(doc: Any, path: str | os.PathLike | None = None) -> PlanReques
     T0 = _pose(ctx, start["base_T_flange"], "start.base_T_flange", scale)
     uv0 = _vector(ctx, start["point_pixel"], 2, "start.point_pixel")
     dist = _number(ctx, start["point_distance"], "start.point_distance", positive=True) * scale
+    if dist > MAX_REACH_M:
+        raise ctx.fail(f"field start.point_distance: {dist:.4g} m is beyond any robot's reach; is length_unit right?")
 
     ws = _mapping(ctx, doc["workspace"], "workspace")
     for key in ("box_min", "box_max", "max_tilt_deg"):
@@ -389,6 +401,8 @@ def parse_request(doc: Any, path: str | os.PathLike | None = None) -> PlanReques
             raise ctx.fail(f"field workspace.{key}: missing")
     lo = _vector(ctx, ws["box_min"], 3, "workspace.box_min") * scale
     hi = _vector(ctx, ws["box_max"], 3, "workspace.box_max") * scale
+    _reach(ctx, lo, "workspace.box_min")
+    _reach(ctx, hi, "workspace.box_max")
     if np.any(hi <= lo):
         k = int(np.argmax(hi <= lo))
         raise ctx.fail(f"field workspace.box_max: its {'xyz'[k]} ({hi[k] / scale:g}) is not above box_min's "
@@ -1111,6 +1125,7 @@ def plan_additions(dataset: Dataset, calibration: Calibration, n: int, *, reques
     rough = Roughness(rotation_rad=min(ROUGH_ROTATION_RAD, 3 * float(np.linalg.norm(sd[:3]))),
                       translation_m=min(ROUGH_TRANSLATION_M, 3 * float(np.linalg.norm(sd[3:]))),
                       focal=min(ROUGH_FOCAL, 3 * f_rel), distance=0.0)
+    before = predict_capture(dataset, guess)
     rng = np.random.default_rng(seed)
     pool = candidate_pool(dataset.setup, guess, dataset.image_size, workspace, margin, T0, uv0, d0, rng, rough=rough)
     t_pool = time.perf_counter()
@@ -1135,11 +1150,12 @@ def plan_additions(dataset: Dataset, calibration: Calibration, n: int, *, reques
                                                                        cam is not None and cam.sigma is None),
                                 weights=criterion_weights(d0), fixed=0, existing=existing, rough=rough)
     t_ref = time.perf_counter()
-    return _finish(dataset.setup, dataset.image_size, sub, T, is_t, uv, guess, dataset, name, None,
-                   timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
-                   t_start=t_start,
-                   existing=replace(dataset, stations=tuple(replace(s, uv_px=None) for s in dataset.stations)),
-                   prefix="a")
+    p = _finish(dataset.setup, dataset.image_size, sub, T, is_t, uv, guess, dataset, name, None,
+                timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
+                t_start=t_start,
+                existing=replace(dataset, stations=tuple(replace(s, uv_px=None) for s in dataset.stations)),
+                prefix="a")
+    return replace(p, before=before)
 
 
 # --------------------------------------------------------------------------- simulated requests

@@ -98,7 +98,7 @@ def test_refinement_lowers_the_criterion_and_beats_random_captures():
     plain, refined = P.plan(req, seed=2, refine=False), P.plan(req, seed=2)
     w = P.criterion_weights(req.point_distance_m)
     crit = lambda p: float(w @ np.diag(p.prediction.covariance))  # noqa: E731
-    assert crit(refined) < 0.9 * crit(plain)
+    assert crit(refined) < 0.85 * crit(plain)       # measured 0.76 on this scene
     # random captures of the same size from the same pool (with what the closed form needs)
     rng = np.random.default_rng(0)
     worse = []
@@ -108,7 +108,7 @@ def test_refinement_lowers_the_criterion_and_beats_random_captures():
             continue
         q = P.predict_capture(P.plan_model(req, pool.base_T_flange[idx]), guess)
         worse.append(q.sigma_rotation_deg() / plain.prediction.sigma_rotation_deg())
-    assert np.median(worse) > 2.0
+    assert np.median(worse) > 2.7                   # measured 3.24 on this scene
 
 
 def test_a_looser_guess_is_not_covered():
@@ -150,9 +150,10 @@ def test_planned_capture_calibrates_within_3_sigma_of_the_truth(setup):
         xi = pose_error(cal.m_T_camera, truth.m_T_camera)
         nees_pred.append(float(xi @ np.linalg.solve(plan.prediction.block("hand_eye"), xi)))
         nees_cal.append(float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)))
-        # the prediction made at the guess is close to the calibration's own covariance
+        # the prediction made at the guess is close to the calibration's own covariance (the truth's
+        # focal length is 10 % off the guess: that alone moves every sigma by about 10 %)
         ratio = np.sqrt(np.diag(cal.cov_m_T_camera) / np.diag(plan.prediction.block("hand_eye")))
-        assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+        assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
     assert max(nees_pred) < CHI2_6_3SIGMA and max(nees_cal) < CHI2_6_3SIGMA, (nees_pred, nees_cal)
 
 
@@ -233,6 +234,15 @@ def test_plan_cli_writes_plan_prediction_and_csv(tmp_path, capsys):
     assert all(s.motion in ("translation", "rotation") for s in plan_ds.stations)
     raw = read_document(tmp_path / "plan.json")
     assert all("pixel" not in s for s in raw["stations"])
+    # expected_pixel is where the guess puts the point; plan.point_guess is the start pixel back-projected
+    g = raw["plan"]
+    from fg_handeye.geometry import make_T
+
+    m_T_c = make_T(quat_xyzw_to_matrix(np.array(g["hand_eye_guess"]["quaternion_xyzw"])), g["hand_eye_guess"]["translation"])
+    K = [g["intrinsics_guess"][k] for k in ("fx", "fy", "skew", "cx", "cy")]
+    uv, _ = project_point(plan_ds.base_T_flange(), m_T_c, K, np.array(g["point_guess"]["position"]))
+    np.testing.assert_allclose(uv, [s["expected_pixel"] for s in raw["stations"]], atol=1e-6)
+    np.testing.assert_allclose(uv[0], req.point_pixel, atol=1e-6)
     pred = read_document(tmp_path / "plan.prediction.json")
     assert pred["fg_handeye_prediction"] == 1 and pred["stations"] == 16
     assert np.array(pred["hand_eye"]["covariance"]).shape == (6, 6)
@@ -297,6 +307,8 @@ _DELETE = object()
     ("camera.fx", -5.0, "camera.fx"),
     ("hand_eye_guess.quaternion_xyzw", [0.0, 0.0, 0.5, 0.5], "hand_eye_guess.quaternion_xyzw"),
     ("start.point_distance", 0.0, "start.point_distance"),
+    ("start.point_distance", 600.0, "start.point_distance"),
+    ("workspace.box_max", lambda hi: [hi[0] * 1e3, hi[1], hi[2]], "workspace.box_max"),
     ("start.point_pixel", lambda uv: [uv[0], -30.0], "start.point_pixel"),          # outside the image
     ("start.point_pixel", lambda uv: [3.0, uv[1]], "start.point_pixel"),            # inside, but within the margin
     ("workspace.box_min", lambda lo: [lo[0] + 5.0, lo[1], lo[2]], "workspace.box_max"),   # min above max
@@ -395,6 +407,7 @@ def test_add_stations_to_a_weak_capture(tmp_path, capsys):
     code, out, err = run(capsys, "plan", "--add", "6", "--from", tmp_path / "d.yaml", "--result", tmp_path / "r.yaml",
                          "-o", tmp_path / "add.yaml")
     assert code == 0, err
+    assert f"the capture now ({len(ds.stations)} stations)" in out
     add = load_dataset(tmp_path / "add.yaml")
     assert len(add.stations) == 6 and all(s.id.startswith("a") for s in add.stations)
     after = read_document(tmp_path / "add.prediction.yaml")
@@ -402,7 +415,7 @@ def test_add_stations_to_a_weak_capture(tmp_path, capsys):
     C = np.array(after["hand_eye"]["covariance"])
     L = P.layout()
     crit = lambda c: np.trace(c[L.translation, L.translation]) + 0.6**2 * np.trace(c[L.rotation, L.rotation])  # noqa: E731
-    assert crit(C) < 0.5 * crit(before.block("hand_eye"))
+    assert crit(C) < 0.1 * crit(before.block("hand_eye"))      # measured 0.05: small rotations made it weak
     # the new stations keep the true point in view, inside the capture's box
     uv, z = project_point(add.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(), truth.w_p_point)
     assert np.all(z > 0) and np.all((uv >= 10) & (uv <= np.array([1279, 719]) - 10))
@@ -461,3 +474,32 @@ def test_add_counts_only_used_stations_and_takes_the_workspace_from_a_request(tm
     assert read_document(tmp_path / "add.prediction.json")["stations"] == cal.n_used + 4
     z = load_dataset(tmp_path / "add.json").base_T_flange()[:, 2, 3]
     assert np.all(z >= lo_z[2] - 1e-9) and np.all(z <= hi[2] + 1e-9)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("seed", range(6))
+def test_mutated_requests_raise_only_the_projects_errors(seed):
+    """Hostile variants of a valid request: parse_request gives a request or an InvalidInputError
+    (never another exception); a parsed one plans or stops with the project's own error."""
+    import random
+
+    from fuzzing import mutate_document
+
+    from fg_handeye.errors import HandEyeError, InvalidInputError
+
+    doc = _valid_doc()
+    rng = random.Random(seed)
+    planned = 0
+    for k in range(60):
+        bad = mutate_document(doc, rng, n_mutations=1 + k % 3)
+        try:
+            req = P.parse_request(bad, "req.yaml")
+        except InvalidInputError as e:
+            assert str(e).startswith("req.yaml: ") and "\n" not in str(e)
+            continue
+        if planned < 2:   # planning is slower: a few of the accepted ones
+            planned += 1
+            try:
+                P.plan(replace(req, stations=min(req.stations, 12)), seed=0, refine=False)
+            except HandEyeError:
+                pass
