@@ -23,12 +23,14 @@ import math
 import os
 import shutil
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .camera import project_jacobians, undistort_pixels
 from .dataset import Dataset, Setup, moving_frame
 from .errors import InvalidInputError
 from .geometry import axis_angle_deg, log_so3, matrix_to_quat_xyzw
@@ -48,7 +50,12 @@ MARKER = ".fg_handeye_report"  # marks a folder this module wrote, so that it ma
 
 
 FIGURES = {"correlation": "correlation.png", "scatter": "residuals_scatter.png",
-           "stations": "residuals_stations.png", "weak": "weak_directions.png", "coverage": "coverage.png"}
+           "stations": "residuals_stations.png", "weak": "weak_directions.png", "coverage": "coverage.png",
+           "lens": "lens.png"}
+
+#: where the lens section states the displacement and its 1 sigma: these fractions of the way
+#: from the principal point to the image corner farthest from it
+LENS_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 
 
 # the analysis (joint covariance, weak directions and their meaning) lives in observability.py
@@ -90,6 +97,126 @@ def capture_diagnostics(cal: Calibration, dataset: Dataset) -> list[tuple[str, s
     return rows
 
 
+# ---------------------------------------------------------------------- the lens (numpy only)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LensPoint:
+    """The lens' displacement at one image pixel, and its 1 sigma from the lens coefficients."""
+
+    radius_px: float            # distance of the pixel from the principal point [px]
+    uv_px: Array                # (2,) the image (observed, distorted) pixel [px]
+    uv_ideal_px: Array          # (2,) where the ideal pinhole (same K) puts the same ray [px]
+    displacement_px: Array      # (2,) uv_px - uv_ideal_px [px]
+    cov_px2: Array              # (2, 2) covariance of the displacement from ``cov_lens`` [px^2]
+
+    @property
+    def sigma_along_px(self) -> float:
+        """1 sigma of the displacement along its own direction (of its length, to first order)."""
+        n = float(np.hypot(*self.displacement_px))
+        u = self.displacement_px / n if n > 0 else np.array([1.0, 0.0])
+        return float(math.sqrt(max(u @ self.cov_px2 @ u, 0.0)))
+
+    @property
+    def sigma_max_px(self) -> float:
+        """1 sigma along the displacement's worst-determined direction in the image."""
+        return float(math.sqrt(max(np.linalg.eigvalsh(self.cov_px2)[-1], 0.0)))
+
+
+def lens_displacement(cal: Calibration, uv_px: Array) -> tuple[Array, Array]:
+    """Ideal pixels and displacements of image pixels through the estimated lens.
+
+    Parameters
+    ----------
+    cal : Calibration
+        With ``cal.lens`` (None: the displacement is zero).
+    uv_px : array, shape (n, 2)
+        Image (distorted) pixels [px].
+
+    Returns
+    -------
+    uv_ideal : array, shape (n, 2)
+        The pinhole pixel (same K, no lens) of the same ray [px]; NaN where the pixel is no
+        image of the lens (beyond its monotonic radius).
+    displacement : array, shape (n, 2)
+        ``uv_px - uv_ideal``: where the lens moves the ideal pixel [px], so that
+        ``camera.project(p, K, lens) - camera.project(p, K, None) == displacement`` for the ray
+        ``p = K^-1 [uv_ideal, 1]``.
+    """
+    uv = np.asarray(uv_px, dtype=np.float64).reshape(-1, 2)
+    ideal, _ = undistort_pixels(uv, cal.intrinsics.vector(), cal.lens)
+    return ideal, uv - ideal
+
+
+def _rays(cal: Calibration, uv_ideal: Array) -> Array:
+    """Camera-frame rays ``K^-1 [u, v, 1]`` (z = 1) of ideal pixels."""
+    h = np.c_[uv_ideal, np.ones(len(uv_ideal))]
+    return np.linalg.solve(cal.intrinsics.K(), h.T).T
+
+
+def lens_displacement_cov(cal: Calibration, uv_ideal: Array) -> Array:
+    """(n, 2, 2) covariance [px^2] of the displacement at the rays of ideal pixels, from the lens
+    coefficients' covariance ``cal.cov_lens`` alone (K held at its estimate): ``J C J^T`` with
+    ``J`` the lens columns of :func:`camera.project_jacobians`.  Zero where no coefficient was
+    estimated."""
+    uv_ideal = np.asarray(uv_ideal, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros((len(uv_ideal), 2, 2))
+    est = _lens_estimated(cal)
+    if cal.lens is None or not est.any() or cal.cov_lens is None:
+        return out
+    ok = np.all(np.isfinite(uv_ideal), axis=1)
+    _, _, J_c = project_jacobians(_rays(cal, uv_ideal[ok]), cal.intrinsics.vector(), cal.lens)
+    J = J_c[:, :, est]
+    out[ok] = J @ np.asarray(cal.cov_lens) @ np.transpose(J, (0, 2, 1))
+    out[~ok] = np.nan
+    return out
+
+
+def _lens_estimated(cal: Calibration) -> NDArray[np.bool_]:
+    if cal.lens is None:
+        return np.zeros(0, dtype=bool)
+    if cal.lens_estimated is None:
+        return np.zeros(cal.lens.model.n, dtype=bool)
+    return np.asarray(cal.lens_estimated, dtype=bool)
+
+
+def _far_corner(cal: Calibration, image_size: tuple[int, int]) -> Array:
+    w, h = image_size
+    c = np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]])  # corner pixels
+    pp = np.array([cal.intrinsics.cx, cal.intrinsics.cy])
+    return c[int(np.argmax(np.hypot(*(c - pp).T)))]
+
+
+def lens_diagonal(cal: Calibration, image_size: tuple[int, int],
+                  fractions: tuple[float, ...] = LENS_FRACTIONS) -> list[LensPoint]:
+    """The displacement and its 1 sigma at image pixels on the line from the principal point to
+    the image corner farthest from it (``fractions`` of the way); pixels that are no image of
+    the lens are left out."""
+    pp = np.array([cal.intrinsics.cx, cal.intrinsics.cy])
+    corner = _far_corner(cal, image_size)
+    uv = pp + np.asarray(fractions, dtype=np.float64)[:, None] * (corner - pp)
+    ideal, d = lens_displacement(cal, uv)
+    cov = lens_displacement_cov(cal, ideal)
+    return [LensPoint(radius_px=float(np.hypot(*(uv[k] - pp))), uv_px=uv[k], uv_ideal_px=ideal[k],
+                      displacement_px=d[k], cov_px2=cov[k])
+            for k in range(len(uv)) if np.all(np.isfinite(d[k]))]
+
+
+def lens_rows(cal: Calibration) -> list[tuple[str, float, float | None]]:
+    """(coefficient, value, 1 sigma or None where it was held) in the model's order."""
+    if cal.lens is None:
+        return []
+    est = _lens_estimated(cal)
+    sd = iter(cal.std_lens())
+    return [(n, float(v), float(next(sd)) if e else None)
+            for n, v, e in zip(cal.lens.model.COEFFICIENTS, cal.lens.coefficients, est)]
+
+
+def lens_choice_text(cal: Calibration) -> str:
+    """How the lens model was chosen, as the calibration recorded it."""
+    return cal.lens_choice or "not recorded in this result (written before the lens choice was saved)"
+
+
 # ---------------------------------------------------------------------- figures (matplotlib, Agg)
 
 
@@ -110,12 +237,18 @@ def _fig_correlation(R: Array, names: list[str], path: Path, joint: bool) -> Non
             if np.isfinite(R[i, j]) and i != j and abs(R[i, j]) >= 0.5:
                 ax.text(j, i, f"{R[i, j]:.2f}".replace("0.", "."), ha="center", va="center", fontsize=6,
                         color="white" if abs(R[i, j]) > 0.8 else "black")
-    for k in (6, 11):
+    for k in _block_starts(tuple(names)):
         ax.axhline(k - 0.5, color="k", lw=0.8)
         ax.axvline(k - 0.5, color="k", lw=0.8)
     ax.set_title("correlation of the estimates" + ("" if joint else " (blocks only: no joint covariance)"))
     fig.colorbar(im, ax=ax, shrink=0.8, label="correlation")
     fig.savefig(path)
+
+
+def _block_starts(order: tuple[str, ...]) -> list[int]:
+    """Indices where a new unknown (hand-eye, intrinsics, lens, point) starts in ``order``."""
+    group = ["hand_eye" if kind_of(n) in ("rotation", "translation") else kind_of(n) for n in order]
+    return [k for k in range(1, len(group)) if group[k] != group[k - 1]]
 
 
 def _fig_scatter(res: Array, outlier: NDArray[np.bool_], sigma: float, path: Path) -> None:
@@ -203,6 +336,105 @@ def _fig_coverage(uv: Array, status: list[str], size: tuple[int, int], path: Pat
     fig.savefig(path)
 
 
+def _nice_at_least(x: float) -> float:
+    """The smallest 1-2-5 number >= x."""
+    e = 10.0 ** math.floor(math.log10(x))
+    return next(m * e for m in (1.0, 2.0, 5.0, 10.0) if m * e >= x * (1 - 1e-12))
+
+
+def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, int], path: Path) -> None:
+    """The lens' displacement over the image (colour = |displacement|, contours, arrows from the
+    pinhole pixel to the image pixel), the observed pixels on it, and |displacement| +- 1 sigma
+    along the diagonal."""
+    from matplotlib.ticker import MaxNLocator
+
+    assert cal.lens is not None
+    w, h = size
+    fig = _figure(11.0, max(3.8, 5.6 * h / w + 1.2))
+    gs = fig.add_gridspec(1, 2, width_ratios=[1.6, 1.0])
+    ax = fig.add_subplot(gs[0, 0])
+    # |displacement| on a dense grid of image pixels
+    nx = 120
+    ny = max(2, round(nx * h / w))
+    gu, gv = np.meshgrid(np.linspace(-0.5, w - 0.5, nx), np.linspace(-0.5, h - 0.5, ny))
+    _, d = lens_displacement(cal, np.c_[gu.ravel(), gv.ravel()])
+    mag = np.hypot(d[:, 0], d[:, 1]).reshape(gu.shape)
+    finite = np.isfinite(mag)
+    top = float(np.nanmax(mag)) if finite.any() else 0.0
+    im = ax.imshow(np.ma.masked_invalid(mag), extent=(-0.5, w - 0.5, h - 0.5, -0.5), origin="upper",
+                   cmap="YlOrRd", vmin=0.0, vmax=max(top, 1e-9), interpolation="bilinear")
+    if finite.all() and top > 0:
+        levels = MaxNLocator(nbins=8, steps=[1, 2, 2.5, 5, 10]).tick_values(0.0, top)[1:-1]
+        if len(levels):
+            cs = ax.contour(gu, gv, mag, levels=levels, colors="0.15", linewidths=0.6, alpha=0.8)
+            ax.clabel(cs, fmt=lambda x: f"{x:g} px", fontsize=7)
+    fig.colorbar(im, ax=ax, shrink=0.85, label="|displacement| [px]", pad=0.01)
+    # arrows on a coarse grid: tail at the pinhole pixel, tip at the image pixel
+    mx = 15
+    my = max(2, round(mx * h / w))
+    step = w / mx
+    au, av = np.meshgrid((np.arange(mx) + 0.5) * w / mx - 0.5, (np.arange(my) + 0.5) * h / my - 0.5)
+    _, da = lens_displacement(cal, np.c_[au.ravel(), av.ravel()])
+    amax = float(np.nanmax(np.hypot(da[:, 0], da[:, 1]))) if np.isfinite(da).any() else 0.0
+    mag_x = 1.0 if amax <= 0 or amax >= 0.25 * step else _nice_at_least(0.25 * step / amax)
+    ok = np.all(np.isfinite(da), axis=1)
+    ax.quiver(au.ravel()[ok], av.ravel()[ok], da[ok, 0], da[ok, 1], angles="xy", scale_units="xy",
+              scale=1.0 / mag_x, pivot="tip", color="black", width=0.0025, headwidth=4)
+    # the observed pixels
+    used = np.array([s == "used" for s in status], dtype=bool) & np.all(np.isfinite(uv), axis=1)
+    outl = np.array([s == "outlier" for s in status], dtype=bool) & np.all(np.isfinite(uv), axis=1)
+    if used.any():
+        ax.scatter(uv[used, 0], uv[used, 1], s=16, facecolor="#1f77b4", edgecolor="white", linewidth=0.6,
+                   label="observed pixel (used station)", zorder=3)
+    if outl.any():
+        ax.scatter(uv[outl, 0], uv[outl, 1], s=60, marker="X", facecolor="#e31ad1", edgecolor="black",
+                   linewidth=0.6, label="outlier", zorder=3)
+    pts = lens_diagonal(cal, size)
+    ax.plot([cal.intrinsics.cx, _far_corner(cal, size)[0]], [cal.intrinsics.cy, _far_corner(cal, size)[1]],
+            ls=":", color="0.3", lw=1.0)
+    ax.plot([cal.intrinsics.cx], [cal.intrinsics.cy], "+", color="black", ms=10, mew=1.5, label="principal point")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u [px]")
+    ax.set_ylabel("v [px]")
+    arrows = "arrows true size" if mag_x == 1.0 else f"arrows x{mag_x:g}"
+    ax.set_title(f"{cal.lens.name}: image pixel - pinhole pixel ({arrows})", fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3, frameon=False)
+    # |displacement| +- 1 sigma along the diagonal
+    ax2 = fig.add_subplot(gs[0, 1])
+    pp = np.array([cal.intrinsics.cx, cal.intrinsics.cy])
+    corner = _far_corner(cal, size)
+    t = np.linspace(0.0, 1.0, 60)
+    line = pp + t[:, None] * (corner - pp)
+    ideal, dl = lens_displacement(cal, line)
+    cov = lens_displacement_cov(cal, ideal)
+    r = np.hypot(*(line - pp).T)
+    n = np.hypot(dl[:, 0], dl[:, 1])
+    u = np.where(n[:, None] > 0, dl / np.where(n > 0, n, 1.0)[:, None], np.array([1.0, 0.0]))
+    sig = np.sqrt(np.clip(np.einsum("ni,nij,nj->n", u, cov, u), 0, None))
+    ax2.plot(r, n, color="#1f77b4", label="|displacement|")
+    if np.nanmax(sig, initial=0.0) > 0:
+        ax2.fill_between(r, n - sig, n + sig, color="#1f77b4", alpha=0.25, lw=0,
+                         label="+- 1 sigma (lens coefficients)")
+    for p in pts:
+        ax2.errorbar([p.radius_px], [float(np.hypot(*p.displacement_px))], yerr=[p.sigma_along_px],
+                     fmt="o", color="#1f77b4", ms=4, capsize=3)
+    seen = used | outl
+    if seen.any():
+        r_seen = float(np.max(np.hypot(*(uv[seen] - pp).T)))
+        ax2.axvline(r_seen, ls="--", color="0.4", lw=1,
+                    label=f"farthest observation ({r_seen:.0f} px)")
+    ax2.axhline(0, color="0.6", lw=0.6)
+    ax2.set_xlabel("distance from the principal point [px]")
+    ax2.set_ylabel("|displacement| [px]")
+    ax2.set_title(f"along the diagonal to the corner ({corner[0]:.0f}, {corner[1]:.0f})", fontsize=9)
+    ax2.legend(fontsize=7, loc="upper left")
+    choice = lens_choice_text(cal)
+    fig.suptitle(choice if len(choice) <= 110 else choice[:107] + "...", fontsize=9)
+    fig.savefig(path)
+
+
 # ---------------------------------------------------------------------- HTML
 
 
@@ -251,6 +483,10 @@ def estimate_rows(cal: Calibration) -> list[list[str]]:
     fixed = sK <= FIXED_STD
     for name, v, s, f in zip(("fx", "fy", "skew", "cx", "cy"), cal.intrinsics.vector(), sK, fixed):
         rows.append([f"intrinsics {name}", "px", *_bounds(float(v), float(s), "{:.2f}", bool(f))])
+    for name, v, s in lens_rows(cal):
+        rows.append([f"lens {name} ({cal.lens.name})", "-",
+                     *([_coef(v), _coef(s).lstrip("+"), f"[{_coef(v - Z95 * s)}, {_coef(v + Z95 * s)}]"]
+                       if s is not None else [_coef(v), "held", "held"])])
     sp = np.sqrt(np.clip(np.diag(cal.cov_w_p_point), 0, None))
     for k, ax in enumerate("xyz"):
         rows.append([f"point {ax} (in {setup.point_frame})", "mm", *_bounds(1e3 * cal.w_p_point[k], 1e3 * sp[k], "{:.2f}")])
@@ -313,6 +549,66 @@ def _img(key: str, alt: str) -> str:
     return f'<img src="{FIGURES[key]}" alt="{_esc(alt)}">'
 
 
+def render_lens(cal: Calibration, dataset: Dataset | None, figures: set[str]) -> str:
+    """The page's "Lens" section: the coefficients, the displacement figure and its 1 sigma at a
+    few radii; for a pinhole calibration one line saying so and why."""
+    if cal.lens is None:
+        return ("<h2>Lens</h2><p>The ideal pinhole was used (no lens distortion): "
+                f"{_esc(lens_choice_text(cal))}.</p>")
+    choice = lens_choice_text(cal)
+    choice = choice[len("lens model: "):] if choice.startswith("lens model: ") else choice
+    parts = ["<h2>Lens</h2>",
+             f"<p>Lens model <b>{_esc(cal.lens.name)}</b>; how it was chosen: {_esc(choice)}.</p>"]
+    rows = [[_esc(n), _coef(v), _coef(s).lstrip("+") if s is not None else "held",
+             f"[{_coef(v - Z95 * s)}, {_coef(v + Z95 * s)}]" if s is not None else "held"]
+            for n, v, s in lens_rows(cal)]
+    parts.append(_table(["coefficient", "value", "1 sigma", "95 % interval"], rows, "num"))
+    parts.append("<p class='muted'>Coefficients are unitless, in OpenCV's order and convention "
+                 "(normalised image coordinates); <i>held</i>: not estimated, kept at the value shown.</p>")
+    if "lens" in figures:
+        parts.append(_img("lens", f"displacement of the {cal.lens.name} lens over the image"))
+        where = ("the observed pixels of the stations are on it (blue: used, magenta cross: outlier)"
+                 if dataset is not None else "no dataset was given, so the observed pixels are not shown")
+        parts.append("<p class='muted'>Left: the displacement <i>image pixel &minus; pinhole pixel</i> the "
+                     "estimated lens makes at every pixel of the image (colour and contours: its length in px; "
+                     "arrows: from where the ideal pinhole with the same K would put the ray to where the lens "
+                     f"puts it); {where}. Right: its length along the diagonal from the principal point to the "
+                     "farthest image corner, with the 1 sigma band from the lens coefficients' covariance "
+                     "(K held at its estimate).</p>")
+    size = dataset.image_size if dataset is not None else _image_size_guess(cal)
+    pts = lens_diagonal(cal, size)
+    if pts:
+        est = bool(_lens_estimated(cal).any()) and cal.cov_lens is not None
+        # the worst direction differs from the displacement's own only for a lens with tangential terms
+        worst = est and any(p.sigma_max_px > 1.1 * p.sigma_along_px + 1e-3 for p in pts)
+        rows = [[f"{p.radius_px:.0f}", f"({p.uv_px[0]:.0f}, {p.uv_px[1]:.0f})",
+                 f"[{p.displacement_px[0]:+.2f}, {p.displacement_px[1]:+.2f}]",
+                 f"{np.hypot(*p.displacement_px):.2f}", f"{p.sigma_along_px:.2f}" if est else "held"]
+                + ([f"{p.sigma_max_px:.2f}"] if worst else []) for p in pts]
+        parts.append(_table(["distance from the principal point [px]", "image pixel [px]", "displacement [px]",
+                             "|displacement| [px]", "1 sigma of |displacement| [px]"]
+                            + (["1 sigma, worst direction [px]"] if worst else []), rows, "num"))
+        note = "" if dataset is not None else (f" No dataset was given: the image size is taken as "
+                                               f"{size[0]} x {size[1]} (twice the principal point).")
+        parts.append("<p class='muted'>The displacement of the image pixel at that distance from the principal "
+                     "point, and its 1 sigma propagated from the covariance of the estimated coefficients through "
+                     "the lens Jacobian of the projection (first order)." + _esc(note) + "</p>")
+    else:
+        parts.append("<p class='warn'>No pixel on the image diagonal is an image of this lens (beyond its "
+                     "monotonic radius).</p>")
+    return "\n".join(parts)
+
+
+def _coef(v: float) -> str:
+    """A lens coefficient to 1e-6 (no "-0.000000" for a held value of -3e-14)."""
+    return f"{round(v, 6) + 0.0:+.6f}"
+
+
+def _image_size_guess(cal: Calibration) -> tuple[int, int]:
+    """Without a dataset: an image twice the principal point (the usual centred principal point)."""
+    return (max(2, round(2 * cal.intrinsics.cx + 1)), max(2, round(2 * cal.intrinsics.cy + 1)))
+
+
 def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
                 dirs: list[WeakDirection] | None = None) -> str:
     """The page (figures named in ``figures`` are linked)."""
@@ -339,6 +635,8 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
                  "writes them in; rotation errors are about the camera's own axes.</p>")
     parts.append(_table(["quantity", "unit", "estimate", "1 sigma", "95 % interval"], estimate_rows(cal), "num"))
 
+    parts.append(render_lens(cal, dataset, figures))
+
     parts.append("<h2>Correlations</h2>")
     if "correlation" in figures:
         parts.append(_img("correlation", "correlation matrix heat map"))
@@ -356,8 +654,11 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
     if not joint:
         parts.append("<p class='warn'>This result has no joint covariance: the blocks between hand-eye, "
                      "intrinsics and point are shown as zero.</p>")
+    lens_names = [n for n in order if kind_of(n) == "coefficient"]
     parts.append("<p class='muted'>Order: rx ry rz tx ty tz (hand-eye tangent: rotation about / translation "
-                 "along the camera axes), fx fy skew cx cy, px py pz (the point).</p>")
+                 "along the camera axes), fx fy skew cx cy"
+                 + (f", {_esc(' '.join(lens_names))} (the lens)" if lens_names else "")
+                 + ", px py pz (the point). Parameters held fixed are blank.</p>")
 
     parts.append("<h2>Residuals</h2><div class='row'>")
     for key, alt in (("scatter", "residual scatter"), ("coverage", "image coverage")):
@@ -431,12 +732,17 @@ def _write_figures(cal: Calibration, dataset: Dataset | None, out: Path, dirs: l
         made.add("stations")
     _fig_weak(dirs, tuple(cal.joint_order), out / FIGURES["weak"])
     made.add("weak")
+    uv = np.full((len(ids), 2), np.nan)
     if dataset is not None:
         by_id = {s.id: s for s in dataset.stations}
         uv = np.array([by_id[i].uv_px if i in by_id and by_id[i].uv_px is not None else [np.nan, np.nan]
                        for i in ids], dtype=np.float64).reshape(-1, 2)
         _fig_coverage(uv, status, dataset.image_size, out / FIGURES["coverage"])
         made.add("coverage")
+    if cal.lens is not None:
+        size = dataset.image_size if dataset is not None else _image_size_guess(cal)
+        _fig_lens(cal, uv, status, size, out / FIGURES["lens"])
+        made.add("lens")
     return made
 
 
@@ -496,4 +802,5 @@ def write_report(cal: Calibration, out_dir: str | os.PathLike, dataset: Dataset 
 
 
 __all__ = ["write_report", "weak_directions", "WeakDirection", "capture_diagnostics", "estimate_rows",
-           "closed_form_rows", "joint_covariance", "correlation", "explain"]
+           "closed_form_rows", "joint_covariance", "correlation", "explain", "LensPoint", "lens_displacement",
+           "lens_displacement_cov", "lens_diagonal", "lens_rows", "render_lens"]
