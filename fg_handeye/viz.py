@@ -74,6 +74,11 @@ C_SKIPPED = (150, 150, 150, 255)      # grey: not used (no pixel, marker not fou
 C_POINT = (255, 60, 60, 255)
 C_ELLIPSOID = (255, 60, 60, 160)
 C_HAND_EYE_ELLIPSOID = (40, 160, 255, 160)
+C_LENS = (0, 220, 220, 200)           # cyan: the lens' displacement, pinhole pixel -> image pixel
+
+# the lens' displacement field is drawn at LENS_GRID[0] x LENS_GRID[1] image pixels (columns x
+# rows, for a 16:9 image; rows follow the aspect ratio)
+LENS_GRID_COLUMNS = 16
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,16 @@ class Paths:
     @property
     def ray(self) -> str:
         return self.camera + "/ray"
+
+    @property
+    def lens(self) -> str:
+        """The lens' coefficients (TextDocument + AnyValues), under the camera."""
+        return self.camera + "/lens"
+
+    @property
+    def lens_displacement(self) -> str:
+        """The lens' displacement field on the image plane (Arrows2D), under the pinhole."""
+        return self.camera + "/image/lens_displacement"
 
 
 def entity_paths(setup: Setup | str) -> Paths:
@@ -260,6 +275,70 @@ def log_static_scene(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration
     rec.log(P.summary, rr.TextDocument(cal.summary(), media_type=rr.MediaType.TEXT), static=True)
 
 
+def lens_grid(image_size: tuple[int, int], columns: int = LENS_GRID_COLUMNS) -> Array:
+    """(n, 2) image pixels at the centres of a ``columns`` x rows grid over the image (rows from
+    the aspect ratio), row by row."""
+    w, h = image_size
+    rows = max(2, round(columns * h / w))
+    u, v = np.meshgrid((np.arange(columns) + 0.5) * w / columns - 0.5, (np.arange(rows) + 0.5) * h / rows - 0.5)
+    return np.c_[u.ravel(), v.ravel()]
+
+
+def _lens_markdown(cal: Calibration, image_size: tuple[int, int]) -> str:
+    from .report import lens_choice_text, lens_diagonal, lens_rows
+
+    if cal.lens is None:
+        return f"# Lens\n\nThe ideal pinhole was used (no lens distortion): {lens_choice_text(cal)}.\n"
+    choice = lens_choice_text(cal)
+    choice = choice[len("lens model: "):] if choice.startswith("lens model: ") else choice
+    lines = ["# Lens", "", f"Lens model **{cal.lens.name}**; how it was chosen: {choice}.", "",
+             "| coefficient | value | 1 sigma |", "| --- | --- | --- |"]
+    for n, v, sd in lens_rows(cal):
+        lines.append(f"| {n} | {round(v, 6) + 0.0:+.6f} | {'held' if sd is None else f'{sd:.6f}'} |")
+    lines += ["", "Displacement *image pixel - pinhole pixel* along the diagonal from the principal point to the "
+              "farthest corner (1 sigma from the lens coefficients, K held):", "",
+              "| radius [px] | displacement [px] | abs [px] | 1 sigma [px] |", "| --- | --- | --- | --- |"]
+    for p in lens_diagonal(cal, image_size):
+        lines.append(f"| {p.radius_px:.0f} | [{p.displacement_px[0]:+.2f}, {p.displacement_px[1]:+.2f}] | "
+                     f"{np.hypot(*p.displacement_px):.2f} | {p.sigma_along_px:.2f} |")
+    lines += ["", f"The image view's cyan arrows (`{entity_paths(cal.setup).lens_displacement}`) go from where "
+              "the pinhole with the same K puts a ray to where the lens puts it, true size."]
+    return "\n".join(lines) + "\n"
+
+
+def log_lens(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) -> None:
+    """The lens: its coefficients (``<camera>/lens``: TextDocument in markdown + AnyValues) and
+    its displacement field on the image plane (``<camera>/image/lens_displacement``: Arrows2D
+    from the pinhole pixel of a ray to its image pixel, true size, at a grid of image pixels),
+    all static.  A pinhole calibration logs only the text, saying so."""
+    import rerun as rr
+
+    from .report import lens_displacement, lens_rows
+
+    P = entity_paths(dataset.setup)
+    rec.log(P.lens, rr.TextDocument(_lens_markdown(cal, dataset.image_size), media_type=rr.MediaType.MARKDOWN),
+            static=True)
+    if cal.lens is None:
+        rec.log(P.lens, rr.AnyValues(model="pinhole", lens_choice=cal.lens_choice or ""), static=True)
+        return
+    rows = lens_rows(cal)
+    rec.log(P.lens, rr.AnyValues(model=cal.lens.name, lens_choice=cal.lens_choice or "",
+                                 coefficient_names=[n for n, _, _ in rows],
+                                 coefficients=[v for _, v, _ in rows],
+                                 estimated=[sd is not None for _, _, sd in rows],
+                                 sigma=[math.nan if sd is None else sd for _, _, sd in rows]), static=True)
+    uv = lens_grid(dataset.image_size)
+    ideal, d = lens_displacement(cal, uv)
+    ok = np.all(np.isfinite(d), axis=1)
+    if not ok.all():
+        log.info("lens: %d of %d grid pixels are no image of the lens (beyond its monotonic radius); "
+                 "no arrow there", int((~ok).sum()), len(ok))
+    mag = np.hypot(d[ok, 0], d[ok, 1])
+    rec.log(P.lens_displacement, rr.Arrows2D(origins=ideal[ok], vectors=d[ok], colors=[C_LENS], radii=[-1.0],
+                                             labels=[f"{m:.1f} px" for m in mag], show_labels=False,
+                                             draw_order=3.0), static=True)
+
+
 def log_stations(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) -> None:
     """Per station (timeline ``station``, sequence = the station's index in the dataset): the
     flange pose, the ray to the point, the image, observed / reprojected pixels, residuals."""
@@ -366,6 +445,7 @@ def log_calibration(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration)
         raise InvalidInputError(f"{dataset.name}: the dataset is {dataset.setup.value} but the calibration "
                                 f"is {Setup(cal.setup).value}")
     log_static_scene(rec, dataset, cal)
+    log_lens(rec, dataset, cal)
     log_stations(rec, dataset, cal)
     log_optimizer(rec, cal)
 
@@ -391,6 +471,7 @@ def blueprint(dataset: Dataset, cal: Calibration) -> rrb.Blueprint:
                 ),
                 rrb.Tabs(
                     rrb.TextDocumentView(origin=P.summary, name="summary"),
+                    rrb.TextDocumentView(origin=P.lens, name="lens"),
                     rrb.TextLogView(origin=P.station_log, name="stations"),
                 ),
                 row_shares=[3, 2, 2],
@@ -460,4 +541,5 @@ def record(dataset: Dataset, cal: Calibration, *, save: str | os.PathLike | None
             os.unlink(tmp)
 
 
-__all__ = ["log_calibration", "blueprint", "record", "entity_paths", "covariance_ellipsoid", "log_pose"]
+__all__ = ["log_calibration", "blueprint", "record", "entity_paths", "covariance_ellipsoid", "log_pose", "log_lens",
+           "lens_grid"]
