@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import html
 import json
 import re
 import subprocess
@@ -205,3 +206,136 @@ def test_renders_in_headless_chromium(report, tmp_path):
                         capture_output=True, text=True, timeout=180)
     info = json.loads(cp.stdout.strip().splitlines()[-1])
     assert cp.returncode == 1 and info["dom"]["broken"] == ["weak_directions.png"]
+
+
+# ---------------------------------------------------------------------- the lens section
+
+LENS_TRUE = [-0.28, 0.19, 5e-4, -3e-4, 0.0]
+
+
+@pytest.fixture(scope="module")
+def lens_scene():
+    """A capture through a plumb_bob lens, calibrated with k1 k2 estimated; one station flagged."""
+    from fg_handeye.calibrate import Options
+    from fg_handeye.camera import make_lens
+
+    ds, _ = simulate(seed=3, n_translations=15, n_rotations=15, sigma_px=0.5,
+                     lens=make_lens("plumb_bob", LENS_TRUE), lens_in_file="none")
+    cal = calibrate(ds, Options(distortion="k1k2"))
+    st = list(cal.stations)
+    st[4] = replace(st[4], outlier=True, used=False, note="flagged by the test")
+    return ds, replace(cal, stations=tuple(st))
+
+
+@pytest.fixture(scope="module")
+def lens_report(lens_scene, tmp_path_factory):
+    ds, cal = lens_scene
+    return write_report(cal, tmp_path_factory.mktemp("lens") / "report", ds)
+
+
+def _lens_section(text: str) -> str:
+    return text.split("<h2>Lens</h2>", 1)[1].split("<h2>", 1)[0]
+
+
+def test_lens_section_lists_the_coefficients(lens_report, lens_scene):
+    ds, cal = lens_scene
+    text = lens_report.read_text(encoding="utf-8")
+    sec = _lens_section(text)
+    assert cal.lens is not None and list(cal.lens_estimated) == [True, True, False, False, False]
+    sd = cal.std_lens()
+    assert len(sd) == 2 and np.all(sd > 0)
+    for k, name in enumerate(("k1", "k2")):
+        v = cal.lens.coefficients[k]
+        assert f"<td>{name}</td><td>{v:+.6f}</td><td>{sd[k]:.6f}</td>" in sec
+        assert f"[{v - 1.959964 * sd[k]:+.6f}, {v + 1.959964 * sd[k]:+.6f}]" in sec
+    for name in ("p1", "p2", "k3"):
+        assert re.search(rf"<td>{name}</td><td>[+-]0\.000000</td><td>held</td>", sec), name
+    assert "<b>plumb_bob</b>" in sec and "estimating k1 k2 (--distortion k1k2)" in sec
+    assert "lens.png" in _img_srcs(sec)
+    png = lens_report.parent / "lens.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the estimates table lists them too, with their 1 sigma
+    est = text.split("<h2>Estimates</h2>", 1)[1].split("<h2>", 1)[0]
+    assert f"<td>lens k2 (plumb_bob)</td><td>-</td><td>{cal.lens.coefficients[1]:+.6f}</td><td>{sd[1]:.6f}</td>" in est
+    assert "<td>lens k3 (plumb_bob)</td><td>-</td><td>+0.000000</td><td>held</td>" in est
+    # the correlation matrix names the lens coefficients in its order note
+    assert "k1 k2 p1 p2 k3 (the lens)" in text or "k1 k2 p1 p2 (the lens)" in text
+
+
+def test_lens_displacement_is_the_projection_with_minus_without(lens_scene, tmp_path):
+    from fg_handeye.camera import project
+    from fg_handeye.report import lens_diagonal, lens_displacement
+
+    ds, cal = lens_scene
+    rng = np.random.default_rng(0)
+    w, h = ds.image_size
+    uv = rng.uniform([0, 0], [w - 1, h - 1], size=(200, 2))
+    ideal, d = lens_displacement(cal, uv)
+    K5 = cal.intrinsics.vector()
+    rays = np.linalg.solve(cal.intrinsics.K(), np.c_[ideal, np.ones(len(ideal))].T).T
+    np.testing.assert_allclose(project(rays, K5, None), ideal, atol=1e-9)
+    np.testing.assert_allclose(project(rays, K5, cal.lens) - project(rays, K5, None), d, atol=1e-6)
+    assert np.hypot(d[:, 0], d[:, 1]).max() > 20        # a real lens: tens of px at the edges
+    # the 1 sigma on the diagonal: J C J^T with J by central differences of the projection
+    pts = lens_diagonal(cal, ds.image_size)
+    assert [round(100 * p.radius_px / pts[-1].radius_px) for p in pts] == [25, 50, 75, 100]
+    est = np.flatnonzero(cal.lens_estimated)
+    for p in pts:
+        ray = np.linalg.solve(cal.intrinsics.K(), np.r_[p.uv_ideal_px, 1.0])
+        J = np.zeros((2, len(est)))
+        for j, k in enumerate(est):
+            c = cal.lens.coefficients.copy()
+            step = 1e-6
+            c[k] += step
+            hi = project(ray, K5, replace(cal.lens, coefficients=c))[0]
+            c[k] -= 2 * step
+            lo = project(ray, K5, replace(cal.lens, coefficients=c))[0]
+            J[:, j] = (hi - lo) / (2 * step)
+        np.testing.assert_allclose(p.cov_px2, J @ cal.cov_lens @ J.T, rtol=1e-5, atol=1e-12)
+        np.testing.assert_allclose(p.uv_px - p.uv_ideal_px, p.displacement_px, atol=1e-12)
+    # the table on the page shows these numbers
+    sec = _lens_section(write_report(cal, tmp_path / "r", ds).read_text())
+    for p in pts:
+        assert f"<td>{np.hypot(*p.displacement_px):.2f}</td><td>{p.sigma_along_px:.2f}</td>" in sec
+
+
+def test_pinhole_report_says_so(report, scene):
+    ds, cal = scene
+    assert cal.lens is None and cal.lens_choice
+    sec = _lens_section(report.read_text(encoding="utf-8"))
+    assert "The ideal pinhole was used (no lens distortion)" in sec
+    assert html.escape(cal.lens_choice) in sec
+    assert not (report.parent / "lens.png").exists() and "lens.png" not in _img_srcs(sec)
+    assert "<td>lens k1" not in report.read_text(encoding="utf-8")
+
+
+def test_lens_report_from_a_result_file(lens_scene, tmp_path):
+    ds, cal = lens_scene
+    cal.save(tmp_path / "result.yaml")
+    back = load_result(tmp_path / "result.yaml")
+    assert back.lens == cal.lens and back.lens_choice == cal.lens_choice
+    from fg_handeye import cli
+
+    assert cli.main(["report", str(tmp_path / "result.yaml"), "--dataset", str(_saved(ds, tmp_path)),
+                     "-o", str(tmp_path / "a")]) == 0
+    a = _lens_section((tmp_path / "a" / "index.html").read_text())
+    b = _lens_section(write_report(cal, tmp_path / "b", ds).read_text())
+    assert a == b                                     # the same section as straight from calibrate
+    assert (tmp_path / "a" / "lens.png").is_file()
+    # without the dataset: still a lens section, the image size taken from the principal point
+    c = _lens_section(write_report(back, tmp_path / "c").read_text())
+    assert "<td>k1</td>" in c and "No dataset was given" in c and (tmp_path / "c" / "lens.png").is_file()
+    # a pinhole result read back says it is one
+    ds0, _ = simulate(seed=5, n_translations=6, n_rotations=6)
+    cal0 = calibrate(ds0)
+    cal0.save(tmp_path / "r0.yaml")
+    d = _lens_section(write_report(load_result(tmp_path / "r0.yaml"), tmp_path / "d").read_text())
+    assert "The ideal pinhole was used" in d and "--distortion auto" in d
+
+
+def _saved(ds, folder: Path) -> Path:
+    from fg_handeye.dataset import save_dataset
+
+    p = folder / "dataset.yaml"
+    save_dataset(ds, p)
+    return p
