@@ -213,8 +213,10 @@ def lens_rows(cal: Calibration) -> list[tuple[str, float, float | None]]:
 
 
 def lens_choice_text(cal: Calibration) -> str:
-    """How the lens model was chosen, as the calibration recorded it."""
-    return cal.lens_choice or "not recorded in this result (written before the lens choice was saved)"
+    """How the lens model was chosen, as the calibration recorded it (``cal.lens_choice`` without
+    its "lens model: " prefix)."""
+    choice = cal.lens_choice or "not recorded in this result (written before the lens choice was saved)"
+    return choice[len("lens model: "):] if choice.startswith("lens model: ") else choice
 
 
 # ---------------------------------------------------------------------- figures (matplotlib, Agg)
@@ -430,7 +432,7 @@ def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, i
     ax2.set_ylabel("|displacement| [px]")
     ax2.set_title(f"along the diagonal to the corner ({corner[0]:.0f}, {corner[1]:.0f})", fontsize=9)
     ax2.legend(fontsize=7, loc="upper left")
-    choice = lens_choice_text(cal)
+    choice = f"lens model {cal.lens.name}: {lens_choice_text(cal)}"
     fig.suptitle(choice if len(choice) <= 110 else choice[:107] + "...", fontsize=9)
     fig.savefig(path)
 
@@ -553,10 +555,9 @@ def render_lens(cal: Calibration, dataset: Dataset | None, figures: set[str]) ->
     """The page's "Lens" section: the coefficients, the displacement figure and its 1 sigma at a
     few radii; for a pinhole calibration one line saying so and why."""
     if cal.lens is None:
-        return ("<h2>Lens</h2><p>The ideal pinhole was used (no lens distortion): "
+        return ("<h2>Lens</h2><p>The ideal pinhole was used (no lens distortion); how it was chosen: "
                 f"{_esc(lens_choice_text(cal))}.</p>")
     choice = lens_choice_text(cal)
-    choice = choice[len("lens model: "):] if choice.startswith("lens model: ") else choice
     parts = ["<h2>Lens</h2>",
              f"<p>Lens model <b>{_esc(cal.lens.name)}</b>; how it was chosen: {_esc(choice)}.</p>"]
     rows = [[_esc(n), _coef(v), _coef(s).lstrip("+") if s is not None else "held",

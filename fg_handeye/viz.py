@@ -288,9 +288,8 @@ def _lens_markdown(cal: Calibration, image_size: tuple[int, int]) -> str:
     from .report import lens_choice_text, lens_diagonal, lens_rows
 
     if cal.lens is None:
-        return f"# Lens\n\nThe ideal pinhole was used (no lens distortion): {lens_choice_text(cal)}.\n"
+        return f"# Lens\n\nThe ideal pinhole was used (no lens distortion); how it was chosen: {lens_choice_text(cal)}.\n"
     choice = lens_choice_text(cal)
-    choice = choice[len("lens model: "):] if choice.startswith("lens model: ") else choice
     lines = ["# Lens", "", f"Lens model **{cal.lens.name}**; how it was chosen: {choice}.", "",
              "| coefficient | value | 1 sigma |", "| --- | --- | --- |"]
     for n, v, sd in lens_rows(cal):

@@ -295,3 +295,102 @@ def test_record_connect_streams_to_a_viewer_server(tmp_path):
             proc.wait(timeout=10)
     schema = RrdReader(got).stream().collect().schema()  # the server's file may lack a footer
     assert "/world/base/flange/point" in schema.entity_paths()
+
+
+# ---------------------------------------------------------------------- the lens
+
+LENS_TRUE = [-0.28, 0.19, 5e-4, -3e-4, 0.0]
+
+
+@pytest.fixture(scope="module")
+def lens_logged(tmp_path_factory):
+    from fg_handeye.calibrate import Options
+    from fg_handeye.camera import make_lens
+
+    tmp = tmp_path_factory.mktemp("lens")
+    ds, _ = simulate(seed=3, n_translations=15, n_rotations=15, sigma_px=0.5,
+                     lens=make_lens("plumb_bob", LENS_TRUE), lens_in_file="none")
+    ds = replace(ds, path=tmp / "dataset.yaml")
+    cal = calibrate(ds, Options(distortion="k1k2"))
+    p = _log(tmp, ds, cal)
+    store = RrdReader(p).store()
+    return ds, cal, store, _columns(store)
+
+
+def _static(cols, entity: str, column: str):
+    """The one static value of a column (static chunks of one entity are merged on read, with
+    None in the rows of the other archetypes)."""
+    (v,) = [v for s, v in _get(cols, entity, column, static=True) if v is not None]
+    return v
+
+
+def test_lens_arrows_are_the_projection_with_minus_without(lens_logged):
+    from fg_handeye.camera import project
+    from fg_handeye.report import lens_displacement
+
+    ds, cal, store, cols = lens_logged
+    P = viz.entity_paths(ds.setup)
+    assert {P.lens, P.lens_displacement} <= set(store.schema().entity_paths())
+    assert "Arrows2D" in {a.rsplit(".", 1)[-1] for a in store.schema().archetypes()}
+    K5 = cal.intrinsics.vector()
+    # in float64 (what viz computes): tail = the pinhole pixel of a ray, tail + arrow = its image
+    # pixel through the lens = a grid pixel
+    grid = viz.lens_grid(ds.image_size)
+    ideal, d = lens_displacement(cal, grid)
+    rays = np.linalg.solve(cal.intrinsics.K(), np.c_[ideal, np.ones(len(ideal))].T).T
+    np.testing.assert_allclose(project(rays, K5, cal.lens) - project(rays, K5, None), d, atol=1e-6)
+    np.testing.assert_allclose(project(rays, K5, None), ideal, atol=1e-9)
+    # read back (float32 storage: 1e-4 px at 1000 px is its resolution)
+    origins = _static(cols, P.lens_displacement, "Arrows2D:origins")
+    vectors = _static(cols, P.lens_displacement, "Arrows2D:vectors")
+    o, v = np.array(origins, dtype=np.float64), np.array(vectors, dtype=np.float64)
+    assert len(o) == len(grid) == 16 * 9
+    np.testing.assert_allclose(o, ideal, atol=2e-4)
+    np.testing.assert_allclose(v, d, atol=2e-5)
+    np.testing.assert_allclose(o + v, grid, atol=2e-4)
+    rays = np.linalg.solve(cal.intrinsics.K(), np.c_[o, np.ones(len(o))].T).T
+    np.testing.assert_allclose(project(rays, K5, cal.lens) - o, v, atol=5e-4)
+    assert np.hypot(v[:, 0], v[:, 1]).max() > 20           # the lens moves the corners by tens of px
+    assert all(c["_static"] for c in cols[P.lens_displacement])
+
+
+def test_lens_coefficients_and_reprojections(lens_logged):
+    from fg_handeye.dataset import moving_frame
+    from fg_handeye.geometry import project_point
+
+    ds, cal, store, cols = lens_logged
+    P = viz.entity_paths(ds.setup)
+    coef = _static(cols, P.lens, "coefficients")
+    np.testing.assert_allclose(coef, cal.lens.coefficients, atol=1e-12)
+    est = _static(cols, P.lens, "estimated")
+    assert list(est) == [True, True, False, False, False]
+    sig = _static(cols, P.lens, "sigma")
+    np.testing.assert_allclose(np.array(sig, dtype=float)[:2], cal.std_lens(), rtol=1e-12)
+    assert np.all(np.isnan(np.array(sig, dtype=float)[2:]))
+    model = _static(cols, P.lens, "model")
+    assert model == ["plumb_bob"]
+    text = _static(cols, P.lens, "TextDocument:text")
+    md = text[0]
+    assert "**plumb_bob**" in md and "estimating k1 k2 (--distortion k1k2)" in md
+    assert f"| k1 | {cal.lens.coefficients[0]:+.6f} | {cal.std_lens()[0]:.6f} |" in md
+    assert "| k3 | +0.000000 | held |" in md
+    mt = _static(cols, P.lens, "TextDocument:media_type")
+    assert mt == ["text/markdown"]
+    # the reprojections go through the lens: cal.project, not the pinhole
+    w_T_m = moving_frame(ds.setup, ds.base_T_flange())
+    uv_lens, _ = cal.project(w_T_m)
+    uv_pin, _ = project_point(w_T_m, cal.m_T_camera, cal.intrinsics.vector(), cal.w_p_point)
+    rep = dict(_get(cols, P.image + "/reprojected", "Points2D:positions"))
+    got = np.array([rep[i][0] for i in range(len(ds.stations))])
+    np.testing.assert_allclose(got, uv_lens, atol=1e-3)
+    assert np.abs(got - uv_pin).max() > 1.0                  # a pinhole would be visibly off
+
+
+def test_pinhole_recording_says_so(logged):
+    ds, cal, _, store, cols = logged
+    P = viz.entity_paths(ds.setup)
+    assert cal.lens is None
+    text = _static(cols, P.lens, "TextDocument:text")
+    assert "The ideal pinhole was used (no lens distortion)" in text[0]
+    assert "--distortion auto: a radial lens k1 k2 does not explain" in text[0]
+    assert P.lens_displacement not in set(store.schema().entity_paths())
