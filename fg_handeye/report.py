@@ -348,7 +348,7 @@ def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, i
     """The lens' displacement over the image (colour = |displacement|, contours, arrows from the
     pinhole pixel to the image pixel), the observed pixels on it, and |displacement| +- 1 sigma
     along the diagonal."""
-    from matplotlib.ticker import MaxNLocator
+    from matplotlib.colors import PowerNorm
 
     assert cal.lens is not None
     w, h = size
@@ -363,11 +363,14 @@ def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, i
     mag = np.hypot(d[:, 0], d[:, 1]).reshape(gu.shape)
     finite = np.isfinite(mag)
     top = float(np.nanmax(mag)) if finite.any() else 0.0
+    # square-root colour scale and 1-2-5 contours: the centre's sub-pixel to few-pixel structure
+    # stays visible beside corners that move by hundreds of px
     im = ax.imshow(np.ma.masked_invalid(mag), extent=(-0.5, w - 0.5, h - 0.5, -0.5), origin="upper",
-                   cmap="YlOrRd", vmin=0.0, vmax=max(top, 1e-9), interpolation="bilinear")
+                   cmap="YlOrRd", norm=PowerNorm(0.5, vmin=0.0, vmax=max(top, 1e-9)), interpolation="bilinear")
     if finite.all() and top > 0:
-        levels = MaxNLocator(nbins=8, steps=[1, 2, 2.5, 5, 10]).tick_values(0.0, top)[1:-1]
-        if len(levels):
+        series = [m * 10.0 ** e for e in range(-2, 5) for m in (1, 2, 5)]
+        levels = [x for x in series if 0.01 * top < x < top][-8:]
+        if levels:
             cs = ax.contour(gu, gv, mag, levels=levels, colors="0.15", linewidths=0.6, alpha=0.8)
             ax.clabel(cs, fmt=lambda x: f"{x:g} px", fontsize=7)
     fig.colorbar(im, ax=ax, shrink=0.85, label="|displacement| [px]", pad=0.01)
@@ -432,7 +435,7 @@ def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, i
     ax2.set_ylabel("|displacement| [px]")
     ax2.set_title(f"along the diagonal to the corner ({corner[0]:.0f}, {corner[1]:.0f})", fontsize=9)
     ax2.legend(fontsize=7, loc="upper left")
-    choice = f"lens model {cal.lens.name}: {lens_choice_text(cal)}"
+    choice = lens_choice_text(cal)
     fig.suptitle(choice if len(choice) <= 110 else choice[:107] + "...", fontsize=9)
     fig.savefig(path)
 
@@ -593,7 +596,10 @@ def render_lens(cal: Calibration, dataset: Dataset | None, figures: set[str]) ->
                                                f"{size[0]} x {size[1]} (twice the principal point).")
         parts.append("<p class='muted'>The displacement of the image pixel at that distance from the principal "
                      "point, and its 1 sigma propagated from the covariance of the estimated coefficients through "
-                     "the lens Jacobian of the projection (first order)." + _esc(note) + "</p>")
+                     "the lens Jacobian of the projection (first order). The sigma holds for this model with its "
+                     "held coefficients at the values shown: it says nothing of a coefficient the model leaves "
+                     "out. Beyond the farthest observed pixel the lens is extrapolated."
+                     + _esc(note) + "</p>")
     else:
         parts.append("<p class='warn'>No pixel on the image diagonal is an image of this lens (beyond its "
                      "monotonic radius).</p>")
