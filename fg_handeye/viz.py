@@ -21,8 +21,9 @@ eye_to_hand (camera fixed in base, point on the flange)::
     /world/base/flange/point                 Points3D + Ellipsoids3D (3 sigma)          static
 
 plus the image overlays under ``.../camera/image`` (picture, observed, reprojected, closed_form,
-residual, residual_x20, border, all_observed), the closed-form camera and point beside the refined
-ones, ``/metrics/residual_px/*`` and ``/optim/error`` plots, ``/stations`` (TextLog) and
+residual, residual_x20, border, all_observed, and with a lens lens_displacement: Arrows2D from the
+pinhole pixel to the image pixel), the lens' coefficients at ``.../camera/lens`` (TextDocument +
+AnyValues), the closed-form camera and point beside the refined ones, ``/metrics/residual_px/*`` and ``/optim/error`` plots, ``/stations`` (TextLog) and
 ``/summary`` (TextDocument).  docs/rerun.md has the full table.
 
 rerun is imported inside the functions, so importing this module is cheap.
