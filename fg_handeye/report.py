@@ -344,6 +344,15 @@ def _nice_at_least(x: float) -> float:
     return next(m * e for m in (1.0, 2.0, 5.0, 10.0) if m * e >= x * (1 - 1e-12))
 
 
+def arrow_magnification(longest_px: float, spacing_px: float) -> float:
+    """How much to magnify displacement arrows drawn at a grid of ``spacing_px``: 1 (true size)
+    when the longest is at least a quarter of the spacing, else the 1-2-5 factor that brings it
+    there."""
+    if not (longest_px > 0) or longest_px >= 0.25 * spacing_px:
+        return 1.0
+    return _nice_at_least(0.25 * spacing_px / longest_px)
+
+
 def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, int], path: Path) -> None:
     """The lens' displacement over the image (colour = |displacement|, contours, arrows from the
     pinhole pixel to the image pixel), the observed pixels on it, and |displacement| +- 1 sigma
@@ -381,7 +390,7 @@ def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, i
     au, av = np.meshgrid((np.arange(mx) + 0.5) * w / mx - 0.5, (np.arange(my) + 0.5) * h / my - 0.5)
     _, da = lens_displacement(cal, np.c_[au.ravel(), av.ravel()])
     amax = float(np.nanmax(np.hypot(da[:, 0], da[:, 1]))) if np.isfinite(da).any() else 0.0
-    mag_x = 1.0 if amax <= 0 or amax >= 0.25 * step else _nice_at_least(0.25 * step / amax)
+    mag_x = arrow_magnification(amax, step)
     ok = np.all(np.isfinite(da), axis=1)
     ax.quiver(au.ravel()[ok], av.ravel()[ok], da[ok, 0], da[ok, 1], angles="xy", scale_units="xy",
               scale=1.0 / mag_x, pivot="tip", color="black", width=0.0025, headwidth=4)
@@ -810,4 +819,4 @@ def write_report(cal: Calibration, out_dir: str | os.PathLike, dataset: Dataset 
 
 __all__ = ["write_report", "weak_directions", "WeakDirection", "capture_diagnostics", "estimate_rows",
            "closed_form_rows", "joint_covariance", "correlation", "explain", "LensPoint", "lens_displacement",
-           "lens_displacement_cov", "lens_diagonal", "lens_rows", "render_lens"]
+           "lens_displacement_cov", "lens_diagonal", "lens_rows", "render_lens", "arrow_magnification"]

@@ -127,6 +127,11 @@ class Paths:
         """The lens' displacement field on the image plane (Arrows2D), under the pinhole."""
         return self.camera + "/image/lens_displacement"
 
+    @property
+    def lens_displacement_magnified(self) -> str:
+        """The same arrows magnified (a weak lens only), ending at the same image pixels."""
+        return self.camera + "/image/lens_displacement_magnified"
+
 
 def entity_paths(setup: Setup | str) -> Paths:
     """The entity paths used for ``setup``."""
@@ -302,7 +307,8 @@ def _lens_markdown(cal: Calibration, image_size: tuple[int, int]) -> str:
         lines.append(f"| {p.radius_px:.0f} | [{p.displacement_px[0]:+.2f}, {p.displacement_px[1]:+.2f}] | "
                      f"{np.hypot(*p.displacement_px):.2f} | {p.sigma_along_px:.2f} |")
     lines += ["", f"The image view's cyan arrows (`{entity_paths(cal.setup).lens_displacement}`) go from where "
-              "the pinhole with the same K puts a ray to where the lens puts it, true size."]
+              "the pinhole with the same K puts a ray to where the lens puts it, true size (a weak lens also "
+              "gets a magnified copy, `lens_displacement_magnified`, its factor in the labels)."]
     return "\n".join(lines) + "\n"
 
 
@@ -313,7 +319,7 @@ def log_lens(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) -> Non
     all static.  A pinhole calibration logs only the text, saying so."""
     import rerun as rr
 
-    from .report import lens_displacement, lens_rows
+    from .report import arrow_magnification, lens_displacement, lens_rows
 
     P = entity_paths(dataset.setup)
     rec.log(P.lens, rr.TextDocument(_lens_markdown(cal, dataset.image_size), media_type=rr.MediaType.MARKDOWN),
@@ -337,6 +343,14 @@ def log_lens(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) -> Non
     rec.log(P.lens_displacement, rr.Arrows2D(origins=ideal[ok], vectors=d[ok], colors=[C_LENS], radii=[-1.0],
                                              labels=[f"{m:.1f} px" for m in mag], show_labels=False,
                                              draw_order=3.0), static=True)
+    # a weak lens' arrows are too short to see at the image's scale: a magnified copy, ending at
+    # the same image pixels (as in the report's figure)
+    x = arrow_magnification(float(mag.max()) if mag.size else 0.0, dataset.image_size[0] / LENS_GRID_COLUMNS)
+    if x > 1:
+        rec.log(P.lens_displacement_magnified,
+                rr.Arrows2D(origins=uv[ok] - x * d[ok], vectors=x * d[ok], colors=[C_LENS], radii=[-1.0],
+                            labels=[f"x{x:g}: {m:.2f} px" for m in mag], show_labels=False, draw_order=3.0),
+                static=True)
 
 
 def log_stations(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) -> None:

@@ -394,3 +394,33 @@ def test_pinhole_recording_says_so(logged):
     assert "The ideal pinhole was used (no lens distortion)" in text[0]
     assert "--distortion auto: a radial lens k1 k2 does not explain" in text[0]
     assert P.lens_displacement not in set(store.schema().entity_paths())
+
+
+def test_weak_lens_gets_magnified_arrows(tmp_path):
+    """A lens of a few px at the corners: its true-size arrows would be invisible; a magnified
+    copy ends at the same image pixels, its factor named."""
+    from fg_handeye.calibrate import Options
+    from fg_handeye.camera import make_lens
+
+    ds, _ = simulate(seed=4, n_translations=10, n_rotations=10, sigma_px=0.5,
+                     lens=make_lens("plumb_bob", [-0.01, 0, 0, 0, 0]), lens_in_file="none")
+    cal = calibrate(ds, Options(distortion="k1"))
+    p = _log(tmp_path, ds, cal)
+    cols = _columns(RrdReader(p).store())
+    P = viz.entity_paths(ds.setup)
+    v = np.array(_static(cols, P.lens_displacement, "Arrows2D:vectors"), dtype=np.float64)
+    o = np.array(_static(cols, P.lens_displacement, "Arrows2D:origins"), dtype=np.float64)
+    vm = np.array(_static(cols, P.lens_displacement_magnified, "Arrows2D:vectors"), dtype=np.float64)
+    om = np.array(_static(cols, P.lens_displacement_magnified, "Arrows2D:origins"), dtype=np.float64)
+    (label, *_) = _static(cols, P.lens_displacement_magnified, "Arrows2D:labels")
+    x = float(label.split(":")[0][1:])
+    longest = np.hypot(v[:, 0], v[:, 1]).max()
+    step = ds.image_size[0] / viz.LENS_GRID_COLUMNS
+    assert longest < 0.25 * step and 0.25 * step <= x * longest < 0.25 * step * 2.5 + 1e-9
+    np.testing.assert_allclose(vm, x * v, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(om + vm, o + v, atol=1e-3)           # the same image pixels
+
+
+def test_strong_lens_has_no_magnified_copy(lens_logged):
+    ds, cal, store, cols = lens_logged
+    assert viz.entity_paths(ds.setup).lens_displacement_magnified not in set(store.schema().entity_paths())
