@@ -3,13 +3,16 @@
 :func:`write_report` writes ``DIR/index.html`` and the PNGs it links (relative links, inline CSS,
 no JavaScript), so the folder can be mailed, archived or opened from a file share.  Sections:
 
-1. the estimates with 1-sigma and 95 % bounds in mm, deg and px;
-2. the correlation matrix of the joint 14x14 covariance (``Calibration.covariance``);
-3. residuals: (du, dv) scatter with the ``pixel_sigma`` circle, per-station bars, outliers;
-4. where the capture is weak: the least-determined directions of the estimate, from the
+1. the estimates with 1-sigma and 95 % bounds in mm, deg and px (lens coefficients included);
+2. the lens: its coefficients, the displacement it makes over the image (``lens.png``) and that
+   displacement's 1 sigma along the image diagonal; or one line saying the pinhole was used, and why;
+3. the correlation matrix of the joint covariance (``Calibration.covariance``, order
+   ``Calibration.joint_order``);
+4. residuals: (du, dv) scatter with the ``pixel_sigma`` circle, per-station bars, outliers;
+5. where the capture is weak: the least-determined directions of the estimate, from the
    eigen-decomposition of the information matrix in a unit-normalised parameterisation
    (1 unit = 1 deg, 1 mm or 1 px), what they mean physically, and what to add to the capture;
-5. the closed form against the refinement.
+6. the closed form against the refinement.
 
 matplotlib is imported inside the functions and used through ``matplotlib.figure.Figure`` with
 the Agg canvas (``savefig``), never through pyplot: writing a report does not change the backend
@@ -498,9 +501,7 @@ def estimate_rows(cal: Calibration) -> list[list[str]]:
     for name, v, s, f in zip(("fx", "fy", "skew", "cx", "cy"), cal.intrinsics.vector(), sK, fixed):
         rows.append([f"intrinsics {name}", "px", *_bounds(float(v), float(s), "{:.2f}", bool(f))])
     for name, v, s in lens_rows(cal):
-        rows.append([f"lens {name} ({cal.lens.name})", "-",
-                     *([_coef(v), _coef(s).lstrip("+"), f"[{_coef(v - Z95 * s)}, {_coef(v + Z95 * s)}]"]
-                       if s is not None else [_coef(v), "held", "held"])])
+        rows.append([f"lens {name} ({cal.lens.name})", "-", *_coefficient_cells(v, s)])
     sp = np.sqrt(np.clip(np.diag(cal.cov_w_p_point), 0, None))
     for k, ax in enumerate("xyz"):
         rows.append([f"point {ax} (in {setup.point_frame})", "mm", *_bounds(1e3 * cal.w_p_point[k], 1e3 * sp[k], "{:.2f}")])
@@ -572,9 +573,7 @@ def render_lens(cal: Calibration, dataset: Dataset | None, figures: set[str]) ->
     choice = lens_choice_text(cal)
     parts = ["<h2>Lens</h2>",
              f"<p>Lens model <b>{_esc(cal.lens.name)}</b>; how it was chosen: {_esc(choice)}.</p>"]
-    rows = [[_esc(n), _coef(v), _coef(s).lstrip("+") if s is not None else "held",
-             f"[{_coef(v - Z95 * s)}, {_coef(v + Z95 * s)}]" if s is not None else "held"]
-            for n, v, s in lens_rows(cal)]
+    rows = [[_esc(n), *_coefficient_cells(v, s)] for n, v, s in lens_rows(cal)]
     parts.append(_table(["coefficient", "value", "1 sigma", "95 % interval"], rows, "num"))
     parts.append("<p class='muted'>Coefficients are unitless, in OpenCV's order and convention "
                  "(normalised image coordinates); <i>held</i>: not estimated, kept at the value shown.</p>")
@@ -615,9 +614,17 @@ def render_lens(cal: Calibration, dataset: Dataset | None, figures: set[str]) ->
     return "\n".join(parts)
 
 
-def _coef(v: float) -> str:
+def format_coefficient(v: float) -> str:
     """A lens coefficient to 1e-6 (no "-0.000000" for a held value of -3e-14)."""
     return f"{round(v, 6) + 0.0:+.6f}"
+
+
+def _coefficient_cells(v: float, s: float | None) -> list[str]:
+    """value, 1 sigma, 95 % interval of a lens coefficient; "held" where it was not estimated."""
+    if s is None:
+        return [format_coefficient(v), "held", "held"]
+    return [format_coefficient(v), format_coefficient(s).lstrip("+"),
+            f"[{format_coefficient(v - Z95 * s)}, {format_coefficient(v + Z95 * s)}]"]
 
 
 def _image_size_guess(cal: Calibration) -> tuple[int, int]:
@@ -819,4 +826,5 @@ def write_report(cal: Calibration, out_dir: str | os.PathLike, dataset: Dataset 
 
 __all__ = ["write_report", "weak_directions", "WeakDirection", "capture_diagnostics", "estimate_rows",
            "closed_form_rows", "joint_covariance", "correlation", "explain", "LensPoint", "lens_displacement",
-           "lens_displacement_cov", "lens_diagonal", "lens_rows", "render_lens", "arrow_magnification"]
+           "lens_displacement_cov", "lens_diagonal", "lens_rows", "render_lens", "arrow_magnification",
+           "format_coefficient"]

@@ -23,7 +23,8 @@ eye_to_hand (camera fixed in base, point on the flange)::
 plus the image overlays under ``.../camera/image`` (picture, observed, reprojected, closed_form,
 residual, residual_x20, border, all_observed, and with a lens lens_displacement: Arrows2D from the
 pinhole pixel to the image pixel), the lens' coefficients at ``.../camera/lens`` (TextDocument +
-AnyValues), the closed-form camera and point beside the refined ones, ``/metrics/residual_px/*`` and ``/optim/error`` plots, ``/stations`` (TextLog) and
+AnyValues), the closed-form camera and point beside the refined ones, ``/metrics/residual_px/*``
+and ``/optim/error`` plots, ``/stations`` (TextLog) and
 ``/summary`` (TextDocument).  docs/rerun.md has the full table.
 
 rerun is imported inside the functions, so importing this module is cheap.
@@ -291,15 +292,16 @@ def lens_grid(image_size: tuple[int, int], columns: int = LENS_GRID_COLUMNS) -> 
 
 
 def _lens_markdown(cal: Calibration, image_size: tuple[int, int]) -> str:
-    from .report import lens_choice_text, lens_diagonal, lens_rows
+    from .report import format_coefficient, lens_choice_text, lens_diagonal, lens_rows
 
     if cal.lens is None:
-        return f"# Lens\n\nThe ideal pinhole was used (no lens distortion); how it was chosen: {lens_choice_text(cal)}.\n"
+        return ("# Lens\n\nThe ideal pinhole was used (no lens distortion); how it was chosen: "
+                f"{lens_choice_text(cal)}.\n")
     choice = lens_choice_text(cal)
     lines = ["# Lens", "", f"Lens model **{cal.lens.name}**; how it was chosen: {choice}.", "",
              "| coefficient | value | 1 sigma |", "| --- | --- | --- |"]
     for n, v, sd in lens_rows(cal):
-        lines.append(f"| {n} | {round(v, 6) + 0.0:+.6f} | {'held' if sd is None else f'{sd:.6f}'} |")
+        lines.append(f"| {n} | {format_coefficient(v)} | {'held' if sd is None else f'{sd:.6f}'} |")
     lines += ["", "Displacement *image pixel - pinhole pixel* along the diagonal from the principal point to the "
               "farthest corner (1 sigma from the lens coefficients, K held):", "",
               "| radius [px] | displacement [px] | abs [px] | 1 sigma [px] |", "| --- | --- | --- | --- |"]
