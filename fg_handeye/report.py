@@ -725,6 +725,10 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
     parts.append("<h2>Closed form against the refinement</h2>")
     parts.append("<p class='muted'>The closed form (METHOD.md steps 1-2) starts the refinement; the last column is "
                  "the difference in units of the refined estimate's 1 sigma.</p>")
+    if cal.lens is not None and "--distortion" in (cal.lens_choice or ""):  # a lens the dataset did not give
+        parts.append("<p class='muted'>The closed form has no lens: it is a pinhole fit of the pixels as observed, "
+                     f"so these differences include what the {_esc(cal.lens.name)} lens estimated in the refinement "
+                     "accounts for.</p>")
     parts.append(_table(["quantity", "unit", "closed form", "refined", "refined - closed form", "in sigma"],
                         closed_form_rows(cal), "num"))
     if cal.errors:

@@ -26,6 +26,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+#: the tallest screenshot taken with --size WIDTH,auto [px]
+MAX_HEIGHT = 16000
 CHROMIUM_CANDIDATES = ("/usr/bin/chromium", "/usr/bin/chromium-browser", "/usr/bin/google-chrome")
 
 CHECK_SCRIPT = """
@@ -40,6 +42,7 @@ window.addEventListener('load', function () {
   });
   document.body.setAttribute('data-images-total', String(imgs.length));
   document.body.setAttribute('data-images-ok', String(ok));
+  document.body.setAttribute('data-page-height', String(document.documentElement.scrollHeight));
 });
 </script>
 """
@@ -63,7 +66,7 @@ def _run(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
-def dom_check(chromium: str, page: Path, timeout: float) -> dict:
+def dom_check(chromium: str, page: Path, timeout: float, width: int = 1200) -> dict:
     html = page.read_text(encoding="utf-8")
     base = f'<base href="{page.parent.resolve().as_uri()}/">'
     html = re.sub(r"<head>", "<head>" + base, html, count=1) if "<head>" in html else base + html
@@ -73,14 +76,16 @@ def dom_check(chromium: str, page: Path, timeout: float) -> dict:
         probe.write_text(html, encoding="utf-8")
         udd = Path(tmp) / "profile"
         udd.mkdir()
-        cp = _run([chromium, *_flags(str(udd)), "--allow-file-access-from-files",
+        cp = _run([chromium, *_flags(str(udd)), "--allow-file-access-from-files", f"--window-size={width},1000",
                    "--virtual-time-budget=5000", "--dump-dom", probe.as_uri()], timeout)
     dom = cp.stdout
     m_total = re.search(r'data-images-total="(\d+)"', dom)
     m_ok = re.search(r'data-images-ok="(\d+)"', dom)
     srcs = re.findall(r'<img[^>]*src="([^"]+)"', dom)
     broken = [s for s in re.findall(r'<img[^>]*src="([^"]+)"[^>]*data-ok="0"', dom)]
+    m_height = re.search(r'data-page-height="(\d+)"', dom)
     return {"images_total": int(m_total.group(1)) if m_total else None,
+            "page_height": int(m_height.group(1)) if m_height else None,
             "images_ok": int(m_ok.group(1)) if m_ok else None,
             "img_src": srcs, "broken": broken, "dom_chars": len(dom),
             "chromium_rc": cp.returncode, "stderr_tail": cp.stderr.strip().splitlines()[-3:]}
@@ -109,7 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("page", help="the report's index.html")
     ap.add_argument("--screenshot", help="where to write the screenshot PNG (default: a temporary file)")
-    ap.add_argument("--size", default="1200,4200", help="window size WIDTH,HEIGHT for the screenshot")
+    ap.add_argument("--size", default="1200,auto",
+                    help="window size WIDTH,HEIGHT for the screenshot; HEIGHT auto = the whole page "
+                         f"(its scrollHeight at WIDTH from the DOM check, at most {MAX_HEIGHT})")
     ap.add_argument("--timeout", type=float, default=90.0)
     ap.add_argument("--chromium", default=None, help="the browser binary (default: /usr/bin/chromium)")
     args = ap.parse_args(argv)
@@ -121,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     if chromium is None:
         print(json.dumps({"ok": False, "error": "chromium not found (apt-get install -y chromium)"}))
         return 2
-    dom = dom_check(chromium, page, args.timeout)
+    dom = dom_check(chromium, page, args.timeout, width=int(args.size.split(",")[0]))
     tmp_shot = None
     if args.screenshot:
         shot_path = Path(args.screenshot)
@@ -129,7 +136,10 @@ def main(argv: list[str] | None = None) -> int:
         fd, tmp_shot = tempfile.mkstemp(suffix=".png")
         os.close(fd)
         shot_path = Path(tmp_shot)
-    shot = screenshot(chromium, page, shot_path, args.size, args.timeout)
+    size = args.size
+    if size.endswith(",auto"):
+        size = f"{size.split(',')[0]},{min(dom.get('page_height') or 4200, MAX_HEIGHT)}"
+    shot = screenshot(chromium, page, shot_path, size, args.timeout)
     if tmp_shot:
         os.unlink(tmp_shot)
     ok = (dom["images_total"] is not None and dom["images_total"] > 0

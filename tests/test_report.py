@@ -340,3 +340,8 @@ def _saved(ds, folder: Path) -> Path:
     p = folder / "dataset.yaml"
     save_dataset(ds, p)
     return p
+
+
+def test_closed_form_note_only_for_a_lens_found_by_the_calibration(lens_report, report):
+    assert "The closed form has no lens" in lens_report.read_text(encoding="utf-8")
+    assert "The closed form has no lens" not in report.read_text(encoding="utf-8")
