@@ -379,11 +379,11 @@ def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, i
     # stays visible beside corners that move by hundreds of px
     im = ax.imshow(np.ma.masked_invalid(mag), extent=(-0.5, w - 0.5, h - 0.5, -0.5), origin="upper",
                    cmap="YlOrRd", norm=PowerNorm(0.5, vmin=0.0, vmax=max(top, 1e-9)), interpolation="bilinear")
-    if finite.all() and top > 0:
+    if top > 0:
         series = [m * 10.0 ** e for e in range(-2, 5) for m in (1, 2, 5)]
         levels = [x for x in series if 0.01 * top < x < top][-8:]
         if levels:
-            cs = ax.contour(gu, gv, mag, levels=levels, colors="0.15", linewidths=0.6, alpha=0.8)
+            cs = ax.contour(gu, gv, np.ma.masked_invalid(mag), levels=levels, colors="0.15", linewidths=0.6, alpha=0.8)
             ax.clabel(cs, fmt=lambda x: f"{x:g} px", fontsize=7)
     fig.colorbar(im, ax=ax, shrink=0.85, label="|displacement| [px]", pad=0.01)
     # arrows on a coarse grid: tail at the pinhole pixel, tip at the image pixel
@@ -416,6 +416,9 @@ def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, i
     ax.set_xlabel("u [px]")
     ax.set_ylabel("v [px]")
     arrows = "arrows true size" if mag_x == 1.0 else f"arrows x{mag_x:g}"
+    if not finite.all():
+        ax.text(0.01, 0.01, "white: no image of the lens (beyond its monotonic radius)", transform=ax.transAxes,
+                fontsize=7, va="bottom", ha="left", bbox=dict(facecolor="white", edgecolor="0.6", lw=0.5))
     ax.set_title(f"{cal.lens.name}: image pixel - pinhole pixel ({arrows})", fontsize=9)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3, frameon=False)
     # |displacement| +- 1 sigma along the diagonal
