@@ -42,6 +42,7 @@ from fg_handeye.dataset import Dataset, load_dataset, save_dataset
 from fg_handeye.geometry import pose_error
 from fg_handeye.simulate_board import random_board_scene, write_board_simulation
 from fg_handeye.vision.board import detect_dataset_boards, symmetry_pose
+from fg_handeye.board_calibrate import bound_at
 from fg_handeye.vision.opencv_handeye import opencv_methods
 
 Array = np.ndarray
@@ -54,7 +55,20 @@ def solve_opencv(ds: Dataset) -> dict[str, tuple[Array, Array]]:
     return {name: (r.m_T_camera, r.w_T_target) for name, r in run.results.items()}
 
 
-SOLVERS: list[Solver] = [solve_opencv]
+#: the last fg_handeye calibration of a scene (its covariance, for NEES and the bound)
+LAST: dict[str, object] = {}
+
+
+def solve_fg(ds: Dataset) -> dict[str, tuple[Array, Array]]:
+    """fg_handeye: the board in the factor graph, lens and robot noise estimated (the defaults)."""
+    from fg_handeye.calibrate import calibrate
+
+    cal = calibrate(ds)
+    LAST["cal"] = cal
+    return {"fg_handeye": (cal.m_T_camera, cal.w_T_target)}
+
+
+SOLVERS: list[Solver] = [solve_fg, solve_opencv]
 
 
 def opencv_with_true_camera(truth) -> Solver:  # noqa: ANN001
@@ -90,6 +104,7 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     failures: dict[str, list[str]] = {}
     kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
     n_stations = []
+    fg_stats: list[tuple[float, float, float, float]] = []   # (NEES, rot^2/bound, tra^2/bound, ...)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(n_scenes):
@@ -115,6 +130,16 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                     continue
                 for name, (m_T_camera, w_T_target) in out.items():
                     xi = pose_error(m_T_camera, truth.m_T_camera)
+                    if name == "fg_handeye":
+                        cal = LAST["cal"]
+                        try:
+                            crb = bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion,
+                                           truth.w_T_target, truth.pixel_sigma)
+                            fg_stats.append((float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
+                                             float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
+                                             float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), 0.0))
+                        except Exception as e:  # noqa: BLE001
+                            failures.setdefault("bound", []).append(f"scene {k}: {type(e).__name__}: {e}")
                     xt = min((pose_error(w_T_target, truth.w_T_target @ S) for S in board_frames(truth.target)),
                              key=lambda x: float(np.linalg.norm(x[:3])))  # the board frame up to its symmetries
                     errors.setdefault(name, []).append((np.degrees(np.linalg.norm(xi[:3])), 1e3 * np.linalg.norm(xi[3:]),
@@ -136,6 +161,23 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
         rms = np.sqrt(np.mean(e ** 2, axis=0))
         print(f"{name:<12} {len(e):>6} {rms[0]:>9.4f} {rms[1]:>9.3f} {np.median(e[:, 1]):>10.3f} "
               f"{rms[2]:>10.4f} {rms[3]:>9.3f}")
+    ok = True
+    if "fg_handeye" in errors and fg_stats:
+        f = np.array(fg_stats)
+        e_fg = np.sqrt(np.mean(np.array(errors["fg_handeye"]) ** 2, axis=0))
+        others = {n: np.sqrt(np.mean(np.array(r) ** 2, axis=0)) for n, r in errors.items()
+                  if n != "fg_handeye" and not n.endswith("*")}
+        best_rot = min(v[0] for v in others.values())
+        best_tra = min(v[1] for v in others.values())
+        ratio_rot, ratio_tra = float(np.sqrt(np.mean(f[:, 1]))), float(np.sqrt(np.mean(f[:, 2])))
+        print(f"fg_handeye: RMS error / Cramer-Rao bound (the graph at the truth): rotation {ratio_rot:.3f}, "
+              f"translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye {np.mean(f[:, 0]):.2f} "
+              f"(median {np.median(f[:, 0]):.2f}; target 4.5-8)")
+        print(f"fg_handeye / best OpenCV method: rotation {e_fg[0] / best_rot:.3f} (target <= 0.75), translation "
+              f"{e_fg[1] / best_tra:.3f} (target <= 0.5)")
+        ok = (ratio_rot <= 1.1 and ratio_tra <= 1.1 and 4.5 <= np.mean(f[:, 0]) <= 8
+              and e_fg[0] / best_rot <= 0.75 and e_fg[1] / best_tra <= 0.5)
+        print("targets met" if ok and not failures else "TARGETS MISSED")
     for solver, msgs in failures.items():
         print(f"{solver}: {len(msgs)} failures")
         for m in msgs[:10]:

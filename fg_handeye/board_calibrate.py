@@ -28,7 +28,7 @@ from .errors import DegenerateMotionError
 from .geometry import adjoint, log_se3, inv_T
 from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, refine_board
 from .noise import chi2_quantile, fit_test, pose_covariance
-from .projection import CameraModel, jacobians
+from .projection import CameraModel, camera_model, jacobians
 from .result import Calibration, InitialEstimate, StationResult
 from .target import board_stations
 from .unknowns import joint_layout
@@ -52,6 +52,7 @@ class _Board:
     w_T_m: Array
     uv: tuple[Array, ...]
     pts: tuple[Array, ...]
+    ids: tuple[NDArray[np.intp], ...]
     model: CameraModel
     prior_mean: Array | None
     prior_sigma: Array | None
@@ -70,7 +71,8 @@ class _Board:
         return keep
 
     def problem(self, sigma: float, cov_w_T_m: Array | None) -> BoardProblem:
-        return BoardProblem(w_T_m=self.w_T_m, corners_uv=self.uv, corners_target=self.pts, pixel_sigma=sigma,
+        return BoardProblem(w_T_m=self.w_T_m, corners_uv=self.uv, corners_target=self.pts, corner_ids=self.ids,
+                            pixel_sigma=sigma,
                             cov_w_T_m=cov_w_T_m, camera_prior=self.prior_mean, camera_prior_sigma=self.prior_sigma,
                             camera_model=self.model)
 
@@ -83,10 +85,10 @@ def _board(ds: Dataset) -> _Board:
     cam = ds.camera
     lens = cam.lens if cam is not None else None
     if lens is None:
-        lm = MODELS["plumb_bob"]
-        model = CameraModel(lm, ("k1", "k2", "p1", "p2"), "custom")
+        model = camera_model("plumb_bob")                  # Cal3DS2: k1 k2 p1 p2, C++ factors
     else:
-        model = CameraModel(lens.model, lens.model.COEFFICIENTS, "custom")
+        k3 = lens.name == "plumb_bob" and (lens.coefficients[4] != 0 or lens.estimated[4])
+        model = camera_model(lens.model, k3=k3)
     mean = np.zeros(model.size)
     sig = np.zeros(model.size)
     if cam is None:
@@ -98,12 +100,15 @@ def _board(ds: Dataset) -> _Board:
     if lens is None:
         sig[5:] = np.inf
     else:
-        mean[5:] = lens.coefficients
-        sig[5:] = 0.0 if lens.sigma is None else lens.sigma
+        for k, name in enumerate(model.lens_names):
+            c = lens.model.COEFFICIENTS.index(name)
+            mean[5 + k] = lens.coefficients[c]
+            sig[5 + k] = 0.0 if lens.sigma is None else lens.sigma[c]
     w_T_m = moving_frame(ds.setup, ds.base_T_flange()[idx])
     uv = tuple(np.asarray(ds.stations[i].corners[:, 1:3], float) for i in idx)
     pts = tuple(target.points_target(ds.stations[i].corners[:, 0].astype(int)) for i in idx)
-    return _Board(ds=ds, idx=idx, reasons=reasons, w_T_m=w_T_m, uv=uv, pts=pts, model=model,
+    ids = tuple(np.asarray(ds.stations[i].corners[:, 0], dtype=np.intp) for i in idx)
+    return _Board(ds=ds, idx=idx, reasons=reasons, w_T_m=w_T_m, uv=uv, pts=pts, ids=ids, model=model,
                   prior_mean=mean, prior_sigma=sig)
 
 
@@ -126,9 +131,9 @@ def _start(b: _Board) -> BoardEstimate:
     if cam is not None:
         K[:5] = cam.intrinsics.vector()
     if cam is not None and cam.lens is not None:
-        K[5:] = cam.lens.coefficients
+        K = b.model.vector(K[:5], cam.lens)
     elif b.model.lens_model is not None and b.model.lens_model.name == "plumb_bob":
-        K[5:] = camera.distortion[:4]
+        K = b.model.vector(K[:5], make_lens("plumb_bob", camera.distortion))
     return BoardEstimate(m_T_c=res.m_T_camera, K=K, w_T_t=res.w_T_target)
 
 
@@ -311,3 +316,16 @@ def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array,
         robot_sigma_estimated=robot if robot_estimated else None,
         lens_choice=f"lens model: {lens.name} ({' '.join(b.model.lens_names)}) estimated from the board"
         if b.ds.camera is None or b.ds.camera.lens is None else "lens model: from the dataset")
+
+
+def bound_at(ds: Dataset, m_T_camera: Array, K5: Array, lens_coefficients: Array, w_T_target: Array,
+             pixel_sigma: float, params: Params = Params()) -> Array:
+    """The Cramer-Rao bound of a board capture at given (true) values: the graph's covariance,
+    linearised there, of the model the calibration estimates (board layout: hand-eye 6, camera,
+    target 6), with the pixel sigma given and the robot's poses exact."""
+    b = _board(ds)
+    K = b.model.vector(np.asarray(K5, float), make_lens("plumb_bob", lens_coefficients))
+    est = BoardEstimate(m_T_c=m_T_camera, K=K, w_T_t=w_T_target)
+    from .graph import board_covariance_at
+
+    return board_covariance_at(b.problem(pixel_sigma, None), est)

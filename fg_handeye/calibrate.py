@@ -539,12 +539,13 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
 
 def _is_board(ds: Dataset) -> bool:
     """A board dataset: a target section (not the fixed point) whose stations give corners or
-    images to find the board in, and no marker to calibrate from instead."""
+    images to find the board in, and no station a fixed point's pixel."""
     t = ds.target
     if t is None or getattr(t, "type", "point") in ("point", "fixed_point"):
         return False
-    return any(s.corners is not None or (s.image is not None and s.uv_px is None and ds.marker is None)
-               for s in ds.stations)
+    if any(s.uv_px is not None for s in ds.stations):
+        return False   # a fixed-point capture; its corner-only stations are skipped and named
+    return any(s.corners is not None or (s.image is not None and ds.marker is None) for s in ds.stations)
 
 
 def _calibrate_board(ds: Dataset, options: Options) -> Calibration:

@@ -331,10 +331,11 @@ class BoardProblem:
     corners_uv: tuple[Array, ...]     # per station (k_i, 2) observed corners [px]
     corners_target: tuple[Array, ...]  # per station (k_i, 3) the same corners in the target frame [m]
     pixel_sigma: float
+    corner_ids: tuple[Array, ...] | None = None   # per station (k_i,) the corners' ids (native factors)
     cov_w_T_m: Array | None = None    # (n, 6, 6); None = held fixed
     camera_prior: Array | None = None
     camera_prior_sigma: Array | None = None
-    camera_model: CameraModel = PINHOLE   # its graph_class must be "custom"
+    camera_model: CameraModel = PINHOLE
     robust_k: float | None = None
 
 
@@ -394,34 +395,66 @@ def _board_corner(uv: Array, p_t: Array, noise, kx: int, model: CameraModel):  #
     return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_B, KEY_K]), error)
 
 
+#: how rigidly a board corner sits at its known place [m]: 1 um moves a pixel by 1e-3 px at 1 m and
+#: f = 1000 px, nothing next to any corner's noise; 1e-8 (FIXED_SIGMA) made the elimination of the
+#: corner points too poorly conditioned for GTSAM (IndeterminateSystemException)
+BOARD_RIGID_SIGMA = 1e-6
+
+
+def _key_l(k: int) -> int:
+    return gtsam.symbol("l", k)
+
+
+def _key_p(k: int) -> int:
+    return gtsam.symbol("p", k)
+
+
 def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    """The board graph.  With a GTSAM calibration class (``Cal3_S2``, ``Cal3DS2``, ``Cal3Fisheye``)
+    every corner id is a world point ``p(k)`` tied to the board by a ``ReferenceFrameFactor``
+    (``l(k) = target_T_w * p(k)``, ``l(k)`` its known board coordinates held by a prior) and seen
+    through C++ PPPC factors; the board variable ``B`` is then ``target_T_w``.  Otherwise one
+    custom factor per corner, ``B = w_T_target``."""
     model = problem.camera_model
+    native = model.graph_class != "custom" and problem.corner_ids is not None
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     pix = gtsam.noiseModel.Isotropic.Sigma(2, problem.pixel_sigma)
     if problem.robust_k is not None:
         pix = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust_k), pix)
     fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
+    rigid = gtsam.noiseModel.Isotropic.Sigma(3, BOARD_RIGID_SIGMA)
     start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
+    factor, prior_factor, _ = _CALIBRATIONS[model.graph_class]
+    seen: set[int] = set()
     for i, (uv, pt) in enumerate(zip(problem.corners_uv, problem.corners_target)):
         kx = _key_x(i)
         for k in range(len(uv)):
-            graph.add(_board_corner(uv[k], pt[k], pix, kx, model))
+            if not native:
+                graph.add(_board_corner(uv[k], pt[k], pix, kx, model))
+                continue
+            cid = int(problem.corner_ids[i][k])
+            if cid not in seen:
+                seen.add(cid)
+                graph.add(gtsam.PriorFactorPoint3(_key_l(cid), np.asarray(pt[k], float), rigid))
+                graph.add(gtsam.ReferenceFrameFactorPoint3Pose3(_key_p(cid), KEY_B, _key_l(cid), rigid))
+                values.insert(_key_l(cid), np.asarray(pt[k], float))
+                values.insert(_key_p(cid), est.w_T_t[:3, :3] @ pt[k] + est.w_T_t[:3, 3])
+            graph.add(factor(uv[k], pix, kx, KEY_T, _key_p(cid), KEY_K))
         noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
         graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
         values.insert(kx, gtsam.Pose3(start_poses[i]))
     sig = camera_sigmas(problem)  # type: ignore[arg-type]
     if sig is not None:
         prior = problem.camera_prior if problem.camera_prior is not None else np.zeros(model.size)
-        graph.add(gtsam.PriorFactorVector(KEY_K, np.asarray(prior, dtype=np.float64),
-                                          gtsam.noiseModel.Diagonal.Sigmas(sig)))
+        graph.add(prior_factor(KEY_K, _cal3(model.graph_class, prior), gtsam.noiseModel.Diagonal.Sigmas(sig)))
     values.insert(KEY_T, gtsam.Pose3(est.m_T_c))
-    values.insert(KEY_B, gtsam.Pose3(est.w_T_t))
-    values.insert(KEY_K, np.asarray(est.K, dtype=np.float64))
+    values.insert(KEY_B, gtsam.Pose3(np.linalg.inv(est.w_T_t) if native else est.w_T_t))
+    values.insert(KEY_K, _cal3(model.graph_class, np.asarray(est.K, dtype=np.float64)))
     return graph, values
 
 
-def _board_covariance(graph, values, model: CameraModel) -> Array:  # noqa: ANN001
+def _board_covariance(graph, values, model: CameraModel, native: bool) -> Array:  # noqa: ANN001
     lay = model.layout
     size = lay.size + 3   # the board's pose (6) instead of the point (3)
     try:
@@ -438,11 +471,26 @@ def _board_covariance(graph, values, model: CameraModel) -> Array:  # noqa: ANN0
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise DegenerateMotionError(
             f"the capture does not determine every unknown (singular information matrix: {first})") from e
+    if native:  # B is target_T_w: w_T_target = inv(B Exp(xi)) = inv(B) Exp(-Ad_B xi)
+        B = values.atPose3(KEY_B).matrix()
+        M = np.eye(size)
+        M[-6:, -6:] = -_adjoint(B)
+        out = M @ out @ M.T
     out = 0.5 * (out + out.T)
     if not np.all(np.isfinite(out)) or np.any(np.linalg.eigvalsh(out) <= 0):
         raise DegenerateMotionError("the capture does not determine every unknown "
                                     "(the covariance is not positive definite)")
     return out
+
+
+def _adjoint(T: Array) -> Array:
+    """SE(3) adjoint in GTSAM's [rot; trans] order."""
+    R, t = T[:3, :3], T[:3, 3]
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[3:, 3:] = R
+    A[3:, :3] = _skew(t) @ R
+    return A
 
 
 def board_reproject(problem: BoardProblem, est: BoardEstimate) -> tuple[Array, ...]:
@@ -478,11 +526,15 @@ def refine_board(problem: BoardProblem, start: BoardEstimate, params: Params = P
     n = len(problem.w_T_m)
     poses = (np.stack([result.atPose3(_key_x(i)).matrix() for i in range(n)])
              if problem.cov_w_T_m is not None else None)
-    est = BoardEstimate(m_T_c=result.atPose3(KEY_T).matrix(), K=np.asarray(result.atVector(KEY_K), float),
-                        w_T_t=result.atPose3(KEY_B).matrix(), w_T_m=poses)
+    native = problem.camera_model.graph_class != "custom" and problem.corner_ids is not None
+    B = result.atPose3(KEY_B).matrix()
+    est = BoardEstimate(m_T_c=result.atPose3(KEY_T).matrix(),
+                        K=_CALIBRATIONS[problem.camera_model.graph_class][2](result, KEY_K),
+                        w_T_t=np.linalg.inv(B) if native else B, w_T_m=poses)
     t1 = time.perf_counter()
     lay_size = problem.camera_model.layout.size + 3
-    cov = _board_covariance(graph, result, problem.camera_model) if covariance else np.full((lay_size, lay_size), np.nan)
+    cov = (_board_covariance(graph, result, problem.camera_model, native) if covariance
+           else np.full((lay_size, lay_size), np.nan))
     t2 = time.perf_counter()
     uv_hat = board_reproject(problem, est)
     return BoardRefinement(estimate=est, covariance=cov,
@@ -490,3 +542,10 @@ def refine_board(problem: BoardProblem, start: BoardEstimate, params: Params = P
                            errors=tuple(errors), error=final, iterations=iterations,
                            converged=iterations < params.max_iterations,
                            timings_s={"lm": t1 - t0, "covariance": t2 - t1})
+
+
+def board_covariance_at(problem: BoardProblem, est: BoardEstimate) -> Array:
+    """The board graph's joint covariance linearised at ``est`` (at the truth: the Cramer-Rao bound)."""
+    graph, values = _build_board(problem, est)
+    native = problem.camera_model.graph_class != "custom" and problem.corner_ids is not None
+    return _board_covariance(graph, values, problem.camera_model, native)
