@@ -58,7 +58,46 @@ def solve_opencv(ds: Dataset, idx: list[int]) -> dict[str, Result]:
             for name, r in run.results.items()}
 
 
-SOLVERS: list[Callable[[Dataset, list[int]], dict[str, Result]]] = [solve_opencv]
+#: fg_handeye's calibrations of the last call, by name (their covariances and noise estimates)
+FG: dict[str, object] = {}
+
+
+def _subset(ds: Dataset, idx: list[int]) -> Dataset:
+    from dataclasses import replace
+
+    return replace(ds, stations=tuple(ds.stations[i] for i in idx))
+
+
+def solve_fg(ds: Dataset, idx: list[int], camera_prior=None) -> dict[str, Result]:  # noqa: ANN001
+    """fg_handeye: the board in the factor graph (lens k1 k2 p1 p2 and the robot's noise estimated)."""
+    from dataclasses import replace
+
+    from fg_handeye.calibrate import calibrate
+    from fg_handeye.vision.opencv_handeye import opencv_inputs
+
+    sub = _subset(ds, idx)
+    if camera_prior is not None:
+        sub = replace(sub, camera=camera_prior)
+    cal = calibrate(sub)
+    name = "fg_handeye" if camera_prior is None else "fg+prior"
+    FG[name] = cal
+    cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+    inputs = opencv_inputs(sub, cam)
+    return {name: (cal.m_T_camera, cal.w_T_target, cam, target_in_world(inputs, cal.m_T_camera))}
+
+
+def matlab_prior():  # noqa: ANN201
+    """The author's MATLAB camera (SOURCE.txt; 1-based principal point made OpenCV's) as a prior with
+    sigma: 5 px on the focal lengths and the principal point, 0.01 on k1, k2, 1e-3 on p1, p2."""
+    from fg_handeye.camera import make_lens
+    from fg_handeye.dataset import CameraPrior, Intrinsics
+
+    intr = Intrinsics(fx=1748.594, fy=1749.605, skew=0.0, cx=712.051 - 1, cy=494.770 - 1)
+    lens = make_lens("plumb_bob", [-0.28182, 0.19421, 0.0, 0.0, 0.0], [0.01, 0.01, 1e-3, 1e-3, 0.0])
+    return CameraPrior(intrinsics=intr, sigma=np.array([5.0, 5.0, 0.0, 5.0, 5.0]), lens=lens)
+
+
+SOLVERS: list[Callable[[Dataset, list[int]], dict[str, Result]]] = [solve_fg, solve_opencv]
 
 
 # --- the author's MATLAB files (MAT v5, zlib-compressed elements): read here, nowhere else
@@ -144,7 +183,7 @@ def run(data: Path) -> int:
     full: dict[str, Result] = {}
     for solve in SOLVERS:
         full.update(solve(ds, every))
-    cam = next(iter(full.values()))[2]
+    cam = full["TSAI"][2]
     print(f"calibrateCamera (20 stations): RMS {cam.rms_px:.3f} px; fx {cam.intrinsics.fx:.2f} fy "
           f"{cam.intrinsics.fy:.2f} cx {cam.intrinsics.cx:.2f} cy {cam.intrinsics.cy:.2f}; "
           f"k1 {cam.distortion[0]:.4f} k2 {cam.distortion[1]:.4f} p1 {cam.distortion[2]:.5f} p2 {cam.distortion[3]:.5f}")
@@ -153,8 +192,10 @@ def run(data: Path) -> int:
     for i in range(n):
         rest = [j for j in every if j != i]
         for solve in SOLVERS:
-            for name, (m_T_c, _, cam_i, w_T_t_rest) in solve(ds, rest).items():
-                uv = predict_corners(ds.stations[i], ds.target, ds.setup, m_T_c, mean_pose(w_T_t_rest), cam_i)
+            for name, (m_T_c, w_T_t, cam_i, w_T_t_rest) in solve(ds, rest).items():
+                # OpenCV: the mean board-in-base of the other stations; fg_handeye: its own board estimate
+                board = w_T_t if name.startswith("fg") else mean_pose(w_T_t_rest)
+                uv = predict_corners(ds.stations[i], ds.target, ds.setup, m_T_c, board, cam_i)
                 loo.setdefault(name, []).append(uv - ds.stations[i].corners[:, 1:])
     print(f"{'method':<12} {'spread deg':>10} {'spread mm':>10} {'reproj px':>10} {'LOO px':>8} "
           f"{'vs author deg':>13} {'vs author mm':>12}")
@@ -164,6 +205,22 @@ def run(data: Path) -> int:
         xi = pose_error(m_T_c, AUTHOR)
         print(f"{name:<12} {rot:>10.3f} {tra:>10.2f} {_rms(reproj):>10.3f} {_rms(loo[name]):>8.3f} "
               f"{np.degrees(np.linalg.norm(xi[:3])):>13.3f} {1e3 * np.linalg.norm(m_T_c[:3, 3] - AUTHOR[:3, 3]):>12.2f}")
+    cal = FG["fg_handeye"] if "fg_handeye" in FG else None
+    full_fg = solve_fg(ds, every)
+    cal = FG["fg_handeye"]
+    solve_fg(ds, every, matlab_prior())
+    cal_p = FG["fg+prior"]
+    sd = np.sqrt(np.diag(cal.cov_m_T_camera))
+    print(f"fg_handeye flange_T_camera: t = {np.round(cal.m_T_camera[:3, 3] * 1e3, 2)} mm +- {np.round(sd[3:] * 1e3, 2)} mm "
+          f"(camera axes), rotation 1 sigma {np.round(np.degrees(sd[:3]), 3)} deg; pixel sigma {cal.pixel_sigma:.3f} px"
+          + (f", robot noise {np.degrees(cal.robot_sigma_estimated[0]):.3g} deg / "
+             f"{cal.robot_sigma_estimated[1] * 1e3:.3g} mm per axis" if cal.robot_sigma_estimated else ""))
+    xi = pose_error(cal_p.m_T_camera, cal.m_T_camera)
+    both = np.sqrt(np.diag(cal.cov_m_T_camera) + np.diag(cal_p.cov_m_T_camera))
+    z = np.abs(xi) / both
+    print(f"with the author's camera as a prior: differs by {np.round(np.degrees(xi[:3]), 3)} deg, "
+          f"{np.round(xi[3:] * 1e3, 2)} mm: {np.round(z, 2)} combined sigmas (target: all <= 3)")
+    del full_fg
     print(f"({time.perf_counter() - t0:.1f} s)")
     return 0
 
