@@ -1,0 +1,91 @@
+"""Boards in the factor graph: every corner a fixed point of known geometry, free motions, the
+lens and the robot's noise estimated; against the simulator's truth and on the real capture."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fg_handeye import cli
+from fg_handeye.calibrate import calibrate
+from fg_handeye.dataset import RobotSigma, load_dataset, save_dataset
+from fg_handeye.errors import DegenerateMotionError
+from fg_handeye.geometry import exp_se3, pose_error
+from fg_handeye.result import load_result
+from fg_handeye.simulate_board import simulate_board
+
+ROOT = Path(__file__).resolve().parents[1]
+UR5 = ROOT / ".." / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
+
+
+def test_exact_board_data_recover_the_truth(setup):
+    ds, truth = simulate_board(setup=setup, seed=1, n_stations=12, sigma_px=0.0)
+    cal = calibrate(replace(ds, pixel_sigma=0.5, robot_sigma=RobotSigma(rotation_rad=1e-9, translation_m=1e-9)))
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert np.abs(xi).max() < 1e-8
+    np.testing.assert_allclose(cal.intrinsics.vector(), truth.intrinsics.vector(), atol=1e-6)
+    np.testing.assert_allclose(cal.lens.coefficients, truth.distortion, atol=1e-8)
+    assert np.abs(pose_error(cal.w_T_target, truth.w_T_target)).max() < 1e-8
+
+
+def test_board_error_bars_are_honest_with_the_robots_noise_estimated():
+    """Reported poses off the reached ones by 0.1 deg / 0.5 mm per axis, not said in the file:
+    the noise is estimated (corners of one image share their station's pose error) and the
+    hand-eye's NEES stays honest; 8 chi2(6) draws have a mean of 6 +- 1.2."""
+    rng = np.random.default_rng(0)
+    sig = np.r_[[np.radians(0.1)] * 3, [0.5e-3] * 3]
+    nees, rot, tra = [], [], []
+    for seed in range(8):
+        ds, truth = simulate_board(seed=seed, n_stations=20, sigma_px=0.2)
+        st = tuple(replace(s, base_T_flange=s.base_T_flange @ exp_se3(rng.normal(0, sig))) for s in ds.stations)
+        cal = calibrate(replace(ds, stations=st, pixel_sigma=None))
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        nees.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
+        rot.append(np.degrees(cal.robot_sigma_estimated[0]))
+        tra.append(cal.robot_sigma_estimated[1] * 1e3)
+        assert abs(cal.pixel_sigma - 0.2) < 0.02
+    assert 3.0 < np.mean(nees) < 9.0, nees
+    assert 0.08 < np.mean(rot) < 0.12 and 0.4 < np.mean(tra) < 0.6, (rot, tra)   # measured 0.097 / 0.49
+
+
+def test_board_calibration_from_the_cli_writes_the_target(tmp_path):
+    ds, truth = simulate_board(seed=3, n_stations=12, sigma_px=0.5)
+    p = tmp_path / "board.yaml"
+    save_dataset(ds, p)
+    out = tmp_path / "r.yaml"
+    assert cli.main(["calibrate", str(p), "-o", str(out)]) == 0
+    cal = load_result(out)
+    assert cal.w_T_target is not None and cal.cov_w_T_target.shape == (6, 6)
+    xt = pose_error(cal.w_T_target, truth.w_T_target)
+    assert xt @ np.linalg.solve(cal.cov_w_T_target, xt) < 22.5      # chi2(6) 99.9 %
+    assert cal.lens.name == "plumb_bob" and list(cal.lens_estimated) == [True, True, True, True, False]
+    doc = out.read_text()
+    assert "target:" in doc and ("frame: base_T_target" in doc or "frame: flange_T_target" in doc)
+
+
+def test_too_few_board_stations():
+    ds, _ = simulate_board(seed=4, n_stations=8, sigma_px=0.5)
+    st = list(ds.stations)
+    for i in range(2, len(st)):
+        st[i] = replace(st[i], corners=st[i].corners[:3])      # 3 corners: skipped and named
+    with pytest.raises(DegenerateMotionError, match="a board calibration needs at least 3"):
+        calibrate(replace(ds, stations=tuple(st)))
+
+
+@pytest.mark.skipif(not (UR5 / "sample_data").is_dir(), reason=f"the real UR5 capture is not at {UR5}")
+def test_the_real_capture_calibrates(tmp_path, capsys):
+    out = tmp_path / "ur5.yaml"
+    assert cli.main(["import-folder", str(UR5 / "sample_data"), "-o", str(out), "--setup", "eye_in_hand",
+                     "--target", "checkerboard", "--cols", "11", "--rows", "9", "--square", "0.0424",
+                     "--pose-layout", "xyz_qxyzw", "--pose-unit", "m", "--detect"]) == 0
+    capsys.readouterr()
+    ds = load_dataset(out)
+    cal = calibrate(ds)
+    assert cal.n_used == 20
+    # measured: pixel sigma 0.123 px, robot 0.26 deg / 0.43 mm per axis, corners RMS 0.12 px
+    assert 0.08 < cal.pixel_sigma < 0.2
+    assert 0.1 < np.degrees(cal.robot_sigma_estimated[0]) < 0.5 and 0.1e-3 < cal.robot_sigma_estimated[1] < 1e-3
+    assert cal.lens.coefficients[0] == pytest.approx(-0.28, abs=0.02)       # MATLAB's k1: -0.2818
