@@ -29,7 +29,7 @@ from .noise import (FIT_TEST_ALPHA, chi2_quantile, fit_test, pose_covariance, pi
                     station_covariance, whiten)
 from .observability import information, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
-from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start,
+from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start, f2_bound,
                      deleted_residual_inliers)
 
 log = logging.getLogger(__name__)
@@ -576,9 +576,9 @@ def _calibrate_board(ds: Dataset, options: Options) -> Calibration:
 #: where a dataset gives no lens, ``--distortion`` estimates these coefficients (GTSAM's Cal3DS2)
 DISTORTION_MODES = {"none": (), "k1": ("k1",), "k1k2": ("k1", "k2"), "plumb_bob": ("k1", "k2", "p1", "p2"),
                     "auto": ()}
-#: the level of the tests that choose the lens under ``--distortion auto``: 1 % false lenses on
-#: pinhole captures, for more power on real lenses (a lens the test misses biases the answer)
-LENS_TEST_ALPHA = 1e-2
+#: the level of the tests that choose the lens under ``--distortion auto`` (at 1e-2 auto chose a
+#: lens in 2-4 % of pinhole scenes and the pinhole benchmark's error / bound rose to 1.11)
+LENS_TEST_ALPHA = 1e-3
 
 
 def _requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[str, ...], str]:
@@ -738,8 +738,8 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
         if score <= bound:
             return pinhole, (f"lens model: pinhole (--distortion auto: a radial lens k1 k2 does not explain the "
                              f"residuals significantly better: score statistic {score:.3g} <= {bound:.3g}, "
-                             f"chi-square 2 dof at {LENS_TEST_ALPHA:g})")
-        why = f"score statistic {score:.4g} > {bound:.3g}, chi-square 2 dof at {LENS_TEST_ALPHA:g}"
+                             f"its bound at {LENS_TEST_ALPHA:g})")
+        why = f"score statistic {score:.4g} > {bound:.3g}, its bound at {LENS_TEST_ALPHA:g}"
     lens_cap = cap.with_model(camera_model("plumb_bob"), ("k1", "k2"))
     cal = _solve(lens_cap, st, options)
     j = lens_cap.layout.index("k2")
@@ -785,10 +785,12 @@ def _lens_score(cap: _Capture, pinhole: Calibration) -> tuple[float, float]:
     score = float(g[k] @ Ninv[np.ix_(k, k)] @ g[k])
     if pinhole.pixel_sigma_estimated:
         # the pinhole's sigma includes what the lens would explain: measure the score against
-        # the residual variance left with the lens (to first order: RSS1 = RSS0 - S sigma0^2)
+        # the residual variance left with the lens (to first order: RSS1 = RSS0 - S sigma0^2);
+        # the statistic is then 2 F(2, nu0 - 2), whose bound is F's, not chi-square's
         rss0, dof0 = max(float(np.sum(rw**2)), 1e-300), max(cap.residual_dof(mask), 3)
         rss1 = max(rss0 - score, 1e-12 * rss0)
         score = score / (rss1 / (dof0 - 2))
+        return score, 2.0 * f2_bound(dof0 - 2, LENS_TEST_ALPHA)
     return score, chi2_quantile(LENS_TEST_ALPHA, 2)
 
 
