@@ -107,6 +107,22 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from .calibrate import Options
+    from .dataset import load_dataset
+    from .validate import validate
+
+    if args.folds is not None and args.folds < 2:
+        raise InvalidInputError(f"--folds: expected at least 2, got {args.folds}")
+    ds = load_dataset(args.dataset)
+    res = validate(ds, Options(distortion=args.distortion, workers=args.workers), folds=args.folds)
+    print(res.summary())
+    if args.verbose:
+        for h in res.stations:
+            print(f"  {h.station}: statistic {h.statistic:.2f} over {h.dof} dof, RMS {h.rms_px:.3f} px")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from .dataset import load_dataset
     from .report import write_report
@@ -482,6 +498,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--force", action="store_true", help="detect also where a station already has a pixel")
     d.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     d.set_defaults(func=_cmd_detect)
+
+    v = sub.add_parser("validate", help="honesty without ground truth: hold each station out, predict it, "
+                                         "compare with the error bars")
+    v.add_argument("dataset", help="dataset v1 (fixed point or board)")
+    v.add_argument("--folds", type=int, default=None, help="folds (default: leave-one-out up to 20 stations)")
+    v.add_argument("--distortion", choices=["auto", "none", "k1", "k1k2", "plumb_bob"], default="auto")
+    v.add_argument("--workers", type=int, default=2)
+    v.set_defaults(func=_cmd_validate)
 
     r = sub.add_parser("report", help="write the HTML uncertainty report of a result file")
     r.add_argument("result", help="result v1 file (YAML or JSON)")

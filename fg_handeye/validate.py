@@ -1,0 +1,166 @@
+r"""Honesty without ground truth: does each station's data land where the others predict?
+
+Leave-one-out (or k-fold over stations on large captures): calibrate without a station, predict
+where it sees the point (or the board's corners) from the others' calibration, and compare the
+error with the covariance the calibration predicts for it:
+
+.. math:: d_i = e_i^T (J_i \Sigma J_i^T + B_i S_i B_i^T + \sigma^2 I)^{-1} e_i \sim \chi^2_{2 k_i}
+
+(``J_i``: the pixels' Jacobian by the joint unknowns, ``Sigma`` their covariance, ``B_i S_i B_i^T``
+the robot's pose noise at the station, ``sigma`` the pixel noise; ``k_i`` points).  The summary
+figure is ``sum d_i / sum 2 k_i``: 1 where the error bars are honest, within
+``1 +- 3 sqrt(2 / sum 2 k_i)`` (3 sigma) by chance; above, the error bars are too small.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .calibrate import Options, calibrate
+from .camera import project
+from .dataset import Dataset, moving_frame
+from .errors import DegenerateMotionError, HandEyeError
+from .noise import pose_covariance
+from .projection import CameraModel, camera_points, jacobians
+from .result import Calibration
+from .unknowns import kind_of
+
+Array = NDArray[np.float64]
+
+#: leave-one-out up to this many stations, else this many folds
+MAX_FOLDS = 20
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    station: str
+    statistic: float          # d_i
+    dof: int                  # 2 k_i
+    rms_px: float             # RMS of the prediction error [px]
+
+
+@dataclass(frozen=True)
+class Validation:
+    stations: tuple[HeldOut, ...]
+    skipped: tuple[str, ...]  # held-out stations that could not be predicted (and why)
+
+    @property
+    def consistency(self) -> float:
+        return sum(h.statistic for h in self.stations) / max(sum(h.dof for h in self.stations), 1)
+
+    @property
+    def expected_range(self) -> tuple[float, float]:
+        n = max(sum(h.dof for h in self.stations), 1)
+        half = 3.0 * math.sqrt(2.0 / n)
+        return 1.0 - half, 1.0 + half
+
+    def summary(self) -> str:
+        lo, hi = self.expected_range
+        c = self.consistency
+        rms = math.sqrt(np.mean([h.rms_px ** 2 for h in self.stations])) if self.stations else float("nan")
+        if c > hi:
+            verdict = ("the held-out stations land farther from their predictions than the error bars say: "
+                       "the error bars are too small (unmodelled noise: robot, lens, detections)")
+        elif c < lo:
+            verdict = "the held-out stations land closer than the error bars say: the error bars are conservative"
+        else:
+            verdict = "the held-out stations land where the error bars say: the error bars can be trusted"
+        lines = [f"validation: {len(self.stations)} stations held out one at a time (or by folds)",
+                 f"prediction error RMS {rms:.3f} px; consistency {c:.3f} (1 is honest; 3-sigma range "
+                 f"{lo:.3f} to {hi:.3f})", verdict]
+        for sid in self.skipped:
+            lines.append(f"  not predicted: {sid}")
+        return "\n".join(lines)
+
+
+def _model_of(cal: Calibration) -> CameraModel:
+    if cal.lens is None:
+        return CameraModel()
+    names = tuple(n for n in cal.joint_order if kind_of(n) == "coefficient")
+    return CameraModel(cal.lens.model, names, "custom")
+
+
+def _camera_vector(cal: Calibration, model: CameraModel) -> Array:
+    return model.vector(cal.intrinsics.vector(), cal.lens)
+
+
+def _predict(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array] | None:
+    """(observed (k, 2), predicted (k, 2), covariance of the difference (2k, 2k)) of station i."""
+    st = ds.stations[i]
+    model = _model_of(cal)
+    K = _camera_vector(cal, model)
+    bTf = st.base_T_flange[None]
+    w_T_m = moving_frame(ds.setup, bTf)
+    order = tuple(cal.joint_order)
+    if cal.w_T_target is not None:
+        if st.corners is None or len(st.corners) < 4:
+            return None
+        p_t = ds.target.points_target(st.corners[:, 0].astype(int))
+        w_p = p_t @ cal.w_T_target[:3, :3].T + cal.w_T_target[:3, 3]
+        Wm = np.repeat(w_T_m, len(w_p), axis=0)
+        J, B = jacobians(Wm, cal.m_T_camera, K, w_p, model)
+        lay = model.layout
+        pstart = lay.slice("point").start
+        from .projection import _skew
+
+        d_board = np.einsum("ij,njk->nik", cal.w_T_target[:3, :3],
+                            np.concatenate([-_skew(p_t), np.broadcast_to(np.eye(3), (len(p_t), 3, 3))], axis=2))
+        Jt = np.concatenate([J[:, :, :pstart], np.einsum("nap,npk->nak", J[:, :, lay.slice("point")], d_board)], axis=2)
+        uv_obs = st.corners[:, 1:3]
+        c_p = camera_points(Wm, cal.m_T_camera, w_p)
+    else:
+        if st.uv_px is None:
+            return None
+        J, B = jacobians(w_T_m, cal.m_T_camera, K, cal.w_p_point, model)
+        Jt = J
+        uv_obs = st.uv_px[None]
+        c_p = camera_points(w_T_m, cal.m_T_camera, cal.w_p_point)
+    if np.any(c_p[:, 2] <= 0):
+        return None
+    uv_hat = project(c_p, cal.intrinsics.vector(), cal.lens)
+    names = model.layout.names[:-3] + (order[-6:] if cal.w_T_target is not None else order[-3:])
+    if names != order:
+        raise HandEyeError(f"validate: the calibration's parameters {order} are not the model's {names}")
+    A = Jt.reshape(-1, len(order))
+    C = A @ cal.covariance @ A.T + cal.pixel_sigma ** 2 * np.eye(A.shape[0])
+    robot = cal.robot_sigma_estimated
+    if robot is None and ds.robot_sigma is not None:
+        robot = (ds.robot_sigma.rotation_rad, ds.robot_sigma.translation_m)
+    if robot is not None:
+        S = pose_covariance(ds.setup, bTf, robot[0], robot[1])[0]
+        Bf = B.reshape(-1, 6)
+        C = C + Bf @ S @ Bf.T
+    return uv_obs, uv_hat, C
+
+
+def validate(ds: Dataset, options: Options = Options(), folds: int | None = None) -> Validation:
+    """Leave-one-out (k-fold beyond :data:`MAX_FOLDS` stations) over the stations with data."""
+    usable = [i for i, s in enumerate(ds.stations)
+              if s.uv_px is not None or (s.corners is not None and len(s.corners) >= 4)]
+    if len(usable) < 4:
+        raise DegenerateMotionError(f"{ds.name}: {len(usable)} stations with data: too few to hold one out")
+    k = min(len(usable), folds or MAX_FOLDS)
+    groups = [usable[j::k] for j in range(k)]
+    held, skipped = [], []
+    for g in groups:
+        rest = tuple(s for j, s in enumerate(ds.stations) if j not in g)
+        try:
+            cal = calibrate(replace(ds, stations=rest), options)
+        except HandEyeError as e:
+            skipped.extend(f"{ds.stations[i].id} (the others do not calibrate: {e})" for i in g)
+            continue
+        for i in g:
+            got = _predict(ds, cal, i)
+            if got is None:
+                skipped.append(f"{ds.stations[i].id} (no data in view)")
+                continue
+            obs, hat, C = got
+            e = (obs - hat).ravel()
+            d = float(e @ np.linalg.solve(C, e))
+            held.append(HeldOut(station=ds.stations[i].id, statistic=d, dof=len(e),
+                                rms_px=float(np.sqrt(np.mean(e ** 2)))))
+    return Validation(stations=tuple(held), skipped=tuple(skipped))
