@@ -221,6 +221,11 @@ def run(data: Path) -> int:
     print(f"with the author's camera as a prior: differs by {np.round(np.degrees(xi[:3]), 3)} deg, "
           f"{np.round(xi[3:] * 1e3, 2)} mm: {np.round(z, 2)} combined sigmas (target: all <= 3)")
     del full_fg
+    from fg_handeye.validate import validate
+
+    v = validate(ds)
+    print(f"fg-handeye validate (leave-one-out): consistency {v.consistency:.3f} (3-sigma range "
+          f"{v.expected_range[0]:.3f}-{v.expected_range[1]:.3f}), prediction RMS {np.sqrt(2) * np.sqrt(np.mean([h.rms_px**2 for h in v.stations])):.3f} px (2-D)")
     print(f"({time.perf_counter() - t0:.1f} s)")
     return 0
 
