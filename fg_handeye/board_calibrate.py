@@ -22,13 +22,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from .camera import MODELS, Intrinsics, make_lens
+from .camera import Intrinsics, make_lens
 from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError
 from .geometry import adjoint, log_se3, inv_T
 from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, refine_board
-from .noise import chi2_quantile, fit_test, pose_covariance
-from .projection import CameraModel, camera_model, jacobians
+from .noise import fit_test, pose_covariance, prior_information
+from .projection import CameraModel, board_jacobians, camera_model
 from .result import Calibration, InitialEstimate, StationResult
 from .target import board_stations
 from .unknowns import joint_layout
@@ -63,12 +63,11 @@ class _Board:
 
     def free(self) -> NDArray[np.bool_]:
         """Over the board layout: which parameters are estimated."""
-        lay = joint_layout(self.model.lens_names, board=True)
-        keep = np.ones(lay.size, dtype=bool)
-        if self.prior_sigma is not None:
-            cam = np.r_[lay.indices("intrinsics"), lay.indices("lens")]
-            keep[cam] = self.prior_sigma > 0
-        return keep
+        return prior_information(joint_layout(self.model.lens_names, board=True), self.prior_sigma)[0]
+
+    def prior_info(self) -> Array | None:
+        """Information of the camera's prior on the :meth:`free` parameters, or None."""
+        return prior_information(joint_layout(self.model.lens_names, board=True), self.prior_sigma)[1]
 
     def problem(self, sigma: float, cov_w_T_m: Array | None) -> BoardProblem:
         return BoardProblem(w_T_m=self.w_T_m, corners_uv=self.uv, corners_target=self.pts, corner_ids=self.ids,
@@ -148,18 +147,10 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     est = ref.estimate
     n = len(b.idx)
     lay_free = b.free()
-    rows_pix, blocks = [], []
+    rows_pix = []
     poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
     for i in range(n):
-        w_p = b.pts[i] @ est.w_T_t[:3, :3].T + est.w_T_t[:3, 3]
-        Wm = np.repeat(poses[i][None], len(w_p), axis=0)
-        J, Bp = jacobians(Wm, est.m_T_c, est.K, w_p, b.model)
-        lay = b.model.layout
-        Jb = np.zeros((len(w_p), 2, lay.size + 3))
-        Jb[:, :, :lay.slice("point").start] = J[:, :, :lay.slice("point").start]
-        d_board = np.einsum("ij,njk->nik", est.w_T_t[:3, :3],
-                            np.concatenate([-_skew(b.pts[i]), np.broadcast_to(np.eye(3), (len(w_p), 3, 3))], axis=2))
-        Jb[:, :, lay.slice("point").start:] = np.einsum("nap,npk->nak", J[:, :, lay.slice("point")], d_board)
+        Jb, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
         rows_pix.append((i, Jb[:, :, lay_free].reshape(-1, int(lay_free.sum())), Bp.reshape(-1, 6)))
     p = int(lay_free.sum())
     N_obs = sum(r[1].shape[0] for r in rows_pix)
@@ -182,7 +173,7 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     for i in range(n):
         Aw[N_obs + 6 * i:N_obs + 6 * i + 6] = Linv[i] @ A[N_obs + 6 * i:N_obs + 6 * i + 6]
     N = Aw.T @ Aw
-    pi = _prior_info(b)
+    pi = b.prior_info()
     if pi is not None:
         N[6 * n:, 6 * n:] += pi
     Ninv = np.linalg.inv(N)
@@ -201,24 +192,6 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     rot2 = float(np.sum(d[:, :3] ** 2) / max(r_rot, 1e-9))
     tra2 = float(np.sum(d[:, 3:] ** 2) / max(r_tra, 1e-9))
     return math.sqrt(sigma2), math.sqrt(max(rot2, ROBOT_FLOOR[0] ** 2)), math.sqrt(max(tra2, ROBOT_FLOOR[1] ** 2)), r_pix
-
-
-def _skew(v: Array) -> Array:
-    from .projection import _skew as sk
-
-    return sk(v)
-
-
-def _prior_info(b: _Board) -> Array | None:
-    free = b.free()
-    lay = joint_layout(b.model.lens_names, board=True)
-    info = np.zeros(lay.size)
-    cam = np.r_[lay.indices("intrinsics"), lay.indices("lens")]
-    s = b.prior_sigma
-    with np.errstate(divide="ignore"):
-        info[cam] = np.where(np.isfinite(s) & (s > 0), 1.0 / np.maximum(s, 1e-300) ** 2, 0.0)
-    info = info[free]
-    return np.diag(info) if np.any(info > 0) else None
 
 
 def calibrate_board(ds: Dataset, params: Params = Params()) -> Calibration:

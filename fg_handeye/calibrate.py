@@ -18,14 +18,13 @@ from numpy.typing import NDArray
 
 from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_motions, classify_motions, solve,
                           translation_tolerance)
-from .dataset import Dataset, Intrinsics, Setup, moving_frame
+from .dataset import Dataset, Intrinsics, moving_frame
 from .consistency import explain_misfit
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
-from .geometry import adjoint
 from .projection import PINHOLE, CameraModel, camera_model, jacobians, project
 from .camera import undistort_pixels
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .noise import (FIT_TEST_ALPHA, chi2_quantile, fit_test, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
+from .noise import (FIT_TEST_ALPHA, chi2_quantile, prior_information, fit_test, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
                     station_covariance, whiten)
 from .observability import information, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
@@ -209,23 +208,11 @@ class _Capture:
         """Indices (in the model's layout) of the parameters the data estimate: not the camera
         entries held fixed (a camera without ``sigma``, a zero ``sigma``, a coefficient not
         estimated)."""
-        keep = np.ones(self.layout.size, dtype=bool)
-        _, sig = self.camera_prior()
-        if sig is not None:
-            cam = np.r_[self.layout.indices("intrinsics"), self.layout.indices("lens")]
-            keep[cam] = sig > 0
-        return np.flatnonzero(keep)
+        return np.flatnonzero(prior_information(self.layout, self.camera_prior()[1])[0])
 
     def prior_info(self) -> Array | None:
         """Information (absolute units) of the priors on the :attr:`free` parameters, or None."""
-        _, sig = self.camera_prior()
-        if sig is None or not np.any(np.isfinite(sig) & (sig > 0)):
-            return None
-        info = np.zeros(self.layout.size)
-        cam = np.r_[self.layout.indices("intrinsics"), self.layout.indices("lens")]
-        with np.errstate(divide="ignore"):
-            info[cam] = np.where(np.isfinite(sig) & (sig > 0), 1.0 / np.maximum(sig, 1e-300) ** 2, 0.0)
-        return np.diag(info[self.free])
+        return prior_information(self.layout, self.camera_prior()[1])[1]
 
     @property
     def has_priors(self) -> bool:

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from .errors import DegenerateMotionError, OptimizationError
 from . import camera as camera_models
+from .geometry import adjoint, skew
 from .projection import PINHOLE, CameraModel, camera_points, project
 
 log = logging.getLogger(__name__)
@@ -151,8 +152,8 @@ def _custom_projection(uv: Array, noise, kx: int, model: CameraModel):  # noqa: 
             R_T = T[:3, :3]
             m_p = X[:3, :3].T @ (P - X[:3, 3])
             cp = c_p[0]
-            dX = R_T.T @ np.hstack([_skew(m_p), -np.eye(3)])
-            dT = np.hstack([_skew(cp), -np.eye(3)])
+            dX = R_T.T @ np.hstack([skew(m_p), -np.eye(3)])
+            dT = np.hstack([skew(cp), -np.eye(3)])
             dP = (X[:3, :3] @ R_T).T
             full = np.zeros((2, model.size))
             full[:, :5] = J_K[0]
@@ -167,10 +168,6 @@ def _custom_projection(uv: Array, noise, kx: int, model: CameraModel):  # noqa: 
         return uv_hat - uv
 
     return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_P, KEY_K]), error)
-
-
-def _skew(w: Array) -> Array:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
 def _build(problem: Problem, est: Estimate) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
@@ -228,21 +225,6 @@ def reproject(w_T_m: Array, est: Estimate, model: CameraModel = PINHOLE) -> tupl
     return project(poses, est.m_T_c, est.K, est.w_p, model)
 
 
-def _joint_covariance(marginals: gtsam.Marginals, model: CameraModel) -> Array:
-    """The joint covariance in the model's layout: hand-eye, camera (intrinsics + lens), point."""
-    keys = [KEY_T, KEY_K, KEY_P]
-    lay = model.layout
-    dims = [lay.block("hand_eye").size, model.size, lay.block("point").size]
-    kv = gtsam.KeyVector(keys)
-    jm = marginals.jointMarginalCovariance(kv)
-    out = np.zeros((lay.size, lay.size))
-    off = np.cumsum([0] + dims)
-    for a, ka in enumerate(keys):
-        for b, kb in enumerate(keys):
-            out[off[a]:off[a + 1], off[b]:off[b + 1]] = jm.at(ka, kb)
-    return 0.5 * (out + out.T)
-
-
 def covariance_at(problem: Problem, est: Estimate) -> Array:
     """Joint covariance (in the model's layout) of [hand-eye, camera, point] of ``problem`` linearised at
     ``est``; at the true values this is the Cramer-Rao bound of the capture (METHOD.md).
@@ -253,21 +235,71 @@ def covariance_at(problem: Problem, est: Estimate) -> Array:
         The information matrix is singular (the capture does not determine every unknown).
     """
     graph, values = _build(problem, est)
-    return _marginals(graph, values, problem.camera_model)
+    return _point_covariance(graph, values, problem.camera_model)
 
 
-def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, model: CameraModel) -> Array:
+def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int], dims: list[int],
+               transform: Array | None = None) -> Array:
+    """The joint marginal covariance of ``keys`` (of sizes ``dims``, stacked in that order),
+    optionally mapped to other tangents (``M C M^T``), checked positive definite.
+
+    Raises
+    ------
+    DegenerateMotionError
+        The information matrix is singular, or the covariance not positive definite.
+    """
     try:
-        marginals = gtsam.Marginals(graph, values)
-        cov = _joint_covariance(marginals, model)
+        jm = gtsam.Marginals(graph, values).jointMarginalCovariance(gtsam.KeyVector(keys))
+        size = int(sum(dims))
+        out = np.zeros((size, size))
+        off = np.cumsum([0] + list(dims))
+        for a, ka in enumerate(keys):
+            for b, kb in enumerate(keys):
+                out[off[a]:off[a + 1], off[b]:off[b + 1]] = jm.at(ka, kb)
     except (RuntimeError, IndexError) as e:  # "Indeterminate linear system" on a singular graph
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise DegenerateMotionError(
             f"the capture does not determine every unknown (singular information matrix: {first})") from e
-    if not np.all(np.isfinite(cov)) or np.any(np.linalg.eigvalsh(cov) <= 0):
+    if transform is not None:
+        out = transform @ out @ transform.T
+    out = 0.5 * (out + out.T)
+    if not np.all(np.isfinite(out)) or np.any(np.linalg.eigvalsh(out) <= 0):
         raise DegenerateMotionError("the capture does not determine every unknown "
                                     "(the covariance is not positive definite)")
-    return cov
+    return out
+
+
+def _point_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, model: CameraModel) -> Array:
+    """The joint covariance in the model's layout: hand-eye, camera (intrinsics + lens), point."""
+    lay = model.layout
+    return _marginals(graph, values, [KEY_T, KEY_K, KEY_P],
+                      [lay.block("hand_eye").size, model.size, lay.block("point").size])
+
+
+def _optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+              params: Params) -> tuple[gtsam.Values, list[float], int, float]:
+    """Levenberg-Marquardt: the result, the graph error at the start and after each iteration,
+    the iterations and the final error.
+
+    Raises
+    ------
+    OptimizationError
+        LM ended with a larger error than it started with (or a non-finite one).
+    """
+    lm_params = gtsam.LevenbergMarquardtParams()
+    lm_params.setMaxIterations(params.max_iterations)
+    lm_params.setRelativeErrorTol(params.relative_error_tol)
+    lm_params.setAbsoluteErrorTol(params.absolute_error_tol)
+    errors: list[float] = [float(graph.error(values))]
+    lm_params.iterationHook = lambda it, e_before, e_after: errors.append(float(e_after))
+    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params)
+    result = optimizer.optimize()
+    iterations = int(optimizer.iterations())
+    final = float(graph.error(result))
+    if not math.isfinite(final) or final > errors[0] * (1 + 1e-9) + 1e-12:
+        raise OptimizationError(f"the refinement diverged: graph error {errors[0]:.6g} at the start, "
+                                f"{final:.6g} at the end")
+    return result, errors, iterations, final
 
 
 def refine(problem: Problem, start: Estimate, params: Params = Params(), *,
@@ -290,19 +322,7 @@ def refine(problem: Problem, start: Estimate, params: Params = Params(), *,
                                     f"{int(np.sum(z0 <= 0))} station(s)")
     t0 = time.perf_counter()
     graph, values = _build(problem, start)
-    lm_params = gtsam.LevenbergMarquardtParams()
-    lm_params.setMaxIterations(params.max_iterations)
-    lm_params.setRelativeErrorTol(params.relative_error_tol)
-    lm_params.setAbsoluteErrorTol(params.absolute_error_tol)
-    errors: list[float] = [float(graph.error(values))]
-    lm_params.iterationHook = lambda it, e_before, e_after: errors.append(float(e_after))
-    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params)
-    result = optimizer.optimize()
-    iterations = int(optimizer.iterations())
-    final = float(graph.error(result))
-    if not math.isfinite(final) or final > errors[0] * (1 + 1e-9) + 1e-12:
-        raise OptimizationError(f"the refinement diverged: graph error {errors[0]:.6g} at the start, "
-                                f"{final:.6g} at the end")
+    result, errors, iterations, final = _optimize(graph, values, params)
     est = _read(result, n, problem.cov_w_T_m is not None, problem.camera_model)
     uv_hat, z = reproject(problem.w_T_m, est, problem.camera_model)
     if np.any(z <= 0):
@@ -310,7 +330,7 @@ def refine(problem: Problem, start: Estimate, params: Params = Params(), *,
                                 f"{int(np.sum(z <= 0))} station(s)")
     t1 = time.perf_counter()
     size = problem.camera_model.layout.size
-    cov = _marginals(graph, result, problem.camera_model) if covariance else np.full((size, size), np.nan)
+    cov = _point_covariance(graph, result, problem.camera_model) if covariance else np.full((size, size), np.nan)
     t2 = time.perf_counter()
     converged = iterations < params.max_iterations
     return Refinement(estimate=est, covariance=cov, residuals_px=problem.uv_px - uv_hat,
@@ -386,9 +406,9 @@ def _board_corner(uv: Array, p_t: Array, noise, kx: int, model: CameraModel):  #
                 names = lens.model.COEFFICIENTS
                 for k, name in enumerate(model.lens_names):
                     full[:, 5 + k] = J_c[0][:, names.index(name)]
-            H[0] = J_p @ (R_T.T @ np.hstack([_skew(m_p), -np.eye(3)]))
-            H[1] = J_p @ np.hstack([_skew(c_p[0]), -np.eye(3)])
-            H[2] = J_p @ (R_wc.T @ B[:3, :3] @ np.hstack([-_skew(p_t), np.eye(3)]))
+            H[0] = J_p @ (R_T.T @ np.hstack([skew(m_p), -np.eye(3)]))
+            H[1] = J_p @ np.hstack([skew(c_p[0]), -np.eye(3)])
+            H[2] = J_p @ (R_wc.T @ B[:3, :3] @ np.hstack([-skew(p_t), np.eye(3)]))
             H[3] = full
         return uv_hat - uv
 
@@ -455,42 +475,13 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
 
 
 def _board_covariance(graph, values, model: CameraModel, native: bool) -> Array:  # noqa: ANN001
-    lay = model.layout
-    size = lay.size + 3   # the board's pose (6) instead of the point (3)
-    try:
-        marginals = gtsam.Marginals(graph, values)
-        keys = [KEY_T, KEY_K, KEY_B]
-        dims = [6, model.size, 6]
-        jm = marginals.jointMarginalCovariance(gtsam.KeyVector(keys))
-        out = np.zeros((size, size))
-        off = np.cumsum([0] + dims)
-        for a, ka in enumerate(keys):
-            for b, kb in enumerate(keys):
-                out[off[a]:off[a + 1], off[b]:off[b + 1]] = jm.at(ka, kb)
-    except (RuntimeError, IndexError) as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise DegenerateMotionError(
-            f"the capture does not determine every unknown (singular information matrix: {first})") from e
+    """The joint covariance of hand-eye, camera and the board's ``w_T_target``."""
+    dims = [6, model.size, 6]
+    M = None
     if native:  # B is target_T_w: w_T_target = inv(B Exp(xi)) = inv(B) Exp(-Ad_B xi)
-        B = values.atPose3(KEY_B).matrix()
-        M = np.eye(size)
-        M[-6:, -6:] = -_adjoint(B)
-        out = M @ out @ M.T
-    out = 0.5 * (out + out.T)
-    if not np.all(np.isfinite(out)) or np.any(np.linalg.eigvalsh(out) <= 0):
-        raise DegenerateMotionError("the capture does not determine every unknown "
-                                    "(the covariance is not positive definite)")
-    return out
-
-
-def _adjoint(T: Array) -> Array:
-    """SE(3) adjoint in GTSAM's [rot; trans] order."""
-    R, t = T[:3, :3], T[:3, 3]
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[3:, 3:] = R
-    A[3:, :3] = _skew(t) @ R
-    return A
+        M = np.eye(sum(dims))
+        M[-6:, -6:] = -adjoint(values.atPose3(KEY_B).matrix())
+    return _marginals(graph, values, [KEY_T, KEY_K, KEY_B], dims, M)
 
 
 def board_reproject(problem: BoardProblem, est: BoardEstimate) -> tuple[Array, ...]:
@@ -510,19 +501,7 @@ def refine_board(problem: BoardProblem, start: BoardEstimate, params: Params = P
     """Levenberg-Marquardt on a board graph, then (if ``covariance``) the joint marginal."""
     t0 = time.perf_counter()
     graph, values = _build_board(problem, start)
-    lm_params = gtsam.LevenbergMarquardtParams()
-    lm_params.setMaxIterations(params.max_iterations)
-    lm_params.setRelativeErrorTol(params.relative_error_tol)
-    lm_params.setAbsoluteErrorTol(params.absolute_error_tol)
-    errors: list[float] = [float(graph.error(values))]
-    lm_params.iterationHook = lambda it, e_before, e_after: errors.append(float(e_after))
-    optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, lm_params)
-    result = optimizer.optimize()
-    iterations = int(optimizer.iterations())
-    final = float(graph.error(result))
-    if not math.isfinite(final) or final > errors[0] * (1 + 1e-9) + 1e-12:
-        raise OptimizationError(f"the refinement diverged: graph error {errors[0]:.6g} at the start, "
-                                f"{final:.6g} at the end")
+    result, errors, iterations, final = _optimize(graph, values, params)
     n = len(problem.w_T_m)
     poses = (np.stack([result.atPose3(_key_x(i)).matrix() for i in range(n)])
              if problem.cov_w_T_m is not None else None)

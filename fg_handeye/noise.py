@@ -42,6 +42,24 @@ def pose_covariance(setup, base_T_flange: Array, rotation_rad: float, translatio
     return Ad @ sig @ np.swapaxes(Ad, 1, 2)
 
 
+def prior_information(layout, sigma: Array | None) -> tuple[NDArray[np.bool_], Array | None]:
+    """Which parameters of ``layout`` the data estimate, and the information (absolute units) of
+    the camera's prior on them (None where there is none).
+
+    ``sigma`` (the camera vector's prior std-devs, intrinsics then lens, or None: no prior
+    factor): 0 holds an entry fixed, ``inf`` estimates it without a prior."""
+    free = np.ones(layout.size, dtype=bool)
+    if sigma is None:
+        return free, None
+    cam = np.r_[layout.indices("intrinsics"), layout.indices("lens")]
+    free[cam] = sigma > 0
+    info = np.zeros(layout.size)
+    with np.errstate(divide="ignore"):
+        info[cam] = np.where(np.isfinite(sigma) & (sigma > 0), 1.0 / np.maximum(sigma, 1e-300) ** 2, 0.0)
+    info = info[free]
+    return free, (np.diag(info) if np.any(info > 0) else None)
+
+
 def station_covariance(sigma_px: float, R: Array | None, n: int) -> Array:
     """(n, 2, 2) pixel covariance of each station: ``sigma^2 I + R_i`` [px^2]."""
     C = np.broadcast_to(np.eye(2) * sigma_px**2, (n, 2, 2)).copy()

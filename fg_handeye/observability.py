@@ -19,7 +19,7 @@ from .dataset import Dataset, Setup, moving_frame
 from .errors import InvalidInputError
 from .projection import PINHOLE, CameraModel, camera_points, jacobians
 from .result import Calibration
-from .unknowns import Layout, block_indices, kind_of, unit_names, user_units
+from .unknowns import Layout, block_indices, kind_of, user_units
 
 Array = NDArray[np.float64]
 

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from . import camera
 from .camera import INTRINSICS_NAMES, Lens, LensModel, make_lens
+from .geometry import skew
 from .unknowns import Layout, joint_layout
 
 Array = NDArray[np.float64]
@@ -94,15 +95,6 @@ def project(w_T_m: Array, m_T_c: Array, cal: Array, w_p: Array, model: CameraMod
     return camera.project(c_p, cal[:5], model.lens(cal)), c_p[:, 2]
 
 
-def _skew(v: Array) -> Array:
-    """(n, 3, 3) cross-product matrices of (n, 3) vectors."""
-    S = np.zeros(v.shape[:-1] + (3, 3))
-    S[..., 0, 1], S[..., 0, 2] = -v[..., 2], v[..., 1]
-    S[..., 1, 0], S[..., 1, 2] = v[..., 2], -v[..., 0]
-    S[..., 2, 0], S[..., 2, 1] = -v[..., 1], v[..., 0]
-    return S
-
-
 def jacobians(w_T_m: Array, m_T_c: Array, cal: Array, w_p: Array,
               model: CameraModel = PINHOLE) -> tuple[Array, Array]:
     """Analytic Jacobians of every station's pixel: ``J (n, 2, L)`` by the joint unknowns in the
@@ -122,7 +114,7 @@ def jacobians(w_T_m: Array, m_T_c: Array, cal: Array, w_p: Array,
     lay = model.layout
     J = np.zeros((n, 2, lay.size))
     eye = np.broadcast_to(np.eye(3), (n, 3, 3))
-    d_he = np.concatenate([_skew(c_p), -eye], axis=2)                        # (n, 3, 6)
+    d_he = np.concatenate([skew(c_p), -eye], axis=2)                        # (n, 3, 6)
     J[:, :, lay.slice("hand_eye")] = J_p @ d_he
     J[:, :, lay.slice("intrinsics")] = J_K
     if lens is not None:
@@ -130,5 +122,21 @@ def jacobians(w_T_m: Array, m_T_c: Array, cal: Array, w_p: Array,
         J[:, :, lay.slice("lens")] = J_c[:, :, cols]
     R_wc = w_T_m[:, :3, :3] @ R_c
     J[:, :, lay.slice("point")] = J_p @ np.swapaxes(R_wc, 1, 2)
-    d_pose = np.einsum("ji,njk->nik", R_c, np.concatenate([_skew(m_p), -eye], axis=2))
+    d_pose = np.einsum("ji,njk->nik", R_c, np.concatenate([skew(m_p), -eye], axis=2))
     return J, J_p @ d_pose
+
+
+def board_jacobians(w_T_m: Array, m_T_c: Array, cal: Array, w_T_t: Array, p_t: Array,
+                    model: CameraModel = PINHOLE) -> tuple[Array, Array]:
+    """:func:`jacobians` of one station's board corners ``p_t (k, 3)`` (target frame): ``J (k, 2,
+    L)`` in the board layout (hand-eye, camera, the board's right tangent ``[rot; trans]``) and
+    ``B (k, 2, 6)`` by the station's pose (``w_T_m`` (4, 4)).  The board ``w_T_t Exp(b)`` moves a
+    corner's world point by ``R_t (-[p_t]x db + db_t)``."""
+    p_t = np.asarray(p_t, dtype=np.float64)
+    w_p = p_t @ w_T_t[:3, :3].T + w_T_t[:3, 3]
+    J, B = jacobians(np.repeat(np.asarray(w_T_m)[None], len(p_t), axis=0), m_T_c, cal, w_p, model)
+    pt = model.layout.slice("point")
+    eye = np.broadcast_to(np.eye(3), (len(p_t), 3, 3))
+    d_board = np.einsum("ij,njk->nik", w_T_t[:3, :3], np.concatenate([-skew(p_t), eye], axis=2))
+    Jb = np.concatenate([J[:, :, :pt.start], np.einsum("nap,npk->nak", J[:, :, pt], d_board)], axis=2)
+    return Jb, B

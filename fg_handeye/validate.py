@@ -25,7 +25,7 @@ from .camera import project
 from .dataset import Dataset, moving_frame
 from .errors import DegenerateMotionError, HandEyeError
 from .noise import pose_covariance
-from .projection import CameraModel, camera_points, jacobians
+from .projection import CameraModel, board_jacobians, camera_points, jacobians
 from .result import Calibration
 from .unknowns import kind_of
 
@@ -102,14 +102,7 @@ def _predict(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array
         p_t = ds.target.points_target(st.corners[:, 0].astype(int))
         w_p = p_t @ cal.w_T_target[:3, :3].T + cal.w_T_target[:3, 3]
         Wm = np.repeat(w_T_m, len(w_p), axis=0)
-        J, B = jacobians(Wm, cal.m_T_camera, K, w_p, model)
-        lay = model.layout
-        pstart = lay.slice("point").start
-        from .projection import _skew
-
-        d_board = np.einsum("ij,njk->nik", cal.w_T_target[:3, :3],
-                            np.concatenate([-_skew(p_t), np.broadcast_to(np.eye(3), (len(p_t), 3, 3))], axis=2))
-        Jt = np.concatenate([J[:, :, :pstart], np.einsum("nap,npk->nak", J[:, :, lay.slice("point")], d_board)], axis=2)
+        Jt, B = board_jacobians(w_T_m[0], cal.m_T_camera, K, cal.w_T_target, p_t, model)
         uv_obs = st.corners[:, 1:3]
         c_p = camera_points(Wm, cal.m_T_camera, w_p)
     else:
