@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from .errors import DegenerateMotionError, OptimizationError
 from . import camera as camera_models
 from .geometry import adjoint, skew
-from .projection import PINHOLE, CameraModel, camera_points, project
+from .projection import PINHOLE, CameraModel, camera_points, jacobians, project
 
 log = logging.getLogger(__name__)
 
@@ -131,40 +131,29 @@ _CALIBRATIONS = {
 }
 
 
+def _pixel(X: Array, T: Array, C: Array, w_p: Array, model: CameraModel, jac: bool):  # noqa: ANN202
+    """One pixel of the world point ``w_p`` through ``Camera(X * T)`` with camera vector ``C``, and
+    (if ``jac``) its Jacobians by X, T (right perturbations, ``[rot; trans]``), ``w_p`` and C:
+    :func:`projection.jacobians`, analytic, checked against finite differences."""
+    uv_hat, _ = project(X[None], T, C, w_p, model)
+    if not jac:
+        return uv_hat[0], None
+    J, B = jacobians(X[None], T, C, w_p, model)
+    lay = model.layout
+    cam = slice(lay.slice("intrinsics").start, lay.slice("point").start)
+    return uv_hat[0], (B[0], J[0][:, lay.slice("hand_eye")], J[0][:, lay.slice("point")], J[0][:, cam])
+
+
 def _custom_projection(uv: Array, noise, kx: int, model: CameraModel):  # noqa: ANN001, ANN202
-    """``project(P in Camera(X * T)) - uv`` for any lens of ``camera.py``, with analytic Jacobians:
-    with right perturbations ``X Exp(a)``, ``T Exp(b)`` (``[rot; trans]``), the camera point
-    ``c_p = T^-1 X^-1 P`` moves by ``R_T^T [m_p]x da - R_T^T da_t``, ``[c_p]x db - db_t`` and
-    ``R_wc^T dP`` (``m_p = X^-1 P``)."""
+    """``project(P in Camera(X * T)) - uv`` for any lens of ``camera.py`` (:func:`_pixel`)."""
     uv = np.asarray(uv, dtype=np.float64)
 
     def error(this, values, H):  # noqa: ANN001, ANN202
-        X = values.atPose3(kx).matrix()
-        T = values.atPose3(KEY_T).matrix()
         P = np.asarray(values.atPoint3(KEY_P), dtype=np.float64)
-        C = np.asarray(values.atVector(KEY_K), dtype=np.float64)
-        c_p = camera_points(X[None], T, P)
-        lens = model.lens(C)
-        uv_hat = camera_models.project(c_p, C[:5], lens)[0]
+        uv_hat, jac = _pixel(values.atPose3(kx).matrix(), values.atPose3(KEY_T).matrix(),
+                             np.asarray(values.atVector(KEY_K), dtype=np.float64), P, model, H is not None)
         if H is not None:
-            J_p, J_K, J_c = camera_models.project_jacobians(c_p, C[:5], lens)
-            J_p = J_p[0]
-            R_T = T[:3, :3]
-            m_p = X[:3, :3].T @ (P - X[:3, 3])
-            cp = c_p[0]
-            dX = R_T.T @ np.hstack([skew(m_p), -np.eye(3)])
-            dT = np.hstack([skew(cp), -np.eye(3)])
-            dP = (X[:3, :3] @ R_T).T
-            full = np.zeros((2, model.size))
-            full[:, :5] = J_K[0]
-            if lens is not None:
-                names = lens.model.COEFFICIENTS
-                for k, name in enumerate(model.lens_names):
-                    full[:, 5 + k] = J_c[0][:, names.index(name)]
-            H[0] = J_p @ dX
-            H[1] = J_p @ dT
-            H[2] = J_p @ dP
-            H[3] = full
+            H[0], H[1], H[2], H[3] = jac
         return uv_hat - uv
 
     return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_P, KEY_K]), error)
@@ -380,36 +369,19 @@ class BoardRefinement:
 
 
 def _board_corner(uv: Array, p_t: Array, noise, kx: int, model: CameraModel):  # noqa: ANN001, ANN202
-    """``project(Camera(X * T), B * p_t) - uv`` with analytic Jacobians (right perturbations;
-    the board ``B = w_T_target`` moves the world point by ``R_B (-[p_t]x db + db_t)``)."""
+    """``project(Camera(X * T), B * p_t) - uv`` (:func:`_pixel`); the board ``B = w_T_target``
+    (right perturbation) moves the world point by ``R_B (-[p_t]x db + db_t)``."""
     uv = np.asarray(uv, dtype=np.float64)
     p_t = np.asarray(p_t, dtype=np.float64)
 
     def error(this, values, H):  # noqa: ANN001, ANN202
-        X = values.atPose3(kx).matrix()
-        T = values.atPose3(KEY_T).matrix()
         B = values.atPose3(KEY_B).matrix()
-        C = np.asarray(values.atVector(KEY_K), dtype=np.float64)
         w_p = B[:3, :3] @ p_t + B[:3, 3]
-        c_p = camera_points(X[None], T, w_p)
-        lens = model.lens(C)
-        uv_hat = camera_models.project(c_p, C[:5], lens)[0]
+        uv_hat, jac = _pixel(values.atPose3(kx).matrix(), values.atPose3(KEY_T).matrix(),
+                             np.asarray(values.atVector(KEY_K), dtype=np.float64), w_p, model, H is not None)
         if H is not None:
-            J_p, J_K, J_c = camera_models.project_jacobians(c_p, C[:5], lens)
-            J_p = J_p[0]
-            R_T = T[:3, :3]
-            R_wc = X[:3, :3] @ R_T
-            m_p = X[:3, :3].T @ (w_p - X[:3, 3])
-            full = np.zeros((2, model.size))
-            full[:, :5] = J_K[0]
-            if lens is not None:
-                names = lens.model.COEFFICIENTS
-                for k, name in enumerate(model.lens_names):
-                    full[:, 5 + k] = J_c[0][:, names.index(name)]
-            H[0] = J_p @ (R_T.T @ np.hstack([skew(m_p), -np.eye(3)]))
-            H[1] = J_p @ np.hstack([skew(c_p[0]), -np.eye(3)])
-            H[2] = J_p @ (R_wc.T @ B[:3, :3] @ np.hstack([-skew(p_t), np.eye(3)]))
-            H[3] = full
+            H[0], H[1], J_w, H[3] = jac
+            H[2] = J_w @ B[:3, :3] @ np.hstack([-skew(p_t), np.eye(3)])
         return uv_hat - uv
 
     return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_B, KEY_K]), error)

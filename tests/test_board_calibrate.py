@@ -89,3 +89,23 @@ def test_the_real_capture_calibrates(tmp_path, capsys):
     assert 0.08 < cal.pixel_sigma < 0.2
     assert 0.1 < np.degrees(cal.robot_sigma_estimated[0]) < 0.5 and 0.1e-3 < cal.robot_sigma_estimated[1] < 1e-3
     assert cal.lens.coefficients[0] == pytest.approx(-0.28, abs=0.02)       # MATLAB's k1: -0.2818
+
+
+def test_the_custom_board_factor_agrees_with_the_native_one():
+    """The per-corner custom factor (any lens) and GTSAM's C++ path (Cal3DS2 corners tied to the
+    board by ReferenceFrameFactor) give the same bound at the truth: measured 1e-4 relative, the
+    native path's 1 um rigidity."""
+    from fg_handeye import board_calibrate as bc
+    from fg_handeye import graph
+    from fg_handeye.camera import MODELS, make_lens
+    from fg_handeye.projection import CameraModel
+
+    ds, truth = simulate_board(seed=1, n_stations=10, sigma_px=0.5)
+    b = bc._board(ds)
+    est = graph.BoardEstimate(m_T_c=truth.m_T_camera, w_T_t=truth.w_T_target,
+                              K=b.model.vector(truth.intrinsics.vector(), make_lens("plumb_bob", truth.distortion)))
+    native = graph.board_covariance_at(b.problem(0.5, None), est)
+    custom = CameraModel(MODELS["plumb_bob"], ("k1", "k2", "p1", "p2"), "custom")
+    other = graph.board_covariance_at(replace(b.problem(0.5, None), camera_model=custom), est)
+    d = np.sqrt(np.diag(native))
+    assert np.max(np.abs(native - other) / np.outer(d, d)) < 1e-3
