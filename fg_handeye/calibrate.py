@@ -220,16 +220,17 @@ class _Capture:
         then the optimum depends on the pixel sigma."""
         return self.cov_w_T_m is not None or self.prior_info() is not None
 
-    def jacobians(self, est: Estimate) -> Array:
-        """(n, 2, p) pixel Jacobians by the free parameters, at the commanded poses."""
-        return jacobians(self.w_T_m, est.m_T_c, est.K, est.w_p, self.model)[0][:, :, self.free]
+    def linearise(self, est: Estimate) -> tuple[Array, Array | None]:
+        """At the commanded poses: ``(n, 2, p)`` pixel Jacobians by the free parameters, and
+        ``(n, 2, 2)`` the robot's pose noise carried into each pixel [px^2] (None without it);
+        one call of :func:`projection.jacobians` gives both."""
+        J, B = jacobians(self.w_T_m, est.m_T_c, est.K, est.w_p, self.model)
+        R = None if self.cov_w_T_m is None else pose_noise_in_pixels(B, self.cov_w_T_m)
+        return J[:, :, self.free], R
 
     def pose_noise(self, est: Estimate) -> Array | None:
         """(n, 2, 2) the robot's pose noise carried into each pixel [px^2], or None."""
-        if self.cov_w_T_m is None:
-            return None
-        B = jacobians(self.w_T_m, est.m_T_c, est.K, est.w_p, self.model)[1]
-        return pose_noise_in_pixels(B, self.cov_w_T_m)
+        return self.linearise(est)[1] if self.cov_w_T_m is not None else None
 
     def commanded_residuals(self, est: Estimate) -> Array:
         """Observed minus reprojected at the commanded poses (the reduced model's residuals)."""
@@ -240,8 +241,9 @@ class _Capture:
                     estimated: bool) -> NDArray[np.bool_]:
         """Deleted-residual outlier test of every used station at a fit on ``mask``, whitened by
         each station's covariance (pixel noise ``sigma`` plus the robot's pose noise)."""
-        C = station_covariance(sigma, self.pose_noise(est), len(self.uv))
-        Jw, rw = whiten(self.jacobians(est), self.commanded_residuals(est), C)
+        J, R = self.linearise(est)
+        C = station_covariance(sigma, R, len(self.uv))
+        Jw, rw = whiten(J, self.commanded_residuals(est), C)
         return deleted_residual_inliers(Jw, rw, mask, len(self.free), None if estimated else 1.0,
                                         self.prior_info())
 
@@ -268,8 +270,8 @@ class _Capture:
     def pixel_redundancy(self, est: Estimate, mask: NDArray[np.bool_], sigma: float) -> float:
         """The share of the residual degrees of freedom that the pixels of ``mask`` keep (after
         the free poses and the priors took theirs): ``noise.pixel_redundancy``."""
-        C = station_covariance(sigma, self.pose_noise(est), len(self.uv))
-        return pixel_redundancy(self.jacobians(est), C, sigma, mask, self.prior_info())
+        J, R = self.linearise(est)
+        return pixel_redundancy(J, station_covariance(sigma, R, len(self.uv)), sigma, mask, self.prior_info())
 
     def residual_dof(self, mask: NDArray[np.bool_]) -> int:
         """``2 n - p``: measurements of the stations ``mask`` minus the free parameters."""
@@ -758,8 +760,9 @@ def _lens_score(cap: _Capture, pinhole: Calibration) -> tuple[float, float]:
     mask = np.array([s.used for s in pinhole.stations])[cap.index]
     K = model.vector(pinhole.intrinsics.vector(), None)
     est = Estimate(m_T_c=pinhole.m_T_camera, K=K, w_p=pinhole.w_p_point)
-    C = station_covariance(pinhole.pixel_sigma, lens_cap.pose_noise(est), len(cap.uv))
-    Jw, rw = whiten(lens_cap.jacobians(est)[mask], lens_cap.commanded_residuals(est)[mask], C[mask])
+    J, R = lens_cap.linearise(est)
+    C = station_covariance(pinhole.pixel_sigma, R, len(cap.uv))
+    Jw, rw = whiten(J[mask], lens_cap.commanded_residuals(est)[mask], C[mask])
     A = Jw.reshape(-1, Jw.shape[2])
     N = A.T @ A
     pi = lens_cap.prior_info()
