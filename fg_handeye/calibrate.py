@@ -9,6 +9,7 @@ plain least-squares refinement on the inliers, repeated until the inliers are st
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -24,12 +25,12 @@ from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, Opti
 from .projection import PINHOLE, CameraModel, camera_model, jacobians, project
 from .camera import undistort_pixels
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .noise import (FIT_TEST_ALPHA, chi2_quantile, prior_information, fit_test, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
+from .noise import (FIT_TEST_ALPHA, chi2_quantile, prior_information, fit_test, mixture_log_likelihood, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
                     station_covariance, whiten)
 from .observability import information, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
-from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start, f2_bound,
-                     deleted_residual_inliers)
+from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start, f2_bound, f_sf_even,
+                     deleted_residual_inliers, deleted_residual_statistics)
 
 log = logging.getLogger(__name__)
 
@@ -237,21 +238,36 @@ class _Capture:
         uv_hat, _ = project(self.w_T_m, est.m_T_c, est.K, est.w_p, self.model)
         return self.uv - uv_hat
 
+    def _whitened(self, est: Estimate, sigma: float) -> tuple[Array, Array]:
+        J, R = self.linearise(est)
+        return whiten(J, self.commanded_residuals(est), station_covariance(sigma, R, len(self.uv)))
+
     def inlier_test(self, est: Estimate, mask: NDArray[np.bool_], sigma: float,
                     estimated: bool) -> NDArray[np.bool_]:
         """Deleted-residual outlier test of every used station at a fit on ``mask``, whitened by
         each station's covariance (pixel noise ``sigma`` plus the robot's pose noise)."""
-        J, R = self.linearise(est)
-        C = station_covariance(sigma, R, len(self.uv))
-        Jw, rw = whiten(J, self.commanded_residuals(est), C)
+        Jw, rw = self._whitened(est, sigma)
         return deleted_residual_inliers(Jw, rw, mask, len(self.free), None if estimated else 1.0,
                                         self.prior_info())
+
+    def deleted_statistics(self, est: Estimate, mask: NDArray[np.bool_], sigma: float) -> Array:
+        """(n,) the whitened squared deleted residual of every used station at a fit on ``mask``."""
+        Jw, rw = self._whitened(est, sigma)
+        return deleted_residual_statistics(Jw, rw, mask, self.prior_info())
 
     def whitened_sq(self, est: Estimate, sigma: float) -> Array:
         """(n,) ``e_i^T C_i^{-1} e_i`` of the commanded residuals (chi-square, 2 dof, for an inlier)."""
         e = self.commanded_residuals(est)
         C = station_covariance(sigma, self.pose_noise(est), len(e))
         return np.einsum("na,nab,nb->n", e, np.linalg.inv(C), e)
+
+    def log_likelihood(self, est: Estimate, mask: NDArray[np.bool_], sigma: float) -> float:
+        """How well a fit on ``mask`` explains every used station, its outliers included
+        (:func:`noise.mixture_log_likelihood` at the commanded poses, pixel noise ``sigma`` plus
+        the robot's): the robust rounds' choice between consensus hypotheses."""
+        e = self.commanded_residuals(est)
+        return mixture_log_likelihood(e, station_covariance(sigma, self.pose_noise(est), len(e)), mask,
+                                      self.ds.image_size)
 
     def scale(self, est: Estimate, mask: NDArray[np.bool_]) -> float:
         """A robust pixel sigma from the commanded residuals of ``mask`` at a fit on (about) it."""
@@ -410,8 +426,8 @@ def _polisher(cap: _Capture, options: Options):  # noqa: ANN202
 
 
 def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: Array, nu: int,
-                      options: Options, timings: dict[str, float]) -> tuple[tuple[int, float], NDArray[np.bool_], _Final, ClosedForm]:
-    """One consensus hypothesis through the robust refinement; returns (score, inliers, final, start)."""
+                      options: Options, timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final, ClosedForm]:
+    """One consensus hypothesis through the robust refinement; returns (inliers, final, start)."""
     ds = cap.ds
     n = len(cap.uv)
     front = cand.depths_m > 0
@@ -437,6 +453,25 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
     # the rejection's sigma: the stated one unless the residuals are significantly larger (a too
     # small stated sigma must not turn good stations into outliers)
     mask = (cap.whitened_sq(est, cap.rejection_sigma(est, front)) <= CHI2_2DOF_BOUND) & front
+    mask, fin = _rounds(cap, mask, est, front, options, timings)
+    if fin.estimated and n <= LARGE_CAPTURE:
+        dropped = _masked_outliers(cap, mask, fin, options, timings)
+        if dropped is not None:
+            mask, fin = _rounds(cap, dropped, replace(fin.ref.estimate, w_T_m=None), front, options, timings)
+    cal = _assemble(cap, cand, fin, mask, [], timings)
+    undetermined = [d for d in weak_blocks(cal, ds.image_size) if d.undetermined]
+    if undetermined:
+        d = undetermined[0]
+        raise DegenerateMotionError(f"{ds.name}: the inliers of this start do not determine {d.description} "
+                                    f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
+    return mask, fin, cand
+
+
+def _rounds(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, front: NDArray[np.bool_], options: Options,
+            timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final]:
+    """Least squares on ``mask`` and the deleted-residual test of every station, until the inliers
+    are stable (or cycle: the last fit is kept)."""
+    ds = cap.ds
     seen: set[bytes] = set()
     for _ in range(MAX_REJECTION_ROUNDS):
         _check_enough(cap, mask)
@@ -447,17 +482,57 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
             new_mask = cap.inlier_test(fin.ref.estimate, mask, fin.sigma, True) & front
         else:
             new_mask = cap.inlier_test(fin.ref.estimate, mask, cap.rejection_sigma(fin.ref.estimate, mask), False) & front
-        if new_mask.tobytes() in seen:   # stable (or cycling: keep the last fit)
+        if new_mask.tobytes() in seen:
             break
         mask = new_mask
-    chi2 = float(np.sum(fin.ref.residuals_px**2) / fin.sigma**2)
-    cal = _assemble(cap, cand, fin, mask, [], timings)
-    undetermined = [d for d in weak_blocks(cal, ds.image_size) if d.undetermined]
-    if undetermined:
-        d = undetermined[0]
-        raise DegenerateMotionError(f"{ds.name}: the inliers of this start do not determine {d.description} "
-                                    f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
-    return (int(mask.sum()), -chi2), mask, fin, cand
+    return mask, fin
+
+
+#: the search for outliers that hide each other drops at most this many stations
+MAX_MASKED_OUTLIERS = 8
+
+
+def _masked_outliers(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
+                     timings: dict[str, float]) -> NDArray[np.bool_] | None:
+    r"""Outliers that hide each other where the pixel sigma is estimated (masking): each inflates
+    the sigma, and the deleted residual, that the test of the others uses, so one at a time none
+    is rejected.
+
+    A backward search: drop the inlier with the largest deleted residual, refit, repeat (up to
+    :data:`SUSPICIOUS_REJECTED` of the stations and :data:`MAX_MASKED_OUTLIERS`, while
+    :data:`MIN_DOF_FOR_REJECTION` degrees of freedom remain).  The ``k`` stations dropped after
+    step ``k`` are tested together as a mean shift (the outlier model with ``2 k`` extra
+    parameters): ``F = ((RSS_0 - RSS_k) / 2k) / (RSS_k / nu_k) ~ F(2k, nu_k)`` for good stations,
+    ``RSS`` the pixel residuals' sum of squares and ``nu_k`` their redundancy.  Its p-value is
+    Bonferroni-corrected for the ``C(n, k)`` sets of ``k`` stations the search could have
+    dropped (at ``k = 1`` the per-station test's :data:`REJECT_PROBABILITY`), and the most
+    significant ``k`` below that level is returned (``None``: no set of stations is an outlier).
+    The caller's rounds then test every station again, so a good station dropped on the way
+    comes back.
+    """
+    n = int(mask.sum())
+    steps = min(MAX_MASKED_OUTLIERS, int(SUSPICIOUS_REJECTED * n))
+    rss0 = float(np.sum(fin.ref.residuals_px**2))
+    cur, cur_fin = mask.copy(), fin
+    best, best_p = None, REJECT_PROBABILITY
+    for k in range(1, steps + 1):
+        stat = cap.deleted_statistics(cur_fin.ref.estimate, cur, cur_fin.sigma)
+        nxt = cur.copy()
+        nxt[int(np.argmax(np.where(cur, stat, -np.inf)))] = False
+        if cap.residual_dof(nxt) < MIN_DOF_FOR_REJECTION:
+            break
+        try:
+            f = _least_squares(cap, nxt, replace(cur_fin.ref.estimate, w_T_m=None), options, timings)
+        except HandEyeError:
+            break
+        rss = float(np.sum(f.ref.residuals_px**2))
+        nu = cap.pixel_redundancy(f.ref.estimate, nxt, f.sigma)
+        F = ((rss0 - rss) / (2 * k)) / max(rss / nu, 1e-300)
+        p = f_sf_even(F, 2 * k, nu) * math.comb(n, k) / n
+        if p < best_p:
+            best, best_p = nxt, p
+        cur, cur_fin = nxt, f
+    return best
 
 
 def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):  # noqa: ANN001, ANN202
@@ -666,8 +741,10 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
         # from each of the best few consensus hypotheses (one on large captures, whose closed
         # form is accurate): least squares on its consensus set, a Cauchy-loss refinement over
         # every station, chi-square rejection and least squares until the inliers are stable;
-        # keep the candidate with the most inliers (then the lowest chi-square)
-        best = None
+        # keep the candidate that explains every station best (inliers Gaussian at the sigma of its
+        # fit, outliers anywhere in the image): "most inliers" would prefer a hypothesis that keeps
+        # its outliers by estimating a sigma large enough for them
+        results = []
         failure: HandEyeError | None = None
         for cand in cons.starts[:None if n <= LARGE_CAPTURE else 1]:
             try:
@@ -675,14 +752,17 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
             except HandEyeError as e:
                 failure = failure or e
                 continue
-            if best is None or got[0] > best[0]:
-                best = got
+            results.append(got)
+        # the hypotheses ranked at one pixel sigma (the smallest any of them found): a sigma of
+        # each one's own would favour the one that keeps its outliers and inflates its sigma
+        sigma_c = min((r[1].sigma for r in results), default=1.0)
+        best = max(results, key=lambda r: cap.log_likelihood(r[1].ref.estimate, r[0], sigma_c), default=None)
         if best is None:
             raise DegenerateMotionError(
                 f"{ds.name}: no subset of the {n} stations explains the others ({nu} degrees of freedom): "
                 f"too little redundancy to tell outliers from good stations, or inconsistent data "
                 f"(last problem: {failure}); add stations, or use --no-robust to use every station") from failure
-        _, mask, fin, cf = best
+        mask, fin, cf = best
         # the result's "initial" is the plain closed form on the final inliers (the consensus
         # hypothesis may have been polished by least squares on its subset)
         refs = [i for i in np.flatnonzero(mask & motions.is_translation)]

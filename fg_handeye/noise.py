@@ -68,6 +68,23 @@ def station_covariance(sigma_px: float, R: Array | None, n: int) -> Array:
     return C
 
 
+def mixture_log_likelihood(e: Array, C: Array, inliers: NDArray[np.bool_], image_size: tuple[int, int]) -> float:
+    """Log-likelihood of every station's residual under "inlier or outlier": an inlier's residual
+    ``e_i`` (px) is Gaussian with covariance ``C_i`` (px^2), an outlier's pixel is anywhere in the
+    image (uniform over ``width x height``).
+
+    It ranks hypotheses that split the same stations differently, also where the pixel sigma is
+    estimated from each hypothesis' own inliers: keeping an outlier among the inliers costs the
+    inflated ``log det C`` of every station, rejecting a good one costs the outlier's
+    ``log(width height)`` (a station is better called an outlier only about 5 sigma out).
+    """
+    e, C = np.asarray(e, dtype=np.float64), np.asarray(C, dtype=np.float64)
+    m = np.asarray(inliers, dtype=bool)
+    w = np.einsum("na,nab,nb->n", e[m], np.linalg.inv(C[m]), e[m])
+    _, logdet = np.linalg.slogdet(2.0 * np.pi * C[m])
+    return float(-0.5 * np.sum(w + logdet) - np.count_nonzero(~m) * np.log(float(image_size[0]) * image_size[1]))
+
+
 def pose_noise_in_pixels(B: Array, S: Array) -> Array:
     """(n, 2, 2) ``B_i S_i B_i^T``: the robot's pose noise carried through the projection [px^2].
 

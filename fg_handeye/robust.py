@@ -67,6 +67,37 @@ def f2_bound(m: float, alpha: float = REJECT_PROBABILITY) -> float:
     return 0.5 * m * (alpha ** (-2.0 / m) - 1.0)
 
 
+def f_sf_even(x: float, d1: int, m: float) -> float:
+    """``P(F > x)`` for ``F(d1, m)`` with ``d1`` even, in closed form (a finite sum: the regularised
+    incomplete beta ``I_y(m/2, d1/2)`` with ``y = m / (m + d1 x)``)."""
+    if x <= 0:
+        return 1.0
+    a = d1 // 2
+    y = m / (m + d1 * x)
+    term, total = 1.0, 1.0
+    for j in range(1, a):
+        term *= (m / 2 + j - 1) / j * (1.0 - y)
+        total += term
+    return float(min(1.0, math.exp(0.5 * m * math.log(y)) * total))
+
+
+def deleted_residual_statistics(J: Array, r: Array, mask: NDArray[np.bool_],
+                                prior_info: Array | None = None) -> Array:
+    r"""(n,) each station's squared deleted residual (in the units of ``r``, squared): for a station
+    in the fit on ``mask`` :math:`r_i^T (I - H_{ii})^{-1} r_i`, outside it
+    :math:`r_i^T (I + H_{ii})^{-1} r_i`, with ``H_ii = J_i (J^T J + prior)^{-1} J_i^T``
+    (see :func:`deleted_residual_inliers`)."""
+    A = J[mask].reshape(-1, J.shape[2])
+    N = A.T @ A
+    if prior_info is not None:
+        N = N + prior_info
+    P = np.linalg.pinv(N)
+    H = np.einsum("nap,pq,nbq->nab", J, P, J)
+    sign = np.where(mask, -1.0, 1.0)[:, None, None]
+    G = np.eye(2)[None] + sign * H
+    return np.einsum("na,nab,nb->n", r, np.linalg.inv(G), r)
+
+
 def deleted_residual_inliers(J: Array, r: Array, mask: NDArray[np.bool_], n_params: int,
                              sigma_px: float | None, prior_info: Array | None = None) -> NDArray[np.bool_]:
     r"""Outlier test on deleted (leave-one-out) residuals, exact for a linear model.
@@ -88,15 +119,7 @@ def deleted_residual_inliers(J: Array, r: Array, mask: NDArray[np.bool_], n_para
         Information of priors on the parameters, in the same units as ``J^T J / sigma^2``... scaled
         by sigma^2 (i.e. ``sigma^2 * prior information``).
     """
-    A = J[mask].reshape(-1, J.shape[2])
-    N = A.T @ A
-    if prior_info is not None:
-        N = N + prior_info
-    P = np.linalg.pinv(N)
-    H = np.einsum("nap,pq,nbq->nab", J, P, J)
-    sign = np.where(mask, -1.0, 1.0)[:, None, None]
-    G = np.eye(2)[None] + sign * H
-    stat = np.einsum("na,nab,nb->n", r, np.linalg.inv(G), r)
+    stat = deleted_residual_statistics(J, r, mask, prior_info)
     if sigma_px is not None:
         return stat / sigma_px**2 <= CHI2_2DOF_BOUND
     nu = 2 * int(mask.sum()) - n_params

@@ -166,3 +166,39 @@ def test_mirrored_pixels_are_named(tmp_path, capsys, axis):
     save_dataset(replace(ds, stations=tuple(st)), p)
     assert cli.main(["calibrate", str(p)]) == 2
     assert "the pixels look mirrored (one image axis flipped)" in capsys.readouterr().err
+
+
+def _masking_scenes():
+    """The two scenes (of 440 small ones tried) where two gross outliers hid each other: scene 179
+    of ``benchmarks/outliers.py`` (15 %, seed 0) and a 7 + 7 station scene of seed 1030."""
+    from fg_handeye.simulate import random_scene
+    rng = np.random.default_rng(0)
+    for _ in range(180):
+        ds, truth = random_scene(rng, outlier_fraction=0.15)
+    yield ds, truth
+    yield random_scene(np.random.default_rng(1030), n_translations=7, n_rotations=7, outlier_fraction=0.15,
+                       write_pixel_sigma=False)
+
+
+def test_outliers_that_hide_each_other_are_found_without_a_stated_sigma():
+    """Two gross outliers among 14-15 stations and no pixel_sigma: each inflates the sigma the test
+    of the other uses (masking), so the one-at-a-time test alone kept both (sigma 4.5 px where the
+    truth is 0.4, the answer hundreds of millimetres off). The backward search finds both."""
+    for k, (ds, truth) in enumerate(_masking_scenes()):
+        assert ds.pixel_sigma is None and truth.outliers.sum() == 2
+        cal = calibrate(ds)
+        flags = np.array([s.outlier for s in cal.stations])
+        assert np.array_equal(flags, truth.outliers), f"scene {k}: flagged {np.flatnonzero(flags)}"
+        assert 0.5 < cal.pixel_sigma / truth.pixel_sigma < 2.0
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5   # chi2(6) at 0.999
+
+
+def test_f_tail_in_closed_form_matches_sampling():
+    from fg_handeye.robust import f_sf_even
+    rng = np.random.default_rng(3)
+    for d1, m, x in [(2, 5, 4.0), (4, 10, 3.0), (6, 7, 2.5), (8, 20, 1.5)]:
+        F = (rng.chisquare(d1, 400_000) / d1) / (rng.chisquare(m, 400_000) / m)
+        p = f_sf_even(x, d1, m)
+        assert abs(p - np.mean(F > x)) < 4 * np.sqrt(p * (1 - p) / 400_000) + 1e-4
+    assert abs(f_sf_even(f2_bound(12), 2, 12) - 1e-3) < 1e-12
