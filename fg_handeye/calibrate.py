@@ -535,6 +535,35 @@ def _masked_outliers(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, option
     return best
 
 
+def _understated(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
+                 timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final]:
+    """Stations rejected at a stated pixel_sigma that may be too small: the stated sigma can fit the
+    stations it kept (their chi-square passes) only because it rejected the others.  Where every
+    station fits together at the sigma the residuals give (the test of fit on all of them says
+    ``pixel_sigma`` is too small) and none of them is an outlier at that sigma (the deleted-residual
+    test and the search for masked outliers), the rejections were the too-small sigma's doing:
+    every station is kept and the residuals' sigma used, and the result says so."""
+    est = replace(fin.ref.estimate, w_T_m=None)
+    _, z = project(cap.w_T_m, est.m_T_c, est.K, est.w_p, cap.model)
+    front = z > 0
+    if not front.all():
+        return mask, fin
+    try:
+        alt = _least_squares(cap, front, est, options, timings)
+    except HandEyeError:
+        return mask, fin
+    if not alt.estimated or alt.sigma <= cap.ds.pixel_sigma:
+        return mask, fin
+    if not cap.inlier_test(alt.ref.estimate, front, alt.sigma, True).all():
+        return mask, fin
+    if _masked_outliers(cap, front, alt, options, timings) is not None:
+        return mask, fin
+    kept = [cap.ids[i] for i in np.flatnonzero(~mask)]
+    note = (f"{alt.note}; at the stated pixel_sigma {_list(kept)} would be outlier(s), at "
+            f"{alt.sigma:.3g} px none is: kept")
+    return front, replace(alt, note=note)
+
+
 def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):  # noqa: ANN001, ANN202
     """Run ``solve_it``; where the information matrix is singular, name the missing direction."""
     try:
@@ -763,6 +792,8 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
                 f"too little redundancy to tell outliers from good stations, or inconsistent data "
                 f"(last problem: {failure}); add stations, or use --no-robust to use every station") from failure
         mask, fin, cf = best
+        if ds.pixel_sigma is not None and not fin.estimated and not mask.all():
+            mask, fin = _understated(cap, mask, fin, options, timings)
         # the result's "initial" is the plain closed form on the final inliers (the consensus
         # hypothesis may have been polished by least squares on its subset)
         refs = [i for i in np.flatnonzero(mask & motions.is_translation)]

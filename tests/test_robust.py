@@ -202,3 +202,20 @@ def test_f_tail_in_closed_form_matches_sampling():
         p = f_sf_even(x, d1, m)
         assert abs(p - np.mean(F > x)) < 4 * np.sqrt(p * (1 - p) / 400_000) + 1e-4
     assert abs(f_sf_even(f2_bound(12), 2, 12) - 1e-3) < 1e-12
+
+
+def test_a_too_small_stated_sigma_does_not_reject_a_good_station():
+    """Issue 8: 11 stations, pixel_sigma stated 4x too small. At the stated sigma one good station
+    (s008) is an outlier and the other 10 then pass the test of fit (chi-square 6.3 on 6 dof), so
+    it used to be rejected and no warning given. All 11 fit together at the residuals' sigma, and
+    none is an outlier there: all are kept, and pixel_sigma is named as too small."""
+    from fg_handeye.simulate import random_scene
+    rng = np.random.default_rng([0, 4])      # benchmarks/accuracy.py's small_sigma, scene 6
+    for _ in range(7):
+        ds, truth = random_scene(rng, write_pixel_sigma=True)
+    ds = replace(ds, pixel_sigma=truth.pixel_sigma / 4)
+    cal = calibrate(ds)
+    assert not any(s.outlier for s in cal.stations)
+    assert any("pixel_sigma" in n and "smaller than the residuals show" in n for n in cal.notes)
+    # the residuals of this scene happen to be small: 8 dof give 0.35 px where the truth is 0.84
+    assert 1.5 * ds.pixel_sigma < cal.pixel_sigma < truth.pixel_sigma
