@@ -436,6 +436,11 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
     own[:5] = cand.intrinsics.vector()     # the hypothesis with its own intrinsics
     r0 = cap.residuals(replace(est, K=own), front)
     mask = front & (np.linalg.norm(r0, axis=1) < threshold_px)
+    if cap.residual_dof(mask) < 1 and cap.estimate_lens:
+        # a strong lens that the pinhole start does not know puts most stations beyond the
+        # threshold, too few to fit the lens on: every station in front starts it instead (the
+        # robust loss and the rounds below then judge them)
+        mask = front.copy()
     _check_enough(cap, mask)
     if n <= LARGE_CAPTURE:
         # least squares on the consensus set: a start close enough for the robust loss (a large
@@ -824,75 +829,114 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
     return _assemble(cap, cf, fin, mask, notes, timings)
 
 
+#: the lens ``--distortion auto`` fits where the pinhole's residuals show one: OpenCV's default
+#: terms without k3 (radial k1 k2, tangential p1 p2).  All four are estimated: a term left out
+#: because it is not significant (a decentring of a few 1e-4, which the principal point and the
+#: hand-eye rotation nearly absorb) still biases the hand-eye by more than its error bars.
+AUTO_LENS = ("k1", "k2", "p1", "p2")
+#: the score tests at the pinhole fit, each at half of :data:`LENS_TEST_ALPHA` (Bonferroni)
+AUTO_LENS_TESTS = (("k1", "k2"), AUTO_LENS)
+
+
 def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration, str]:
-    """``--distortion auto`` where the dataset gives no lens: fit the pinhole; where a radial lens
-    (k1, k2) explains its inliers' residuals significantly better (a score test, chi-square with 2
-    dof at :data:`LENS_TEST_ALPHA`), fit the lens and keep the coefficients the capture determines
-    (k2 dropped where its Wald statistic is not significant)."""
+    """``--distortion auto`` where the dataset gives no lens: fit the pinhole, and fit the lens
+    :data:`AUTO_LENS` where its residuals show one: a score test at the pinhole fit of the radial
+    terms (2 dof) or of all four (4 dof) is significant (each at half of
+    :data:`LENS_TEST_ALPHA`), or the pinhole fit rejected stations that a lens fit explains (a
+    strong lens makes the image's border look like outliers): there the lens' Wald statistic
+    (4 dof) at the lens fit decides."""
+    lens_cap = cap.with_model(camera_model("plumb_bob"), AUTO_LENS)
+    names = " ".join(AUTO_LENS)
     try:
-        pinhole = _solve(cap, st, options)
+        pinhole: Calibration | None = _solve(cap, st, options)
     except (DegenerateMotionError, OptimizationError) as e:  # a strongly distorted capture may not fit a pinhole
         pinhole, why = None, f"the pinhole fit failed ({e})"
     if pinhole is not None:
-        score, bound = _lens_score(cap, pinhole)
-        if score <= bound:
-            return pinhole, (f"lens model: pinhole (--distortion auto: a radial lens k1 k2 does not explain the "
-                             f"residuals significantly better: score statistic {score:.3g} <= {bound:.3g}, "
-                             f"its bound at {LENS_TEST_ALPHA:g})")
-        why = f"score statistic {score:.4g} > {bound:.3g}, its bound at {LENS_TEST_ALPHA:g}"
-    lens_cap = cap.with_model(camera_model("plumb_bob"), ("k1", "k2"))
-    cal = _solve(lens_cap, st, options)
-    j = lens_cap.layout.index("k2")
-    k2, var = cal.lens.coefficients[1], cal.covariance[j, j]
-    wald = k2**2 / var if var > 0 else np.inf
-    wald_bound = chi2_quantile(LENS_TEST_ALPHA, 1)
-    if wald <= wald_bound:
-        k1_cap = cap.with_model(camera_model("plumb_bob"), ("k1",))
-        cal = _solve(k1_cap, st, options)
-        return cal, (f"lens model: plumb_bob, estimating k1 (--distortion auto: a radial lens explains the residuals "
-                     f"significantly better than a pinhole: {why}; k2 is not determined: Wald statistic "
-                     f"{wald:.3g} <= {wald_bound:.3g})")
-    return cal, (f"lens model: plumb_bob, estimating k1 k2 (--distortion auto: a radial lens explains the residuals "
-                 f"significantly better than a pinhole: {why}; k2 Wald statistic {wald:.3g} > {wald_bound:.3g})")
+        tests = []
+        for group in AUTO_LENS_TESTS:
+            score, bound = _lens_score(cap, pinhole, group, LENS_TEST_ALPHA / len(AUTO_LENS_TESTS))
+            tests.append((group, score, bound))
+        said = "; ".join(f"{' '.join(g)}: score statistic {sc:.3g} {'>' if sc > b else '<='} {b:.3g}"
+                         for g, sc, b in tests)
+        significant = any(sc > b for _, sc, b in tests)
+        rejected = [s.id for s in pinhole.stations if s.outlier]
+        if not significant and not rejected:
+            return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
+                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said})")
+        if significant:
+            why = f"a lens explains the residuals significantly better than a pinhole, at {LENS_TEST_ALPHA:g}: {said}"
+        else:
+            cal = _solve(lens_cap, st, options)
+            idx = [lens_cap.layout.index(n) for n in AUTO_LENS]
+            c = np.array([cal.lens.coefficients[cal.lens.model.COEFFICIENTS.index(n)] for n in AUTO_LENS])
+            try:
+                wald = float(c @ np.linalg.solve(cal.covariance[np.ix_(idx, idx)], c))
+            except np.linalg.LinAlgError:
+                wald = 0.0
+            wald_bound = chi2_quantile(LENS_TEST_ALPHA, len(AUTO_LENS))
+            if wald <= wald_bound:
+                return pinhole, (f"lens model: pinhole (--distortion auto: the pinhole's residuals show no lens, at "
+                                 f"{LENS_TEST_ALPHA:g}: {said}; and the {len(rejected)} station(s) it rejected do not "
+                                 f"show one either: a {names} fit's Wald statistic {wald:.3g} <= {wald_bound:.3g})")
+            return cal, (f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit rejected "
+                         f"{len(rejected)} station(s) and a lens explains them: Wald statistic {wald:.4g} > "
+                         f"{wald_bound:.3g}, at {LENS_TEST_ALPHA:g}; the pinhole's score tests: {said})")
+    return _solve(lens_cap, st, options), f"lens model: plumb_bob, estimating {names} (--distortion auto: {why})"
 
 
-def _lens_score(cap: _Capture, pinhole: Calibration) -> tuple[float, float]:
-    """Score (Lagrange multiplier) statistic of adding k1, k2 at the pinhole fit, and its bound.
+def _lens_score(cap: _Capture, fit: Calibration, group: tuple[str, ...], alpha: float = LENS_TEST_ALPHA
+                ) -> tuple[float, float]:
+    """Score (Lagrange multiplier) statistic of adding the lens terms ``group`` at ``fit`` (a
+    pinhole fit of ``cap``), and its bound at ``alpha``.
 
-    At the pinhole optimum on its inliers, with the residuals and Jacobians whitened by each
+    At the fit's optimum on its inliers, with the residuals and Jacobians whitened by each
     station's covariance (pixel sigma of the fit, robot noise): ``S = g_k^T [N^-1]_kk g_k`` with
-    ``g = A^T r`` and ``N = A^T A`` (+ priors) over the pinhole's free parameters and k1, k2;
-    chi-square with 2 dof where no lens is there.  Where the pixel sigma was estimated from the
-    pinhole's residuals (which hold the lens' misfit too), ``S`` is measured against the
-    variance the residuals keep with the lens, ``(RSS0 - S) / (nu0 - 2)`` (2 F(2, nu0 - 2), for
-    which chi-square 2 is the large-sample bound)."""
+    ``g = A^T r`` and ``N = A^T A`` (+ priors) over the fit's free parameters and ``group``;
+    chi-square with ``len(group)`` dof where the terms are not there.  Where the pixel sigma was
+    estimated from the fit's residuals (which hold the terms' misfit too), ``S`` is measured
+    against the variance the residuals keep with them, ``(RSS0 - S) / (nu0 - k)`` (k F(k, nu0 - k),
+    for which chi-square k is the large-sample bound)."""
     model = camera_model("plumb_bob")
-    lens_cap = cap.with_model(model, ("k1", "k2"))
-    mask = np.array([s.used for s in pinhole.stations])[cap.index]
-    K = model.vector(pinhole.intrinsics.vector(), None)
-    est = Estimate(m_T_c=pinhole.m_T_camera, K=K, w_p=pinhole.w_p_point)
-    J, R = lens_cap.linearise(est)
-    C = station_covariance(pinhole.pixel_sigma, R, len(cap.uv))
-    Jw, rw = whiten(J[mask], lens_cap.commanded_residuals(est)[mask], C[mask])
+    test_cap = cap.with_model(model, group)
+    mask = np.array([s.used for s in fit.stations])[cap.index]
+    K = model.vector(fit.intrinsics.vector(), fit.lens)
+    est = Estimate(m_T_c=fit.m_T_camera, K=K, w_p=fit.w_p_point)
+    J, R = test_cap.linearise(est)
+    C = station_covariance(fit.pixel_sigma, R, len(cap.uv))
+    Jw, rw = whiten(J[mask], test_cap.commanded_residuals(est)[mask], C[mask])
     A = Jw.reshape(-1, Jw.shape[2])
     N = A.T @ A
-    pi = lens_cap.prior_info()
+    pi = test_cap.prior_info()
     if pi is not None:
         N = N + pi
     g = A.T @ rw.ravel()
-    free = list(lens_cap.free)
-    k = [free.index(lens_cap.layout.index(name)) for name in ("k1", "k2")]
+    free = list(test_cap.free)
+    k = [free.index(test_cap.layout.index(name)) for name in group]
     Ninv = np.linalg.pinv(N)
     score = float(g[k] @ Ninv[np.ix_(k, k)] @ g[k])
-    if pinhole.pixel_sigma_estimated:
-        # the pinhole's sigma includes what the lens would explain: measure the score against
-        # the residual variance left with the lens (to first order: RSS1 = RSS0 - S sigma0^2);
-        # the statistic is then 2 F(2, nu0 - 2), whose bound is F's, not chi-square's
-        rss0, dof0 = max(float(np.sum(rw**2)), 1e-300), max(cap.residual_dof(mask), 3)
+    if fit.pixel_sigma_estimated:
+        # the fit's sigma includes what the terms would explain: measure the score against the
+        # residual variance left with them (to first order: RSS1 = RSS0 - S sigma0^2); the
+        # statistic is then k F(k, nu0 - k), whose bound is F's, not chi-square's
+        q = len(group)
+        rss0, dof0 = max(float(np.sum(rw**2)), 1e-300), max(cap.residual_dof(mask), q + 1)
         rss1 = max(rss0 - score, 1e-12 * rss0)
-        score = score / (rss1 / (dof0 - 2))
-        return score, 2.0 * f2_bound(dof0 - 2, LENS_TEST_ALPHA)
-    return score, chi2_quantile(LENS_TEST_ALPHA, 2)
+        score = score / (rss1 / (dof0 - q))
+        return score, q * _f_bound(q, dof0 - q, alpha)
+    return score, chi2_quantile(alpha, len(group))
+
+
+def _f_bound(d1: int, m: float, alpha: float) -> float:
+    """Upper ``alpha`` quantile of F(d1, m), d1 even (bisection on :func:`robust.f_sf_even`)."""
+    if d1 == 2:
+        return f2_bound(m, alpha)
+    lo, hi = 0.0, 1.0
+    while f_sf_even(hi, d1, m) > alpha:
+        hi *= 2.0
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f_sf_even(mid, d1, m) > alpha else (lo, mid)
+    return 0.5 * (lo + hi)
 
 
 def _motion_notes(motions: Motions, ids: list[str]) -> list[str]:
