@@ -150,11 +150,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     lens = _distortion_arg(args.distortion)
     if lens is None and args.distortion_in_file != "none":
         raise InvalidInputError(f"--distortion-in-file {args.distortion_in_file}: needs --distortion MODEL:c1,c2,...")
+    if lens is not None and args.camera_in_file != "none":
+        raise InvalidInputError(f"--camera-in-file {args.camera_in_file}: with --distortion, --distortion-in-file "
+                                f"says what the dataset gives of the camera")
     ds, truth = simulate(setup=args.setup, seed=args.seed, n_translations=args.translations,
                          n_rotations=args.rotations, sigma_px=args.sigma, image_size=(w, h),
                          length_unit=args.unit, shuffle=args.shuffle, hints=not args.no_hints,
                          write_pixel_sigma=not args.no_pixel_sigma, distance_m=args.distance,
-                         lens=lens, lens_in_file=args.distortion_in_file)
+                         lens=lens, lens_in_file=args.distortion_in_file, motion=args.motion,
+                         camera_in_file=args.camera_in_file)
     name = "dataset.json" if args.json else "dataset.yaml"
     images = None
     if args.images:
@@ -540,6 +544,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--distortion-in-file", choices=["none", "fixed", "prior"], default="none",
                    help="what the dataset says of the lens: none (default: to be estimated), fixed (the true "
                         "camera and lens, held fixed), prior (a camera with sigma, drawn about the truth)")
+    s.add_argument("--motion", choices=["seed", "free"], default="seed",
+                   help="seed (default: pure translations, then rotations) or free (every one of the 1 + "
+                        "translations + rotations stations a free motion: give the camera to calibrate it)")
+    s.add_argument("--camera-in-file", choices=["none", "fixed", "prior"], default="none",
+                   help="without --distortion: what the dataset says of the intrinsics: none (default), fixed "
+                        "(the true camera, held fixed), prior (a camera with sigma, drawn about the truth)")
     s.set_defaults(func=_cmd_simulate)
 
     b = sub.add_parser("import-bag", help="a ROS 1 .bag or ROS 2 bag folder to a dataset folder (dataset.yaml + images/)")

@@ -7,7 +7,10 @@ that look at the fixed point ``w_p`` and derive the robot poses from them:
 - translation stations keep the reference camera orientation and move its centre in 3-D
   (including along the viewing direction);
 - rotation stations view the point from other directions (10-40 deg away), at other distances
-  and rolls, so the relative rotations have varied axes.
+  and rolls, so the relative rotations have varied axes;
+- with ``motion="free"`` every station is drawn like a rotation station (free motions: no two
+  share an orientation, so the seed's closed form cannot start them; ``free_start.py`` can
+  where the camera is known, ``camera_in_file`` / ``lens_in_file``).
 
 Then ``base_T_flange[i] = w_T_m[i]`` (eye-in-hand) or ``inv(w_T_m[i])`` (eye-to-hand).
 With a ``lens``, the target pixels are pixels of the distorted image (the point is aimed
@@ -45,6 +48,8 @@ MARGIN = 0.06  # keep the point this fraction of the image size away from the bo
 LENS_RADIUS_FRACTION = 0.98
 #: what ``lens_in_file`` may say about the simulated lens in the dataset
 LENS_IN_FILE = ("none", "fixed", "prior")
+#: how the stations move: the seed's protocol (translations, then rotations) or free motions
+MOTIONS = ("seed", "free")
 #: prior std-devs of ``lens_in_file="prior"``: the intrinsics as fractions of fx, fy (1 %),
 #: skew 1 px, cx, cy 1 % of the image size; each coefficient by its name
 PRIOR_SIGMA_LENS = {"k1": 0.02, "k2": 0.02, "p1": 2e-4, "p2": 2e-4, "k3": 0.005,
@@ -185,9 +190,11 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
              roll_deg: float = 180.0, view_spread: float = 0.3,
              distance_range: tuple[float, float] = (0.8, 1.2), rng: np.random.Generator | None = None,
              lens: Lens | None = None, lens_in_file: str = "none",
-             prior_sigma: tuple[Array, Array] | None = None) -> tuple[Dataset, Truth]:
+             prior_sigma: tuple[Array, Array] | None = None, motion: str = "seed",
+             camera_in_file: str = "none") -> tuple[Dataset, Truth]:
     """Simulate a capture: ``n_translations`` translation stations besides the reference, then
-    ``n_rotations`` rotation stations.
+    ``n_rotations`` rotation stations (``motion="seed"``); or ``n_translations + n_rotations``
+    free stations besides the reference (``motion="free"``).
 
     Parameters
     ----------
@@ -229,6 +236,14 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
         the lens); ``fixed`` the true intrinsics and lens as a fixed ``camera`` (no sigma);
         ``prior`` a ``camera`` with sigma on the intrinsics and on every coefficient, its values
         drawn from that prior about the truth (the truth ~ N(file value, sigma^2)).
+    motion : seed | free
+        ``seed``: the seed's protocol (pure translations, then rotations); ``free``: every
+        station, the reference too, views the point from its own direction (``rotation_deg``
+        from the reference's), distance, roll and pixel (hinted ``free``): no pure translations.
+    camera_in_file : none | fixed | prior
+        For a scene without a lens: what the dataset says of the intrinsics (the ``camera``
+        section without a distortion): ``fixed`` the truth, no sigma; ``prior`` with sigma,
+        drawn from that prior about the truth.  With a lens, ``lens_in_file`` says it.
     prior_sigma : ((5,), (m,)) or None
         The ``prior`` std-devs of fx fy skew cx cy [px] and of the coefficients; None =
         fx, fy 1 %, skew 1 px, cx, cy 1 % of the image size, coefficients
@@ -249,6 +264,13 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
         raise InvalidInputError(f"lens_in_file: expected one of {', '.join(LENS_IN_FILE)}, got {lens_in_file!r}")
     if lens_in_file != "none" and lens is None:
         raise InvalidInputError(f"lens_in_file: {lens_in_file} needs a lens")
+    if motion not in MOTIONS:
+        raise InvalidInputError(f"motion: expected one of {', '.join(MOTIONS)}, got {motion!r}")
+    if camera_in_file not in LENS_IN_FILE:
+        raise InvalidInputError(f"camera_in_file: expected one of {', '.join(LENS_IN_FILE)}, got {camera_in_file!r}")
+    if camera_in_file != "none" and lens is not None:
+        raise InvalidInputError("camera_in_file: for a scene with a lens, lens_in_file says what the file gives")
+    free = motion == "free"
     rng = rng if rng is not None else np.random.default_rng(seed)
     intr = intrinsics if intrinsics is not None else random_intrinsics(rng, image_size)
     K = intr.K()
@@ -281,7 +303,7 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
         raise InvalidInputError(f"lens: the reference pixel [{uv0[0]:.1f}, {uv0[1]:.1f}] is no image of the lens")
     cams = [w_T_c0]
     extent = np.asarray(translation_extent, dtype=np.float64) * d0
-    for _ in range(n_translations):
+    for _ in range(0 if free else n_translations):
         for attempt in range(1000):
             shrink = 0.97 ** (attempt // 10)
             T = w_T_c0.copy()   # a box in the reference camera's frame (z = the viewing direction)
@@ -290,7 +312,7 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
                 break
         cams.append(T)
     lo_deg, hi_deg = rotation_deg
-    for _ in range(n_rotations):
+    for _ in range(n_translations + n_rotations if free else n_rotations):
         for attempt in range(1000):
             angle = math.radians(rng.uniform(lo_deg, hi_deg)) * rng.choice([-1.0, 1.0])
             if rotation_axis is not None:
@@ -346,10 +368,10 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
                     break
             uv[i] = cand
             outliers[i] = True
-    motions = ["translation"] * (n_translations + 1) + ["rotation"] * n_rotations
+    motions = (["free"] * n if free else ["translation"] * (n_translations + 1) + ["rotation"] * n_rotations)
     order = rng.permutation(n) if shuffle else np.arange(n)
-    camera = None if lens_in_file == "none" else _camera_in_file(rng, lens_in_file, intr, lens, image_size,
-                                                                  prior_sigma)
+    in_file = lens_in_file if lens is not None else camera_in_file
+    camera = None if in_file == "none" else _camera_in_file(rng, in_file, intr, lens, image_size, prior_sigma)
     stations = tuple(
         Station(id=f"s{k:03d}", base_T_flange=base_T_flange_cmd[i], uv_px=uv[i],
                 motion=motions[i] if hints else None)
@@ -363,19 +385,23 @@ def simulate(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None = 0, n_
     return ds, truth
 
 
-def _camera_in_file(rng: np.random.Generator, mode: str, intr: Intrinsics, lens: Lens,
+def _camera_in_file(rng: np.random.Generator, mode: str, intr: Intrinsics, lens: Lens | None,
                     image_size: tuple[int, int], prior_sigma: tuple[Array, Array] | None) -> CameraPrior:
-    """The dataset's ``camera`` for ``lens_in_file`` fixed (the truth) or prior (drawn about it)."""
+    """The dataset's ``camera`` for ``lens_in_file`` (or, without a lens, ``camera_in_file``)
+    fixed (the truth) or prior (drawn about it)."""
     if mode == "fixed":
-        return CameraPrior(intrinsics=intr, sigma=None, lens=make_lens(lens.model, lens.coefficients))
+        return CameraPrior(intrinsics=intr, sigma=None,
+                           lens=None if lens is None else make_lens(lens.model, lens.coefficients))
     w, h = image_size
     if prior_sigma is None:
-        table = PRIOR_SIGMA_FISHEYE if lens.name == "equidistant" else PRIOR_SIGMA_LENS
         sigma_K = np.array([0.01 * intr.fx, 0.01 * intr.fy, 1.0, 0.01 * w, 0.01 * h])
-        sigma_c = np.array([table[k] for k in lens.model.COEFFICIENTS])
+        table = PRIOR_SIGMA_FISHEYE if lens is not None and lens.name == "equidistant" else PRIOR_SIGMA_LENS
+        sigma_c = None if lens is None else np.array([table[k] for k in lens.model.COEFFICIENTS])
     else:
-        sigma_K, sigma_c = (np.asarray(v, dtype=np.float64) for v in prior_sigma)
+        sigma_K, sigma_c = (None if v is None else np.asarray(v, dtype=np.float64) for v in prior_sigma)
     K_file = intr.vector() + sigma_K * rng.normal(size=5)
+    if lens is None:
+        return CameraPrior(intrinsics=Intrinsics.from_vector(K_file), sigma=sigma_K)
     c_file = lens.coefficients + sigma_c * rng.normal(size=lens.model.n)
     return CameraPrior(intrinsics=Intrinsics.from_vector(K_file), sigma=sigma_K,
                        lens=make_lens(lens.model, c_file, sigma_c))
