@@ -21,6 +21,7 @@ from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_mo
                           translation_tolerance)
 from .dataset import Dataset, Intrinsics, moving_frame
 from .consistency import explain_misfit
+from .free_start import start_without_translations
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
 from .projection import PINHOLE, CameraModel, camera_model, jacobians, project
 from .camera import undistort_pixels
@@ -720,10 +721,16 @@ def _start(cap: _Capture, options: Options) -> _Start:
     motions = classify_motions(cap.w_T_m[:, :3, :3], [ds.stations[i].motion for i in cap.index], cap.ids,
                                tol_rad=tol)
     notes.extend(motions.notes)
-    check_motions(cap.w_T_m, motions)
-    notes.extend(_motion_notes(motions, cap.ids))
     sigma_hint = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
     threshold = max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint)
+    try:
+        check_motions(cap.w_T_m, motions)
+    except DegenerateMotionError as why:   # not the seed's protocol: free motions with a known camera
+        free = start_without_translations(ds, cap.w_T_m, cap.uv_start, motions, len(cap.free), threshold, why)
+        timings["closed_form"] = time.perf_counter() - t0
+        return _Start(motions=motions, cf=free.consensus.start, cons=free.consensus if options.robust else None,
+                      share=free.share, threshold=threshold, notes=(*notes, free.note), timings=timings)
+    notes.extend(_motion_notes(motions, cap.ids))
     cons, share = None, 1.0
     used = np.zeros(len(ds.stations), dtype=bool)
     used[cap.index] = True

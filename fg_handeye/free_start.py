@@ -73,7 +73,14 @@ MAX_SEARCH_STATIONS = 200
 KEEP_STARTS = 3
 #: reweighted linear solves per seed, then Gauss-Newton iterations of the polish
 IRLS_ROUNDS = 3
+#: Levenberg-Marquardt runs with Cauchy weights (their scale shrinking to the threshold), and
+#: the iterations of each run
+CAUCHY_ROUNDS = 6
 GN_ITERATIONS = 30
+#: the global search scores a rotation by its reprojection cost truncated at this fraction of fx
+#: (about 14 deg): far from the truth every station is many pixels off, and a truncation at the
+#: inlier threshold would flatten the cost to a plateau between the samples
+SEARCH_TRUNCATION_FX = 0.25
 #: at least this many stations, whatever the unknowns (9 unknowns: 12 equations, 3 to spare)
 MIN_FREE_STATIONS = 6
 #: samples per block of the vectorised search (memory: block x stations x 3 floats)
@@ -146,12 +153,13 @@ def linear_point_translation(w_T_m: Array, rays: Array, m_R_c: Array,
     WR = np.einsum("sn,nij->sij", W, R_i)
     H[:, :3, 3:] = -WR
     H[:, 3:, :3] = -np.swapaxes(WR, 1, 2)
-    H -= np.einsum("sn,sni,snj->sij", W, b, b)
+    Wb = W[:, :, None] * b
+    H -= np.swapaxes(Wb, 1, 2) @ b
     Gt = np.concatenate([t_i, -np.einsum("nji,nj->ni", R_i, t_i)], axis=1)   # G_i^T t_i (n, 6)
-    g = W @ Gt - np.einsum("sn,sni,sn->si", W, b, np.einsum("sni,ni->sn", a, t_i))
+    g = W @ Gt - np.einsum("sni,sn->si", Wb, np.einsum("sni,ni->sn", a, t_i))
     x = np.full((S, 6), np.nan)
-    scale = np.maximum(np.abs(H).max(axis=(1, 2)), 1e-300)
-    ok = np.linalg.cond(H / scale[:, None, None]) < 1e12
+    ev = np.linalg.eigvalsh(H)                                   # H is symmetric positive semi-definite
+    ok = ev[:, 0] > 1e-12 * np.maximum(ev[:, -1], 1e-300)
     if ok.any():
         x[ok] = np.linalg.solve(H[ok], g[ok][:, :, None])[:, :, 0]
     w_p, m_t_c = x[:, :3], x[:, 3:]
@@ -228,7 +236,13 @@ def _distinct(R_try: Array, order: Array, k: int) -> list[int]:
 
 def _polish(w_T_m: Array, rays: Array, uv: Array, K5: Array, m_R_c: Array,
             thr: float) -> tuple[Array, Array, Array] | None:
-    """One seed rotation to a start: reweighted linear solves, then Gauss-Newton on the inliers.
+    """One seed rotation (up to the samples' covering radius off) to a start.
+
+    Linear solves reweighted by the depths (pixels are ``f`` x angle, the point-to-ray distance
+    is depth x angle: weight ``1 / depth^2``), then Levenberg-Marquardt on the reprojection over
+    the 9 unknowns (hand-eye right tangent, point): first with Cauchy weights whose scale shrinks
+    from the residuals' median to the threshold (far from the optimum most stations are many
+    pixels off), then plain least squares on the stations within ``thr``, twice (re-selected).
 
     Returns ``(m_T_c, w_p, residuals_px (n,))`` or None where the seed leads nowhere."""
     R = m_R_c[None]
@@ -237,50 +251,64 @@ def _polish(w_T_m: Array, rays: Array, uv: Array, K5: Array, m_R_c: Array,
         w_p, m_t_c, z = linear_point_translation(w_T_m, rays, R, W)
         if not np.all(np.isfinite(w_p)):
             return None
-        d = reprojection_px(w_T_m, R, m_t_c, w_p, K5, uv)[0]
-        inl = d < thr
-        if inl.sum() < MIN_FREE_STATIONS:
+        front = z[0] > 0
+        if front.sum() < MIN_FREE_STATIONS:
             return None
-        # point-to-ray distance is depth x angle; pixels are f x angle: weight 1 / depth^2
-        W = (inl / np.maximum(z[0], 1e-6) ** 2)[None]
+        W = (front / np.maximum(np.abs(z[0]), 1e-6) ** 2)[None]
     m_T_c, w_p = make_T(m_R_c, m_t_c[0]), w_p[0]
     K = PINHOLE.vector(K5, None)
     lay = PINHOLE.layout
     cols = np.r_[lay.indices("hand_eye"), lay.indices("point")]
 
-    def residuals(T: Array, p: Array) -> Array:
+    def distances(T: Array, p: Array) -> Array:
         return reprojection_px(w_T_m, T[None, :3, :3], T[None, :3, 3], p[None], K5, uv)[0]
 
-    def signed(T: Array, p: Array) -> tuple[Array, Array]:
-        J, _ = jacobians(w_T_m, T, K, p, PINHOLE)
-        return uv - project(w_T_m, T, K, p, PINHOLE)[0], J[:, :, cols]
-
-    d = residuals(m_T_c, w_p)
-    for _ in range(2):                          # polish on the inliers, re-select, polish again
-        inl = d < thr
-        if inl.sum() < MIN_FREE_STATIONS:
-            return None
-        lam, cost = 1e-3, float(np.sum(d[inl] ** 2))
+    def lm(T: Array, p: Array, weight: Array) -> tuple[Array, Array, Array]:
+        """Weighted Levenberg-Marquardt from (T, p); the stations of weight 0 do not count."""
+        use = weight > 0
+        d = distances(T, p)
+        cost, lam = float(np.sum(weight[use] * d[use] ** 2)), 1e-3
+        if not np.isfinite(cost):
+            use &= np.isfinite(d)
+            cost = float(np.sum(weight[use] * d[use] ** 2))
+        sw = np.sqrt(weight[use])[:, None]
         for _ in range(GN_ITERATIONS):
-            e, J = signed(m_T_c, w_p)
-            A = J[inl].reshape(-1, 9)
-            N, g = A.T @ A, A.T @ e[inl].ravel()
+            J, _ = jacobians(w_T_m[use], T, K, p, PINHOLE)
+            e = (uv[use] - project(w_T_m[use], T, K, p, PINHOLE)[0]) * sw
+            A = (J[:, :, cols] * sw[:, :, None]).reshape(-1, 9)
+            N, g = A.T @ A, A.T @ e.ravel()
             try:
                 step = np.linalg.solve(N + lam * np.diag(np.diag(N) + 1e-12), g)
             except np.linalg.LinAlgError:
-                return None
-            T_new, p_new = m_T_c @ exp_se3(step[:6]), w_p + step[6:]
-            d_new = residuals(T_new, p_new)
-            c_new = float(np.sum(d_new[inl] ** 2))
+                break
+            T_new, p_new = T @ exp_se3(step[:6]), p + step[6:]
+            d_new = distances(T_new, p_new)
+            c_new = float(np.sum(weight[use] * d_new[use] ** 2))
             if np.isfinite(c_new) and c_new <= cost:
                 done = cost - c_new <= 1e-10 * max(cost, 1e-30)
-                m_T_c, w_p, d, cost, lam = T_new, p_new, d_new, c_new, max(lam / 10, 1e-9)
+                T, p, d, cost, lam = T_new, p_new, d_new, c_new, max(lam / 10, 1e-9)
                 if done:
                     break
             else:
                 lam *= 10
                 if lam > 1e8:
                     break
+        return T, p, distances(T, p)
+
+    d = distances(m_T_c, w_p)
+    for _ in range(CAUCHY_ROUNDS):            # Cauchy weights, the scale shrinking to the threshold
+        ok = np.isfinite(d)
+        if ok.sum() < MIN_FREE_STATIONS:
+            return None
+        c = max(thr, float(np.median(d[ok])))
+        m_T_c, w_p, d = lm(m_T_c, w_p, np.where(ok, 1.0 / (1.0 + (np.where(ok, d, 0.0) / c) ** 2), 0.0))
+        if c == thr:
+            break
+    for _ in range(2):                        # least squares on the inliers, re-selected
+        inl = d < thr
+        if inl.sum() < MIN_FREE_STATIONS:
+            return None
+        m_T_c, w_p, d = lm(m_T_c, w_p, inl.astype(float))
     return m_T_c, w_p, d
 
 
@@ -318,7 +346,7 @@ def free_motion_start(w_T_m: Array, uv_ideal_px: Array, K5: Array, motions: Moti
     if m_R_c_hint is not None:
         R_try = np.concatenate([np.asarray(m_R_c_hint, dtype=np.float64)[None], R_try])
     sub = np.unique(np.linspace(0, n - 1, min(n, MAX_SEARCH_STATIONS)).round().astype(int))
-    cost = _search(w_T_m[sub], rays[sub], uv[sub], K5, R_try, threshold_px)
+    cost = _search(w_T_m[sub], rays[sub], uv[sub], K5, R_try, max(threshold_px, SEARCH_TRUNCATION_FX * K5[0]))
     order = np.argsort(cost, kind="stable")
     order = order[np.isfinite(cost[order])]
     seeds = _distinct(R_try, order, KEEP_SEEDS)
