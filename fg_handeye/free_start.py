@@ -15,15 +15,17 @@ rank 2 each; METHOD.md's step 2 for any rotation).  The start is a global search
 rotation that needs no guess:
 
 1. a deterministic, near-uniform set of rotations (:data:`N_SAMPLES` super-Fibonacci samples of
-   SO(3), Alexa 2022, doi:10.1109/CVPR52688.2022.00811; their covering radius is about 15 deg),
+   SO(3), Alexa 2022, doi:10.1109/CVPR52688.2022.00811; every rotation is within 13.4 deg of one of
+   them, measured over 3000 random rotations),
    plus a hint where the caller has one (never required);
 2. for each, ``(w_p, t)`` by linear least squares (a 6 x 6 system, all samples at once), scored
-   by the truncated reprojection cost of every station (MSAC: a station counts at most
-   ``threshold_px``; a point behind a camera counts fully);
+   by the reprojection cost of every station truncated at :data:`SEARCH_TRUNCATION_FX` x fx (a
+   point behind a camera counts fully), on at most :data:`MAX_SEARCH_STATIONS` stations;
 3. the best few distinct rotations (:data:`KEEP_SEEDS`, at least :data:`SEED_SEPARATION_RAD`
-   apart) are polished: iteratively reweighted linear solves (depth weights, inliers only), then
-   Gauss-Newton on the reprojection of the inliers over the 9 unknowns (hand-eye and point) with
-   the camera held at the dataset's values;
+   apart) are polished: linear solves reweighted by the ranges, Levenberg-Marquardt on the
+   reprojection over the 9 unknowns (hand-eye and point, the camera held at the dataset's
+   values) with Cauchy weights whose scale shrinks to ``threshold_px``, then plain least squares
+   on the stations within ``threshold_px`` (MSAC-scored);
 4. the polished starts with distinct consensus sets, best first, are the consensus the robust
    refinement starts from (``robust.Consensus``), exactly as the closed form's would be.
 
@@ -51,7 +53,7 @@ from .camera import Intrinsics
 from .closed_form import MIN_AXIS_SPREAD, MIN_ROTATION_RAD, ClosedForm, Motions, axis_spread
 from .errors import DegenerateMotionError
 from .geometry import exp_se3, make_T, quat_xyzw_to_matrix
-from .projection import PINHOLE, jacobians, project
+from .projection import PINHOLE, camera_points, jacobians, project
 from .robust import Consensus
 
 log = logging.getLogger(__name__)
@@ -59,7 +61,7 @@ log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 
 #: rotations tried by the global search (super-Fibonacci samples of SO(3)): their covering
-#: radius is about 15 deg; the polish converges from farther than that on every scene of
+#: radius is 13.4 deg (measured); the polish converges from farther than that on the scenes of
 #: benchmarks/free_start.py
 N_SAMPLES = 4096
 #: the best distinct sampled rotations that are polished
@@ -118,7 +120,7 @@ def bearing_rays(uv_ideal_px: Array, K5: Array) -> Array:
 
 def linear_point_translation(w_T_m: Array, rays: Array, m_R_c: Array,
                              weights: Array | None = None) -> tuple[Array, Array, Array]:
-    r"""For each hand-eye rotation, the least-squares ``(w_p, m_t_c)`` and the depths.
+    r"""For each hand-eye rotation, the least-squares ``(w_p, m_t_c)`` and the ranges.
 
     Minimises :math:`\sum_i w_i |(I - a_i a_i^T)(w_p - R_i t - t_i)|^2` with :math:`a_i = R_i R
     r_i` (the distance of the point from each station's ray, weighted).  With :math:`G_i = [I,
@@ -138,8 +140,10 @@ def linear_point_translation(w_T_m: Array, rays: Array, m_R_c: Array,
 
     Returns
     -------
-    w_p : array (S, 3), m_t_c : array (S, 3), depth : array (S, n)
-        NaN where a sample's system is singular.
+    w_p : array (S, 3), m_t_c : array (S, 3), range : array (S, n)
+        The point, the hand-eye translation [m] and the signed distance of the point's foot
+        along each station's unit ray [m] (negative: behind the camera); NaN where a sample's
+        system is singular.
     """
     R_i, t_i = w_T_m[:, :3, :3], w_T_m[:, :3, 3]
     S, n = len(m_R_c), len(w_T_m)
@@ -238,8 +242,8 @@ def _polish(w_T_m: Array, rays: Array, uv: Array, K5: Array, m_R_c: Array,
             thr: float) -> tuple[Array, Array, Array] | None:
     """One seed rotation (up to the samples' covering radius off) to a start.
 
-    Linear solves reweighted by the depths (pixels are ``f`` x angle, the point-to-ray distance
-    is depth x angle: weight ``1 / depth^2``), then Levenberg-Marquardt on the reprojection over
+    Linear solves reweighted by the ranges (pixels are ``f`` x angle, the point-to-ray distance
+    is range x angle: weight ``1 / range^2``), then Levenberg-Marquardt on the reprojection over
     the 9 unknowns (hand-eye right tangent, point): first with Cauchy weights whose scale shrinks
     from the residuals' median to the threshold (far from the optimum most stations are many
     pixels off), then plain least squares on the stations within ``thr``, twice (re-selected).
@@ -371,7 +375,7 @@ def free_motion_start(w_T_m: Array, uv_ideal_px: Array, K5: Array, motions: Moti
     intr = Intrinsics.from_vector(K5)
     starts = []
     for _, m_T_c, w_p, _ in ranked:
-        z = reprojection_depths(w_T_m, m_T_c, w_p)
+        z = camera_points(w_T_m, m_T_c, w_p)[:, 2]
         starts.append(ClosedForm(m_T_camera=m_T_c, intrinsics=intr, w_p_point=w_p, depths_m=z, motions=motions,
                                  axis_spread=axis_spread(w_T_m[:, :3, :3], motions.reference, motions.is_rotation),
                                  notes=motions.notes))
@@ -385,12 +389,6 @@ def free_motion_start(w_T_m: Array, uv_ideal_px: Array, K5: Array, motions: Moti
             f"within {threshold_px:.3g} px of the best")
     log.info("%s", note)
     return FreeStart(consensus=cons, share=share, samples=len(R_try), note=note)
-
-
-def reprojection_depths(w_T_m: Array, m_T_c: Array, w_p: Array) -> Array:
-    """(n,) the point's depth in each station's camera [m]."""
-    m_p = np.einsum("nji,nj->ni", w_T_m[:, :3, :3], w_p - w_T_m[:, :3, 3])
-    return (m_p - m_T_c[:3, 3]) @ m_T_c[:3, 2]
 
 
 def start_without_translations(ds, w_T_m: Array, uv_start: Array, motions: Motions, n_unknowns: int,
