@@ -68,12 +68,12 @@ N_SAMPLES = 4096
 KEEP_SEEDS = 6
 #: two polished seeds are at least this far apart (about the samples' covering radius)
 SEED_SEPARATION_RAD = math.radians(20.0)
-#: the global search uses at most this many stations (evenly spread over the capture); the
-#: polish uses all of them
+#: the global search and the polish of its seeds use at most this many stations (evenly spread
+#: over the capture); the best starts are then fitted to all
 MAX_SEARCH_STATIONS = 200
 #: starts with distinct consensus sets handed to the robust refinement
 KEEP_STARTS = 3
-#: reweighted linear solves per seed, then Gauss-Newton iterations of the polish
+#: reweighted linear solves per seed
 IRLS_ROUNDS = 3
 #: Levenberg-Marquardt runs with Cauchy weights (their scale shrinking to the threshold), and
 #: the iterations of each run
@@ -148,27 +148,27 @@ def linear_point_translation(w_T_m: Array, rays: Array, m_R_c: Array,
     R_i, t_i = w_T_m[:, :3, :3], w_T_m[:, :3, 3]
     S, n = len(m_R_c), len(w_T_m)
     W = np.ones((S, n)) if weights is None else weights
-    c = np.einsum("sij,nj->sni", m_R_c, rays)                    # R r_i, moving frame (S, n, 3)
-    a = np.einsum("nij,snj->sni", R_i, c)                        # world rays (S, n, 3)
+    c = np.swapaxes(m_R_c @ rays.T, 1, 2)                         # R r_i, moving frame (S, n, 3)
+    a = np.einsum("nij,snj->sni", R_i, c, optimize=True)          # world rays (S, n, 3)
     b = np.concatenate([a, -c], axis=2)                          # (S, n, 6)
     H = np.zeros((S, 6, 6))
     sw = W.sum(axis=1)
     H[:, :3, :3] = H[:, 3:, 3:] = sw[:, None, None] * np.eye(3)
-    WR = np.einsum("sn,nij->sij", W, R_i)
+    WR = np.einsum("sn,nij->sij", W, R_i, optimize=True)
     H[:, :3, 3:] = -WR
     H[:, 3:, :3] = -np.swapaxes(WR, 1, 2)
     Wb = W[:, :, None] * b
     H -= np.swapaxes(Wb, 1, 2) @ b
-    Gt = np.concatenate([t_i, -np.einsum("nji,nj->ni", R_i, t_i)], axis=1)   # G_i^T t_i (n, 6)
-    g = W @ Gt - np.einsum("sni,sn->si", Wb, np.einsum("sni,ni->sn", a, t_i))
+    Gt = np.concatenate([t_i, -np.einsum("nji,nj->ni", R_i, t_i, optimize=True)], axis=1)   # G_i^T t_i (n, 6)
+    g = W @ Gt - np.einsum("sni,sn->si", Wb, np.einsum("sni,ni->sn", a, t_i), optimize=True)
     x = np.full((S, 6), np.nan)
     ev = np.linalg.eigvalsh(H)                                   # H is symmetric positive semi-definite
     ok = ev[:, 0] > 1e-12 * np.maximum(ev[:, -1], 1e-300)
     if ok.any():
         x[ok] = np.linalg.solve(H[ok], g[ok][:, :, None])[:, :, 0]
     w_p, m_t_c = x[:, :3], x[:, 3:]
-    r = w_p[:, None, :] - np.einsum("nij,sj->sni", R_i, m_t_c) - t_i[None]
-    return w_p, m_t_c, np.einsum("sni,sni->sn", a, r)
+    r = w_p[:, None, :] - np.einsum("nij,sj->sni", R_i, m_t_c, optimize=True) - t_i[None]
+    return w_p, m_t_c, np.einsum("sni,sni->sn", a, r, optimize=True)
 
 
 def reprojection_px(w_T_m: Array, m_R_c: Array, m_t_c: Array, w_p: Array, K5: Array,
@@ -176,8 +176,8 @@ def reprojection_px(w_T_m: Array, m_R_c: Array, m_t_c: Array, w_p: Array, K5: Ar
     """(S, n) distance [px] of each station's ideal pixel from the reprojection of each sample
     (pinhole ``K5``); ``inf`` behind the camera or where a sample has no solution."""
     R_i, t_i = w_T_m[:, :3, :3], w_T_m[:, :3, 3]
-    m_p = np.einsum("nji,snj->sni", R_i, w_p[:, None, :] - t_i[None])       # point in the moving frame
-    c_p = np.einsum("sji,snj->sni", m_R_c, m_p - m_t_c[:, None, :])          # in the camera frame
+    m_p = np.einsum("nji,snj->sni", R_i, w_p[:, None, :] - t_i[None], optimize=True)   # in the moving frame
+    c_p = np.einsum("sji,snj->sni", m_R_c, m_p - m_t_c[:, None, :], optimize=True)     # in the camera frame
     fx, fy, s, cx, cy = K5
     with np.errstate(all="ignore"):
         x, y = c_p[..., 0] / c_p[..., 2], c_p[..., 1] / c_p[..., 2]
@@ -238,15 +238,69 @@ def _distinct(R_try: Array, order: Array, k: int) -> list[int]:
     return picked
 
 
+def _distances(w_T_m: Array, uv: Array, K5: Array, m_T_c: Array, w_p: Array) -> Array:
+    """(n,) reprojection distance [px] of one start (``inf`` behind a camera)."""
+    return reprojection_px(w_T_m, m_T_c[None, :3, :3], m_T_c[None, :3, 3], w_p[None], K5, uv)[0]
+
+
+def _lm(w_T_m: Array, uv: Array, K5: Array, m_T_c: Array, w_p: Array,
+        weight: Array) -> tuple[Array, Array, Array]:
+    """Weighted Levenberg-Marquardt on the reprojection over the 9 unknowns (hand-eye right
+    tangent ``[rot; trans]``, point), the camera held; stations of weight 0 (or behind a camera
+    at the start) do not count.  Returns ``(m_T_c, w_p, distances (n,))``."""
+    K = PINHOLE.vector(K5, None)
+    lay = PINHOLE.layout
+    cols = np.r_[lay.indices("hand_eye"), lay.indices("point")]
+    d = _distances(w_T_m, uv, K5, m_T_c, w_p)
+    use = (weight > 0) & np.isfinite(d)
+    cost, lam = float(np.sum(weight[use] * d[use] ** 2)), 1e-3
+    sw = np.sqrt(weight[use])[:, None]
+    for _ in range(GN_ITERATIONS):
+        J, _ = jacobians(w_T_m[use], m_T_c, K, w_p, PINHOLE)
+        e = (uv[use] - project(w_T_m[use], m_T_c, K, w_p, PINHOLE)[0]) * sw
+        A = (J[:, :, cols] * sw[:, :, None]).reshape(-1, 9)
+        N, g = A.T @ A, A.T @ e.ravel()
+        try:
+            step = np.linalg.solve(N + lam * np.diag(np.diag(N) + 1e-12), g)
+        except np.linalg.LinAlgError:
+            break
+        T_new, p_new = m_T_c @ exp_se3(step[:6]), w_p + step[6:]
+        d_new = _distances(w_T_m, uv, K5, T_new, p_new)
+        c_new = float(np.sum(weight[use] * d_new[use] ** 2))
+        if np.isfinite(c_new) and c_new <= cost:
+            done = cost - c_new <= 1e-10 * max(cost, 1e-30)
+            m_T_c, w_p, d, cost, lam = T_new, p_new, d_new, c_new, max(lam / 10, 1e-9)
+            if done:
+                break
+        else:
+            lam *= 10
+            if lam > 1e8:
+                break
+    return m_T_c, w_p, d
+
+
+def _inlier_fit(w_T_m: Array, uv: Array, K5: Array, m_T_c: Array, w_p: Array,
+                thr: float) -> tuple[Array, Array, Array] | None:
+    """Least squares on the stations within ``thr``, re-selected once; None where fewer than
+    :data:`MIN_FREE_STATIONS` are."""
+    d = _distances(w_T_m, uv, K5, m_T_c, w_p)
+    for _ in range(2):
+        inl = d < thr
+        if inl.sum() < MIN_FREE_STATIONS:
+            return None
+        m_T_c, w_p, d = _lm(w_T_m, uv, K5, m_T_c, w_p, inl.astype(float))
+    return m_T_c, w_p, d
+
+
 def _polish(w_T_m: Array, rays: Array, uv: Array, K5: Array, m_R_c: Array,
             thr: float) -> tuple[Array, Array, Array] | None:
     """One seed rotation (up to the samples' covering radius off) to a start.
 
     Linear solves reweighted by the ranges (pixels are ``f`` x angle, the point-to-ray distance
     is range x angle: weight ``1 / range^2``), then Levenberg-Marquardt on the reprojection over
-    the 9 unknowns (hand-eye right tangent, point): first with Cauchy weights whose scale shrinks
-    from the residuals' median to the threshold (far from the optimum most stations are many
-    pixels off), then plain least squares on the stations within ``thr``, twice (re-selected).
+    the 9 unknowns with Cauchy weights whose scale shrinks from the residuals' median to the
+    threshold (far from the optimum most stations are many pixels off), then plain least
+    squares on the stations within ``thr`` (:func:`_inlier_fit`).
 
     Returns ``(m_T_c, w_p, residuals_px (n,))`` or None where the seed leads nowhere."""
     R = m_R_c[None]
@@ -260,60 +314,16 @@ def _polish(w_T_m: Array, rays: Array, uv: Array, K5: Array, m_R_c: Array,
             return None
         W = (front / np.maximum(np.abs(z[0]), 1e-6) ** 2)[None]
     m_T_c, w_p = make_T(m_R_c, m_t_c[0]), w_p[0]
-    K = PINHOLE.vector(K5, None)
-    lay = PINHOLE.layout
-    cols = np.r_[lay.indices("hand_eye"), lay.indices("point")]
-
-    def distances(T: Array, p: Array) -> Array:
-        return reprojection_px(w_T_m, T[None, :3, :3], T[None, :3, 3], p[None], K5, uv)[0]
-
-    def lm(T: Array, p: Array, weight: Array) -> tuple[Array, Array, Array]:
-        """Weighted Levenberg-Marquardt from (T, p); the stations of weight 0 do not count."""
-        use = weight > 0
-        d = distances(T, p)
-        cost, lam = float(np.sum(weight[use] * d[use] ** 2)), 1e-3
-        if not np.isfinite(cost):
-            use &= np.isfinite(d)
-            cost = float(np.sum(weight[use] * d[use] ** 2))
-        sw = np.sqrt(weight[use])[:, None]
-        for _ in range(GN_ITERATIONS):
-            J, _ = jacobians(w_T_m[use], T, K, p, PINHOLE)
-            e = (uv[use] - project(w_T_m[use], T, K, p, PINHOLE)[0]) * sw
-            A = (J[:, :, cols] * sw[:, :, None]).reshape(-1, 9)
-            N, g = A.T @ A, A.T @ e.ravel()
-            try:
-                step = np.linalg.solve(N + lam * np.diag(np.diag(N) + 1e-12), g)
-            except np.linalg.LinAlgError:
-                break
-            T_new, p_new = T @ exp_se3(step[:6]), p + step[6:]
-            d_new = distances(T_new, p_new)
-            c_new = float(np.sum(weight[use] * d_new[use] ** 2))
-            if np.isfinite(c_new) and c_new <= cost:
-                done = cost - c_new <= 1e-10 * max(cost, 1e-30)
-                T, p, d, cost, lam = T_new, p_new, d_new, c_new, max(lam / 10, 1e-9)
-                if done:
-                    break
-            else:
-                lam *= 10
-                if lam > 1e8:
-                    break
-        return T, p, distances(T, p)
-
-    d = distances(m_T_c, w_p)
-    for _ in range(CAUCHY_ROUNDS):            # Cauchy weights, the scale shrinking to the threshold
+    d = _distances(w_T_m, uv, K5, m_T_c, w_p)
+    for _ in range(CAUCHY_ROUNDS):
         ok = np.isfinite(d)
         if ok.sum() < MIN_FREE_STATIONS:
             return None
         c = max(thr, float(np.median(d[ok])))
-        m_T_c, w_p, d = lm(m_T_c, w_p, np.where(ok, 1.0 / (1.0 + (np.where(ok, d, 0.0) / c) ** 2), 0.0))
+        m_T_c, w_p, d = _lm(w_T_m, uv, K5, m_T_c, w_p, np.where(ok, 1.0 / (1.0 + (np.where(ok, d, 0.0) / c) ** 2), 0.0))
         if c == thr:
             break
-    for _ in range(2):                        # least squares on the inliers, re-selected
-        inl = d < thr
-        if inl.sum() < MIN_FREE_STATIONS:
-            return None
-        m_T_c, w_p, d = lm(m_T_c, w_p, inl.astype(float))
-    return m_T_c, w_p, d
+    return _inlier_fit(w_T_m, uv, K5, m_T_c, w_p, thr)
 
 
 def free_motion_start(w_T_m: Array, uv_ideal_px: Array, K5: Array, motions: Motions, *, threshold_px: float,
@@ -356,16 +366,23 @@ def free_motion_start(w_T_m: Array, uv_ideal_px: Array, K5: Array, motions: Moti
     seeds = _distinct(R_try, order, KEEP_SEEDS)
     if m_R_c_hint is not None and 0 not in seeds and np.isfinite(cost[0]):
         seeds.append(0)
-    pool: dict[bytes, tuple[float, Array, Array, Array]] = {}
-    for i in seeds:
-        got = _polish(w_T_m, rays, uv, K5, R_try[i], threshold_px)
-        if got is None:
-            continue
-        m_T_c, w_p, d = got
-        c = float(np.sum(np.minimum(d, threshold_px) ** 2))
-        key = np.packbits(d < threshold_px).tobytes()
-        if key not in pool or c < pool[key][0]:
-            pool[key] = (c, m_T_c, w_p, d)
+    def consensus_pool(fits) -> dict[bytes, tuple[float, Array, Array, Array]]:
+        """The fits with distinct consensus sets, each set's best (MSAC cost)."""
+        pool: dict[bytes, tuple[float, Array, Array, Array]] = {}
+        for got in fits:
+            if got is None:
+                continue
+            m_T_c, w_p, d = got
+            c = float(np.sum(np.minimum(d, threshold_px) ** 2))
+            key = np.packbits(d < threshold_px).tobytes()
+            if key not in pool or c < pool[key][0]:
+                pool[key] = (c, m_T_c, w_p, d)
+        return pool
+
+    pool = consensus_pool(_polish(w_T_m[sub], rays[sub], uv[sub], K5, R_try[i], threshold_px) for i in seeds)
+    if len(sub) < n:      # a large capture: polished on its subset, then the best fitted to all
+        best = sorted(pool.values(), key=lambda e: e[0])[:KEEP_STARTS]
+        pool = consensus_pool(_inlier_fit(w_T_m, uv, K5, m_T_c, w_p, threshold_px) for _, m_T_c, w_p, _ in best)
     if not pool:
         raise DegenerateMotionError(
             f"free motions with a known camera: no hand-eye rotation puts the point in front of the cameras at "
@@ -383,8 +400,9 @@ def free_motion_start(w_T_m: Array, uv_ideal_px: Array, K5: Array, motions: Moti
     share = float(np.mean(inliers))
     cons = Consensus(start=starts[0], inliers=inliers, threshold_px=threshold_px, hypotheses=len(R_try),
                      starts=tuple(starts))
+    hint = " (the hint among them)" if m_R_c_hint is not None else ""
     note = (f"start: free motions with the known camera (the seed's closed form cannot start this capture): a "
-            f"global search over {len(R_try)} hand-eye rotations{' (the hint among them)' if m_R_c_hint is not None else ''}, "
+            f"global search over {len(R_try)} hand-eye rotations{hint}, "
             f"the point and translation linear for each, {len(seeds)} polished; {int(inliers.sum())} of {n} stations "
             f"within {threshold_px:.3g} px of the best")
     log.info("%s", note)
