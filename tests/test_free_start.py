@@ -17,6 +17,7 @@ from fg_handeye.dataset import CameraPrior, Setup, load_dataset, moving_frame, s
 from fg_handeye.errors import DegenerateMotionError
 from fg_handeye.free_start import (bearing_rays, free_motion_start, linear_point_translation, so3_samples)
 from fg_handeye.geometry import exp_so3, inv_T, pose_error
+from fg_handeye.result import load_result
 from fg_handeye.simulate import random_lens, simulate
 
 #: chi-square quantiles: 6 dof at 1 - 1e-4 (one scene), and the 3-sigma band of the mean of 6 dof
@@ -249,3 +250,28 @@ def test_a_free_dataset_round_trips_through_the_file(tmp_path):
     cal = calibrate(load_dataset(p))
     xi = pose_error(cal.m_T_camera, truth.m_T_camera)
     assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < CHI2_6_1E4
+
+
+@pytest.mark.parametrize("where", ["dataset", "--camera-info"])
+def test_a_camera_info_file_is_a_known_camera(tmp_path, capsys, where):
+    """The camera and lens from a ROS camera_info YAML (held fixed), named in the dataset or on the
+    command line: the free-motion start runs and the refined hand-eye covers the truth."""
+    from fg_handeye.camera_info import write_camera_info
+
+    ds, truth = free_scene(12, Setup.EYE_TO_HAND, n=14, lens=True, camera="none")
+    assert ds.camera is None
+    write_camera_info(tmp_path / "camera_info.yaml", truth.intrinsics, truth.lens, ds.image_size)
+    p = _write(tmp_path, ds)
+    extra = ["--camera-info", tmp_path / "camera_info.yaml"]
+    if where == "dataset":
+        doc = yaml.safe_load(p.read_text())
+        doc["camera_info"] = "camera_info.yaml"
+        p.write_text(yaml.safe_dump(doc, sort_keys=False))
+        extra = []
+    code, out, err = run(capsys, "calibrate", p, "-o", tmp_path / "r.yaml", *extra)
+    assert code == 0, err
+    assert "note: start: free motions with the known camera" in out
+    cal = load_result(tmp_path / "r.yaml")
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < CHI2_6_1E4
+    np.testing.assert_allclose(cal.lens.coefficients, truth.lens.coefficients)   # held fixed
