@@ -89,6 +89,15 @@ def test_start_recovers_exact_data_without_a_guess(setup, lens):
     assert fs.share == 1.0 and np.all(fs.consensus.start.depths_m > 0)
 
 
+def test_a_large_capture_searches_a_subset_and_fits_every_station():
+    ds, truth = free_scene(13, Setup.EYE_TO_HAND, n=260, sigma_px=0.0, outlier_fraction=0.1)
+    w_T_m, uv, K5, motions = start_inputs(ds)
+    fs = free_motion_start(w_T_m, uv, K5, motions, threshold_px=8.0)
+    np.testing.assert_array_equal(fs.consensus.inliers, ~truth.outliers)      # every station judged
+    xi = pose_error(fs.consensus.start.m_T_camera, truth.m_T_camera)
+    assert np.linalg.norm(xi) < 1e-7
+
+
 def test_a_hint_is_one_more_candidate_never_needed():
     ds, truth = free_scene(4, sigma_px=0.5)
     w_T_m, uv, K5, motions = start_inputs(ds)
