@@ -726,8 +726,14 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
             for a, b, c in capture_diagnostics(cal, dataset)]))
 
     parts.append("<h2>Closed form against the refinement</h2>")
-    parts.append("<p class='muted'>The closed form (METHOD.md steps 1-2) starts the refinement; the last column is "
-                 "the difference in units of the refined estimate's 1 sigma.</p>")
+    if any(n.startswith("start: free motions") for n in cal.notes):   # free_start.py
+        parts.append("<p class='muted'>This capture has no pure translations: the free-motion start (a global search "
+                     "over the hand-eye rotation with the known camera, free_start.py) takes the closed form's place "
+                     "in the columns below; the last column is the difference in units of the refined estimate's "
+                     "1 sigma.</p>")
+    else:
+        parts.append("<p class='muted'>The closed form (METHOD.md steps 1-2) starts the refinement; the last column "
+                     "is the difference in units of the refined estimate's 1 sigma.</p>")
     if cal.lens is not None and "--distortion" in (cal.lens_choice or ""):  # a lens the dataset did not give
         parts.append("<p class='muted'>The closed form has no lens: it is a pinhole fit of the pixels as observed, "
                      f"so these differences include what the {_esc(cal.lens.name)} lens estimated in the refinement "

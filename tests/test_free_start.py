@@ -185,6 +185,11 @@ def test_cli_simulates_and_calibrates_free_motions(tmp_path, capsys, setup):
     truth = yaml.safe_load((tmp_path / "truth.yaml").read_text())
     d = np.array(res["hand_eye"]["translation"]) - truth["hand_eye"]["translation"]
     assert np.all(np.abs(d) < 5e-3 * np.array(res["hand_eye"]["std"]["translation_mm"]))   # 5 sigma
+    if setup == "eye_in_hand":   # the report names the start
+        code, _, err = run(capsys, "report", tmp_path / "r.yaml", "--dataset", tmp_path / "dataset.yaml",
+                           "-o", tmp_path / "report")
+        assert code == 0, err
+        assert "the free-motion start" in (tmp_path / "report" / "index.html").read_text()
 
 
 def test_cli_simulate_refuses_a_camera_twice(tmp_path, capsys):
