@@ -27,7 +27,16 @@ refined RMS error / Cramer-Rao bound (benchmarks/yardstick.py at the truth, the 
 prior), the mean and median NEES of the reported hand-eye covariance, the share of good
 stations flagged and of outliers caught, and the seconds.
 
-    python benchmarks/free_start.py [--scenes 100] [--seed 0] [--cases fixed,prior,lens_fixed,outliers]
+Then the start alone (``free_start.free_motion_start``, no refinement) on harder scenes: 0.5-2
+px, viewing directions 3-60 deg from the reference's, distances 0.6-1.6 times the reference's,
+the camera fixed; 6-10 stations without outliers, 15-30 stations with 20 or 40 % outliers
+(15-60 px; 40 % of 10 stations would leave fewer inliers than the start's minimum of 6): the
+share of scenes whose start converged (within 3 deg of the true hand-eye rotation), the share
+with every station classified right (inlier or outlier; an outlier of 15 px is within the
+start's threshold of 8 sigma at 2 px noise), the exits and the median start error.
+
+    python benchmarks/free_start.py [--scenes 100] [--start-scenes 100] [--seed 0]
+                                    [--cases fixed,prior,lens_fixed,outliers] [--verbose]
 """
 
 from __future__ import annotations
@@ -44,7 +53,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import yardstick  # noqa: E402
 
 from fg_handeye import calibrate, load_dataset  # noqa: E402
-from fg_handeye.dataset import save_dataset  # noqa: E402
+from fg_handeye.closed_form import classify_motions  # noqa: E402
+from fg_handeye.dataset import moving_frame, save_dataset  # noqa: E402
+from fg_handeye.errors import HandEyeError  # noqa: E402
+from fg_handeye.free_start import free_motion_start  # noqa: E402
 from fg_handeye.geometry import pose_error  # noqa: E402
 from fg_handeye.simulate import IMAGE_SIZES, random_lens, simulate  # noqa: E402
 
@@ -121,6 +133,38 @@ def run_case(case: str, n_scenes: int, seed: int, tmp: Path, verbose: bool = Fal
     return out
 
 
+#: the start alone: outlier fractions, and what counts as converged
+START_FRACTIONS = (0.0, 0.2, 0.4)
+START_CONVERGED_DEG = 3.0
+
+
+def run_start(fraction: float, n_scenes: int, seed: int) -> dict:
+    """The start alone on hard scenes (module docstring)."""
+    rng = np.random.default_rng([seed, int(round(100 * fraction)), 11])
+    ok, right, errs, exits = 0, 0, [], 0
+    t0 = time.perf_counter()
+    for _ in range(n_scenes):
+        n = int(rng.integers(6, 11) if fraction == 0 else rng.integers(15, 31))
+        sigma = float(rng.uniform(0.5, 2.0))
+        ds, truth = simulate(setup="eye_in_hand" if rng.random() < 0.5 else "eye_to_hand", rng=rng, seed=None,
+                             n_translations=0, n_rotations=n - 1, sigma_px=sigma, motion="free",
+                             camera_in_file="fixed", rotation_deg=(3.0, 60.0), distance_range=(0.6, 1.6),
+                             image_size=IMAGE_SIZES[rng.integers(len(IMAGE_SIZES))], outlier_fraction=fraction)
+        w_T_m = moving_frame(ds.setup, ds.base_T_flange())
+        try:
+            fs = free_motion_start(w_T_m, ds.uv_px(), ds.camera.intrinsics.vector(),
+                                   classify_motions(w_T_m[:, :3, :3]), threshold_px=max(8.0, 8.0 * sigma))
+        except HandEyeError:
+            exits += 1
+            continue
+        err = float(np.degrees(np.linalg.norm(pose_error(fs.consensus.start.m_T_camera, truth.m_T_camera)[:3])))
+        errs.append(err)
+        ok += err < START_CONVERGED_DEG
+        right += bool(np.all(fs.consensus.inliers == ~truth.outliers))
+    return dict(fraction=fraction, scenes=n_scenes, converged=ok / n_scenes, classified=right / n_scenes, exits=exits,
+                median_deg=float(np.median(errs)) if errs else float("nan"), seconds=time.perf_counter() - t0)
+
+
 def judge(r: dict) -> list[str]:
     miss = []
     if r["failures"]:
@@ -141,6 +185,7 @@ def main() -> int:
     p.add_argument("--scenes", type=int, default=100, help="scenes per case")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cases", default=",".join(CASES), help="comma-separated: " + ", ".join(CASES))
+    p.add_argument("--start-scenes", type=int, default=100, help="scenes per outlier fraction for the start alone")
     p.add_argument("--verbose", action="store_true", help="a line for each scene far from the bound")
     a = p.parse_args()
     cases = [c for c in a.cases.split(",") if c]
@@ -171,6 +216,17 @@ def main() -> int:
           f"rot/CRB, tra/CRB and NEES over the converged scenes; (start): the start's error / bound, all scenes")
     print(f"targets: converged >= {100 * CONVERGED_SHARE:g} %, rot/CRB, tra/CRB <= {RATIO}, mean NEES "
           f"{NEES[0]}-{NEES[1]}, no exits")
+    if a.start_scenes:
+        print(f"the start alone: {a.start_scenes} hard scenes per outlier fraction (0.5-2 px, views 3-60 deg apart, "
+              f"camera fixed; 6-10 stations without outliers, 15-30 with)")
+        print(f"{'outliers':>9s}{'converged':>11s}{'classified':>12s}{'exits':>7s}{'median deg':>12s}{'s':>6s}")
+        for f in START_FRACTIONS:
+            r = run_start(f, a.start_scenes, a.seed)
+            all_ok &= r["converged"] >= CONVERGED_SHARE
+            print(f"{100 * f:8.0f}%{100 * r['converged']:10.1f}%{100 * r['classified']:11.1f}%{r['exits']:7d}"
+                  f"{r['median_deg']:12.3f}{r['seconds']:6.0f}")
+        print(f"converged: the start within {START_CONVERGED_DEG:g} deg of the true hand-eye rotation (target >= "
+              f"{100 * CONVERGED_SHARE:g} %); classified: every station on the right side of the start's threshold")
     print("targets met" if all_ok else "TARGETS MISSED")
     return 0 if all_ok else 1
 
