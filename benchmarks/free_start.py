@@ -16,7 +16,9 @@ says of the camera):
   the image (view_spread 0.9);
 - outliers: as fixed, 12-30 stations, 10 % of them moved by 15-60 px (below 12 stations, and
   without ``pixel_sigma`` below 15, the pipeline keeps every station: too little redundancy to
-  judge outliers, ``calibrate.MIN_DOF_FOR_REJECTION``).
+  judge outliers, ``calibrate.MIN_DOF_FOR_REJECTION``);
+- robot: as prior, the robot's reached poses off the commanded ones by ``robot_sigma`` 0.03 deg
+  / 0.3 mm per axis, which the dataset states.
 
 Each scene is written to a file and calibrated from it (the default options: robust,
 ``--distortion auto``). Per case: scenes calibrated (the others exit, each listed with its
@@ -42,6 +44,7 @@ start's threshold of 8 sigma at 2 px noise), the exits and the median start erro
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tempfile
 import time
@@ -54,13 +57,15 @@ import yardstick  # noqa: E402
 
 from fg_handeye import calibrate, load_dataset  # noqa: E402
 from fg_handeye.closed_form import classify_motions  # noqa: E402
-from fg_handeye.dataset import moving_frame, save_dataset  # noqa: E402
+from fg_handeye.dataset import RobotSigma, moving_frame, save_dataset  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
 from fg_handeye.free_start import free_motion_start  # noqa: E402
 from fg_handeye.geometry import pose_error  # noqa: E402
 from fg_handeye.simulate import IMAGE_SIZES, random_lens, simulate  # noqa: E402
 
-CASES = ("fixed", "prior", "lens_fixed", "outliers")
+CASES = ("fixed", "prior", "lens_fixed", "outliers", "robot")
+#: the robot case's pose noise, per axis (as benchmarks/accuracy.py's)
+ROBOT = RobotSigma(rotation_rad=math.radians(0.03), translation_m=0.3e-3)
 #: chi-square with 6 dof, 1 - 1e-4 quantile: beyond it the start led to another optimum
 CONVERGED_NEES = 27.86
 #: targets: the start converges on >= 99 % of the scenes; refined error / bound <= 1.1; mean NEES 4.5-8
@@ -79,8 +84,14 @@ def make_scene(case: str, rng: np.random.Generator):
         return ds, truth, dict(camera_sigma="fixed", lens=lens.coefficients)
     if case == "outliers":
         kw["outlier_fraction"] = 0.1
-    ds, truth = simulate(rng=rng, seed=None, camera_in_file="prior" if case == "prior" else "fixed", **kw)
-    return ds, truth, dict(camera_sigma=ds.camera.sigma if case == "prior" else "fixed")
+    if case == "robot":
+        kw["robot_sigma"] = ROBOT
+    prior = case in ("prior", "robot")
+    ds, truth = simulate(rng=rng, seed=None, camera_in_file="prior" if prior else "fixed", **kw)
+    bkw = dict(camera_sigma=ds.camera.sigma if prior else "fixed")
+    if case == "robot":
+        bkw["robot_sigma"] = (ROBOT.rotation_rad, ROBOT.translation_m)
+    return ds, truth, bkw
 
 
 def run_case(case: str, n_scenes: int, seed: int, tmp: Path, verbose: bool = False) -> dict:
