@@ -301,9 +301,9 @@ class _Capture:
         return self.residual_dof(mask) + (0 if pi is None else int(np.count_nonzero(np.diag(pi))))
 
     def dof(self, mask: NDArray[np.bool_]) -> int:
-        """:meth:`residual_dof`, checked where the pixel noise must be estimated from it."""
+        """:meth:`fit_dof`, checked where the pixel noise must be estimated from it."""
         n = int(mask.sum())
-        nu = self.residual_dof(mask)
+        nu = self.fit_dof(mask)     # a camera prior's rows count: they free pixel redundancy
         if nu <= 2 and self.ds.pixel_sigma is None:
             raise DegenerateMotionError(
                 f"{self.ds.name}: {n} stations leave {nu} degrees of freedom, too few to estimate the "
