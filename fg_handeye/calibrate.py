@@ -849,9 +849,11 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
     """``--distortion auto`` where the dataset gives no lens: fit the pinhole, and fit the lens
     :data:`AUTO_LENS` where its residuals show one: a score test at the pinhole fit of the radial
     terms (2 dof) or of all four (4 dof) is significant (each at half of
-    :data:`LENS_TEST_ALPHA`), or the pinhole fit rejected stations that a lens fit explains (a
-    strong lens makes the image's border look like outliers): there the lens' Wald statistic
-    (4 dof) at the lens fit decides."""
+    :data:`LENS_TEST_ALPHA`).  Where the pinhole fit rejected stations (a strong lens makes the
+    image's border look like outliers), the lens is fitted too, and where it keeps stations the
+    pinhole rejected, the same tests run at a pinhole fit on the lens fit's inliers: the same
+    stations for both models, so a lens is not chosen for explaining one false alarm a little
+    better, nor missed because its evidence was rejected."""
     lens_cap = cap.with_model(camera_model("plumb_bob"), AUTO_LENS)
     names = " ".join(AUTO_LENS)
     try:
@@ -859,36 +861,47 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
     except (DegenerateMotionError, OptimizationError) as e:  # a strongly distorted capture may not fit a pinhole
         pinhole, why = None, f"the pinhole fit failed ({e})"
     if pinhole is not None:
-        tests = []
-        for group in AUTO_LENS_TESTS:
-            score, bound = _lens_score(cap, pinhole, group, LENS_TEST_ALPHA / len(AUTO_LENS_TESTS))
-            tests.append((group, score, bound))
-        said = "; ".join(f"{' '.join(g)}: score statistic {sc:.3g} {'>' if sc > b else '<='} {b:.3g}"
-                         for g, sc, b in tests)
-        significant = any(sc > b for _, sc, b in tests)
+        significant, said = _lens_tests(cap, pinhole)
         rejected = [s.id for s in pinhole.stations if s.outlier]
-        if not significant and not rejected:
-            return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
-                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said})")
         if significant:
             why = f"a lens explains the residuals significantly better than a pinhole, at {LENS_TEST_ALPHA:g}: {said}"
+        elif not rejected:
+            return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
+                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said})")
         else:
             cal = _solve(lens_cap, st, options)
-            idx = [lens_cap.layout.index(n) for n in AUTO_LENS]
-            c = np.array([cal.lens.coefficients[cal.lens.model.COEFFICIENTS.index(n)] for n in AUTO_LENS])
-            try:
-                wald = float(c @ np.linalg.solve(cal.covariance[np.ix_(idx, idx)], c))
-            except np.linalg.LinAlgError:
-                wald = 0.0
-            wald_bound = chi2_quantile(LENS_TEST_ALPHA, len(AUTO_LENS))
-            if wald <= wald_bound:
-                return pinhole, (f"lens model: pinhole (--distortion auto: the pinhole's residuals show no lens, at "
-                                 f"{LENS_TEST_ALPHA:g}: {said}; and the {len(rejected)} station(s) it rejected do not "
-                                 f"show one either: a {names} fit's Wald statistic {wald:.3g} <= {wald_bound:.3g})")
-            return cal, (f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit rejected "
-                         f"{len(rejected)} station(s) and a lens explains them: Wald statistic {wald:.4g} > "
-                         f"{wald_bound:.3g}, at {LENS_TEST_ALPHA:g}; the pinhole's score tests: {said})")
+            keep = np.array([s.used for s in cal.stations])[cap.index]
+            was = np.array([s.used for s in pinhole.stations])[cap.index]
+            back = [cap.ids[i] for i in np.flatnonzero(keep & ~was)]
+            if back:
+                timings: dict[str, float] = {}
+                start = Estimate(m_T_c=pinhole.m_T_camera, K=cap.start_camera(pinhole.intrinsics.vector()),
+                                 w_p=pinhole.w_p_point)
+                try:
+                    fin = _least_squares(cap, keep, start, options, timings)
+                    same = _assemble(cap, st.cf, fin, keep, [], timings)
+                    significant, said2 = _lens_tests(cap, same)
+                except HandEyeError:
+                    significant, said2 = True, "the pinhole cannot fit them"
+                if significant:
+                    return cal, (f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit "
+                                 f"rejected {len(rejected)} station(s); a lens fit keeps {_list(back)}, and on the "
+                                 f"stations it keeps a lens explains the residuals significantly better, at "
+                                 f"{LENS_TEST_ALPHA:g}: {said2})")
+            return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
+                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said}; nor the {len(rejected)} "
+                             f"station(s) the pinhole rejected)")
     return _solve(lens_cap, st, options), f"lens model: plumb_bob, estimating {names} (--distortion auto: {why})"
+
+
+def _lens_tests(cap: _Capture, pinhole: Calibration) -> tuple[bool, str]:
+    """The score tests of :data:`AUTO_LENS_TESTS` at a pinhole fit: (any significant, what they said)."""
+    tests = []
+    for group in AUTO_LENS_TESTS:
+        score, bound = _lens_score(cap, pinhole, group, LENS_TEST_ALPHA / len(AUTO_LENS_TESTS))
+        tests.append((group, score, bound))
+    said = "; ".join(f"{' '.join(g)}: score statistic {sc:.3g} {'>' if sc > b else '<='} {b:.3g}" for g, sc, b in tests)
+    return any(sc > b for _, sc, b in tests), said
 
 
 def _lens_score(cap: _Capture, fit: Calibration, group: tuple[str, ...], alpha: float = LENS_TEST_ALPHA
