@@ -20,16 +20,25 @@ not a crash).
 With ``--images`` every station is rendered (vision/render_board.py: through the lens, blur 0.7 px,
 noise 2 grey levels) and the corners found by vision/board.py (order made consistent), end to end;
 the board pose is then compared up to the board's symmetries (the detected order defines the frame).
+Each scene then has its own generator, ``default_rng([seed, k])``, so a scene is the same whether
+rendered alone, in parallel (``--jobs N``: scenes rendered and detected in N processes) or read
+back from ``--cache DIR`` (the detected dataset of each scene kept there; rendering dominates the
+run).  The dataset's ``pixel_sigma`` is removed (the detector's noise, about 0.04 px with tails, is
+not the scene's 0.2-1 px: fg_handeye estimates it), and the bound uses each scene's measured
+corner noise (per coordinate: RMS distance to the true projections / sqrt 2) and the board frame
+the detected order defines.
 
 With ``--true-camera`` the seven methods also run given the true intrinsics and lens (rows
 marked ``*``): the share of their error that comes from calibrateCamera.
 
-    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images] [--true-camera]
+    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images [--cache DIR] [--jobs N] [--render-only]]
+                                   [--true-camera]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -37,6 +46,8 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+from dataclasses import replace
 
 from fg_handeye.dataset import Dataset, load_dataset, save_dataset
 from fg_handeye.geometry import pose_error
@@ -97,7 +108,39 @@ def _corner_errors(ds: Dataset, truth) -> list[float]:  # noqa: ANN001
     return out
 
 
-def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = False) -> int:
+def _render_scene(seed: int, k: int, cache: str | None) -> tuple[Dataset, object, dict[str, str]]:
+    """Scene ``k`` of ``--images``: simulated from ``default_rng([seed, k])``, rendered, the board
+    found in every image (one process); read back from ``cache`` where it is there already."""
+    rng = np.random.default_rng([seed, k])
+    ds, truth = random_board_scene(rng)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(cache) / f"seed{seed}_scene{k:03d}" if cache else Path(tmp)
+        done = folder / "detected.yaml"
+        if cache and done.is_file():
+            got = load_dataset(done)
+            lost = {s.id: "board not found" for s in got.stations if s.corners is None}
+            return got, truth, lost
+        write_board_simulation(folder, ds, truth, images=True, rng=rng)
+        got, lost, _ = detect_dataset_boards(load_dataset(folder / "dataset.yaml"), workers=1)
+        if cache:
+            save_dataset(got, done)
+        return got, truth, lost
+
+
+def render_scenes(n_scenes: int, seed: int, cache: str | None, jobs: int) -> list:
+    """Every scene of ``--images`` (rendered and detected, in ``jobs`` processes)."""
+    if cache:
+        os.makedirs(cache, exist_ok=True)
+    if jobs <= 1:
+        return [_render_scene(seed, k, cache) for k in range(n_scenes)]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(jobs) as pool:
+        return list(pool.map(_render_scene, [seed] * n_scenes, range(n_scenes), [cache] * n_scenes))
+
+
+def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = False, *,
+        cache: str | None = None, jobs: int = 1, render_only: bool = False) -> int:
     rng = np.random.default_rng(seed)
     n_lost, det_err = 0, []
     errors: dict[str, list[tuple[float, float, float, float]]] = {}
@@ -106,19 +149,27 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     n_stations = []
     fg_stats: list[tuple[float, float, float, float]] = []   # (NEES, rot^2/bound, tra^2/bound, ...)
     t0 = time.perf_counter()
+    detected = render_scenes(n_scenes, seed, cache, jobs) if images else []
+    t_render = time.perf_counter() - t0
+    if render_only:
+        print(f"{n_scenes} scenes rendered and detected (or read from {cache}): {t_render:.1f} s")
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(n_scenes):
-            ds, truth = random_board_scene(rng)
+            if images:  # render, then find the corners as from a real capture
+                ds, truth, lost = detected[k]
+                n_lost += len(lost)
+                e_scene = _corner_errors(ds, truth)
+                det_err.extend(e_scene)
+                bound_sigma = float(np.sqrt(np.mean(np.square(e_scene)) / 2))   # per coordinate
+                ds = replace(ds, pixel_sigma=None)
+            else:
+                ds, truth = random_board_scene(rng)
+                bound_sigma = truth.pixel_sigma
             kinds[truth.target.type] += 1
             kinds[ds.setup.value] += 1
             n_stations.append(len(ds.stations))
-            if images:  # render, then find the corners as from a real capture
-                folder = Path(tmp) / f"scene{k}"
-                write_board_simulation(folder, ds, truth, images=True, rng=rng)
-                ds, lost, _ = detect_dataset_boards(load_dataset(folder / "dataset.yaml"), workers=2)
-                n_lost += len(lost)
-                det_err.extend(_corner_errors(ds, truth))
-            else:
+            if not images:
                 path = Path(tmp) / f"scene{k}.yaml"
                 save_dataset(ds, path)
                 ds = load_dataset(path)
@@ -133,8 +184,11 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                     if name == "fg_handeye":
                         cal = LAST["cal"]
                         try:
+                            # the board frame the corner order defines (a symmetry of the truth's)
+                            w_T_t = min((truth.w_T_target @ S for S in board_frames(truth.target)),
+                                        key=lambda T: float(np.linalg.norm(pose_error(w_T_target, T)[:3])))
                             crb = bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion,
-                                           truth.w_T_target, truth.pixel_sigma)
+                                           w_T_t, bound_sigma)
                             fg_stats.append((float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
                                              float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
                                              float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), 0.0))
@@ -192,8 +246,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--images", action="store_true", help="render every station and detect the corners in it")
     p.add_argument("--true-camera", action="store_true",
                    help="also the seven methods given the true camera (rows marked *)")
+    p.add_argument("--cache", help="--images: keep each scene's detected dataset in this folder and reuse it")
+    p.add_argument("--jobs", type=int, default=1, help="--images: render and detect the scenes in N processes")
+    p.add_argument("--render-only", action="store_true", help="--images: render and detect (fill --cache), then stop")
     args = p.parse_args(argv)
-    return run(args.scenes, args.seed, args.images, args.true_camera)
+    return run(args.scenes, args.seed, args.images, args.true_camera, cache=args.cache, jobs=args.jobs,
+               render_only=args.render_only)
 
 
 if __name__ == "__main__":

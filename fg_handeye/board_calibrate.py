@@ -26,10 +26,11 @@ from .camera import Intrinsics, make_lens
 from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError
 from .geometry import adjoint, log_se3, inv_T
-from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, refine_board
-from .noise import fit_test, pose_covariance, prior_information
+from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, board_reproject, refine_board
+from .noise import chi2_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
 from .projection import CameraModel, board_jacobians, camera_model
 from .result import Calibration, InitialEstimate, StationResult
+from .robust import CAUCHY_K
 from .target import board_stations
 from .unknowns import joint_layout
 
@@ -177,7 +178,7 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     if pi is not None:
         N[6 * n:, 6 * n:] += pi
     Ninv = np.linalg.inv(N)
-    h = np.einsum("ij,jk,ik->i", Aw, Ninv, Aw)
+    h = np.sum((Aw @ Ninv) * Aw, axis=1)          # diag(Aw Ninv Aw^T), through BLAS
     r_pix = N_obs - h[:N_obs].sum()
     v_pix = np.concatenate([r.ravel() for r in ref.residuals_px])
     # pose residuals: the refined pose off the commanded one, in its tangent
@@ -194,8 +195,11 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     return math.sqrt(sigma2), math.sqrt(max(rot2, ROBOT_FLOOR[0] ** 2)), math.sqrt(max(tra2, ROBOT_FLOOR[1] ** 2)), r_pix
 
 
-def calibrate_board(ds: Dataset, params: Params = Params()) -> Calibration:
+def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = True) -> Calibration:
     """Calibrate from a board dataset (stations with ``corners``).
+
+    With ``robust`` (the default), corners and stations that disagree with the rest are set aside
+    by the robust rounds (:func:`_reject`) and named in the result and its notes.
 
     Raises
     ------
@@ -214,28 +218,18 @@ def calibrate_board(ds: Dataset, params: Params = Params()) -> Calibration:
     rot, tra = (rs.rotation_rad, rs.translation_m) if rs is not None else (math.radians(0.05), 0.5e-3)
     sigma = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
     estimate_sigma = ds.pixel_sigma is None
-    est = start
-    ref = None
-    for _ in range(MAX_VCE_ROUNDS):
-        ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params)
-        for k, v in ref.timings_s.items():
-            timings[k] = timings.get(k, 0.0) + v
-        est = replace(ref.estimate, w_T_m=None)
-        s_new, rot_new, tra_new, r_pix = _components(b, ref, sigma, rot, tra)
-        if not estimate_sigma:
-            s_new = sigma
-        if not estimate_robot:
-            rot_new, tra_new = rot, tra
-        done = (abs(s_new - sigma) < VCE_TOL * sigma and abs(rot_new - rot) < VCE_TOL * rot
-                and abs(tra_new - tra) < VCE_TOL * tra)
-        sigma, rot, tra = s_new, rot_new, tra_new
-        if done or not (estimate_sigma or estimate_robot):
-            break
-    ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params)
+    rejection = None
+    b_fit, est = b, start
+    if robust:
+        b_fit, est, sigma, rot, tra, rejection = _reject(b, start, sigma, rot, tra, params, timings)
+    ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, rot, tra, estimate_sigma, estimate_robot, params,
+                                           timings)
+    est = replace(ref.estimate, w_T_m=None)
+    ref = refine_board(b_fit.problem(sigma, _robot_cov(b_fit, rot, tra)), est, params)
     nu = max(r_pix, 2.5)
     cov = ref.covariance * (nu / (nu - 2)) if estimate_sigma else ref.covariance
     if ds.pixel_sigma is not None:
-        verdict = fit_test(2.0 * ref.error, b.n_obs - int(b.free().sum()) + (0 if estimate_robot else 0))
+        verdict = fit_test(2.0 * ref.error, b_fit.n_obs - int(b_fit.free().sum()))
         if verdict != "ok":
             notes.append(f"the board fit's chi-square {2 * ref.error:.4g} is outside its range for pixel_sigma "
                          f"{ds.pixel_sigma:.3g} px ({verdict.replace('_', ' ')}): the pixel noise or the robot's may be "
@@ -249,7 +243,10 @@ def calibrate_board(ds: Dataset, params: Params = Params()) -> Calibration:
                      f"freedom) beside the robot's noise")
     if not ref.converged:
         notes.append(f"the refinement stopped at its cap of {params.max_iterations} Levenberg-Marquardt iterations")
-    return _assemble(b, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra), estimate_robot)
+    if rejection is not None:
+        notes.extend(_rejection_notes(rejection, b))
+    cal = _assemble(b_fit, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra), estimate_robot)
+    return _flag(cal, rejection) if rejection is not None else cal
 
 
 def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array, sigma: float, estimated: bool,
@@ -302,3 +299,341 @@ def bound_at(ds: Dataset, m_T_camera: Array, K5: Array, lens_coefficients: Array
     from .graph import board_covariance_at
 
     return board_covariance_at(b.problem(pixel_sigma, None), est)
+
+
+# --------------------------------------------------------------------------- robust rejection
+#
+# A corner that disagrees (a false or badly localised detection) or a station whose pose
+# disagrees (a wrong robot pose, or a board found in the wrong place) must not move the answer,
+# and must be named.  As the fixed-point pipeline (calibrate.py, robust.py) does:
+#
+# 1. a robust fit: a Cauchy loss on every corner and on every station's pose prior, the noise
+#    levels from medians (robust to a few outliers), iterated;
+# 2. the corners whose residual fails the test there are set aside; a station that loses more
+#    than half its corners is an outlier station (its corners disagree together);
+# 3. least squares on the rest, the noise levels as variance components, and the deleted-residual
+#    (leave-one-out) tests, exact for a linear model: each corner given every other observation,
+#    each station's pose given its own corners and the rest, a set-aside corner tested against
+#    the fit without it (re-admitted where it agrees); repeated until the sets are stable.
+#
+# The tests' noise levels are the medians' (as robust.py's ``rejection_sigma``: a stated level
+# unless the residuals show significantly more), so an outlier cannot hide by inflating them.
+
+#: per-corner false-alarm probability (chi-square, 2 dof: bound 18.4, 4.3 sigma).  A board capture
+#: has thousands of corners: at the fixed point's 1e-3 per station a clean capture of 2000 corners
+#: would lose two good ones every time; at 1e-4 one in five such captures loses one
+CORNER_REJECT_PROBABILITY = 1e-4
+#: per-station false-alarm probability of the pose test (chi-square, 6 dof: bound 22.5)
+STATION_REJECT_PROBABILITY = 1e-3
+#: a station that keeps fewer than this share of its corners is an outlier station
+MIN_CORNER_SHARE = 0.5
+MAX_REJECTION_ROUNDS = 8
+#: the robust fit's rounds (the levels from medians), and the relative change of the noise levels
+#: at which the rounds stop (the final fit's variance components then go to VCE_TOL)
+MAX_ROBUST_ROUNDS = 5
+ROUND_TOL = 0.05
+#: the pose test needs the robot's noise from the others: at least this many stations
+MIN_STATIONS_FOR_POSE_TEST = 6
+#: beyond these shares of rejected stations / corners the capture itself is suspicious
+SUSPICIOUS_STATIONS = 0.25
+SUSPICIOUS_CORNERS = 0.05
+#: medians of chi-square with 2 and 3 degrees of freedom (2 ln 2; 3 (1 - 2/27)^3 is 2.3639, the
+#: exact value 2.36597 from noise.chi2_quantile(0.5, 3))
+_MEDIAN_CHI2 = {2: 2.0 * math.log(2.0), 3: 2.365974}
+
+
+@dataclass(frozen=True)
+class BoardRejection:
+    """What the robust rounds set aside: station ids (pose test or most corners) with why, and per
+    kept station the ids of its rejected corners."""
+
+    stations: dict[str, str]
+    corners: dict[str, tuple[int, ...]]
+    sigma_px: float                  # the tests' pixel sigma
+    robot: tuple[float, float]       # the tests' robot sigma (rad, m)
+    rounds: int
+
+
+def _subset(b: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDArray[np.bool_], ...]) -> _Board:
+    """The board data of the kept stations (positions in ``b.idx``) and their kept corners."""
+    pos = [k for k in np.flatnonzero(keep_st)]
+    return replace(b, idx=[b.idx[k] for k in pos], w_T_m=b.w_T_m[pos],
+                   uv=tuple(b.uv[k][keep_c[k]] for k in pos), pts=tuple(b.pts[k][keep_c[k]] for k in pos),
+                   ids=tuple(b.ids[k][keep_c[k]] for k in pos))
+
+
+@dataclass(frozen=True)
+class _Tests:
+    corner: tuple[Array, ...]        # per station of the fit, per corner (all corners of b_all): statistic
+    inside: tuple[NDArray[np.bool_], ...]
+    pose: Array                      # (n,) pose statistic (chi-square 6)
+    z2_pix: Array                    # standardised squared corner residuals (in-fit corners)
+    z2_rot: Array                    # (n,) standardised squared pose residuals, rotation / translation
+    z2_tra: Array
+
+
+def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDArray[np.bool_], ...],
+                   est: BoardEstimate, sigma: float, rot: float, tra: float) -> _Tests:
+    r"""The deleted-residual statistics at a fit on the kept data, from the linearised, whitened
+    system of the fit (unknowns: every kept station's pose tangent, then the free camera,
+    hand-eye and board parameters; rows: the corners ``[B_i | J_i] / sigma`` and the pose priors
+    ``L_i^-1``, ``S_i = L_i L_i^T``), ``H = A N^{-1} A^T``:
+
+    - a corner in the fit: :math:`r^T (I - H_{cc})^{-1} r` (chi-square 2), its residual predicted
+      without it; a corner set aside: :math:`r^T (I + H_{cc})^{-1} r`;
+    - a station's pose: the same for its 6 prior rows (chi-square 6): the pose its corners and the
+      rest imply against the commanded one, with both covariances.
+    """
+    pos = np.flatnonzero(keep_st)
+    n = len(pos)
+    free = b_all.free()
+    p = int(free.sum())
+    q = 6 * n + p
+    poses = est.w_T_m if est.w_T_m is not None else b_all.w_T_m[pos]
+    b_in = _subset(b_all, keep_st, keep_c)
+    S = _robot_cov(b_in, rot, tra)
+    L = np.linalg.cholesky(S)
+    Linv = np.linalg.inv(L)
+    rows, res = [], []
+    for j, k in enumerate(pos):
+        Jb, Bp = board_jacobians(poses[j], est.m_T_c, est.K, est.w_T_t, b_all.pts[k], b_all.model)
+        A = np.zeros((len(Jb), 2, q))
+        A[:, :, 6 * j:6 * j + 6] = Bp / sigma
+        A[:, :, 6 * n:] = Jb[:, :, free] / sigma
+        rows.append(A)
+    every = _subset(b_all, keep_st, tuple(np.ones(len(u), dtype=bool) for u in b_all.uv))
+    uv_hat = board_reproject(every.problem(sigma, None), replace(est, w_T_m=poses))
+    for j, k in enumerate(pos):
+        res.append((b_all.uv[k] - uv_hat[j]) / sigma)
+    P = np.zeros((n, 6, q))
+    for j in range(n):
+        P[j, :, 6 * j:6 * j + 6] = Linv[j]
+    A_in = np.concatenate([r[keep_c[k]].reshape(-1, q) for r, k in zip(rows, pos)] + [P.reshape(-1, q)])
+    N = A_in.T @ A_in
+    pi = b_all.prior_info()
+    if pi is not None:
+        N[6 * n:, 6 * n:] += pi
+    Ninv = np.linalg.inv(N)
+    eye2 = np.eye(2)
+    corner, inside, z2_pix = [], [], []
+    for j, k in enumerate(pos):
+        H = np.einsum("kaq,kbq->kab", rows[j] @ Ninv, rows[j])
+        inn = keep_c[k]
+        G = eye2[None] + np.where(inn, -1.0, 1.0)[:, None, None] * H
+        r = res[j]
+        corner.append(np.einsum("ka,kab,kb->k", r, np.linalg.inv(G), r))
+        inside.append(inn)
+        z2_pix.append(corner[-1][inn])
+    # the poses: d = Log(commanded^-1 refined) in the w_T_m tangent, whitened by L^-1
+    d = np.stack([log_se3(inv_T(b_all.w_T_m[k]) @ poses[j]) for j, k in enumerate(pos)])
+    dw = np.einsum("nab,nb->na", Linv, d)
+    Hp = np.einsum("naq,nbq->nab", P @ Ninv, P)
+    G = np.eye(6)[None] - Hp
+    pose = np.einsum("na,nab,nb->n", dw, np.linalg.inv(G), dw)
+    # per axis, standardised in the flange tangent where the robot's noise is per axis
+    if b_all.ds.setup is Setup.EYE_TO_HAND:
+        bTf = b_all.ds.base_T_flange()[[b_all.idx[k] for k in pos]]
+        M = np.stack([-np.linalg.inv(adjoint(T)) for T in bTf])
+    else:
+        M = np.broadcast_to(np.eye(6), (n, 6, 6))
+    df = np.einsum("nab,nb->na", M, d)
+    V = np.einsum("nab,nbc,ncd,ned,nfe->naf", M, L, G, L, M)    # M L (I - H) L^T M^T
+    z2 = df**2 / np.maximum(np.einsum("naa->na", V), 1e-300)
+    return _Tests(corner=tuple(corner), inside=tuple(inside), pose=pose, z2_pix=np.concatenate(z2_pix),
+                  z2_rot=z2[:, :3].sum(axis=1), z2_tra=z2[:, 3:].sum(axis=1))
+
+
+def _robust_levels(t: _Tests, sigma: float, rot: float, tra: float) -> tuple[float, float, float]:
+    """The noise levels from the medians of the standardised squared residuals (chi-square 2 per
+    corner, 3 per station and part at the true levels)."""
+    s = sigma * math.sqrt(float(np.median(t.z2_pix)) / _MEDIAN_CHI2[2])
+    r = rot * math.sqrt(float(np.median(t.z2_rot)) / _MEDIAN_CHI2[3])
+    u = tra * math.sqrt(float(np.median(t.z2_tra)) / _MEDIAN_CHI2[3])
+    return s, max(r, ROBOT_FLOOR[0]), max(u, ROBOT_FLOOR[1])
+
+
+def _test_levels(b: _Board, robust: tuple[float, float, float], n_corners: int, n_stations: int
+                 ) -> tuple[float, float, float]:
+    """The levels the tests use: a stated one unless the medians show significantly more
+    (:func:`noise.rejection_sigma`), else the medians'."""
+    ds = b.ds
+    s, r, u = robust
+    if ds.pixel_sigma is not None:
+        s = rejection_sigma(ds.pixel_sigma, s, n_corners)
+    if ds.robot_sigma is not None:
+        r = rejection_sigma(ds.robot_sigma.rotation_rad, r, n_stations)
+        u = rejection_sigma(ds.robot_sigma.translation_m, u, n_stations)
+    return s, r, u
+
+
+def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool
+           ) -> tuple[NDArray[np.bool_], tuple[NDArray[np.bool_], ...], dict[str, str]]:
+    """New station and corner masks from the tests; the stations newly set aside and why."""
+    bound_c = chi2_quantile(CORNER_REJECT_PROBABILITY, 2)
+    bound_p = chi2_quantile(STATION_REJECT_PROBABILITY, 6)
+    pos = np.flatnonzero(keep_st)
+    new_st = keep_st.copy()
+    new_c = [np.ones(len(u), dtype=bool) for u in b_all.uv]
+    why: dict[str, str] = {}
+    for j, k in enumerate(pos):
+        ok = t.corner[j] <= bound_c
+        new_c[k] = ok
+        sid = b_all.ds.stations[b_all.idx[k]].id
+        if ok.mean() < MIN_CORNER_SHARE or ok.sum() < 4:
+            new_st[k] = False
+            why[sid] = (f"{int((~ok).sum())} of its {len(ok)} corners disagree with the rest (a wrong pose or a "
+                        f"wrong detection)")
+        elif pose_test and t.pose[j] > bound_p:
+            new_st[k] = False
+            why[sid] = (f"its pose disagrees with the one its corners and the other stations imply (chi-square "
+                        f"{t.pose[j]:.1f} > {bound_p:.1f}, 6 dof)")
+    return new_st, tuple(new_c), why
+
+
+def _vce_fit(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float, estimate_sigma: bool,
+             estimate_robot: bool, params: Params, timings: dict[str, float], tol: float = VCE_TOL
+             ) -> tuple[BoardRefinement, float, float, float, float]:
+    """Least squares with the noise levels as variance components (:func:`_components`), iterated
+    to ``tol`` (relative); returns the last fit (no covariance), the levels and the pixel redundancy."""
+    ref, r_pix = None, float(b.n_obs)
+    for _ in range(MAX_VCE_ROUNDS):
+        ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params, covariance=False)
+        for k, v in ref.timings_s.items():
+            timings[k] = timings.get(k, 0.0) + v
+        est = replace(ref.estimate, w_T_m=None)
+        s_new, rot_new, tra_new, r_pix = _components(b, ref, sigma, rot, tra)
+        if not estimate_sigma:
+            s_new = sigma
+        if not estimate_robot:
+            rot_new, tra_new = rot, tra
+        done = (abs(s_new - sigma) < tol * sigma and abs(rot_new - rot) < tol * rot
+                and abs(tra_new - tra) < tol * tra)
+        sigma, rot, tra = s_new, rot_new, tra_new
+        if done or not (estimate_sigma or estimate_robot):
+            break
+    return ref, sigma, rot, tra, r_pix
+
+
+def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: float, params: Params,
+            timings: dict[str, float]) -> tuple[_Board, BoardEstimate, float, float, float, BoardRejection]:
+    """The robust rounds (see the section's comment).  Returns the inlier board, an estimate to
+    start the final fit from, the noise levels to start its variance components from, and what
+    was set aside.
+
+    Raises
+    ------
+    DegenerateMotionError
+        Fewer than 3 stations remain.
+    """
+    ds = b.ds
+    n = len(b.idx)
+    keep_st = np.ones(n, dtype=bool)
+    keep_c = tuple(np.ones(len(u), dtype=bool) for u in b.uv)
+    pose_test = n >= MIN_STATIONS_FOR_POSE_TEST
+    # 1. the robust fit, the levels from medians
+    est = start
+    levels = (sigma, rot, tra)
+    t = None
+    for _ in range(MAX_ROBUST_ROUNDS):
+        s, r, u = levels
+        prob = replace(b.problem(s, _robot_cov(b, r, u)), robust_k=CAUCHY_K, robust_pose_k=CAUCHY_K)
+        ref = refine_board(prob, est, params, covariance=False)
+        for k, v in ref.timings_s.items():
+            timings[k] = timings.get(k, 0.0) + v
+        t = _deleted_tests(b, keep_st, keep_c, ref.estimate, s, r, u)
+        new = _robust_levels(t, s, r, u)
+        if ds.robot_sigma is not None:
+            new = (new[0], r, u)
+        est = replace(ref.estimate, w_T_m=None)
+        done = all(abs(a - c) < ROUND_TOL * c for a, c in zip(new, levels))
+        levels = new
+        if done:
+            break
+    tl = _test_levels(b, levels, sum(len(x) for x in b.uv), n)
+    # 2. set aside what fails at the robust fit (corners first; a station losing most of them);
+    # the pose test waits for the least-squares fit (the Cauchy loss has let the pose move)
+    t = _deleted_tests(b, keep_st, keep_c, ref.estimate, *tl)
+    keep_st, keep_c, flagged = _masks(b, keep_st, t, pose_test=False)
+    # 3. least squares on the rest, deleted-residual tests, until stable
+    seen: set[bytes] = set()
+    rounds = 0
+    s_ls, r_ls, u_ls = levels
+    for rounds in range(1, MAX_REJECTION_ROUNDS + 1):
+        if keep_st.sum() < 3:
+            raise DegenerateMotionError(
+                f"{ds.name}: after setting aside {len(flagged)} station(s) whose board data disagree "
+                f"({', '.join(list(flagged)[:10])}) only {int(keep_st.sum())} remain; a board calibration needs "
+                f"at least 3")
+        key = keep_st.tobytes() + b"".join(c.tobytes() for c in keep_c)
+        if key in seen:
+            break
+        seen.add(key)
+        b_in = _subset(b, keep_st, keep_c)
+        ref, s_ls, r_ls, u_ls, _ = _vce_fit(b_in, est, s_ls, r_ls, u_ls, ds.pixel_sigma is None,
+                                            ds.robot_sigma is None, params, timings, tol=ROUND_TOL)
+        est = replace(ref.estimate, w_T_m=None)
+        t = _deleted_tests(b, keep_st, keep_c, ref.estimate, s_ls, r_ls, u_ls)
+        robust = _robust_levels(t, s_ls, r_ls, u_ls)
+        if ds.robot_sigma is not None:
+            robust = (robust[0], r_ls, u_ls)
+        tl = _test_levels(b, robust, int(sum(c.sum() for c in keep_c)), int(keep_st.sum()))
+        if any(abs(a - c) > 0.01 * c for a, c in zip(tl, (s_ls, r_ls, u_ls))):
+            # the deleted residuals are those of a fit weighted as the test: refit at its levels
+            # (an outlier station inflates the variance components, not the medians)
+            ref_t = refine_board(b_in.problem(tl[0], _robot_cov(b_in, tl[1], tl[2])), est, params, covariance=False)
+            t = _deleted_tests(b, keep_st, keep_c, ref_t.estimate, *tl)
+        keep_st, keep_c, why = _masks(b, keep_st, t, pose_test)
+        flagged.update(why)
+    pos_out = {k for k in range(n) if not keep_st[k]}
+    corners = {ds.stations[b.idx[k]].id: tuple(int(i) for i in b.ids[k][~keep_c[k]])
+               for k in range(n) if k not in pos_out and (~keep_c[k]).any()}
+    stations = {ds.stations[b.idx[k]].id: flagged.get(ds.stations[b.idx[k]].id, "its data disagree with the rest")
+                for k in sorted(pos_out)}
+    rej = BoardRejection(stations=stations, corners=corners, sigma_px=tl[0], robot=(tl[1], tl[2]), rounds=rounds)
+    return _subset(b, keep_st, keep_c), est, s_ls, r_ls, u_ls, rej
+
+
+def _short(items: list[str], k: int = 10) -> str:
+    return ", ".join(items[:k]) + (f" and {len(items) - k} more" if len(items) > k else "")
+
+
+def _rejection_notes(rej: BoardRejection, b: _Board) -> list[str]:
+    """The summary's lines on what the robust rounds set aside."""
+    notes = []
+    n = len(b.idx)
+    n_corners = sum(len(u) for u in b.uv)
+    if rej.stations:
+        notes.append(f"rejected {len(rej.stations)} outlier station(s) (their board data disagree with the rest; "
+                     f"pose test at {STATION_REJECT_PROBABILITY:g} false alarms per station): "
+                     + "; ".join(f"{sid}: {why}" for sid, why in list(rej.stations.items())[:10]))
+    if rej.corners:
+        total = sum(len(c) for c in rej.corners.values())
+        notes.append(f"rejected {total} outlier corner(s) in {len(rej.corners)} station(s) by the leave-one-out "
+                     f"chi-square test ({CORNER_REJECT_PROBABILITY:g} false alarms per corner; pixel sigma "
+                     f"{rej.sigma_px:.3g} px): "
+                     + _short([f"{sid} ({', '.join(str(i) for i in ids[:8])}{' ...' if len(ids) > 8 else ''})"
+                               for sid, ids in rej.corners.items()]))
+        if total > SUSPICIOUS_CORNERS * n_corners:
+            notes.append(f"{total} of {n_corners} corners ({100 * total / n_corners:.1f} %) disagree with the rest: "
+                         f"check the detections (board size, square size, lens) before trusting the result")
+    if len(rej.stations) > SUSPICIOUS_STATIONS * n:
+        notes.append(f"{len(rej.stations)} of {n} stations ({100 * len(rej.stations) / n:.0f} %) disagree with the "
+                     f"rest: check the capture (poses, units, setup, the board's pose file layout)")
+    return notes
+
+
+def _flag(cal: Calibration, rej: BoardRejection) -> Calibration:
+    """The result's stations with the rejected ones flagged ``outlier`` and the rejected corners
+    named."""
+    out = []
+    for s in cal.stations:
+        if s.id in rej.stations:
+            out.append(StationResult(id=s.id, used=False, residual_px=None, outlier=True,
+                                     note=f"rejected as an outlier station: {rej.stations[s.id]}"))
+        elif s.id in rej.corners:
+            ids = rej.corners[s.id]
+            out.append(replace(s, rejected_corners=ids,
+                               note=f"{len(ids)} corner(s) rejected as outliers: {', '.join(str(i) for i in ids)}"))
+        else:
+            out.append(s)
+    return replace(cal, stations=tuple(out))

@@ -346,6 +346,10 @@ class BoardProblem:
     camera_prior_sigma: Array | None = None
     camera_model: CameraModel = PINHOLE
     robust_k: float | None = None
+    #: Cauchy loss of this width (in sigmas of the 6-D whitened residual) on each station's pose
+    #: prior: a station whose commanded pose is grossly wrong then moves to its corners without
+    #: pulling the others (the robust rounds of a board calibration); None = least squares
+    robust_pose_k: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -434,6 +438,9 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
                 values.insert(_key_p(cid), est.w_T_t[:3, :3] @ pt[k] + est.w_T_t[:3, 3])
             graph.add(factor(uv[k], pix, kx, KEY_T, _key_p(cid), KEY_K))
         noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
+        if problem.cov_w_T_m is not None and problem.robust_pose_k is not None:
+            noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust_pose_k),
+                                                   noise)
         graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
         values.insert(kx, gtsam.Pose3(start_poses[i]))
     sig = camera_sigmas(problem)  # type: ignore[arg-type]

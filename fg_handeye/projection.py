@@ -11,6 +11,7 @@ custom factor for the models GTSAM has no class for: plumb_bob with k3, rational
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +50,7 @@ class CameraModel:
         full = np.zeros(self.lens_model.n)
         for k, name in enumerate(self.lens_names):
             full[self.lens_model.COEFFICIENTS.index(name)] = cal[len(INTRINSICS_NAMES) + k]
-        return make_lens(self.lens_model, full)
+        return _cached_lens(self.lens_model.name, tuple(float(c) for c in full))
 
     def vector(self, K5: Array, lens: Lens | None) -> Array:
         """The camera vector of intrinsics and a lens (zeros where ``lens`` is None)."""
@@ -65,6 +66,13 @@ class CameraModel:
 
 
 PINHOLE = CameraModel()
+
+
+@lru_cache(maxsize=256)
+def _cached_lens(model: str, coefficients: tuple[float, ...]) -> Lens:
+    """A :class:`Lens` is immutable and its validation (the monotonic radius) costs about 10 ms:
+    the per-station loops of the board pipeline ask for the same lens hundreds of times."""
+    return make_lens(model, np.array(coefficients))
 
 
 def camera_model(lens_model: LensModel | str | None, *, k3: bool = False) -> CameraModel:

@@ -42,6 +42,8 @@ class StationResult:
     residual_px: Array | None        # (2,) observed minus reprojected; None if no pixel
     outlier: bool = False
     note: str | None = None          # why a station was not used
+    #: board captures: the ids of the station's corners rejected as outliers (the station used)
+    rejected_corners: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -134,7 +136,8 @@ class Calibration:
             "residuals": {"rms_px": self.rms_px, "stations": [
                 {"id": s.id, "used": bool(s.used),
                  "residual_px": None if s.residual_px is None else [float(v) for v in s.residual_px],
-                 "outlier": bool(s.outlier), **({"note": s.note} if s.note else {})}
+                 "outlier": bool(s.outlier), **({"note": s.note} if s.note else {}),
+                 **({"rejected_corners": [int(i) for i in s.rejected_corners]} if s.rejected_corners else {})}
                 for s in self.stations]},
             # extra keys (allowed by the spec): how the covariance was obtained
             "pixel_sigma": {"value": float(self.pixel_sigma), "estimated": bool(self.pixel_sigma_estimated)},
@@ -263,8 +266,11 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
         if not isinstance(outlier, bool):
             raise ctx.fail("field outlier: expected true or false", sid)
         note = s.get("note")
+        rc = s.get("rejected_corners", [])
+        if not isinstance(rc, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in rc):
+            raise ctx.fail("field rejected_corners: expected a list of corner ids", sid)
         stations.append(StationResult(id=sid, used=used, residual_px=r, outlier=outlier,
-                                      note=note if isinstance(note, str) else None))
+                                      note=note if isinstance(note, str) else None, rejected_corners=tuple(rc)))
     ps = doc.get("pixel_sigma")
     sigma, estimated = float("nan"), False
     if isinstance(ps, dict):
