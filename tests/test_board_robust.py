@@ -1,0 +1,94 @@
+"""Boards: a corner or a station that disagrees is flagged, and the answer stays within its error
+bars; good corners are rarely flagged.  Against the simulator's truth."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fg_handeye import cli
+from fg_handeye.calibrate import calibrate
+from fg_handeye.dataset import save_dataset
+from fg_handeye.geometry import exp_se3, pose_error
+from fg_handeye.result import load_result
+from fg_handeye.simulate_board import simulate_board
+
+#: chi-square with 6 dof, 99.9 %: a capture's hand-eye NEES beyond it is a failure of the error bars
+CHI2_6_999 = 22.46
+
+
+def _spoil(ds, rng, n_corners=3, pose_error_xi=None, robot=None):
+    """Reported poses off by the robot's noise (``robot``: per-axis rad, m), one station's pose
+    wrong by ``pose_error_xi``, and ``n_corners`` corners (in other stations) moved 5-30 px."""
+    st = list(ds.stations)
+    if robot is not None:
+        sig = np.r_[[robot[0]] * 3, [robot[1]] * 3]
+        st = [replace(s, base_T_flange=s.base_T_flange @ exp_se3(rng.normal(0, sig))) for s in st]
+    wrong = None
+    if pose_error_xi is not None:
+        wrong = int(rng.integers(len(st)))
+        st[wrong] = replace(st[wrong], base_T_flange=st[wrong].base_T_flange @ exp_se3(pose_error_xi))
+    moved = set()
+    for k in rng.choice([i for i in range(len(st)) if i != wrong], n_corners, replace=False):
+        c = st[k].corners.copy()
+        j = int(rng.integers(len(c)))
+        a = rng.uniform(0, 2 * np.pi)
+        c[j, 1:] += rng.uniform(5, 30) * np.array([np.cos(a), np.sin(a)])
+        st[k] = replace(st[k], corners=c)
+        moved.add((st[k].id, int(c[j, 0])))
+    return replace(ds, stations=tuple(st)), (None if wrong is None else st[wrong].id), moved
+
+
+@pytest.mark.parametrize("seed,setup,board", [(0, "eye_in_hand", "checkerboard"), (1, "eye_to_hand", "charuco"),
+                                              (2, "eye_in_hand", "charuco")])
+def test_outlier_corners_and_a_wrong_station_are_flagged(seed, setup, board):
+    """Robot noise 0.1 deg / 0.5 mm per axis (estimated), one station's pose wrong by 0.7 deg and
+    5 mm (7 and 10 of its sigmas), three corners moved 5-30 px: all four are named and the hand-eye
+    stays within its error bars (measured NEES 9.5, 1.9, 5.7; a good station also flagged in the
+    first)."""
+    ds, truth = simulate_board(seed=seed, setup=setup, board=board, n_stations=14, sigma_px=0.4)
+    rng = np.random.default_rng(100 + seed)
+    bad, wrong, moved = _spoil(ds, rng, pose_error_xi=np.r_[np.radians([0.0, 0.7, 0.0]), 0.005, 0, 0],
+                               robot=(np.radians(0.1), 0.5e-3))
+    cal = calibrate(replace(bad, pixel_sigma=None))
+    flagged = [s.id for s in cal.stations if s.outlier]
+    found = {(s.id, i) for s in cal.stations for i in s.rejected_corners}
+    assert wrong in flagged and len(flagged) <= 2, flagged
+    assert moved <= found and len(found - moved) <= 1, (moved, found)
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < CHI2_6_999
+    assert any(wrong in n and "outlier station" in n for n in cal.notes)
+
+
+def test_the_cli_names_what_it_rejected(tmp_path, capsys):
+    ds, truth = simulate_board(seed=5, n_stations=12, sigma_px=0.5)
+    bad, wrong, moved = _spoil(ds, np.random.default_rng(5), pose_error_xi=np.r_[0, 0, np.radians(2.0), 0, 0, 0.02])
+    p, out = tmp_path / "board.yaml", tmp_path / "r.yaml"
+    save_dataset(bad, p)
+    assert cli.main(["calibrate", str(p), "-o", str(out)]) == 0
+    text = capsys.readouterr()
+    printed = text.out + text.err
+    assert f"skipped {wrong}: rejected as an outlier station" in printed
+    assert "outlier corner(s)" in printed and all(sid in printed for sid, _ in moved)
+    cal = load_result(out)
+    assert [s.id for s in cal.stations if s.outlier] == [wrong]
+    assert {(s.id, i) for s in cal.stations for i in s.rejected_corners} == moved
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < CHI2_6_999
+
+
+def test_good_corners_are_rarely_flagged():
+    """Clean captures, 0.2-1 px (stated) and no robot noise: at 1e-4 false alarms per corner the
+    2590 corners of these captures expect 0.26 false corners (measured 0); a station false alarm
+    (1e-3 each, 56 stations) is rarer still.  Poisson(0.3) > 2 has probability 0.4 %."""
+    n_corners, flagged_corners, flagged_stations = 0, 0, 0
+    for seed in range(4):
+        ds, _ = simulate_board(seed=seed + 20, n_stations=14, board="checkerboard" if seed % 2 else "charuco")
+        cal = calibrate(ds)
+        n_corners += sum(len(s.corners) for s in ds.stations)
+        flagged_corners += sum(len(s.rejected_corners) for s in cal.stations)
+        flagged_stations += sum(s.outlier for s in cal.stations)
+    assert n_corners > 2000
+    assert flagged_corners <= 2 and flagged_stations <= 1, (flagged_corners, flagged_stations)
