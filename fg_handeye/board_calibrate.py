@@ -124,7 +124,7 @@ def _start(b: _Board) -> BoardEstimate:
         if cam.lens is not None and cam.lens.name == "plumb_bob":
             d = np.asarray(cam.lens.coefficients, float)
         camera = ocv.CameraModel(intrinsics=cam.intrinsics, distortion=d)
-    inputs = ocv.opencv_inputs(b.ds, camera, idx=b.idx)
+    inputs = ocv.opencv_inputs(b.ds, camera, idx=_pnp_stations(b, camera))
     res = ocv.run_method(inputs, "PARK")
     K = np.zeros(b.model.size)
     K[:5] = camera.intrinsics.vector()
@@ -135,6 +135,24 @@ def _start(b: _Board) -> BoardEstimate:
     elif b.model.lens_model is not None and b.model.lens_model.name == "plumb_bob":
         K = b.model.vector(K[:5], make_lens("plumb_bob", camera.distortion))
     return BoardEstimate(m_T_c=res.m_T_camera, K=K, w_T_t=res.w_T_target)
+
+
+def _pnp_stations(b: _Board, camera) -> list[int]:  # noqa: ANN001
+    """The stations the start can use: those whose board pose PnP finds (a partial view of a few
+    nearly collinear corners may have none; the station still enters the graph, whose pose for it
+    is the robot's)."""
+    from .vision import opencv_handeye as ocv
+
+    good = []
+    for i in b.idx:
+        st = b.ds.stations[i]
+        try:
+            ocv.solve_pnp(st.corners, b.ds.target, camera, st.id)
+        except DegenerateMotionError as e:
+            log.warning("station %s left out of the start (in the graph still): %s", st.id, e)
+            continue
+        good.append(i)
+    return good
 
 
 def _robot_cov(b: _Board, rot: float, tra: float) -> Array:
@@ -332,6 +350,8 @@ MAX_REJECTION_ROUNDS = 8
 #: at which the rounds stop (the final fit's variance components then go to VCE_TOL)
 MAX_ROBUST_ROUNDS = 5
 ROUND_TOL = 0.05
+#: the smallest pixel sigma a robust fit uses [px] (exact data would make the medians 0)
+MIN_SIGMA_PX = 1e-6
 #: the pose test needs the robot's noise from the others: at least this many stations
 MIN_STATIONS_FOR_POSE_TEST = 6
 #: beyond these shares of rejected stations / corners the capture itself is suspicious
@@ -352,6 +372,9 @@ class BoardRejection:
     sigma_px: float                  # the tests' pixel sigma
     robot: tuple[float, float]       # the tests' robot sigma (rad, m)
     rounds: int
+    #: stations whose pose failed the test in the last round but were kept: more than
+    #: SUSPICIOUS_STATIONS of them disagree, so the noise model, not the stations, is off
+    pose_spread: int = 0
 
 
 def _subset(b: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDArray[np.bool_], ...]) -> _Board:
@@ -466,15 +489,22 @@ def _test_levels(b: _Board, robust: tuple[float, float, float], n_corners: int, 
     return s, r, u
 
 
-def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool
-           ) -> tuple[NDArray[np.bool_], tuple[NDArray[np.bool_], ...], dict[str, str]]:
-    """New station and corner masks from the tests; the stations newly set aside and why."""
+def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool, max_pose: int = 0
+           ) -> tuple[NDArray[np.bool_], tuple[NDArray[np.bool_], ...], dict[str, str], int]:
+    """New station and corner masks from the tests; the stations newly set aside and why, and how
+    many stations failed the pose test without being set aside.
+
+    At most ``max_pose`` stations are set aside by the pose test: where more fail it, the
+    stations' poses disagree with their corners more than the noise model says, all of them (a
+    robot noise that the medians do not see, or errors shared by the corners of one image), and
+    none is an outlier: the variance components then carry it."""
     bound_c = chi2_quantile(CORNER_REJECT_PROBABILITY, 2)
     bound_p = chi2_quantile(STATION_REJECT_PROBABILITY, 6)
     pos = np.flatnonzero(keep_st)
     new_st = keep_st.copy()
     new_c = [np.ones(len(u), dtype=bool) for u in b_all.uv]
     why: dict[str, str] = {}
+    pose_fail = []
     for j, k in enumerate(pos):
         ok = t.corner[j] <= bound_c
         new_c[k] = ok
@@ -484,10 +514,14 @@ def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool
             why[sid] = (f"{int((~ok).sum())} of its {len(ok)} corners disagree with the rest (a wrong pose or a "
                         f"wrong detection)")
         elif pose_test and t.pose[j] > bound_p:
+            pose_fail.append((j, k, sid))
+    if len(pose_fail) <= max_pose:
+        for j, k, sid in pose_fail:
             new_st[k] = False
             why[sid] = (f"its pose disagrees with the one its corners and the other stations imply (chi-square "
                         f"{t.pose[j]:.1f} > {bound_p:.1f}, 6 dof)")
-    return new_st, tuple(new_c), why
+        return new_st, tuple(new_c), why, 0
+    return new_st, tuple(new_c), why, len(pose_fail)
 
 
 def _vce_fit(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float, estimate_sigma: bool,
@@ -532,7 +566,7 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
     pose_test = n >= MIN_STATIONS_FOR_POSE_TEST
     # 1. the robust fit, the levels from medians
     est = start
-    levels = (sigma, rot, tra)
+    levels = robust = (sigma, rot, tra)
     t = None
     for _ in range(MAX_ROBUST_ROUNDS):
         s, r, u = levels
@@ -542,22 +576,27 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
             timings[k] = timings.get(k, 0.0) + v
         t = _deleted_tests(b, keep_st, keep_c, ref.estimate, s, r, u)
         new = _robust_levels(t, s, r, u)
-        if ds.robot_sigma is not None:
-            new = (new[0], r, u)
         est = replace(ref.estimate, w_T_m=None)
-        done = all(abs(a - c) < ROUND_TOL * c for a, c in zip(new, levels))
-        levels = new
+        done = all(abs(a - c) < ROUND_TOL * c for a, c in zip(new, robust))
+        robust = new
+        # the fits' levels: the stated ones where the dataset gives them (as calibrate.py's Cauchy
+        # loss: a stated sigma too small only flattens the good corners' weights alike), else the
+        # medians'
+        levels = (sigma if ds.pixel_sigma is not None else max(new[0], MIN_SIGMA_PX),
+                  rot if ds.robot_sigma is not None else new[1], tra if ds.robot_sigma is not None else new[2])
         if done:
             break
-    tl = _test_levels(b, levels, sum(len(x) for x in b.uv), n)
+    tl = _test_levels(b, robust, sum(len(x) for x in b.uv), n)
     # 2. set aside what fails at the robust fit (corners first; a station losing most of them);
     # the pose test waits for the least-squares fit (the Cauchy loss has let the pose move)
     t = _deleted_tests(b, keep_st, keep_c, ref.estimate, *tl)
-    keep_st, keep_c, flagged = _masks(b, keep_st, t, pose_test=False)
+    keep_st, keep_c, flagged, _ = _masks(b, keep_st, t, pose_test=False)
+    max_pose = int(SUSPICIOUS_STATIONS * n)
+    spread = 0
     # 3. least squares on the rest, deleted-residual tests, until stable
     seen: set[bytes] = set()
     rounds = 0
-    s_ls, r_ls, u_ls = levels
+    s_ls, r_ls, u_ls = levels          # where stated, the dataset's; else the medians' (a start)
     for rounds in range(1, MAX_REJECTION_ROUNDS + 1):
         if keep_st.sum() < 3:
             raise DegenerateMotionError(
@@ -574,22 +613,23 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
         est = replace(ref.estimate, w_T_m=None)
         t = _deleted_tests(b, keep_st, keep_c, ref.estimate, s_ls, r_ls, u_ls)
         robust = _robust_levels(t, s_ls, r_ls, u_ls)
-        if ds.robot_sigma is not None:
-            robust = (robust[0], r_ls, u_ls)
         tl = _test_levels(b, robust, int(sum(c.sum() for c in keep_c)), int(keep_st.sum()))
         if any(abs(a - c) > 0.01 * c for a, c in zip(tl, (s_ls, r_ls, u_ls))):
             # the deleted residuals are those of a fit weighted as the test: refit at its levels
             # (an outlier station inflates the variance components, not the medians)
             ref_t = refine_board(b_in.problem(tl[0], _robot_cov(b_in, tl[1], tl[2])), est, params, covariance=False)
             t = _deleted_tests(b, keep_st, keep_c, ref_t.estimate, *tl)
-        keep_st, keep_c, why = _masks(b, keep_st, t, pose_test)
+        by_pose = sum(1 for w in flagged.values() if w.startswith("its pose"))
+        keep_st, keep_c, why, spread = _masks(b, keep_st, t, pose_test and keep_st.sum() >= MIN_STATIONS_FOR_POSE_TEST,
+                                              max_pose - by_pose)
         flagged.update(why)
     pos_out = {k for k in range(n) if not keep_st[k]}
     corners = {ds.stations[b.idx[k]].id: tuple(int(i) for i in b.ids[k][~keep_c[k]])
                for k in range(n) if k not in pos_out and (~keep_c[k]).any()}
     stations = {ds.stations[b.idx[k]].id: flagged.get(ds.stations[b.idx[k]].id, "its data disagree with the rest")
                 for k in sorted(pos_out)}
-    rej = BoardRejection(stations=stations, corners=corners, sigma_px=tl[0], robot=(tl[1], tl[2]), rounds=rounds)
+    rej = BoardRejection(stations=stations, corners=corners, sigma_px=tl[0], robot=(tl[1], tl[2]), rounds=rounds,
+                         pose_spread=spread)
     return _subset(b, keep_st, keep_c), est, s_ls, r_ls, u_ls, rej
 
 
@@ -616,6 +656,11 @@ def _rejection_notes(rej: BoardRejection, b: _Board) -> list[str]:
         if total > SUSPICIOUS_CORNERS * n_corners:
             notes.append(f"{total} of {n_corners} corners ({100 * total / n_corners:.1f} %) disagree with the rest: "
                          f"check the detections (board size, square size, lens) before trusting the result")
+    if rej.pose_spread:
+        notes.append(f"{rej.pose_spread} of {n} stations' poses disagree with their corners beyond the pixel noise "
+                     f"and the robot noise the medians show (more than {100 * SUSPICIOUS_STATIONS:.0f} % of the "
+                     f"stations, so none is rejected): the robot's pose error, or errors the corners of one image "
+                     f"share, are larger than most stations show; the variance components carry them")
     if len(rej.stations) > SUSPICIOUS_STATIONS * n:
         notes.append(f"{len(rej.stations)} of {n} stations ({100 * len(rej.stations) / n:.0f} %) disagree with the "
                      f"rest: check the capture (poses, units, setup, the board's pose file layout)")
