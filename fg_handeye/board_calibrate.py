@@ -228,7 +228,12 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     if len(b.idx) < 3:
         raise DegenerateMotionError(f"{ds.name}: {len(b.idx)} stations with 4 or more board corners; a board "
                                     f"calibration needs at least 3 (with rotations about two axes)")
-    start = _start(b)
+    _check_board_motions(b)
+    try:
+        start = _start(b)
+    except np.linalg.LinAlgError as e:   # Park's AX = XB on motions that do not determine it
+        raise DegenerateMotionError(f"{ds.name}: the start (calibrateCamera, PnP, Park's AX = XB) failed: {e}; "
+                                    f"add stations rotated by 20-40 deg about two non-parallel axes") from e
     notes: list[str] = []
     timings = {"lm": 0.0, "covariance": 0.0}
     rs = ds.robot_sigma
@@ -238,12 +243,17 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     estimate_sigma = ds.pixel_sigma is None
     rejection = None
     b_fit, est = b, start
-    if robust:
-        b_fit, est, sigma, rot, tra, rejection = _reject(b, start, sigma, rot, tra, params, timings)
-    ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, rot, tra, estimate_sigma, estimate_robot, params,
-                                           timings)
-    est = replace(ref.estimate, w_T_m=None)
-    ref = refine_board(b_fit.problem(sigma, _robot_cov(b_fit, rot, tra)), est, params)
+    try:
+        if robust:
+            b_fit, est, sigma, rot, tra, rejection = _reject(b, start, sigma, rot, tra, params, timings)
+        ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, rot, tra, estimate_sigma, estimate_robot, params,
+                                               timings)
+        est = replace(ref.estimate, w_T_m=None)
+        ref = refine_board(b_fit.problem(sigma, _robot_cov(b_fit, rot, tra)), est, params)
+    except (np.linalg.LinAlgError, DegenerateMotionError) as e:
+        if isinstance(e, DegenerateMotionError) and "singular" not in str(e) and "positive definite" not in str(e):
+            raise
+        raise _named_degeneracy(b_fit, est, sigma, rot, tra) from e
     nu = max(r_pix, 2.5)
     cov = ref.covariance * (nu / (nu - 2)) if estimate_sigma else ref.covariance
     if ds.pixel_sigma is not None:
@@ -264,7 +274,8 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     if rejection is not None:
         notes.extend(_rejection_notes(rejection, b))
     cal = _assemble(b_fit, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra), estimate_robot)
-    return _flag(cal, rejection) if rejection is not None else cal
+    cal = _flag(cal, rejection) if rejection is not None else cal
+    return _judge_board(cal, b_fit)
 
 
 def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array, sigma: float, estimated: bool,
@@ -682,3 +693,117 @@ def _flag(cal: Calibration, rej: BoardRejection) -> Calibration:
         else:
             out.append(s)
     return replace(cal, stations=tuple(out))
+
+
+# --------------------------------------------------------------------------- observability
+#
+# As observability.py does for the fixed point: a capture that cannot determine the answer exits
+# with code 3 naming what is missing and what to add; a weakly determined direction is a warning.
+# Before solving, from the poses: the flange must rotate, about two non-parallel axes (else the
+# hand-eye translation along the common axis is undetermined: Tsai & Lenz 1989).  A graph that is
+# singular (Marginals fails) is named by its least-determined direction with the robot noise
+# eliminated (:func:`_named_degeneracy`: the hand-eye first, then the camera, the lens and the
+# board).  After solving, from the covariance: observability.weak_blocks' verdicts (undetermined:
+# exit 3; weak: a warning), the lens included.  A lens extrapolated to the image corners is weak,
+# not undetermined: the benchmark's checkerboards never reach the corners (the lens' 1 sigma there
+# is 7-130 px, jointly over its coefficients, in 11 scenes of vs_opencv.py's first 22), yet every
+# figure that depends on where the board was seen is determined.
+def _check_board_motions(b: _Board) -> None:
+    """From the poses alone: the stations must rotate, about two non-parallel axes.
+
+    Raises
+    ------
+    DegenerateMotionError
+        Naming the missing motion (and the common axis where there is one).
+    """
+    from .closed_form import MIN_AXIS_SPREAD, MIN_ROTATION_RAD, axis_spread
+    from .geometry import log_so3
+
+    R = b.w_T_m[:, :3, :3]
+    frame = "flange" if b.ds.setup is Setup.EYE_IN_HAND else "base"
+    # every pair's relative rotation: the largest angle, and the axes' spread about the station
+    # that sees the most rotation about it
+    ang = np.array([[np.linalg.norm(log_so3(R[i].T @ R[j])) for j in range(len(R))] for i in range(len(R))])
+    if ang.max() < MIN_ROTATION_RAD:
+        raise DegenerateMotionError(
+            f"{b.ds.name}: the {len(R)} stations' {frame} orientations differ by at most {np.degrees(ang.max()):.2g} deg: "
+            f"a board calibration needs rotations (the hand-eye is not determined by translations alone); add "
+            f"stations rotated by 20-40 deg about two non-parallel axes")
+    ref = int(np.argmax(ang.sum(axis=1)))
+    rot = ang[ref] >= MIN_ROTATION_RAD
+    spread = axis_spread(R, ref, rot)
+    if spread < MIN_AXIS_SPREAD:
+        Q = np.einsum("ji,njk->nik", R[ref], R[rot])
+        D = np.eye(3) - Q
+        w, V = np.linalg.eigh(np.einsum("nji,njk->ik", D, D))
+        a = V[:, 0] * np.sign(V[np.argmax(np.abs(V[:, 0])), 0])
+        raise DegenerateMotionError(
+            f"{b.ds.name}: the {int(rot.sum()) + 1} stations rotate about one axis only ({frame} axis "
+            f"[{a[0]:+.3f}, {a[1]:+.3f}, {a[2]:+.3f}]): the hand-eye translation along it is not determined; add "
+            f"stations rotated by 20-40 deg about an axis perpendicular to it (tilt the camera the other way)")
+
+
+def _named_degeneracy(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float) -> DegenerateMotionError:
+    """A singular board graph: name what it does not determine and what to add.  The information of
+    the free parameters with the station poses eliminated (each station's corners covariance
+    ``sigma^2 I + B S B^T``, the robot noise ``S`` as fitted); the hand-eye first (its marginal's
+    weakest direction, where beyond observability.UNDETERMINED), else the least-determined
+    direction in user units (deg, mm, px)."""
+    from types import SimpleNamespace
+
+    from .observability import UNDETERMINED, _pretty, explain, least_determined
+    from .unknowns import user_units
+
+    free = b.free()
+    names = tuple(n for n, f in zip(joint_layout(b.model.lens_names, board=True).names, free) if f)
+    H = np.zeros((len(names), len(names)))
+    S = _robot_cov(b, rot, tra)
+    for i in range(len(b.idx)):
+        Jb, Bp = board_jacobians(b.w_T_m[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
+        A = Jb[:, :, free].reshape(-1, len(names))
+        Bf = Bp.reshape(-1, 6)
+        C = sigma**2 * np.eye(len(A)) + Bf @ S[i] @ Bf.T
+        H += A.T @ np.linalg.solve(C, A)
+    pi = b.prior_info()
+    if pi is not None:
+        H += pi
+    cov = np.linalg.pinv(H, rcond=1e-15)
+    dom: list[tuple[str, float]] = []
+    what = ""
+    for blk, sl, scale, unit, limit in (("translation", slice(3, 6), 1e3, "mm", UNDETERMINED["translation_mm"]),
+                                         ("rotation", slice(0, 3), np.degrees(1.0), "deg", UNDETERMINED["rotation_deg"])):
+        w, V = np.linalg.eigh(cov[sl, sl])
+        if np.sqrt(max(w[-1], 0.0)) * scale > limit or w[-1] <= 0:
+            v = V[:, -1]
+            dom = [(names[sl][k], float(v[k])) for k in np.argsort(-np.abs(v)) if abs(v[k]) > 0.45]
+            what = " + ".join(_pretty(nm) for nm, _ in dom)
+            break
+    if not what:
+        what = least_determined(H, SimpleNamespace(names=names))  # type: ignore[arg-type]
+        D = np.diag(user_units(names))
+        v = np.linalg.eigh(D @ H @ D)[1][:, 0]
+        dom = [(names[j], float(v[j])) for j in np.argsort(-np.abs(v))[:3] if abs(v[j]) > 0.3 and names[j] in _EXPLAINED]
+    advice = explain(dom, b.ds.setup)[1][0] if dom else "add stations rotated by 20-40 deg about two non-parallel axes"
+    return DegenerateMotionError(f"{b.ds.name}: the capture does not determine every unknown: the least-determined "
+                                 f"direction is {what} (the information matrix is singular); "
+                                 f"{advice.replace('the point', 'the board')}")
+
+
+#: the parameters observability.explain has words for (the board pose's are not among them)
+_EXPLAINED = ("rx", "ry", "rz", "tx", "ty", "tz", "fx", "fy", "skew", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def _judge_board(cal: Calibration, b: _Board) -> Calibration:
+    """Weak directions become warnings; an undetermined one (observability.weak_blocks) an error."""
+    from .observability import weak_blocks
+
+    notes = list(cal.notes)
+    for d in weak_blocks(cal, b.ds.image_size):
+        if d.undetermined:
+            raise DegenerateMotionError(f"{b.ds.name}: the capture does not determine {d.description} "
+                                        f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
+        if d.weak:
+            log.warning("%s", d.message())
+            notes.append(d.message())
+    return replace(cal, notes=tuple(notes))
+

@@ -50,11 +50,10 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         ds = with_camera_info(ds, args.camera_info)
     if args.translation_tol_deg is not None and not args.translation_tol_deg > 0:
         raise InvalidInputError(f"--translation-tol-deg: expected a positive angle, got {args.translation_tol_deg:g}")
-    if ds.marker is None and any(s.image is not None and s.uv_px is None for s in ds.stations):
-        # a board dataset (issue 10): calibrate.detect_dataset knows markers only
-        raise HandEyeError(f"{path}: calibration from a board target is not implemented yet (its stations "
-                           f"give board images, no marker section); 'fg-handeye opencv {path}' runs "
-                           f"OpenCV's methods on it")
+    board = getattr(ds.target, "type", None) in ("checkerboard", "charuco")
+    if ds.marker is None and not board and any(s.image is not None and s.uv_px is None for s in ds.stations):
+        raise InvalidInputError(f"{path}: its stations give images but the dataset has neither a marker section "
+                                f"(a fixed point) nor a checkerboard or charuco target: say what to find in them")
     cal = calibrate(ds, Options(robust=not args.no_robust, workers=args.workers,
                                 progress=_progress(args), translation_tol_deg=args.translation_tol_deg,
                                 distortion=args.distortion))

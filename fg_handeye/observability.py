@@ -38,7 +38,10 @@ _PRETTY = {"rx": "hand-eye rotation about camera x", "ry": "hand-eye rotation ab
            "tx": "hand-eye translation along camera x", "ty": "hand-eye translation along camera y",
            "tz": "hand-eye translation along the viewing direction (camera z)",
            "fx": "fx", "fy": "fy", "skew": "skew", "cx": "cx", "cy": "cy",
-           "px": "point x", "py": "point y", "pz": "point z"}
+           "px": "point x", "py": "point y", "pz": "point z",
+           "trx": "the board's rotation about its x axis", "try": "the board's rotation about its y axis",
+           "trz": "the board's rotation about its normal (z)", "ttx": "the board's position along its x axis",
+           "tty": "the board's position along its y axis", "ttz": "the board's position along its normal (z)"}
 
 
 def _pretty(name: str) -> str:
@@ -108,6 +111,8 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
                WEAK["translation_mm"], UNDETERMINED["translation_mm"]),
               ("point", block_indices(order, "point"), 1e3, "mm", WEAK["point_mm"], None)]
     for block, idx, scale, unit, weak, undetermined in blocks:
+        if not idx:    # a board calibration has no point
+            continue
         w, V = np.linalg.eigh(C[np.ix_(idx, idx)])
         v = V[:, -1] * np.sign(V[np.argmax(np.abs(V[:, -1])), -1])
         sigma = float(np.sqrt(max(w[-1], 0.0)) * scale)

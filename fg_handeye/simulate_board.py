@@ -167,7 +167,8 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
                    n_stations: int | None = None, sigma_px: float | None = None,
                    image_size: tuple[int, int] | None = None, lens: Array | None = None,
                    intrinsics: Intrinsics | None = None, write_pixel_sigma: bool = True,
-                   rng: np.random.Generator | None = None) -> tuple[Dataset, BoardTruth]:
+                   rng: np.random.Generator | None = None,
+                   target_T_cameras: Array | None = None) -> tuple[Dataset, BoardTruth]:
     """Simulate a board capture (free motions, lens, partial ChArUco views).
 
     Parameters
@@ -185,6 +186,9 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
         Random from ``simulate.IMAGE_SIZES``.
     lens : array, shape (5,), optional
         plumb_bob coefficients (random, see :func:`random_lens`).
+    target_T_cameras : array, shape (n, 4, 4), optional
+        The cameras' poses in the target frame [m] instead of random views (degenerate captures:
+        rotations about one axis, views of the centre only); each keeps the corners it sees.
 
     Returns
     -------
@@ -223,7 +227,13 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
     # distance at which the board spans about half the image width
     d_fill = size_m * intr.fx / (0.5 * w)
     t_T_cams, kept = [], []
-    for _ in range(n):
+    if target_T_cameras is not None:
+        for t_T_c in np.asarray(target_T_cameras, dtype=np.float64):
+            c_p = (inv_T(t_T_c) @ np.c_[pts, np.ones(len(pts))].T).T[:, :3]
+            t_T_cams.append(t_T_c)
+            kept.append(visible(c_p, intr, lens, image_size, r_lim))
+        n = len(t_T_cams)
+    for _ in range(n - len(t_T_cams)):
         for attempt in range(2000):
             if partial:
                 aim = centre + np.r_[rng.uniform(-0.5, 0.5, 2) * np.ptp(pts[:, :2], axis=0), 0.0]

@@ -109,10 +109,10 @@ def test_import_folder_orders_skips_and_names(tmp_path, capsys):
     assert "skipped 5: no pose file 5_robot_pose.txt beside 5.jpg" in capsys.readouterr().out
     ds = load_dataset(out / "d.yaml")
     assert ds.target == Checkerboard(11, 9, 0.0424) and len(ds.stations) == 11
-    # the graph does not take boards yet: calibrate says so in one line (no traceback)
-    code = cli.main(["calibrate", str(out / "d.yaml")])
+    # calibrate finds the board in the images (these blank 64 x 48 ones have none): one line, exit 3
+    code = cli.main(["calibrate", str(out / "d.yaml"), "--workers", "1"])
     err = capsys.readouterr().err
-    assert code == 1 and "calibration from a board target is not implemented yet" in err
+    assert code == 3 and "was found in none of the 11 images" in err
     assert "Traceback" not in err
 
 
