@@ -27,7 +27,7 @@ from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError
 from .geometry import adjoint, log_se3, inv_T
 from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, board_reproject, refine_board
-from .noise import chi2_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
+from .noise import chi2_quantile, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
 from .projection import CameraModel, board_jacobians, camera_model
 from .result import Calibration, InitialEstimate, StationResult
 from .robust import CAUCHY_K
@@ -354,6 +354,9 @@ def bound_at(ds: Dataset, m_T_camera: Array, K5: Array, lens_coefficients: Array
 CORNER_REJECT_PROBABILITY = 1e-4
 #: per-station false-alarm probability of the pose test (chi-square, 6 dof: bound 22.5)
 STATION_REJECT_PROBABILITY = 1e-3
+#: the medians' robot noise counts as an estimate with this share of the pose residuals' degrees of
+#: freedom (a median's efficiency is 2 / pi = 0.64 of the mean's; rounded down)
+ROBOT_MEDIAN_DOF_SHARE = 0.5
 #: a station that keeps fewer than this share of its corners is an outlier station
 MIN_CORNER_SHARE = 0.5
 MAX_REJECTION_ROUNDS = 8
@@ -500,6 +503,16 @@ def _test_levels(b: _Board, robust: tuple[float, float, float], n_corners: int, 
     return s, r, u
 
 
+def _pose_bound(b: _Board, n_kept: int) -> tuple[float, str]:
+    """The pose test's bound and its name: chi-square (6 dof) where the dataset states the robot's
+    noise; where it is estimated (from the medians of the other stations), ``6 F(6, m)`` with
+    ``m`` = :data:`ROBOT_MEDIAN_DOF_SHARE` of the others' 6 (n - 1) pose residuals."""
+    if b.ds.robot_sigma is not None:
+        return chi2_quantile(STATION_REJECT_PROBABILITY, 6), "chi-square, 6 dof"
+    m = max(ROBOT_MEDIAN_DOF_SHARE * 6 * (n_kept - 1), 1.0)
+    return 6.0 * f_quantile(STATION_REJECT_PROBABILITY, 6, m), f"6 F(6, {m:.0f}), the robot's noise estimated"
+
+
 def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool, max_pose: int = 0
            ) -> tuple[NDArray[np.bool_], tuple[NDArray[np.bool_], ...], dict[str, str], int]:
     """New station and corner masks from the tests; the stations newly set aside and why, and how
@@ -510,7 +523,7 @@ def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool
     robot noise that the medians do not see, or errors shared by the corners of one image), and
     none is an outlier: the variance components then carry it."""
     bound_c = chi2_quantile(CORNER_REJECT_PROBABILITY, 2)
-    bound_p = chi2_quantile(STATION_REJECT_PROBABILITY, 6)
+    bound_p, bound_name = _pose_bound(b_all, int(keep_st.sum()))
     pos = np.flatnonzero(keep_st)
     new_st = keep_st.copy()
     new_c = [np.ones(len(u), dtype=bool) for u in b_all.uv]
@@ -529,8 +542,8 @@ def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool
     if len(pose_fail) <= max_pose:
         for j, k, sid in pose_fail:
             new_st[k] = False
-            why[sid] = (f"its pose disagrees with the one its corners and the other stations imply (chi-square "
-                        f"{t.pose[j]:.1f} > {bound_p:.1f}, 6 dof)")
+            why[sid] = (f"its pose disagrees with the one its corners and the other stations imply (statistic "
+                        f"{t.pose[j]:.1f} > {bound_p:.1f}, {bound_name})")
         return new_st, tuple(new_c), why, 0
     return new_st, tuple(new_c), why, len(pose_fail)
 

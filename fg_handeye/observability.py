@@ -275,7 +275,8 @@ def _phrases(setup: Setup) -> dict[str, str]:
         "fx": "the focal length fx", "fy": "the focal length fy", "skew": "the skew",
         "cx": "the principal point cx", "cy": "the principal point cy",
         "px": f"the point's x in {pf}", "py": f"the point's y in {pf}", "pz": f"the point's z in {pf}",
-    } | {name: f"the lens coefficient {name}" for name in ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")}
+    } | {name: f"the lens coefficient {name}" for name in ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")} | {
+        name: _PRETTY[name] for name in ("trx", "try", "trz", "ttx", "tty", "ttz")}
 
 
 @dataclass(frozen=True)
