@@ -45,7 +45,9 @@ import time
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # small dense systems: on 2 shared cores threads only contend
+
+import numpy as np  # noqa: E402
 
 from dataclasses import replace
 
