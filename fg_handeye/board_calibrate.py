@@ -588,8 +588,13 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
     keep_st = np.ones(n, dtype=bool)
     keep_c = tuple(np.ones(len(u), dtype=bool) for u in b.uv)
     pose_test = n >= MIN_STATIONS_FOR_POSE_TEST
-    # 1. the robust fit, the levels from medians
-    est = start
+    # 1. the robust fit, the levels from medians; from a least-squares fit (as calibrate.py: the
+    # Cauchy loss is flat far out, and the start of a capture with a wrong pose can be pixels off
+    # everywhere: LM would stop at once)
+    ls = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), start, params, covariance=False)
+    for k, v in ls.timings_s.items():
+        timings[k] = timings.get(k, 0.0) + v
+    est = replace(ls.estimate, w_T_m=None)
     levels = robust = (sigma, rot, tra)
     t = None
     for _ in range(MAX_ROBUST_ROUNDS):
