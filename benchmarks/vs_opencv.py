@@ -149,7 +149,8 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     failures: dict[str, list[str]] = {}
     kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
     n_stations = []
-    fg_stats: list[tuple[float, float, float, float]] = []   # (NEES, rot^2/bound, tra^2/bound, ...)
+    fg_stats: list[tuple[float, ...]] = []   # (NEES, rot^2/bound, tra^2/bound, the same with station noise)
+    scenes: dict[str, list[int]] = {}        # the scenes each method solved
     t0 = time.perf_counter()
     detected = render_scenes(n_scenes, seed, cache, jobs) if images else []
     t_render = time.perf_counter() - t0
@@ -191,15 +192,24 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                                         key=lambda T: float(np.linalg.norm(pose_error(w_T_target, T)[:3])))
                             crb = bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion,
                                            w_T_t, bound_sigma)
-                            fg_stats.append((float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
-                                             float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
-                                             float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), 0.0))
+                            row = [float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
+                                   float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
+                                   float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), np.nan, np.nan]
+                            if images and cal.robot_sigma_estimated is not None:
+                                # the detector's errors are partly shared by the corners of one image;
+                                # the bound with that station-level noise at the level fg estimated
+                                crb2 = bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion,
+                                                w_T_t, bound_sigma, robot=tuple(cal.robot_sigma_estimated))
+                                row[3] = float(xi[:3] @ xi[:3] / np.trace(crb2[:3, :3]))
+                                row[4] = float(xi[3:] @ xi[3:] / np.trace(crb2[3:6, 3:6]))
+                            fg_stats.append(tuple(row))
                         except Exception as e:  # noqa: BLE001
                             failures.setdefault("bound", []).append(f"scene {k}: {type(e).__name__}: {e}")
                     xt = min((pose_error(w_T_target, truth.w_T_target @ S) for S in board_frames(truth.target)),
                              key=lambda x: float(np.linalg.norm(x[:3])))  # the board frame up to its symmetries
                     errors.setdefault(name, []).append((np.degrees(np.linalg.norm(xi[:3])), 1e3 * np.linalg.norm(xi[3:]),
                                                         np.degrees(np.linalg.norm(xt[:3])), 1e3 * np.linalg.norm(xt[3:])))
+                    scenes.setdefault(name, []).append(k)
     dt = time.perf_counter() - t0
     print(f"{n_scenes} simulated board captures (seed {seed}): {kinds['checkerboard']} checkerboard, "
           f"{kinds['charuco']} ChArUco (partial views); {kinds['eye_in_hand']} eye-in-hand, {kinds['eye_to_hand']} "
@@ -220,19 +230,31 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     ok = True
     if "fg_handeye" in errors and fg_stats:
         f = np.array(fg_stats)
-        e_fg = np.sqrt(np.mean(np.array(errors["fg_handeye"]) ** 2, axis=0))
-        others = {n: np.sqrt(np.mean(np.array(r) ** 2, axis=0)) for n, r in errors.items()
-                  if n != "fg_handeye" and not n.endswith("*")}
-        best_rot = min(v[0] for v in others.values())
-        best_tra = min(v[1] for v in others.values())
+        # the ratios on the scenes both solved (a method's failures are not fg_handeye's wins)
+        ratios_rot, ratios_tra = [], []
+        fg_rows = dict(zip(scenes["fg_handeye"], errors["fg_handeye"]))
+        for n, r in errors.items():
+            if n == "fg_handeye" or n.endswith("*"):
+                continue
+            common = [(fg_rows[k], row) for k, row in zip(scenes[n], r) if k in fg_rows]
+            a = np.sqrt(np.mean(np.array([c[0] for c in common]) ** 2, axis=0))
+            o = np.sqrt(np.mean(np.array([c[1] for c in common]) ** 2, axis=0))
+            ratios_rot.append((a[0] / o[0], n, len(common)))
+            ratios_tra.append((a[1] / o[1], n, len(common)))
+        best_rot, best_tra = max(ratios_rot), max(ratios_tra)    # against the best method: the largest ratio
         ratio_rot, ratio_tra = float(np.sqrt(np.mean(f[:, 1]))), float(np.sqrt(np.mean(f[:, 2])))
         print(f"fg_handeye: RMS error / Cramer-Rao bound (the graph at the truth): rotation {ratio_rot:.3f}, "
               f"translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye {np.mean(f[:, 0]):.2f} "
               f"(median {np.median(f[:, 0]):.2f}; target 4.5-8)")
-        print(f"fg_handeye / best OpenCV method: rotation {e_fg[0] / best_rot:.3f} (target <= 0.75), translation "
-              f"{e_fg[1] / best_tra:.3f} (target <= 0.5)")
+        if images and np.isfinite(f[:, 3]).any():
+            g = f[np.isfinite(f[:, 3])]
+            print(f"  the bound with the station-level noise fg estimated (the detector's errors shared by one image's "
+                  f"corners): rotation {np.sqrt(np.mean(g[:, 3])):.3f}, translation {np.sqrt(np.mean(g[:, 4])):.3f}")
+        print(f"fg_handeye / best OpenCV method (on the scenes both solved): rotation {best_rot[0]:.3f} vs {best_rot[1]} "
+              f"({best_rot[2]} scenes; target <= 0.75), translation {best_tra[0]:.3f} vs {best_tra[1]} "
+              f"({best_tra[2]} scenes; target <= 0.5)")
         ok = (ratio_rot <= 1.1 and ratio_tra <= 1.1 and 4.5 <= np.mean(f[:, 0]) <= 8
-              and e_fg[0] / best_rot <= 0.75 and e_fg[1] / best_tra <= 0.5)
+              and best_rot[0] <= 0.75 and best_tra[0] <= 0.5)
         print("targets met" if ok and not failures else "TARGETS MISSED")
     for solver, msgs in failures.items():
         print(f"{solver}: {len(msgs)} failures")

@@ -241,6 +241,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     rot, tra = (rs.rotation_rad, rs.translation_m) if rs is not None else (math.radians(0.05), 0.5e-3)
     sigma = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
     estimate_sigma = ds.pixel_sigma is None
+    _check_information(b, start, sigma)
     rejection = None
     b_fit, est = b, start
     try:
@@ -318,16 +319,17 @@ def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array,
 
 
 def bound_at(ds: Dataset, m_T_camera: Array, K5: Array, lens_coefficients: Array, w_T_target: Array,
-             pixel_sigma: float, params: Params = Params()) -> Array:
+             pixel_sigma: float, params: Params = Params(), robot: tuple[float, float] | None = None) -> Array:
     """The Cramer-Rao bound of a board capture at given (true) values: the graph's covariance,
     linearised there, of the model the calibration estimates (board layout: hand-eye 6, camera,
-    target 6), with the pixel sigma given and the robot's poses exact."""
+    target 6), with the pixel sigma given and the robot's poses exact (or, with ``robot`` =
+    (rotation rad, translation m) per axis, off by that noise, as variables)."""
     b = _board(ds)
     K = b.model.vector(np.asarray(K5, float), make_lens("plumb_bob", lens_coefficients))
     est = BoardEstimate(m_T_c=m_T_camera, K=K, w_T_t=w_T_target)
     from .graph import board_covariance_at
 
-    return board_covariance_at(b.problem(pixel_sigma, None), est)
+    return board_covariance_at(b.problem(pixel_sigma, None if robot is None else _robot_cov(b, *robot)), est)
 
 
 # --------------------------------------------------------------------------- robust rejection
@@ -761,6 +763,46 @@ def _check_board_motions(b: _Board) -> None:
             f"stations rotated by 20-40 deg about an axis perpendicular to it (tilt the camera the other way)")
 
 
+def _information(b: _Board, est: BoardEstimate, sigma: float, rot: float | None = None, tra: float | None = None
+                 ) -> tuple[tuple[str, ...], Array]:
+    """The free parameters' names and information matrix (absolute units), the station poses as
+    commanded (``rot`` None) or eliminated at the robot noise ``rot``, ``tra`` per axis."""
+    free = b.free()
+    names = tuple(n for n, f in zip(joint_layout(b.model.lens_names, board=True).names, free) if f)
+    H = np.zeros((len(names), len(names)))
+    S = _robot_cov(b, rot, tra) if rot is not None else None
+    for i in range(len(b.idx)):
+        Jb, Bp = board_jacobians(b.w_T_m[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
+        A = Jb[:, :, free].reshape(-1, len(names))
+        if S is None:
+            H += A.T @ A / sigma**2
+        else:
+            Bf = Bp.reshape(-1, 6)
+            H += A.T @ np.linalg.solve(sigma**2 * np.eye(len(A)) + Bf @ S[i] @ Bf.T, A)
+    pi = b.prior_info()
+    if pi is not None:
+        H += pi
+    return names, H
+
+
+#: the information matrix (user units: deg, mm, px, 1e-3 of a coefficient) is singular below this
+#: ratio of its smallest to its largest eigenvalue: rotations about one axis give 1e-19; the 20
+#: rendered-image scenes of vs_opencv.py (0.02 px, the sharpest data here) at least 2.5e-12
+SINGULAR_RATIO = 1e-15
+
+
+def _check_information(b: _Board, est: BoardEstimate, sigma: float) -> None:
+    """At the start, before any fit: a singular information matrix (the poses as commanded) is
+    named at once (LM on a singular graph runs to its cap, in every round)."""
+    from .unknowns import user_units
+
+    names, H = _information(b, est, sigma)
+    D = np.diag(user_units(names))
+    w = np.linalg.eigvalsh(D @ H @ D)
+    if not np.all(np.isfinite(w)) or w[0] <= SINGULAR_RATIO * w[-1]:
+        raise _named_degeneracy(b, est, sigma, ROBOT_FLOOR[0], ROBOT_FLOOR[1])
+
+
 def _named_degeneracy(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float) -> DegenerateMotionError:
     """A singular board graph: name what it does not determine and what to add.  The information of
     the free parameters with the station poses eliminated (each station's corners covariance
@@ -772,19 +814,7 @@ def _named_degeneracy(b: _Board, est: BoardEstimate, sigma: float, rot: float, t
     from .observability import UNDETERMINED, _pretty, explain, least_determined
     from .unknowns import user_units
 
-    free = b.free()
-    names = tuple(n for n, f in zip(joint_layout(b.model.lens_names, board=True).names, free) if f)
-    H = np.zeros((len(names), len(names)))
-    S = _robot_cov(b, rot, tra)
-    for i in range(len(b.idx)):
-        Jb, Bp = board_jacobians(b.w_T_m[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
-        A = Jb[:, :, free].reshape(-1, len(names))
-        Bf = Bp.reshape(-1, 6)
-        C = sigma**2 * np.eye(len(A)) + Bf @ S[i] @ Bf.T
-        H += A.T @ np.linalg.solve(C, A)
-    pi = b.prior_info()
-    if pi is not None:
-        H += pi
+    names, H = _information(b, est, sigma, rot, tra)
     cov = np.linalg.pinv(H, rcond=1e-15)
     dom: list[tuple[str, float]] = []
     what = ""

@@ -55,13 +55,25 @@ def test_rotations_about_one_axis_exit_3_naming_the_axis(tmp_path, capsys, setup
         assert abs(abs(a @ m_R_t[:, 2]) - 1) < 2e-3      # printed to 3 decimals
 
 
-def test_nearly_one_axis_is_named_by_the_graph(tmp_path, capsys):
-    """0.5 deg of wobble about the other axes: the poses pass the exact test, the graph (robot noise
-    estimated as variables) is singular along the hand-eye translation, and says what to add."""
-    ds, _ = _single_axis(jitter_deg=0.5)
-    code, _, err, _ = _run(tmp_path, capsys, ds)
-    assert code == 3 and "does not determine every unknown" in err
-    assert "hand-eye translation" in err and "add rotation stations" in err
+def test_a_singular_graph_names_what_is_missing(monkeypatch):
+    """Past the check on the poses (here switched off) and a start (here the truth), the graph of
+    rotations about one axis is singular: the message names the hand-eye translation and what to
+    add, not GTSAM's 'Indeterminate linear system'."""
+    from fg_handeye import board_calibrate as bc
+    from fg_handeye.camera import make_lens
+    from fg_handeye.errors import DegenerateMotionError
+    from fg_handeye.graph import BoardEstimate
+
+    ds, truth = _single_axis()
+    monkeypatch.setattr(bc, "_check_board_motions", lambda b: None)
+    monkeypatch.setattr(bc, "_start", lambda b: BoardEstimate(
+        m_T_c=truth.m_T_camera, w_T_t=truth.w_T_target,
+        K=b.model.vector(truth.intrinsics.vector(), make_lens("plumb_bob", truth.distortion))))
+    with pytest.raises(DegenerateMotionError) as e:
+        bc.calibrate_board(ds)
+    msg = str(e.value)
+    assert "does not determine every unknown" in msg and "hand-eye translation" in msg
+    assert "add rotation stations about the camera" in msg and "Indeterminate" not in msg
 
 
 def test_no_rotation_exits_3(tmp_path, capsys):
