@@ -849,9 +849,10 @@ def _judge_board(cal: Calibration, b: _Board) -> Calibration:
     for d in weak_blocks(cal, b.ds.image_size):
         if d.undetermined:
             raise DegenerateMotionError(f"{b.ds.name}: the capture does not determine {d.description} "
-                                        f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
+                                        f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice.replace('the point', 'the board')}")
         if d.weak:
-            log.warning("%s", d.message())
-            notes.append(d.message())
+            msg = d.message().replace("the point", "the board")    # observability's words are the fixed point's
+            log.warning("%s", msg)
+            notes.append(msg)
     return replace(cal, notes=tuple(notes))
 
