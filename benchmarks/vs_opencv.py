@@ -20,23 +20,36 @@ not a crash).
 With ``--images`` every station is rendered (vision/render_board.py: through the lens, blur 0.7 px,
 noise 2 grey levels) and the corners found by vision/board.py (order made consistent), end to end;
 the board pose is then compared up to the board's symmetries (the detected order defines the frame).
+Each scene then has its own generator, ``default_rng([seed, k])``, so a scene is the same whether
+rendered alone, in parallel (``--jobs N``: scenes rendered and detected in N processes) or read
+back from ``--cache DIR`` (the detected dataset of each scene kept there; rendering dominates the
+run).  The dataset's ``pixel_sigma`` is removed (the detector's noise, about 0.04 px with tails, is
+not the scene's 0.2-1 px: fg_handeye estimates it), and the bound uses each scene's measured
+corner noise (per coordinate: RMS distance to the true projections / sqrt 2) and the board frame
+the detected order defines.
 
 With ``--true-camera`` the seven methods also run given the true intrinsics and lens (rows
 marked ``*``): the share of their error that comes from calibrateCamera.
 
-    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images] [--true-camera]
+    python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images [--cache DIR] [--jobs N] [--render-only]]
+                                   [--true-camera]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # small dense systems: on 2 shared cores threads only contend
+
+import numpy as np  # noqa: E402
+
+from dataclasses import replace
 
 from fg_handeye.dataset import Dataset, load_dataset, save_dataset
 from fg_handeye.geometry import pose_error
@@ -97,28 +110,69 @@ def _corner_errors(ds: Dataset, truth) -> list[float]:  # noqa: ANN001
     return out
 
 
-def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = False) -> int:
+def _render_scene(seed: int, k: int, cache: str | None) -> tuple[Dataset, object, dict[str, str]]:
+    """Scene ``k`` of ``--images``: simulated from ``default_rng([seed, k])``, rendered, the board
+    found in every image (one process); read back from ``cache`` where it is there already."""
+    rng = np.random.default_rng([seed, k])
+    ds, truth = random_board_scene(rng)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(cache) / f"seed{seed}_scene{k:03d}" if cache else Path(tmp)
+        done = folder / "detected.yaml"
+        if cache and done.is_file():
+            got = load_dataset(done)
+            lost = {s.id: "board not found" for s in got.stations if s.corners is None}
+            return got, truth, lost
+        write_board_simulation(folder, ds, truth, images=True, rng=rng)
+        got, lost, _ = detect_dataset_boards(load_dataset(folder / "dataset.yaml"), workers=1)
+        if cache:
+            save_dataset(got, done)
+        return got, truth, lost
+
+
+def render_scenes(n_scenes: int, seed: int, cache: str | None, jobs: int) -> list:
+    """Every scene of ``--images`` (rendered and detected, in ``jobs`` processes)."""
+    if cache:
+        os.makedirs(cache, exist_ok=True)
+    if jobs <= 1:
+        return [_render_scene(seed, k, cache) for k in range(n_scenes)]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(jobs) as pool:
+        return list(pool.map(_render_scene, [seed] * n_scenes, range(n_scenes), [cache] * n_scenes))
+
+
+def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = False, *,
+        cache: str | None = None, jobs: int = 1, render_only: bool = False) -> int:
     rng = np.random.default_rng(seed)
     n_lost, det_err = 0, []
     errors: dict[str, list[tuple[float, float, float, float]]] = {}
     failures: dict[str, list[str]] = {}
     kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
     n_stations = []
-    fg_stats: list[tuple[float, float, float, float]] = []   # (NEES, rot^2/bound, tra^2/bound, ...)
+    fg_stats: list[tuple[float, ...]] = []   # (NEES, rot^2/bound, tra^2/bound, the same with station noise)
+    scenes: dict[str, list[int]] = {}        # the scenes each method solved
     t0 = time.perf_counter()
+    detected = render_scenes(n_scenes, seed, cache, jobs) if images else []
+    t_render = time.perf_counter() - t0
+    if render_only:
+        print(f"{n_scenes} scenes rendered and detected (or read from {cache}): {t_render:.1f} s")
+        return 0
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(n_scenes):
-            ds, truth = random_board_scene(rng)
+            if images:  # render, then find the corners as from a real capture
+                ds, truth, lost = detected[k]
+                n_lost += len(lost)
+                e_scene = _corner_errors(ds, truth)
+                det_err.extend(e_scene)
+                bound_sigma = float(np.sqrt(np.mean(np.square(e_scene)) / 2))   # per coordinate
+                ds = replace(ds, pixel_sigma=None)
+            else:
+                ds, truth = random_board_scene(rng)
+                bound_sigma = truth.pixel_sigma
             kinds[truth.target.type] += 1
             kinds[ds.setup.value] += 1
             n_stations.append(len(ds.stations))
-            if images:  # render, then find the corners as from a real capture
-                folder = Path(tmp) / f"scene{k}"
-                write_board_simulation(folder, ds, truth, images=True, rng=rng)
-                ds, lost, _ = detect_dataset_boards(load_dataset(folder / "dataset.yaml"), workers=2)
-                n_lost += len(lost)
-                det_err.extend(_corner_errors(ds, truth))
-            else:
+            if not images:
                 path = Path(tmp) / f"scene{k}.yaml"
                 save_dataset(ds, path)
                 ds = load_dataset(path)
@@ -133,17 +187,29 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                     if name == "fg_handeye":
                         cal = LAST["cal"]
                         try:
+                            # the board frame the corner order defines (a symmetry of the truth's)
+                            w_T_t = min((truth.w_T_target @ S for S in board_frames(truth.target)),
+                                        key=lambda T: float(np.linalg.norm(pose_error(w_T_target, T)[:3])))
                             crb = bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion,
-                                           truth.w_T_target, truth.pixel_sigma)
-                            fg_stats.append((float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
-                                             float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
-                                             float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), 0.0))
+                                           w_T_t, bound_sigma)
+                            row = [float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
+                                   float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
+                                   float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), np.nan, np.nan]
+                            if images and cal.robot_sigma_estimated is not None:
+                                # the detector's errors are partly shared by the corners of one image;
+                                # the bound with that station-level noise at the level fg estimated
+                                crb2 = bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion,
+                                                w_T_t, bound_sigma, robot=tuple(cal.robot_sigma_estimated))
+                                row[3] = float(xi[:3] @ xi[:3] / np.trace(crb2[:3, :3]))
+                                row[4] = float(xi[3:] @ xi[3:] / np.trace(crb2[3:6, 3:6]))
+                            fg_stats.append(tuple(row))
                         except Exception as e:  # noqa: BLE001
                             failures.setdefault("bound", []).append(f"scene {k}: {type(e).__name__}: {e}")
                     xt = min((pose_error(w_T_target, truth.w_T_target @ S) for S in board_frames(truth.target)),
                              key=lambda x: float(np.linalg.norm(x[:3])))  # the board frame up to its symmetries
                     errors.setdefault(name, []).append((np.degrees(np.linalg.norm(xi[:3])), 1e3 * np.linalg.norm(xi[3:]),
                                                         np.degrees(np.linalg.norm(xt[:3])), 1e3 * np.linalg.norm(xt[3:])))
+                    scenes.setdefault(name, []).append(k)
     dt = time.perf_counter() - t0
     print(f"{n_scenes} simulated board captures (seed {seed}): {kinds['checkerboard']} checkerboard, "
           f"{kinds['charuco']} ChArUco (partial views); {kinds['eye_in_hand']} eye-in-hand, {kinds['eye_to_hand']} "
@@ -164,19 +230,31 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     ok = True
     if "fg_handeye" in errors and fg_stats:
         f = np.array(fg_stats)
-        e_fg = np.sqrt(np.mean(np.array(errors["fg_handeye"]) ** 2, axis=0))
-        others = {n: np.sqrt(np.mean(np.array(r) ** 2, axis=0)) for n, r in errors.items()
-                  if n != "fg_handeye" and not n.endswith("*")}
-        best_rot = min(v[0] for v in others.values())
-        best_tra = min(v[1] for v in others.values())
+        # the ratios on the scenes both solved (a method's failures are not fg_handeye's wins)
+        ratios_rot, ratios_tra = [], []
+        fg_rows = dict(zip(scenes["fg_handeye"], errors["fg_handeye"]))
+        for n, r in errors.items():
+            if n == "fg_handeye" or n.endswith("*"):
+                continue
+            common = [(fg_rows[k], row) for k, row in zip(scenes[n], r) if k in fg_rows]
+            a = np.sqrt(np.mean(np.array([c[0] for c in common]) ** 2, axis=0))
+            o = np.sqrt(np.mean(np.array([c[1] for c in common]) ** 2, axis=0))
+            ratios_rot.append((a[0] / o[0], n, len(common)))
+            ratios_tra.append((a[1] / o[1], n, len(common)))
+        best_rot, best_tra = max(ratios_rot), max(ratios_tra)    # against the best method: the largest ratio
         ratio_rot, ratio_tra = float(np.sqrt(np.mean(f[:, 1]))), float(np.sqrt(np.mean(f[:, 2])))
         print(f"fg_handeye: RMS error / Cramer-Rao bound (the graph at the truth): rotation {ratio_rot:.3f}, "
               f"translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye {np.mean(f[:, 0]):.2f} "
               f"(median {np.median(f[:, 0]):.2f}; target 4.5-8)")
-        print(f"fg_handeye / best OpenCV method: rotation {e_fg[0] / best_rot:.3f} (target <= 0.75), translation "
-              f"{e_fg[1] / best_tra:.3f} (target <= 0.5)")
+        if images and np.isfinite(f[:, 3]).any():
+            g = f[np.isfinite(f[:, 3])]
+            print(f"  the bound with the station-level noise fg estimated (the detector's errors shared by one image's "
+                  f"corners): rotation {np.sqrt(np.mean(g[:, 3])):.3f}, translation {np.sqrt(np.mean(g[:, 4])):.3f}")
+        print(f"fg_handeye / best OpenCV method (on the scenes both solved): rotation {best_rot[0]:.3f} vs {best_rot[1]} "
+              f"({best_rot[2]} scenes; target <= 0.75), translation {best_tra[0]:.3f} vs {best_tra[1]} "
+              f"({best_tra[2]} scenes; target <= 0.5)")
         ok = (ratio_rot <= 1.1 and ratio_tra <= 1.1 and 4.5 <= np.mean(f[:, 0]) <= 8
-              and e_fg[0] / best_rot <= 0.75 and e_fg[1] / best_tra <= 0.5)
+              and best_rot[0] <= 0.75 and best_tra[0] <= 0.5)
         print("targets met" if ok and not failures else "TARGETS MISSED")
     for solver, msgs in failures.items():
         print(f"{solver}: {len(msgs)} failures")
@@ -192,8 +270,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--images", action="store_true", help="render every station and detect the corners in it")
     p.add_argument("--true-camera", action="store_true",
                    help="also the seven methods given the true camera (rows marked *)")
+    p.add_argument("--cache", help="--images: keep each scene's detected dataset in this folder and reuse it")
+    p.add_argument("--jobs", type=int, default=1, help="--images: render and detect the scenes in N processes")
+    p.add_argument("--render-only", action="store_true", help="--images: render and detect (fill --cache), then stop")
     args = p.parse_args(argv)
-    return run(args.scenes, args.seed, args.images, args.true_camera)
+    return run(args.scenes, args.seed, args.images, args.true_camera, cache=args.cache, jobs=args.jobs,
+               render_only=args.render_only)
 
 
 if __name__ == "__main__":
