@@ -26,11 +26,11 @@ from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, Opti
 from .projection import PINHOLE, CameraModel, camera_model, jacobians, project
 from .camera import undistort_pixels
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .noise import (FIT_TEST_ALPHA, chi2_quantile, prior_information, fit_test, mixture_log_likelihood, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
+from .noise import (FIT_TEST_ALPHA, chi2_quantile, f_quantile, f_sf, prior_information, fit_test, mixture_log_likelihood, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
                     station_covariance, whiten)
 from .observability import information, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
-from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start, f2_bound, f_sf_even,
+from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start,
                      deleted_residual_inliers, deleted_residual_statistics)
 
 log = logging.getLogger(__name__)
@@ -534,7 +534,7 @@ def _masked_outliers(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, option
         rss = float(np.sum(f.ref.residuals_px**2))
         nu = cap.pixel_redundancy(f.ref.estimate, nxt, f.sigma)
         F = ((rss0 - rss) / (2 * k)) / max(rss / nu, 1e-300)
-        p = f_sf_even(F, 2 * k, nu) * math.comb(n, k) / n
+        p = f_sf(F, 2 * k, nu) * math.comb(n, k) / n
         if p < best_p:
             best, best_p = nxt, p
         cur, cur_fin = nxt, f
@@ -665,7 +665,7 @@ def _calibrate_board(ds: Dataset, options: Options) -> Calibration:
         summary = getattr(report, "summary", None)
         if callable(summary):
             notes.append(str(summary()))
-    cal = calibrate_board(ds, options.lm)
+    cal = calibrate_board(ds, options.lm, robust=options.robust)
     notes += list(cal.notes)
     for n in notes:
         log.warning("%s", n)
@@ -942,21 +942,8 @@ def _lens_score(cap: _Capture, fit: Calibration, group: tuple[str, ...], alpha: 
         rss0, dof0 = max(float(np.sum(rw**2)), 1e-300), max(cap.residual_dof(mask), q + 1)
         rss1 = max(rss0 - score, 1e-12 * rss0)
         score = score / (rss1 / (dof0 - q))
-        return score, q * _f_bound(q, dof0 - q, alpha)
+        return score, q * f_quantile(alpha, q, dof0 - q)
     return score, chi2_quantile(alpha, len(group))
-
-
-def _f_bound(d1: int, m: float, alpha: float) -> float:
-    """Upper ``alpha`` quantile of F(d1, m), d1 even (bisection on :func:`robust.f_sf_even`)."""
-    if d1 == 2:
-        return f2_bound(m, alpha)
-    lo, hi = 0.0, 1.0
-    while f_sf_even(hi, d1, m) > alpha:
-        hi *= 2.0
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if f_sf_even(mid, d1, m) > alpha else (lo, mid)
-    return 0.5 * (lo + hi)
 
 
 def _motion_notes(motions: Motions, ids: list[str]) -> list[str]:

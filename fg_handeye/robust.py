@@ -67,20 +67,6 @@ def f2_bound(m: float, alpha: float = REJECT_PROBABILITY) -> float:
     return 0.5 * m * (alpha ** (-2.0 / m) - 1.0)
 
 
-def f_sf_even(x: float, d1: int, m: float) -> float:
-    """``P(F > x)`` for ``F(d1, m)`` with ``d1`` even, in closed form (a finite sum: the regularised
-    incomplete beta ``I_y(m/2, d1/2)`` with ``y = m / (m + d1 x)``)."""
-    if x <= 0:
-        return 1.0
-    a = d1 // 2
-    y = m / (m + d1 * x)
-    term, total = 1.0, 1.0
-    for j in range(1, a):
-        term *= (m / 2 + j - 1) / j * (1.0 - y)
-        total += term
-    return float(min(1.0, math.exp(0.5 * m * math.log(y)) * total))
-
-
 def deleted_residual_statistics(J: Array, r: Array, mask: NDArray[np.bool_],
                                 prior_info: Array | None = None) -> Array:
     r"""(n,) each station's squared deleted residual (in the units of ``r``, squared): for a station

@@ -194,14 +194,14 @@ def test_outliers_that_hide_each_other_are_found_without_a_stated_sigma():
         assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5   # chi2(6) at 0.999
 
 
-def test_f_tail_in_closed_form_matches_sampling():
-    from fg_handeye.robust import f_sf_even
+def test_f_tail_matches_sampling():
+    from fg_handeye.noise import f_sf
     rng = np.random.default_rng(3)
     for d1, m, x in [(2, 5, 4.0), (4, 10, 3.0), (6, 7, 2.5), (8, 20, 1.5)]:
         F = (rng.chisquare(d1, 400_000) / d1) / (rng.chisquare(m, 400_000) / m)
-        p = f_sf_even(x, d1, m)
+        p = f_sf(x, d1, m)
         assert abs(p - np.mean(F > x)) < 4 * np.sqrt(p * (1 - p) / 400_000) + 1e-4
-    assert abs(f_sf_even(f2_bound(12), 2, 12) - 1e-3) < 1e-12
+    assert abs(f_sf(f2_bound(12), 2, 12) - 1e-3) < 1e-12
 
 
 def test_a_too_small_stated_sigma_does_not_reject_a_good_station():
