@@ -131,14 +131,33 @@ def _predict(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array
 
 
 def validate(ds: Dataset, options: Options = Options(), folds: int | None = None) -> Validation:
-    """Leave-one-out (k-fold beyond :data:`MAX_FOLDS` stations) over the stations with data."""
+    """Leave-one-out (k-fold beyond :data:`MAX_FOLDS` stations) over the stations with data; the
+    stations (and board corners) that the calibration on every station rejects are not held out
+    (they are named in ``skipped``)."""
     usable = [i for i, s in enumerate(ds.stations)
               if s.uv_px is not None or (s.corners is not None and len(s.corners) >= 4)]
     if len(usable) < 4:
         raise DegenerateMotionError(f"{ds.name}: {len(usable)} stations with data: too few to hold one out")
+    # what the calibration on every station rejects is not held out: an outlier station (or
+    # corner) is not a prediction the error bars promise
+    full = calibrate(ds, options)
+    outliers = {s.id for s in full.stations if s.outlier}
+    dropped = {s.id: set(s.rejected_corners) for s in full.stations if s.rejected_corners}
+    held, skipped = [], []
+    skipped.extend(f"{ds.stations[i].id} (an outlier of the calibration on every station)"
+                   for i in usable if ds.stations[i].id in outliers)
+    usable = [i for i in usable if ds.stations[i].id not in outliers]
+    if dropped:
+        st = list(ds.stations)
+        for i, s in enumerate(st):
+            if s.id in dropped and s.corners is not None:
+                keep = ~np.isin(s.corners[:, 0].astype(int), sorted(dropped[s.id]))
+                st[i] = replace(s, corners=s.corners[keep])
+        ds_pred = replace(ds, stations=tuple(st))
+    else:
+        ds_pred = ds
     k = min(len(usable), folds or MAX_FOLDS)
     groups = [usable[j::k] for j in range(k)]
-    held, skipped = [], []
     for g in groups:
         rest = tuple(s for j, s in enumerate(ds.stations) if j not in g)
         try:
@@ -147,7 +166,7 @@ def validate(ds: Dataset, options: Options = Options(), folds: int | None = None
             skipped.extend(f"{ds.stations[i].id} (the others do not calibrate: {e})" for i in g)
             continue
         for i in g:
-            got = _predict(ds, cal, i)
+            got = _predict(ds_pred, cal, i)
             if got is None:
                 skipped.append(f"{ds.stations[i].id} (no data in view)")
                 continue

@@ -39,3 +39,16 @@ def test_a_board_capture_validates(tmp_path, capsys):
     lo, hi = v.expected_range
     assert lo < v.consistency < hi, v.consistency
     assert cli.main(["validate", str(p), "--folds", "1"]) == 2
+
+
+def test_an_outlier_station_is_not_held_out():
+    """A gross outlier (25 px) among 25 stations: the calibrations reject it, and so must the
+    consistency figure (held out, it gave a figure hundreds of times its range)."""
+    ds, _ = simulate(seed=5, n_translations=12, n_rotations=12, sigma_px=0.5)
+    st = list(ds.stations)
+    st[17] = replace(st[17], uv_px=st[17].uv_px + np.array([25.0, 0.0]))
+    v = validate(replace(ds, stations=tuple(st)))
+    assert any(s.startswith(st[17].id + " (an outlier") for s in v.skipped)
+    assert st[17].id not in {h.station for h in v.stations} and len(v.stations) == len(st) - 1
+    lo, hi = v.expected_range
+    assert lo < v.consistency < hi, v.consistency
