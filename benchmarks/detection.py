@@ -41,8 +41,8 @@ from pathlib import Path
 import numpy as np
 
 from fg_handeye.dataset import Marker
-from fg_handeye.detect import detect_images, detect_marker, read_image
-from fg_handeye.render import dot_image_centre, random_camera_T_marker, render_marker
+from fg_handeye.vision.marker import detect_images, detect_marker, read_image
+from fg_handeye.vision.render_marker import dot_image_centre, random_camera_T_marker, render_marker
 
 SIZES = [(640, 480), (1280, 720), (1920, 1080)]
 ARUCO = Marker(type="aruco", dictionary="DICT_4X4_50", id=7)

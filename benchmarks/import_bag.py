@@ -78,7 +78,7 @@ def main() -> int:
         _child(args.child[0], args.child[1], args.child[2] == "1")
         return 0
 
-    from fg_handeye.detect import read_image
+    from fg_handeye.vision.marker import read_image
     from fg_handeye.simulate import ImageOptions, render_images, simulate
 
     with tempfile.TemporaryDirectory(prefix="fg_bench_bag_") as tmp:

@@ -1,4 +1,4 @@
-"""Lens models (camera.py) and images through a lens (render.py): exactness, speed, detection.
+"""Lens models (camera.py) and images through a lens (vision/render_marker.py): exactness, speed, detection.
 
 Prints:
   1. project() against cv2.projectPoints (plumb_bob with 4 and 5 coefficients,
@@ -9,7 +9,7 @@ Prints:
   2. undistort(distort(x)) - x: the largest error over the same sets, the points that failed
      (NaN), and the time per million points.
   3. make_lens_map (undistort_pixels of every pixel) for 640x480 and 1280x720.
-  4. ArUco markers rendered through a lens (640x480, f = 600 px), detected with detect.py
+  4. ArUco markers rendered through a lens (640x480, f = 600 px), detected with vision/marker.py
      directly in the distorted image, in render.undistort_image(...) (the detected ideal
      centre projected back through the lens), and by detect_marker(..., lens=, K5=): RMS /
      largest error against project() of the true centre, per marker size bin.
@@ -27,8 +27,8 @@ import numpy as np
 
 from fg_handeye.camera import MODELS, make_lens, project
 from fg_handeye.dataset import Marker
-from fg_handeye.detect import detect_marker
-from fg_handeye.render import make_lens_map, random_camera_T_marker, render_marker, undistort_image
+from fg_handeye.vision.marker import detect_marker
+from fg_handeye.vision.render_marker import make_lens_map, random_camera_T_marker, render_marker, undistort_image
 from fg_handeye.simulate import random_lens
 
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from fg_handeye.dataset import Marker
-from fg_handeye.detect import detect_images
-from fg_handeye.render import random_camera_T_marker, render_marker, write_image
+from fg_handeye.vision.marker import detect_images
+from fg_handeye.vision.render_marker import random_camera_T_marker, render_marker, write_image
 from fg_handeye.simulate import random_intrinsics
 
 

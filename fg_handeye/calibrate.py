@@ -85,10 +85,10 @@ def detect_dataset(ds: Dataset, *, workers: int = 2, progress: bool = False) -> 
     need = [i for i, s in enumerate(ds.stations) if s.uv_px is None and s.image is not None]
     if not need or ds.marker is None:   # no marker: board images, which calibrate() names
         return ds, {}
-    from .detect import detect_images  # OpenCV lives there
+    from .vision.marker import detect_images  # OpenCV lives there
 
     folder = ds.path.parent if ds.path is not None else Path(".")
-    # through a known lens the marker is found on an undistorted window (detect.py): its straight
+    # through a known lens the marker is found on an undistorted window (vision/marker.py): its straight
     # edges are straight there
     cam = ds.camera
     lens_kw = ({"lens": cam.lens, "K5": cam.intrinsics.vector()} if cam is not None and cam.lens is not None

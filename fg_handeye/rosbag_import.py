@@ -503,7 +503,7 @@ def _write_image(bag: _Bag, topic: str, conn_type: str, stamp: int, msg: Any, fo
     """Write one image into ``folder/images``; returns its relative path and (width, height)."""
     where = f"{bag.path}: topic {topic}: image at {(stamp - bag.start_ns) * 1e-9:.3f} s"
     if conn_type == IMAGE_TYPES[0]:
-        from .render import write_image  # PNG encoding is OpenCV's (render.py)
+        from .vision.render_marker import write_image  # PNG encoding is OpenCV's (vision/render_marker.py)
 
         img = _decode_raw(bag, topic, stamp, msg)
         name = f"images/{sid}.png"

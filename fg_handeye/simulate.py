@@ -473,9 +473,9 @@ def world_T_marker(truth: Truth) -> Array:
 def render_images(ds: Dataset, truth: Truth, out_dir: str | os.PathLike, options: ImageOptions = ImageOptions(),
                   *, rng: np.random.Generator) -> Dataset:
     """Render every station's image into ``out_dir/images`` (perspective-correct marker, blur,
-    noise, uneven lighting, through the truth's lens; ``render.py``) and return the dataset with ``image`` set, ``pixel``
+    noise, uneven lighting, through the truth's lens; ``vision/render_marker.py``) and return the dataset with ``image`` set, ``pixel``
     null and the ``marker`` section, as a capture script would write it."""
-    from .render import make_lens_map, render_marker, write_image  # OpenCV lives there
+    from .vision.render_marker import make_lens_map, render_marker, write_image  # OpenCV lives there
 
     folder = Path(out_dir) / "images"
     folder.mkdir(parents=True, exist_ok=True)

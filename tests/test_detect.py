@@ -1,4 +1,4 @@
-"""detect.py: accuracy against render_marker's ground truth, and every failure path."""
+"""vision/marker.py: accuracy against render_marker's ground truth, and every failure path."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fg_handeye.dataset import Marker
-from fg_handeye.detect import Detection, detect_images, detect_marker, read_image
+from fg_handeye.vision.marker import Detection, detect_images, detect_marker, read_image
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.render import BACKGROUND, dot_image_centre, random_camera_T_marker, render_marker
+from fg_handeye.vision.render_marker import BACKGROUND, dot_image_centre, random_camera_T_marker, render_marker
 
 K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
 SIZE = (640, 480)
@@ -264,7 +264,7 @@ def test_detect_images_survives_a_script_without_main_guard(files, tmp_path):
     script.write_text(
         "import logging\n"
         "from fg_handeye.dataset import Marker\n"
-        "from fg_handeye.detect import detect_images\n"
+        "from fg_handeye.vision.marker import detect_images\n"
         "logging.basicConfig()\n"
         f"out = detect_images([{str(d / 'grey.png')!r}] * 4 + [{str(d / 'empty.png')!r}],\n"
         "                    Marker(type='aruco', dictionary='DICT_4X4_50', id=7), workers=2)\n"

@@ -1,4 +1,4 @@
-"""render.py: geometry and photometry of the synthetic marker images."""
+"""vision/render_marker.py: geometry and photometry of the synthetic marker images."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from fg_handeye.dataset import Marker
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.render import (BACKGROUND, BLACK, WHITE, dot_image_centre, marker_extent,
+from fg_handeye.vision.render_marker import (BACKGROUND, BLACK, WHITE, dot_image_centre, marker_extent,
                                random_camera_T_marker, render_marker)
 
 K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])

@@ -13,11 +13,11 @@ from bags import BagSpec, camera_info_of, write_bag
 from fg_handeye import cli, files
 from fg_handeye.calibrate import calibrate
 from fg_handeye.dataset import Marker, Setup, load_dataset
-from fg_handeye.detect import read_image
+from fg_handeye.vision.marker import read_image
 from fg_handeye.errors import InvalidInputError
 from fg_handeye.geometry import exp_se3, make_T, pose_error
 from fg_handeye.rosbag_import import ImportOptions, import_bag, still_runs
-from fg_handeye.render import write_image
+from fg_handeye.vision.render_marker import write_image
 from fg_handeye.simulate import ImageOptions, render_images, simulate
 
 ARUCO = Marker(type="aruco", dictionary="DICT_4X4_50", id=0)

@@ -9,10 +9,10 @@ import yaml
 from fg_handeye import cli
 from fg_handeye.camera import make_lens, project
 from fg_handeye.dataset import Marker, load_dataset, moving_frame
-from fg_handeye.detect import detect_marker, read_image
+from fg_handeye.vision.marker import detect_marker, read_image
 from fg_handeye.errors import InvalidInputError
 from fg_handeye.geometry import inv_T
-from fg_handeye.render import make_lens_map, random_camera_T_marker, render_marker, undistort_image
+from fg_handeye.vision.render_marker import make_lens_map, random_camera_T_marker, render_marker, undistort_image
 from fg_handeye.simulate import ImageOptions, random_lens, random_scene, simulate, write_simulation
 
 BARREL = make_lens("plumb_bob", [-0.28, 0.19, 5e-4, -5e-4, 0.0])
@@ -152,7 +152,7 @@ def test_rendered_centre_lands_at_the_projection_through_the_lens(barrel_map):
 
 
 def test_detecting_straight_edges_in_the_distorted_image_is_biased(barrel_map):
-    # detect.py fits straight edges; through k1 = -0.28 they bow: a marker of 80-160 px is
+    # vision/marker.py fits straight edges; through k1 = -0.28 they bow: a marker of 80-160 px is
     # off by 0.35 px RMS (measured), which is why undistort_image exists
     err = [np.linalg.norm(detect_marker(image, ARUCO).uv_px - uv_true)
            for image, uv_true in _renders(barrel_map, (80, 160), 10)]
@@ -214,7 +214,7 @@ def test_a_marker_in_the_corner_of_a_barrel_image_is_found_on_the_ideal_canvas(b
 
 
 def test_detect_marker_through_a_known_lens(barrel_map):
-    # detect.py with the lens: found in the distorted image, refined in the undistorted window
+    # vision/marker.py with the lens: found in the distorted image, refined in the undistorted window
     err = []
     for image, uv_true in _renders(barrel_map, (40, 160), 20, seed=4):
         det = detect_marker(image, ARUCO, lens=BARREL, K5=K5)
@@ -226,8 +226,8 @@ def test_detect_marker_through_a_known_lens(barrel_map):
 
 
 def test_detect_images_through_a_known_lens_on_two_workers(tmp_path, barrel_map):
-    from fg_handeye.detect import detect_images
-    from fg_handeye.render import write_image
+    from fg_handeye.vision.marker import detect_images
+    from fg_handeye.vision.render_marker import write_image
 
     paths, truth = [], []
     for k, (image, uv_true) in enumerate(_renders(barrel_map, (40, 120), 6, seed=5)):

@@ -193,7 +193,7 @@ def detect_boards(paths: list, target: Target, image_size: tuple[int, int] | Non
                   workers: int = 2, progress: bool = False) -> list[BoardDetection]:
     """Detect the board in many image files, on ``workers`` processes, in order.
 
-    The pool is detect.py's pattern: workers from a fork server (POSIX) or spawned, never
+    The pool is vision/marker.py's pattern: workers from a fork server (POSIX) or spawned, never
     bare-forked (a fork after OpenCV's thread pool has run deadlocks), so a script must call
     this under ``if __name__ == "__main__":``.  A problem with one image (missing, unreadable,
     wrong size) is that image's BoardDetection with a status naming it, never an exception.
@@ -228,7 +228,7 @@ def _worker_init() -> None:
 
 
 def _detect_file(path: str, target: Target, size: tuple[int, int] | None) -> BoardDetection:
-    from ..detect import read_image
+    from .marker import read_image
 
     try:
         image = read_image(path)

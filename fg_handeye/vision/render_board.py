@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..dataset import Intrinsics
-from ..render import BACKGROUND, BLACK, WHITE
+from .render_marker import BACKGROUND, BLACK, WHITE
 from ..target import Charuco, Checkerboard, Target
 
 Array = NDArray[np.float64]
@@ -144,7 +144,7 @@ def _charuco_texture(target: Charuco) -> tuple[NDArray[np.uint8], NDArray[np.boo
 
 def write_image(path: str | os.PathLike, image: NDArray[np.uint8]) -> None:
     """Write an image (PNG or JPEG by extension): render.write_image."""
-    from ..render import write_image as _write
+    from .render_marker import write_image as _write
 
     _write(path, image)
 

@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .camera import Intrinsics, Lens, project, undistort_pixels
-from .dataset import Marker
-from .errors import InvalidInputError
+from ..camera import Intrinsics, Lens, project, undistort_pixels
+from ..dataset import Marker
+from ..errors import InvalidInputError
 
 # Grey levels of the rendered scene; they keep clear of 0 and 255 so that noise and
 # uneven lighting are not clipped.
@@ -100,7 +100,7 @@ def undistort_image(image: NDArray[np.uint8], K: NDArray[np.float64], lens: Lens
     Every ideal pixel samples ``image`` bilinearly at its distorted pixel ``project(...)``;
     ideal pixels beyond the lens' monotonic radius, or whose distorted pixel is off the image,
     get ``fill``.  A marker detected in it lies at the ideal pixel of its centre (straight
-    edges again: detect.py's edge fit assumes them); ``project`` it through the lens for the
+    edges again: vision/marker.py's edge fit assumes them); ``project`` it through the lens for the
     observed pixel.
 
     Parameters

@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .dataset import Marker
-from .errors import InvalidInputError
-from .files import read_bytes
+from ..dataset import Marker
+from ..errors import InvalidInputError
+from ..files import read_bytes
 
 _log = logging.getLogger(__name__)
 
@@ -168,8 +168,8 @@ def detect_marker(image: NDArray[np.uint8], marker: Marker, *, lens: Any = None,
 def _detect_through_lens(image: NDArray[np.uint8], marker: Marker, K5: NDArray[np.float64],
                          lens: Any) -> Detection:
     """:func:`detect_marker` through a known lens (see there)."""
-    from .camera import Intrinsics, project, undistort_pixels
-    from .render import undistort_image
+    from ..camera import Intrinsics, project, undistort_pixels
+    from .render_marker import undistort_image
 
     first = detect_marker(image, marker)   # where it is: near enough, straight edges or not
     if not first.ok:
