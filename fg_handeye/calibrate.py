@@ -554,6 +554,11 @@ def _understated(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: O
     front = z > 0
     if not front.all():
         return mask, fin
+    # cheap first: at the inliers' fit, do all stations together pass the stated sigma's test of
+    # fit? (a large capture's few false alarms do: no refit of all of it)
+    chi2_all = float(np.sum(cap.whitened_sq(est, cap.ds.pixel_sigma)))
+    if fit_test(chi2_all, cap.fit_dof(front)) != "too_small":
+        return mask, fin
     try:
         alt = _least_squares(cap, front, est, options, timings)
     except HandEyeError:
@@ -849,8 +854,8 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
     """``--distortion auto`` where the dataset gives no lens: fit the pinhole, and fit the lens
     :data:`AUTO_LENS` where its residuals show one: a score test at the pinhole fit of the radial
     terms (2 dof) or of all four (4 dof) is significant (each at half of
-    :data:`LENS_TEST_ALPHA`).  Where the pinhole fit rejected stations (a strong lens makes the
-    image's border look like outliers), the lens is fitted too, and where it keeps stations the
+    :data:`LENS_TEST_ALPHA`).  Where the pinhole fit rejected more stations than its false alarms
+    give (a strong lens makes the image's border look like outliers), the lens is fitted too, and where it keeps stations the
     pinhole rejected, the same tests run at a pinhole fit on the lens fit's inliers: the same
     stations for both models, so a lens is not chosen for explaining one false alarm a little
     better, nor missed because its evidence was rejected."""
@@ -863,6 +868,8 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
     if pinhole is not None:
         significant, said = _lens_tests(cap, pinhole)
         rejected = [s.id for s in pinhole.stations if s.outlier]
+        if not _more_than_false_alarms(len(rejected), int(sum(s.used or s.outlier for s in pinhole.stations))):
+            rejected = []   # what the test's false alarms give: no sign of a lens
         if significant:
             why = f"a lens explains the residuals significantly better than a pinhole, at {LENS_TEST_ALPHA:g}: {said}"
         elif not rejected:
@@ -892,6 +899,21 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
                              f"significantly better, at {LENS_TEST_ALPHA:g}: {said}; nor the {len(rejected)} "
                              f"station(s) the pinhole rejected)")
     return _solve(lens_cap, st, options), f"lens model: plumb_bob, estimating {names} (--distortion auto: {why})"
+
+
+def _more_than_false_alarms(r: int, n: int, alpha: float = LENS_TEST_ALPHA) -> bool:
+    """Whether ``r`` rejections among ``n`` stations are more than the outlier test's false alarms
+    (:data:`REJECT_PROBABILITY` each) give, at ``alpha``: a Poisson tail ``P(X >= r) < alpha``.
+    Ten rejections of 10,000 good stations are the test's size, not a lens."""
+    if r == 0:
+        return False
+    lam = n * REJECT_PROBABILITY
+    term = math.exp(-lam)
+    below = 0.0
+    for k in range(r):          # P(X <= r - 1)
+        below += term
+        term *= lam / (k + 1)
+    return 1.0 - below < alpha
 
 
 def _lens_tests(cap: _Capture, pinhole: Calibration) -> tuple[bool, str]:

@@ -305,7 +305,7 @@ def test_pinhole_report_says_so(report, scene):
     sec = _lens_section(report.read_text(encoding="utf-8"))
     assert "The ideal pinhole was used (no lens distortion)" in sec
     assert html.escape(cal.lens_choice.removeprefix("lens model: ")) in sec
-    assert "--distortion auto: a radial lens k1 k2 does not explain" in sec
+    assert "--distortion auto: a lens does not explain" in sec
     assert not (report.parent / "lens.png").exists() and "lens.png" not in _img_srcs(sec)
     assert "<td>lens k1" not in report.read_text(encoding="utf-8")
 

@@ -392,7 +392,7 @@ def test_pinhole_recording_says_so(logged):
     assert cal.lens is None
     text = _static(cols, P.lens, "TextDocument:text")
     assert "The ideal pinhole was used (no lens distortion)" in text[0]
-    assert "--distortion auto: a radial lens k1 k2 does not explain" in text[0]
+    assert "--distortion auto: a lens does not explain" in text[0]
     assert P.lens_displacement not in set(store.schema().entity_paths())
 
 
