@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from . import files
 from .camera import Intrinsics, Lens, make_lens  # Intrinsics lived here: old imports keep working
 from .errors import InvalidInputError
+from .fields import Ctx, choice, mapping, number, show, vector
 from .geometry import QUAT_NORM_TOL, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 FORMAT_VERSION = 1
@@ -146,60 +147,9 @@ def moving_frame(setup: Setup, base_T_flange: NDArray[np.float64]) -> NDArray[np
 # --------------------------------------------------------------------------- reading
 
 
-class _Ctx:
-    """Builds error messages that name the file, the station and the field."""
-
-    def __init__(self, path: str) -> None:
-        self.path = path
-
-    def fail(self, msg: str, station: str | None = None) -> InvalidInputError:
-        where = f"{self.path}: " + (f"station {station}: " if station is not None else "")
-        return InvalidInputError(where + msg)
-
-
-def _number(ctx: _Ctx, value: Any, name: str, station: str | None = None,
-            positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ctx.fail(f"field {name}: expected a number, got {_show(value)}", station)
-    try:
-        x = float(value)
-    except OverflowError:
-        raise ctx.fail(f"field {name}: number out of range", station) from None
-    if not math.isfinite(x):
-        raise ctx.fail(f"field {name}: {x} is not a finite number", station)
-    if positive and x <= 0:
-        raise ctx.fail(f"field {name}: expected a positive number, got {x:g}", station)
-    if nonneg and x < 0:
-        raise ctx.fail(f"field {name}: expected a non-negative number, got {x:g}", station)
-    return x
-
-
-def _vector(ctx: _Ctx, value: Any, n: int, name: str, station: str | None = None) -> NDArray[np.float64]:
-    # fast path for the common case (plain finite numbers); the slow path names the bad item
-    if type(value) is list and len(value) == n and all(type(v) is float or type(v) is int for v in value):
-        a = np.array(value, dtype=np.float64)
-        if np.isfinite(a).all():
-            return a
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise ctx.fail(f"field {name}: expected a list of {n} numbers, got {_show(value)}", station)
-    return np.array([_number(ctx, v, f"{name}[{k}]", station) for k, v in enumerate(value)])
-
-
-def _show(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 40 else text[:37] + "..."
-
-
-def _mapping(ctx: _Ctx, value: Any, name: str, station: str | None = None) -> dict:
-    if not isinstance(value, dict):
-        raise ctx.fail(f"field {name}: expected a mapping, got {_show(value)}", station)
-    return value
-
-
-def _choice(ctx: _Ctx, value: Any, name: str, options: tuple[str, ...], station: str | None = None) -> str:
-    if not isinstance(value, str) or value not in options:
-        raise ctx.fail(f"field {name}: expected one of {', '.join(options)}, got {_show(value)}", station)
-    return value
+# the field validators (file, station and field in every message) live in fields.py, shared
+# with the result and plan request readers
+_Ctx, _number, _vector, _show, _mapping, _choice = Ctx, number, vector, show, mapping, choice
 
 
 def _lens(ctx: _Ctx, value: Any, name: str) -> Lens:

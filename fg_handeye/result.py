@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 
 from . import files
 from .camera import Lens, make_lens
-from .dataset import Intrinsics, Setup, _Ctx, _mapping, _number, _vector
+from .dataset import Intrinsics, Setup
+from .fields import Ctx as _Ctx, mapping as _mapping, number as _number, vector as _vector
 from .geometry import QUAT_NORM_TOL, axis_angle_deg, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 Array = NDArray[np.float64]

@@ -1,0 +1,81 @@
+"""Validators of the fields of an input document: each returns a fresh value or raises an
+:class:`InvalidInputError` whose one line names the file, the station (where there is one) and
+the field, e.g. ``capture.yaml: station s007: field pixel: expected a list of 2 numbers``.
+
+Shared by every reader of the project's formats (datasets, results, plan requests), so that a
+message reads the same whichever file it is about.  No numpy beyond arrays, no gtsam.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InvalidInputError
+
+
+class Ctx:
+    """Builds error messages that name the file, the station and the field."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def fail(self, msg: str, station: str | None = None) -> InvalidInputError:
+        where = f"{self.path}: " + (f"station {station}: " if station is not None else "")
+        return InvalidInputError(where + msg)
+
+
+def number(ctx: Ctx, value: Any, name: str, station: str | None = None,
+           positive: bool = False, nonneg: bool = False) -> float:
+    """A finite number (optionally positive, or non-negative)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ctx.fail(f"field {name}: expected a number, got {show(value)}", station)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise ctx.fail(f"field {name}: number out of range", station) from None
+    if not math.isfinite(x):
+        raise ctx.fail(f"field {name}: {x} is not a finite number", station)
+    if positive and x <= 0:
+        raise ctx.fail(f"field {name}: expected a positive number, got {x:g}", station)
+    if nonneg and x < 0:
+        raise ctx.fail(f"field {name}: expected a non-negative number, got {x:g}", station)
+    return x
+
+
+def vector(ctx: Ctx, value: Any, n: int, name: str, station: str | None = None) -> NDArray[np.float64]:
+    """A list of ``n`` finite numbers, as a fresh float64 array."""
+    # fast path for the common case (plain finite numbers); the slow path names the bad item
+    if type(value) is list and len(value) == n and all(type(v) is float or type(v) is int for v in value):
+        a = np.array(value, dtype=np.float64)
+        if np.isfinite(a).all():
+            return a
+    if not isinstance(value, (list, tuple)) or len(value) != n:
+        raise ctx.fail(f"field {name}: expected a list of {n} numbers, got {show(value)}", station)
+    return np.array([number(ctx, v, f"{name}[{k}]", station) for k, v in enumerate(value)])
+
+
+def show(value: Any) -> str:
+    """A value for a message, cut at 40 characters."""
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def mapping(ctx: Ctx, value: Any, name: str, station: str | None = None) -> dict:
+    """A mapping (returned as is)."""
+    if not isinstance(value, dict):
+        raise ctx.fail(f"field {name}: expected a mapping, got {show(value)}", station)
+    return value
+
+
+def choice(ctx: Ctx, value: Any, name: str, options: tuple[str, ...], station: str | None = None) -> str:
+    """One of ``options``."""
+    if not isinstance(value, str) or value not in options:
+        raise ctx.fail(f"field {name}: expected one of {', '.join(options)}, got {show(value)}", station)
+    return value
+
+
+__all__ = ["Ctx", "choice", "mapping", "number", "show", "vector"]
