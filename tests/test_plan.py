@@ -16,6 +16,8 @@ import yaml
 from fg_handeye import cli
 from fg_handeye import plan as P
 from fg_handeye.calibrate import Options, calibrate, robot_covariance
+from fg_handeye.camera import make_lens
+from fg_handeye.camera import project as project_lens
 from fg_handeye.closed_form import check_motions, classify_motions
 from fg_handeye.dataset import RobotSigma, Setup, load_dataset, moving_frame
 from fg_handeye.files import read_document, write_document
@@ -503,3 +505,180 @@ def test_mutated_requests_raise_only_the_projects_errors(seed):
                 P.plan(replace(req, stations=min(req.stations, 12)), seed=0, refine=False)
             except HandEyeError:
                 pass
+
+
+# --------------------------------------------------------------------------- lenses
+
+
+#: a strong barrel lens (issue 12's check): with k1 = -0.3 alone the image corners of a wide
+#: camera lie beyond the lens' monotonic radius, so the plan must keep the point within it too
+STRONG_LENS = make_lens("plumb_bob", [-0.3, 0.0, 0.0, 0.0, 0.0])
+
+
+def _check_through_lens(req: P.PlanRequest, b_T_f: np.ndarray, truth: P.Guess) -> None:
+    """The point in front, inside the image by the margin and within the lens' monotonic radius,
+    recomputed with camera.project (OpenCV's model) from the poses alone."""
+    w, h = req.image_size
+    m = req.margin_px
+    w_T_m = b_T_f if req.setup is Setup.EYE_IN_HAND else inv_T(b_T_f)
+    c_T_w = inv_T(w_T_m @ truth.m_T_camera)
+    c_p = np.einsum("nij,j->ni", c_T_w[:, :3, :3], truth.w_p_point) + c_T_w[:, :3, 3]
+    assert np.all(c_p[:, 2] > 0), "point behind a camera"
+    r = np.hypot(c_p[:, 0], c_p[:, 1]) / c_p[:, 2]
+    assert np.all(r < truth.lens.monotonic_radius()), f"beyond the lens' monotonic radius: {r.max():.3f}"
+    uv = project_lens(c_p, truth.intrinsics.vector(), truth.lens)
+    inner = np.minimum.reduce([uv[:, 0], uv[:, 1], w - 1 - uv[:, 0], h - 1 - uv[:, 1]])
+    assert np.all(inner >= m), f"point outside the image by the margin: worst {inner.min():.1f} px < {m:.1f}"
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_a_lens_plan_keeps_the_point_in_view_through_the_lens(seed):
+    req = request(30 + seed, ["eye_in_hand", "eye_to_hand"][seed], lens=STRONG_LENS)
+    plan = P.plan(req, seed=seed)
+    _check_static(req, plan)
+    b_T_f = plan.dataset.base_T_flange()
+    _check_through_lens(req, b_T_f, plan.guess)
+    np.testing.assert_allclose(plan.expected_uv_px[0], req.point_pixel, atol=1e-6)  # the start, through the lens
+    rng = np.random.default_rng(2000 + seed)
+    for _ in range(25):
+        _check_through_lens(req, b_T_f, P.perturbed_truth(req, rng))
+    # the pinhole's view of the same poses would lose the point: the lens matters here
+    w, h = req.image_size
+    uv_pin, _ = project_point(moving_frame(req.setup, b_T_f), plan.guess.m_T_camera, plan.guess.intrinsics.vector(),
+                              plan.guess.w_p_point)
+    assert np.max(np.abs(uv_pin - plan.expected_uv_px)) > 10.0
+
+
+@pytest.mark.parametrize("case", ["held", "prior"])
+def test_a_lens_plan_predicts_what_calibrate_gives(case):
+    """Plans for a camera with a strong lens (held fixed, or estimated from a prior), simulated
+    through the lens with noise at a truth 2 cm / 10 deg / 10 % off the guess and calibrated: the
+    RMS hand-eye error is within 20 % of the predicted 1-sigma (issue 12), over 120 draws."""
+    lens = STRONG_LENS if case == "held" else make_lens("plumb_bob", [-0.3, 0.0, 0.0, 0.0, 0.0],
+                                                        [0.02, 0.02, 0.0, 0.0, 0.0])
+    rng = np.random.default_rng(11)
+    sq_rot, sq_tra, nees = [], [], []
+    for k, setup in enumerate(["eye_in_hand", "eye_to_hand", "eye_in_hand"]):
+        req = request(40 + k, setup, lens=lens, pixel_sigma=0.5)
+        plan = P.plan(req, seed=k)
+        pred = plan.prediction
+        assert plan.dataset.camera is not None and plan.dataset.camera.lens == lens
+        assert pred.camera.estimated_lens == (() if case == "held" else ("k1", "k2"))
+        truth = P.perturbed_truth(req, rng)
+        C = pred.block("hand_eye")
+        for _ in range(40):
+            ds = P.observe_plan(plan.dataset, truth, rng, pixel_sigma=0.5)
+            assert all(s.uv_px is not None for s in ds.stations)
+            # every station kept: the prediction is for this capture (the robust default may reject a
+            # good station, and a planned station has high leverage)
+            cal = calibrate(ds, Options(robust=False))
+            assert cal.lens is not None and cal.lens.name == "plumb_bob"
+            xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+            sq_rot.append(xi[:3] @ xi[:3] / np.trace(C[:3, :3]))
+            sq_tra.append(xi[3:] @ xi[3:] / np.trace(C[3:, 3:]))
+            nees.append(float(xi @ np.linalg.solve(C, xi)))
+    rms = np.sqrt([np.mean(sq_rot), np.mean(sq_tra)])
+    assert np.all((rms > 0.8) & (rms < 1.2)), rms
+    # and the whitened error: mean NEES of 6 (6 dof), 120 draws: +-0.45 at 2 sigma
+    assert 6 * 0.8 < np.mean(nees) < 6 * 1.2, np.mean(nees)
+
+
+def test_the_plan_carries_the_lens_and_predict_reads_it_back(tmp_path, capsys):
+    req = request(15, "eye_in_hand", stations=14, lens=make_lens("plumb_bob", [-0.3, 0.05, 0.0, 0.0, 0.0],
+                                                                  [0.02, 0.02, 0.0, 0.0, 0.0]))
+    src = _write_request(tmp_path, P.request_to_document(req))
+    code, out, err = run(capsys, "plan", src, "-o", tmp_path / "plan.yaml")
+    assert code == 0, err
+    assert "lens: plumb_bob lens, k1 k2 estimated from the prior" in out
+    plan_ds = load_dataset(tmp_path / "plan.yaml")
+    cam = plan_ds.camera
+    assert cam is not None and cam.lens == req.lens       # the lens and its prior, as requested
+    np.testing.assert_array_equal(cam.sigma, np.full(5, P.FREE_SIGMA_PX))   # the intrinsics: no prior
+    pred = read_document(tmp_path / "plan.prediction.yaml")
+    dist = pred["intrinsics"]["distortion"]
+    assert dist["model"] == "plumb_bob" and dist["estimated"] == [True, True, False, False, False]
+    assert np.array(dist["covariance"]).shape == (2, 2)
+    assert pred["joint_covariance"]["order"][11:15] == ["k1", "k2", "p1", "p2"]
+    code, _, err = run(capsys, "predict", tmp_path / "plan.yaml", "-o", tmp_path / "again.yaml")
+    assert code == 0, err
+    np.testing.assert_allclose(read_document(tmp_path / "again.yaml")["joint_covariance"]["matrix"],
+                               pred["joint_covariance"]["matrix"], rtol=1e-9, atol=1e-30)
+    # a plan captured and calibrated as planned holds the lens at its prior, as predicted
+    truth = P.perturbed_truth(req, np.random.default_rng(0))
+    ds = P.observe_plan(plan_ds, truth, np.random.default_rng(1), pixel_sigma=req.pixel_sigma)
+    cal = calibrate(ds, Options(robust=False))
+    assert "from the dataset (estimated from its prior)" in cal.lens_choice
+    ratio = np.sqrt(np.diag(cal.cov_m_T_camera) / np.diag(np.array(pred["hand_eye"]["covariance"])))
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+
+
+def _calibrates_camera(ds, calibration=None):
+    """calibrate's own camera model and prior for a dataset (its private helpers)."""
+    from fg_handeye.calibrate import _Capture, _requested_model
+
+    if calibration is None:
+        model, estimate, _ = _requested_model(ds, Options())
+    else:   # the lens a calibration chose (auto's k1 k2): as --distortion k1k2 does
+        model, estimate, _ = _requested_model(ds, Options(distortion="k1k2"))
+    used = np.ones(len(ds.stations), dtype=bool)
+    return model, _Capture(ds, used, {}, model, estimate).camera_prior()
+
+
+@pytest.mark.parametrize("case", ["none", "fixed", "prior", "lens_fixed", "lens_prior_k3", "zero_lens", "fisheye",
+                                  "rational", "chosen"])
+def test_camera_setup_is_calibrates_model(case):
+    from types import SimpleNamespace
+
+    from fg_handeye.dataset import CameraPrior
+
+    ds, truth = make_problem(5, 8, 8, 0.5)
+    intr = truth.intrinsics
+    sig5 = np.array([5.0, 5.0, 0.1, 3.0, 3.0])
+    cams = {"none": None, "fixed": CameraPrior(intrinsics=intr), "prior": CameraPrior(intrinsics=intr, sigma=sig5),
+            "lens_fixed": CameraPrior(intrinsics=intr, lens=make_lens("plumb_bob", [-0.2, 0.1, 0.0, 0.0])),
+            "lens_prior_k3": CameraPrior(intrinsics=intr, sigma=sig5, lens=make_lens(
+                "plumb_bob", [-0.2, 0.1, 0.0, 0.0, 0.0], [0.02, 0.02, 0.0, 0.0, 0.01])),
+            "zero_lens": CameraPrior(intrinsics=intr, lens=make_lens("plumb_bob", [0.0] * 5)),
+            "fisheye": CameraPrior(intrinsics=intr, sigma=sig5, lens=make_lens("equidistant", [0.01, 0.0, 0.0, 0.0],
+                                                                             [0.01, 0.01, 0.0, 0.0])),
+            "rational": CameraPrior(intrinsics=intr, lens=make_lens("rational_polynomial", [-0.2, 0.1, 0, 0, 0, 0.1, 0, 0])),
+            "chosen": None}
+    ds = replace(ds, camera=cams[case])
+    cal = None
+    if case == "chosen":
+        cal = SimpleNamespace(lens=make_lens("plumb_bob", [-0.1, 0.01, 0.0, 0.0, 0.0]),
+                              lens_estimated=np.array([True, True, False, False, False]))
+    cs = P.camera_setup(ds, cal)
+    model, (mean, sig) = _calibrates_camera(ds, cal)
+    assert cs.model == model
+    if mean is None:
+        assert cs.prior_mean is None and cs.prior_sigma is None
+    else:
+        np.testing.assert_array_equal(cs.prior_mean, mean)
+        np.testing.assert_array_equal(cs.prior_sigma, sig)
+
+
+@pytest.mark.parametrize("case", ["free", "prior", "lens_fixed", "lens_prior"])
+def test_the_prediction_at_the_estimate_is_calibrates_covariance(case):
+    """Linearised at calibrate's estimate (exact pixels, stated sigma), the prediction is
+    calibrate's covariance: the plan's model is calibrate's, lens and priors included."""
+    from fg_handeye.dataset import CameraPrior
+    from fg_handeye.simulate import simulate
+
+    lens = make_lens("plumb_bob", [-0.25, 0.08, 0.0, 0.0, 0.0])
+    kw = {"free": {}, "prior": {}, "lens_fixed": {"lens": lens, "lens_in_file": "fixed"},
+          "lens_prior": {"lens": lens, "lens_in_file": "prior"}}[case]
+    ds, truth = simulate(seed=8, n_translations=8, n_rotations=10, sigma_px=0.0, **kw)
+    ds = replace(ds, pixel_sigma=0.5)
+    if case == "prior":
+        ds = replace(ds, camera=CameraPrior(intrinsics=truth.intrinsics, sigma=np.array([8.0, 8.0, 0.5, 5.0, 5.0])))
+    cal = calibrate(ds, Options(robust=False))
+    guess = P.Guess(m_T_camera=cal.m_T_camera, intrinsics=cal.intrinsics, w_p_point=cal.w_p_point, lens=cal.lens)
+    pred = P.predict_capture(ds, guess)
+    assert (pred.camera.model.lens_model is None) == (case in ("free", "prior"))
+    np.testing.assert_allclose(cal.cov_m_T_camera, pred.block("hand_eye"), rtol=1e-5, atol=1e-16)
+    np.testing.assert_allclose(cal.cov_intrinsics, pred.block("intrinsics"), rtol=1e-5, atol=1e-16)
+    if case == "lens_prior":
+        names, C = pred._lens_estimated()
+        assert names == ["k1", "k2", "p1", "p2", "k3"]      # the simulator's prior holds k3 too (custom factor)
+        np.testing.assert_allclose(cal.cov_lens, C, rtol=1e-5, atol=1e-16)

@@ -1,0 +1,86 @@
+"""What a plan is, and how it is written: the plan (a dataset v1 without pixels), its prediction
+beside it, and the CSV a robot script drives."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .. import files
+from ..dataset import Dataset, dataset_to_document
+from ..geometry import matrix_to_quat_xyzw
+from .model import Guess
+from .prediction import Prediction
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Plan:
+    """A planned capture: the stations to command, where the point should appear, the prediction."""
+
+    dataset: Dataset                       # stations with base_T_flange, no pixel
+    guess: Guess
+    expected_uv_px: Array                  # (n, 2) the point's pixel at each station, at the guess
+    prediction: Prediction
+    pool: dict[str, int] = field(default_factory=dict)     # candidates kept / drawn
+    timings_s: dict[str, float] = field(default_factory=dict)
+    request: str | None = None
+    before: Prediction | None = None       # plan --add: the capture's prediction without the new stations
+
+    def to_document(self) -> dict[str, Any]:
+        """The plan: a dataset v1 without pixels, plus the spec-allowed extras ``plan`` (the guess)
+        and ``expected_pixel`` per station."""
+        doc = dataset_to_document(self.dataset)
+        scale = 1.0 if self.dataset.length_unit == "m" else 1e3
+        for st, uv in zip(doc["stations"], self.expected_uv_px):
+            st.pop("pixel", None)
+            st["expected_pixel"] = [float(v) for v in uv]
+        setup = self.dataset.setup
+        doc["plan"] = {
+            "hand_eye_guess": {"frame": setup.hand_eye_frame,
+                               "translation": [float(v) * scale for v in self.guess.m_T_camera[:3, 3]],
+                               "quaternion_xyzw": [float(v) for v in matrix_to_quat_xyzw(self.guess.m_T_camera[:3, :3])]},
+            "intrinsics_guess": self.guess.intrinsics.as_dict(),
+            "point_guess": {"frame": setup.point_frame,
+                            "position": [float(v) * scale for v in self.guess.w_p_point]},
+            **({"request": self.request} if self.request else {}),
+        }
+        return doc
+
+
+def prediction_path(plan_path: str | os.PathLike) -> Path:
+    """``plan.yaml`` -> ``plan.prediction.yaml`` (``.json`` likewise)."""
+    p = Path(plan_path)
+    return p.with_name(f"{p.stem}.prediction{p.suffix or '.yaml'}")
+
+
+def csv_text(base_T_flange: Array) -> str:
+    """``x,y,z,qx,qy,qz,qw`` per station (a header line first): base_T_flange in metres, ROS
+    quaternion order."""
+    lines = ["x,y,z,qx,qy,qz,qw"]
+    for T in base_T_flange:
+        vals = list(T[:3, 3]) + list(matrix_to_quat_xyzw(T[:3, :3]))
+        lines.append(",".join(repr(float(v)) for v in vals))
+    return "\n".join(lines) + "\n"
+
+
+def write_plan(p: Plan, path: str | os.PathLike, csv: str | os.PathLike | None = None) -> list[Path]:
+    """Write the plan, its prediction beside it (and the CSV), each atomically; returns the paths."""
+    path = Path(path)
+    out = [path, prediction_path(path)]
+    texts = [files.dump_document(p.to_document(), path), files.dump_document(p.prediction.to_document(), out[1])]
+    if csv is not None:
+        out.append(Path(csv))
+        texts.append(csv_text(p.dataset.base_T_flange()))
+    for target, text in zip(out, texts):
+        files.write_text_atomic(target, text)
+    return out
+
+
+__all__ = ["Plan", "csv_text", "prediction_path", "write_plan"]

@@ -1,0 +1,263 @@
+"""Planning: from a request (or a capture and its calibration) to the plan and its prediction.
+
+1. the guess: the start pixel back-projected (through the lens) to the start distance;
+2. the candidate pool (``pool.candidate_pool``);
+3. the selection by information (``design.select``) and the continuous refinement
+   (``design.refine_stations``), in ``calibrate``'s camera model for the plan's dataset
+   (``model.camera_setup``);
+4. the order (``route.order_path``);
+5. the prediction (``prediction.predict_capture``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..calibrate import robot_covariance
+from ..closed_form import check_motions, classify_motions
+from ..dataset import CameraPrior, Dataset, RobotSigma, Setup, Station, moving_frame
+from ..errors import DegenerateMotionError, InvalidInputError
+from .design import criterion_weights, refine_stations, regulariser, select, station_information
+from .model import CameraSetup, Guess, camera_setup, guess_lens, guess_point, pixels
+from .output import Plan
+from .pool import MIN_TILT_RAD, Pool, candidate_pool, tilt_rad
+from .prediction import predict_capture
+from .request import MIN_PLAN_ROTATIONS, MIN_PLAN_TRANSLATIONS, PlanRequest, Workspace
+from .route import order_path
+from .view import ROUGH_FOCAL, ROUGH_ROTATION_RAD, ROUGH_TRANSLATION_M, Roughness
+
+Array = NDArray[np.float64]
+
+#: the intrinsics' std-dev [px] a plan writes where the request's are a rough guess but the plan
+#: must carry a ``camera`` (to hold its lens): no prior (``graph.NO_PRIOR_SIGMA``; dataset v1
+#: cannot say "no prior" for the intrinsics of a camera it gives)
+FREE_SIGMA_PX = 1e8
+
+
+def _too_small(what: str, request_name: str, pool: Pool, need: str) -> DegenerateMotionError:
+    return DegenerateMotionError(
+        f"{request_name}: the workspace is too small for a determinable capture: {what} "
+        f"({len(pool.base_T_flange) - 1} feasible poses of {pool.drawn} drawn; {pool.rejected['box']} left the box "
+        f"or the tilt, {pool.rejected['view']} lost the point, with the margin widened for a rough guess): {need}")
+
+
+def _plan_dataset(setup: Setup, image_size: tuple[int, int], base_T_flange: Array, motions: list[str],
+                  pixel_sigma: float, robot_sigma: RobotSigma | None, camera: CameraPrior | None,
+                  length_unit: str, prefix: str = "p") -> Dataset:
+    stations = tuple(Station(id=f"{prefix}{k:03d}", base_T_flange=T, motion=m)
+                     for k, (T, m) in enumerate(zip(base_T_flange, motions)))
+    return Dataset(setup=setup, image_size=image_size, stations=stations, pixel_sigma=pixel_sigma,
+                   robot_sigma=robot_sigma, camera=camera, length_unit=length_unit)
+
+
+def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int], n: int, d0: float,
+            ds_model: Dataset, name: str, camera: CameraSetup, *, existing: Array | None = None,
+            fixed: tuple[int, ...] = (0,), min_t: int = MIN_PLAN_TRANSLATIONS,
+            min_r: int = MIN_PLAN_ROTATIONS) -> NDArray[np.intp]:
+    """Select ``n`` pool entries for the model of ``ds_model`` (noise, robot) and ``camera``."""
+    n_t = int(pool.is_translation.sum()) - len(fixed)
+    n_r = int((~pool.is_translation).sum())
+    if n_t < min_t:
+        raise _too_small(f"only {max(n_t, 0)} pure translations at the start orientation keep the point in view "
+                         f"and the flange in the box, {min_t} are needed", name, pool,
+                         "enlarge the box around the start (along the viewing direction too) or reduce margin_px")
+    if n_r < min_r:
+        raise _too_small(f"only {n_r} rotations fit, {min_r} are needed", name, pool,
+                         "enlarge max_tilt_deg and the box, or reduce margin_px")
+    if len(pool.base_T_flange) - len(fixed) < n - len(fixed):
+        raise _too_small(f"only {len(pool.base_T_flange) - len(fixed)} feasible poses for {n - len(fixed)} stations",
+                         name, pool, "enlarge the box and max_tilt_deg, reduce margin_px, or plan fewer stations")
+    free = camera.free
+    cov = robot_covariance(ds_model, pool.base_T_flange)
+    A = station_information(setup, pool.base_T_flange, guess, ds_model.pixel_sigma, cov, camera.model)[:, :, free]
+    return select(A, pool.is_translation, n, prior=camera.prior_info(), weights=criterion_weights(d0, int(free.sum())),
+                  regulariser=regulariser(guess, image_size, d0, camera.layout, free), fixed=fixed,
+                  min_translations=min_t, min_rotations=min_r, existing=existing)
+
+
+def request_guess(request: PlanRequest) -> Guess:
+    """The guess of a request: its hand-eye, intrinsics and lens, and the point back-projected from
+    the start pixel (through the lens) to the start distance."""
+    r = request
+    w_p = guess_point(r.setup, r.base_T_flange_start, r.m_T_camera_guess, r.intrinsics, r.point_pixel,
+                      r.point_distance_m, r.lens)
+    return Guess(m_T_camera=r.m_T_camera_guess, intrinsics=r.intrinsics, w_p_point=w_p, lens=r.lens)
+
+
+def request_pool(request: PlanRequest, seed: int = 0) -> tuple[Guess, Pool]:
+    """The guess and the candidate pool of a request."""
+    r = request
+    guess = request_guess(r)
+    pool = candidate_pool(r.setup, guess, r.image_size, r.workspace, r.margin_px, r.base_T_flange_start,
+                          r.point_pixel, r.point_distance_m, np.random.default_rng(seed))
+    return guess, pool
+
+
+def plan_camera(request: PlanRequest) -> CameraPrior | None:
+    """The ``camera`` a plan's dataset carries: none for rough intrinsics without a lens (calibrate
+    estimates them); the request's prior where it gives ``sigma``; with a lens, the lens (held
+    fixed, or a prior with its ``sigma``) and the intrinsics with the request's ``sigma``, or
+    without a prior (:data:`FREE_SIGMA_PX`)."""
+    r = request
+    if r.lens is None:
+        return None if r.camera_sigma is None else CameraPrior(intrinsics=r.intrinsics, sigma=r.camera_sigma)
+    sigma = r.camera_sigma if r.camera_sigma is not None else np.full(5, FREE_SIGMA_PX)
+    return CameraPrior(intrinsics=r.intrinsics, sigma=sigma, lens=r.lens)
+
+
+def plan_model(request: PlanRequest, base_T_flange: Array | None = None) -> Dataset:
+    """A plan dataset with the request's noise, robot and camera model (the start alone by default)."""
+    r = request
+    T = r.base_T_flange_start[None] if base_T_flange is None else base_T_flange
+    is_t = tilt_rad(T, r.base_T_flange_start[:3, :3]) < 1e-9
+    return _plan_dataset(r.setup, r.image_size, T, ["translation" if t else "rotation" for t in is_t],
+                         r.pixel_sigma, r.robot_sigma, plan_camera(r), r.length_unit)
+
+
+def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True) -> Plan:
+    """Plan ``request.stations`` stations (the start first) and predict their covariance.
+
+    The stations are chosen from the candidate pool (``design.select``), then, with ``refine``,
+    moved in the continuous workspace (``design.refine_stations``).
+
+    Raises
+    ------
+    DegenerateMotionError
+        The workspace (box, tilt, margin) is too small for a capture that determines the
+        calibration; the message says what to enlarge.
+    """
+    t_start = time.perf_counter()
+    r = request
+    guess, pool = request_pool(r, seed)
+    t_pool = time.perf_counter()
+    model = plan_model(r)
+    cs = camera_setup(model)
+    chosen = _choose(r.setup, pool, guess, r.image_size, r.stations, r.point_distance_m, model, r.name, cs)
+    T, is_t, uv = pool.base_T_flange[chosen], pool.is_translation[chosen], pool.uv_px[chosen]
+    t_sel = time.perf_counter()
+    if refine:
+        T, uv = refine_stations(r.setup, T, is_t, guess, r.image_size, r.workspace, r.margin_px, T0=r.base_T_flange_start,
+                                uv0=r.point_pixel, d0=r.point_distance_m, rng=np.random.default_rng([seed, 1]),
+                                pixel_sigma=r.pixel_sigma, model=model, camera=cs,
+                                weights=criterion_weights(r.point_distance_m, int(cs.free.sum())))
+    t_ref = time.perf_counter()
+    return _finish(r.setup, r.image_size, pool, T, is_t, uv, guess, model, r.name, cs,
+                   timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
+                   t_start=t_start)
+
+
+def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_t: NDArray[np.bool_], uv: Array,
+            guess: Guess, model: Dataset, name: str, camera: CameraSetup, *, timings: dict[str, float],
+            t_start: float, existing: Dataset | None = None, prefix: str = "p") -> Plan:
+    if existing is None:
+        order = order_path(T)
+    else:   # start from the existing capture's last station
+        order = order_path(np.concatenate([existing.base_T_flange()[-1:], T]))[1:] - 1
+    T, is_t, uv = T[order], is_t[order], uv[order]
+    motions = ["translation" if t else "rotation" for t in is_t]
+    ds = _plan_dataset(setup, image_size, T, motions, model.pixel_sigma, model.robot_sigma, model.camera,
+                       model.length_unit, prefix)
+    whole = ds if existing is None else replace(existing, stations=existing.stations + ds.stations)
+    w_T_m = moving_frame(setup, whole.base_T_flange())
+    hints = [s.motion for s in whole.stations]
+    try:
+        check_motions(w_T_m, classify_motions(w_T_m[:, :3, :3], hints, [s.id for s in whole.stations]))
+    except DegenerateMotionError as e:
+        raise DegenerateMotionError(f"{name}: the workspace is too small for a determinable capture: {e}; "
+                                    f"enlarge the box and max_tilt_deg") from e
+    t0 = time.perf_counter()
+    pred = predict_capture(whole, guess, camera=camera)
+    timings = {**timings, "predict": time.perf_counter() - t0, "total": time.perf_counter() - t_start}
+    return Plan(dataset=ds, guess=guess, expected_uv_px=uv, prediction=pred,
+                pool={"candidates": len(pool.base_T_flange), "drawn": pool.drawn, **pool.rejected},
+                timings_s=timings, request=name)
+
+
+def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanRequest | None = None,  # noqa: ANN001
+                   seed: int = 0, refine: bool = True) -> Plan:
+    """The ``n`` stations that most reduce the predicted hand-eye covariance of an existing capture.
+
+    The guess is the calibration (its lens included), and so is the camera model (the dataset's
+    camera, else the lens the calibration chose); the robustness margin uses its 3-sigma (capped
+    at the rough guess' sizes).  The capture counts with the stations the calibration used
+    (skipped and rejected ones left out).  The workspace comes from ``request`` if given, else
+    from the capture: the box of its flange positions, its largest tilt from the reference
+    orientation, its smallest observed margin (at least 10 px).  The plan holds only the new
+    stations (ids ``a000``..., motion hints relative to the capture's reference); its prediction
+    is of the whole capture.
+    """
+    t_start = time.perf_counter()
+    name = dataset.name
+    if n < 1:
+        raise InvalidInputError(f"--add: expected a positive number of stations, got {n}")
+    if dataset.setup is not calibration.setup:
+        raise InvalidInputError(f"{name}: field setup: {dataset.setup.value}, but the result is for "
+                                f"{calibration.setup.value}")
+    if dataset.pixel_sigma is None:
+        dataset = replace(dataset, pixel_sigma=float(calibration.pixel_sigma))
+    used = {s.id for s in calibration.stations if s.used}
+    if used and any(s.id in used for s in dataset.stations):
+        # the information already captured is that of the stations the calibration used
+        dataset = replace(dataset, stations=tuple(s for s in dataset.stations if s.id in used))
+    guess = Guess(m_T_camera=calibration.m_T_camera, intrinsics=calibration.intrinsics,
+                  w_p_point=calibration.w_p_point, lens=guess_lens(dataset, calibration))
+    cs = camera_setup(dataset, calibration)
+    b_T_f = dataset.base_T_flange()
+    w_T_m = moving_frame(dataset.setup, b_T_f)
+    motions = classify_motions(w_T_m[:, :3, :3], [s.motion for s in dataset.stations], [s.id for s in dataset.stations])
+    ref = motions.reference
+    T0 = b_T_f[ref]
+    uv0_all, _, _ = pixels(w_T_m, guess.m_T_camera, guess.intrinsics.vector(), guess.w_p_point, guess.lens)
+    uv0, d0 = uv0_all[ref], float(np.linalg.norm(guess.w_p_point - (w_T_m[ref] @ guess.m_T_camera)[:3, 3]))
+    if request is not None:
+        workspace, margin = request.workspace, request.margin_px
+    else:
+        pos = b_T_f[:, :3, 3]
+        workspace = Workspace(box_min=pos.min(axis=0), box_max=pos.max(axis=0),
+                              max_tilt_rad=float(max(tilt_rad(b_T_f, T0[:3, :3]).max(), MIN_TILT_RAD * 2)))
+        w, h = dataset.image_size
+        obs = dataset.uv_px()
+        obs = obs[np.all(np.isfinite(obs), axis=1)]
+        obs = obs if len(obs) else uv0_all
+        margin = float(max(10.0, np.min(np.minimum.reduce([obs[:, 0], obs[:, 1], w - 1 - obs[:, 0], h - 1 - obs[:, 1]]))))
+    sd = np.sqrt(np.clip(np.diag(calibration.cov_m_T_camera), 0, None))
+    f_rel = float(np.sqrt(np.max(np.diag(calibration.cov_intrinsics)[:2])) / np.mean(guess.intrinsics.vector()[:2]))
+    rough = Roughness(rotation_rad=min(ROUGH_ROTATION_RAD, 3 * float(np.linalg.norm(sd[:3]))),
+                      translation_m=min(ROUGH_TRANSLATION_M, 3 * float(np.linalg.norm(sd[3:]))),
+                      focal=min(ROUGH_FOCAL, 3 * f_rel), distance=0.0)
+    before = predict_capture(dataset, guess, camera=cs)
+    rng = np.random.default_rng(seed)
+    pool = candidate_pool(dataset.setup, guess, dataset.image_size, workspace, margin, T0, uv0, d0, rng, rough=rough)
+    t_pool = time.perf_counter()
+    # the existing capture's information (its stations at the guess), then choose n new ones
+    cov = robot_covariance(dataset, b_T_f)
+    A_old = station_information(dataset.setup, b_T_f, guess, dataset.pixel_sigma, cov, cs.model)[:, :, cs.free]
+    existing = np.einsum("nji,njk->ik", A_old, A_old)
+    sub = Pool(base_T_flange=pool.base_T_flange[1:], is_translation=pool.is_translation[1:], uv_px=pool.uv_px[1:],
+               drawn=pool.drawn, rejected=pool.rejected)   # the reference is already captured
+    if len(sub.base_T_flange) < n:
+        raise _too_small(f"only {len(sub.base_T_flange)} feasible poses for {n} stations", name, pool,
+                         "enlarge the box and max_tilt_deg (give a plan request), or add fewer stations")
+    chosen = _choose(dataset.setup, sub, guess, dataset.image_size, n, d0, dataset, name, cs, existing=existing,
+                     fixed=(), min_t=0, min_r=0)
+    T, is_t, uv = sub.base_T_flange[chosen], sub.is_translation[chosen], sub.uv_px[chosen]
+    t_sel = time.perf_counter()
+    if refine:
+        T, uv = refine_stations(dataset.setup, T, is_t, guess, dataset.image_size, workspace, margin, T0=T0, uv0=uv0,
+                                d0=d0, rng=np.random.default_rng([seed, 1]), pixel_sigma=dataset.pixel_sigma,
+                                model=dataset, camera=cs, weights=criterion_weights(d0, int(cs.free.sum())), fixed=0,
+                                existing=existing, rough=rough)
+    t_ref = time.perf_counter()
+    p = _finish(dataset.setup, dataset.image_size, sub, T, is_t, uv, guess, dataset, name, cs,
+                timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
+                t_start=t_start,
+                existing=replace(dataset, stations=tuple(replace(s, uv_px=None) for s in dataset.stations)),
+                prefix="a")
+    return replace(p, before=before)
+
+
+__all__ = ["FREE_SIGMA_PX", "plan", "plan_additions", "plan_camera", "plan_model", "request_guess", "request_pool"]

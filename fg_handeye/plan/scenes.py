@@ -1,0 +1,115 @@
+"""Simulated requests and truths: the scene distribution of the tests and the benchmark, and a
+simulated capture of a plan (through the truth's lens)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..camera import Intrinsics, Lens
+from ..camera import project as project_camera
+from ..dataset import Dataset, RobotSigma, Setup, Station, moving_frame
+from ..geometry import exp_se3, exp_so3, inv_T, make_T
+from ..projection import camera_points
+from .model import Guess, guess_point, radius_limit, ray_directions
+from .request import PlanRequest, Workspace
+from .view import Roughness
+
+
+def random_request(rng: np.random.Generator, *, setup: Setup | str | None = None, stations: int = 30,
+                   image_size: tuple[int, int] | None = None, pixel_sigma: float | None = None,
+                   robot_sigma: RobotSigma | None = None, lens: Lens | None = None) -> PlanRequest:
+    """A plausible request (the tests' and the benchmark's scene distribution): random intrinsics
+    (simulate.random_intrinsics), hand-eye guess and point; the start camera 0.4-1.0 m from the point,
+    seeing it within 10 % of the image centre (through ``lens``, held fixed); a box 0.25-0.5 times
+    that distance around the start flange, 25-40 deg of tilt, a 20-50 px margin, 0.3-1 px noise."""
+    from ..simulate import IMAGE_SIZES, random_intrinsics, random_rotation
+
+    setup = Setup(setup) if setup is not None else (Setup.EYE_IN_HAND if rng.random() < 0.5 else Setup.EYE_TO_HAND)
+    image_size = image_size or IMAGE_SIZES[int(rng.integers(len(IMAGE_SIZES)))]
+    intr = random_intrinsics(rng, image_size)
+    t = rng.normal(size=3)
+    if setup is Setup.EYE_IN_HAND:
+        m_T_c = make_T(random_rotation(rng), t / np.linalg.norm(t) * rng.uniform(0.04, 0.15))
+        w_p = np.array([0.6, 0.0, 0.0]) + rng.uniform(-0.2, 0.2, size=3)
+    else:
+        m_T_c = make_T(random_rotation(rng), t / np.linalg.norm(t) * rng.uniform(0.6, 1.5))
+        u = rng.normal(size=3)
+        w_p = u / np.linalg.norm(u) * rng.uniform(0.03, 0.15)
+    d0 = float(rng.uniform(0.4, 1.0))
+    w, h = image_size
+    uv0 = np.array([w / 2, h / 2]) + rng.uniform(-0.1, 0.1, 2) * [w, h]
+    # the start camera: its z axis through the pixel uv0 towards the point, a random roll
+    if lens is None:
+        ray = np.linalg.solve(intr.K(), np.r_[uv0, 1.0])
+        ray /= np.linalg.norm(ray)
+    else:
+        ray = ray_directions(intr.vector(), uv0[None], lens)[0]
+    w_R_c = random_rotation(rng)
+    C = w_p - w_R_c @ ray * d0
+    w_T_m0 = make_T(w_R_c, C) @ inv_T(m_T_c)
+    T0 = moving_frame(setup, w_T_m0[None])[0]
+    half = d0 * rng.uniform(0.25, 0.5, 3)
+    ws = Workspace(box_min=T0[:3, 3] - half, box_max=T0[:3, 3] + half,
+                   max_tilt_rad=math.radians(float(rng.uniform(25, 40))))
+    return PlanRequest(setup=setup, image_size=image_size, intrinsics=intr, camera_sigma=None, lens=lens,
+                       m_T_camera_guess=m_T_c, base_T_flange_start=T0, point_pixel=uv0, point_distance_m=d0,
+                       workspace=ws, margin_px=float(rng.uniform(20, 50)),
+                       pixel_sigma=float(pixel_sigma if pixel_sigma is not None else rng.uniform(0.3, 1.0)),
+                       robot_sigma=robot_sigma, stations=stations)
+
+
+def perturbed_truth(request: PlanRequest, rng: np.random.Generator, rough: Roughness = Roughness()) -> Guess:
+    """A truth as far from the request's guess as ``rough`` allows (the distance excepted): the
+    hand-eye turned by ``rough.rotation_rad`` about a random axis and moved by
+    ``rough.translation_m`` in a random direction, both focal lengths scaled by ``1 +- rough.focal``,
+    the request's lens, and the point where the start observation then puts it."""
+    a, t = rng.normal(size=3), rng.normal(size=3)
+    dT = make_T(exp_so3(a / np.linalg.norm(a) * rough.rotation_rad), t / np.linalg.norm(t) * rough.translation_m)
+    m_T_c = request.m_T_camera_guess @ dT
+    K = request.intrinsics.vector()
+    K[:2] *= 1.0 + rough.focal * rng.choice([-1.0, 1.0])
+    intr = Intrinsics.from_vector(K)
+    w_p = guess_point(request.setup, request.base_T_flange_start, m_T_c, intr, request.point_pixel,
+                      request.point_distance_m, request.lens)
+    return Guess(m_T_camera=m_T_c, intrinsics=intr, w_p_point=w_p, lens=request.lens)
+
+
+def observe_plan(dataset: Dataset, truth: Guess, rng: np.random.Generator, *, pixel_sigma: float,
+                 robot_sigma: RobotSigma | None = None) -> Dataset:
+    """A simulated capture of a plan's stations at ``truth``, through its lens: the robot reaches
+    ``base_T_flange[i] @ Exp(xi)`` (``xi ~ N(0, robot_sigma^2)`` per axis, if given), the point is
+    projected through the true camera, plus Gaussian pixel noise; a point behind a camera, outside
+    the image or beyond the lens' monotonic radius gets no pixel.  The dataset keeps the plan's
+    commanded poses, ids, hints and ``camera``.  Without a lens this is ``simulate.observe``."""
+    cmd = dataset.base_T_flange()
+    if truth.lens is None:
+        from ..simulate import observe
+
+        ds, _ = observe(setup=dataset.setup, base_T_flange=cmd, m_T_camera=truth.m_T_camera,
+                        intrinsics=truth.intrinsics, w_p_point=truth.w_p_point, image_size=dataset.image_size,
+                        sigma_px=pixel_sigma, robot_sigma=robot_sigma, rng=rng,
+                        ids=[s.id for s in dataset.stations], motions=[s.motion for s in dataset.stations])
+        return Dataset(setup=ds.setup, image_size=ds.image_size, stations=ds.stations, pixel_sigma=ds.pixel_sigma,
+                       robot_sigma=ds.robot_sigma, camera=dataset.camera, length_unit=dataset.length_unit)
+    reached = cmd.copy()
+    if robot_sigma is not None:
+        sig = np.r_[[robot_sigma.rotation_rad] * 3, [robot_sigma.translation_m] * 3]
+        for i in range(len(cmd)):
+            reached[i] = cmd[i] @ exp_se3(rng.normal(size=6) * sig)
+    c_p = camera_points(moving_frame(dataset.setup, reached), truth.m_T_camera, truth.w_p_point)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = project_camera(c_p, truth.intrinsics.vector(), truth.lens)
+        r = np.hypot(c_p[:, 0], c_p[:, 1]) / c_p[:, 2]
+    uv = uv + rng.normal(scale=pixel_sigma, size=uv.shape)
+    w, h = dataset.image_size
+    seen = ((c_p[:, 2] > 0) & (r < radius_limit(truth.lens)) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5)
+            & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5))
+    stations = tuple(Station(id=s.id, base_T_flange=s.base_T_flange, uv_px=uv[i] if seen[i] else None, motion=s.motion)
+                     for i, s in enumerate(dataset.stations))
+    return Dataset(setup=dataset.setup, image_size=dataset.image_size, stations=stations, pixel_sigma=pixel_sigma,
+                   robot_sigma=robot_sigma, camera=dataset.camera, length_unit=dataset.length_unit)
+
+
+__all__ = ["observe_plan", "perturbed_truth", "random_request"]
