@@ -100,7 +100,7 @@ def test_refinement_lowers_the_criterion_and_beats_random_captures():
     plain, refined = P.plan(req, seed=2, refine=False), P.plan(req, seed=2)
     w = P.criterion_weights(req.point_distance_m)
     crit = lambda p: float(w @ np.diag(p.prediction.covariance))  # noqa: E731
-    assert crit(refined) < 0.85 * crit(plain)       # measured 0.76 on this scene
+    assert crit(refined) < 0.85 * crit(plain)       # measured 0.73 on this scene
     # random captures of the same size from the same pool (with what the closed form needs)
     rng = np.random.default_rng(0)
     worse = []
@@ -110,7 +110,44 @@ def test_refinement_lowers_the_criterion_and_beats_random_captures():
             continue
         q = P.predict_capture(P.plan_model(req, pool.base_T_flange[idx]), guess)
         worse.append(q.sigma_rotation_deg() / plain.prediction.sigma_rotation_deg())
-    assert np.median(worse) > 2.7                   # measured 3.24 on this scene
+    assert np.median(worse) > 2.7                   # measured 3.07 on this scene
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_no_truth_of_the_rough_set_loses_the_point(seed):
+    """The worst truths (not random ones): for every planned station and side of the view, a
+    stronger search than the plan's own (10 conditional-gradient steps from the first-order
+    maximiser and 6 from each of 6 random starts) finds no truth within the roughness that moves
+    the point out of the margin or too close."""
+    from fg_handeye.plan import view as V
+
+    req = request(50 + seed, ["eye_in_hand", "eye_to_hand"][seed], lens=STRONG_LENS if seed else None)
+    plan = P.plan(req, seed=seed)
+    w_T_m = moving_frame(req.setup, plan.dataset.base_T_flange())
+    T0, uv0, d0 = req.base_T_flange_start, req.point_pixel, req.point_distance_m
+    J = V.jacobian(w_T_m, plan.guess, V.perturbed_scenes(req.setup, T0, plan.guess, uv0, d0, P.Roughness()))
+    uv, z, r = P.pixels(w_T_m, plan.guess.m_T_camera, plan.guess.intrinsics.vector(), plan.guess.w_p_point, req.lens)
+    f = np.column_stack([uv, z, r])
+    w, h = req.image_size
+    m = req.margin_px
+    limits = {(0, -1.0): m, (0, 1.0): w - 1 - m, (1, -1.0): m, (1, 1.0): h - 1 - m,
+              (2, -1.0): V.MIN_DEPTH_FRACTION * d0, (3, 1.0): P.radius_limit(req.lens)}
+    rng = np.random.default_rng(seed)
+    for side, lim in limits.items():
+        if not np.isfinite(lim):
+            continue
+        sd = np.tile(side, (len(w_T_m), 1))
+        worst, theta = V.worst_case(req.setup, w_T_m, plan.guess, T0, uv0, d0, sd, J=J, iterations=10)
+        assert np.all(np.abs(theta[:, :3]).max(axis=1) <= P.ROUGH_ROTATION_RAD + 1e-12)   # within the rough set
+        for _ in range(6):
+            th0 = rng.uniform(-1, 1, size=(len(w_T_m), 8)) * P.Roughness().sizes()
+            worst = np.fmax(worst, V.worst_case(req.setup, w_T_m, plan.guess, T0, uv0, d0, sd, theta0=th0,
+                                                iterations=6)[0])
+        slack = side[1] * (lim - f[:, side[0]])
+        assert np.all(worst < slack), (side, float(np.min(slack - worst)))
+        # the search is at least the plan's own (3 steps from the first-order maximiser)
+        own, _ = V.worst_case(req.setup, w_T_m, plan.guess, T0, uv0, d0, sd, J=J)
+        assert np.all(worst >= own - 1e-9)
 
 
 def test_a_looser_guess_is_not_covered():
@@ -578,8 +615,8 @@ def test_a_lens_plan_predicts_what_calibrate_gives(case):
             sq_tra.append(xi[3:] @ xi[3:] / np.trace(C[3:, 3:]))
             nees.append(float(xi @ np.linalg.solve(C, xi)))
     rms = np.sqrt([np.mean(sq_rot), np.mean(sq_tra)])
-    assert np.all((rms > 0.8) & (rms < 1.2)), rms
-    # and the whitened error: mean NEES of 6 (6 dof), 120 draws: +-0.45 at 2 sigma
+    assert np.all((rms > 0.8) & (rms < 1.2)), rms       # measured 1.03 / 0.94 (held), 1.01 / 1.04 (prior)
+    # and the whitened error: mean NEES of 6 (6 dof; 120 draws: +-0.32 at 1 sigma); measured 5.8, 6.5
     assert 6 * 0.8 < np.mean(nees) < 6 * 1.2, np.mean(nees)
 
 

@@ -24,7 +24,7 @@ The steps of :func:`plan`:
 2. a candidate pool: pure translations at the start orientation (the closed form's reference)
    and rotations within the tilt, each placing the point at a pixel and distance; a candidate is
    kept where the flange is in the box and the point is in front, inside the image by the margin
-   (and within the lens' monotonic radius) *robustly*: for a hand-eye guess off by
+   (and within the lens' monotonic radius) *robustly*: for every truth with the hand-eye off by
    :data:`ROUGH_ROTATION_RAD` / :data:`ROUGH_TRANSLATION_M`, a focal length off by
    :data:`ROUGH_FOCAL` and a start distance off by :data:`ROUGH_DISTANCE`;
 3. selection: the per-station information of the factor graph ``calibrate`` builds for the
@@ -55,19 +55,21 @@ from .request import (MIN_PLAN_ROTATIONS, MIN_PLAN_STATIONS, MIN_PLAN_TRANSLATIO
                       Workspace, load_request, parse_request, read_pose, request_to_document)
 from .route import PATH_M_PER_RAD, order_path, path_length, pose_distance
 from .scenes import observe_plan, perturbed_truth, random_request
-from .view import (MIN_DEPTH_FRACTION, ROUGH_DISTANCE, ROUGH_FOCAL, ROUGH_ROTATION_RAD, ROUGH_TRANSLATION_M, SAFETY,
-                   Roughness, check_view, perturbed_scenes)
+from .view import (FAR_SIDE, MIN_DEPTH_FRACTION, ROUGH_DISTANCE, ROUGH_FOCAL, ROUGH_ROTATION_RAD, ROUGH_TRANSLATION_M,
+                   SIDES, WORST_CASE_ITERATIONS, WORST_CASE_PAD, Roughness, check_view, first_order, perturbed_scenes,
+                   worst_case)
 
 __all__ = ["camera_setup", "CameraSetup", "candidate_pool", "check_view", "criterion_weights", "csv_text",
-           "DISTANCE_RANGE", "feasible", "FREE_SIGMA_PX", "gains", "Guess", "guess_for", "guess_lens", "guess_point",
-           "layout", "LENS_RADIUS_FRACTION", "load_request", "look", "MAX_DRAWS_FACTOR", "MAX_EXCHANGE_PASSES",
-           "MIN_DEPTH_FRACTION", "MIN_PLAN_ROTATIONS", "MIN_PLAN_STATIONS", "MIN_PLAN_TRANSLATIONS", "MIN_TILT_RAD",
-           "observe_plan", "order_path", "parse_request", "path_length", "PATH_M_PER_RAD", "perturbed_scenes",
-           "perturbed_truth", "pixels", "Plan", "plan", "plan_additions", "plan_camera", "plan_model", "PlanLayout",
-           "PlanRequest", "Pool", "POOL_ROTATIONS", "POOL_TRANSLATIONS", "pose_distance", "predict_capture",
-           "predict_file", "Prediction", "prediction_path", "PREDICTION_VERSION", "radius_limit", "random_request",
-           "rank2_update", "ray_directions", "read_hand_eye_guess", "read_pose", "REFINE_PASSES", "REFINE_SHRINK",
-           "refine_stations", "REFINE_STEPS", "REFINE_TRIES", "regulariser", "request_guess", "request_pool",
-           "request_to_document", "REQUEST_VERSION", "ROUGH_DISTANCE", "ROUGH_FOCAL", "ROUGH_ROTATION_RAD",
-           "ROUGH_TRANSLATION_M", "Roughness", "SAFETY", "select", "station_information", "tilt_rad",
-           "triangulate_point", "Workspace", "write_plan"]
+           "DISTANCE_RANGE", "FAR_SIDE", "feasible", "first_order", "FREE_SIGMA_PX", "gains", "Guess", "guess_for",
+           "guess_lens", "guess_point", "layout", "LENS_RADIUS_FRACTION", "load_request", "look", "MAX_DRAWS_FACTOR",
+           "MAX_EXCHANGE_PASSES", "MIN_DEPTH_FRACTION", "MIN_PLAN_ROTATIONS", "MIN_PLAN_STATIONS",
+           "MIN_PLAN_TRANSLATIONS", "MIN_TILT_RAD", "observe_plan", "order_path", "parse_request", "path_length",
+           "PATH_M_PER_RAD", "perturbed_scenes", "perturbed_truth", "pixels", "Plan", "plan", "plan_additions",
+           "plan_camera", "plan_model", "PlanLayout", "PlanRequest", "Pool", "POOL_ROTATIONS", "POOL_TRANSLATIONS",
+           "pose_distance", "predict_capture", "predict_file", "Prediction", "prediction_path", "PREDICTION_VERSION",
+           "radius_limit", "random_request", "rank2_update", "ray_directions", "read_hand_eye_guess", "read_pose",
+           "REFINE_PASSES", "REFINE_SHRINK", "refine_stations", "REFINE_STEPS", "REFINE_TRIES", "regulariser",
+           "request_guess", "request_pool", "request_to_document", "REQUEST_VERSION", "ROUGH_DISTANCE",
+           "ROUGH_FOCAL", "ROUGH_ROTATION_RAD", "ROUGH_TRANSLATION_M", "Roughness", "select", "SIDES",
+           "station_information", "tilt_rad", "triangulate_point", "Workspace", "worst_case",
+           "WORST_CASE_ITERATIONS", "WORST_CASE_PAD", "write_plan"]

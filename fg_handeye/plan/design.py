@@ -28,7 +28,7 @@ from ..noise import pose_noise_in_pixels, station_covariance
 from ..projection import PINHOLE, CameraModel, jacobians
 from ..unknowns import Layout
 from .model import CameraSetup, Guess, pixels
-from .pool import feasible, look
+from .pool import feasible, look, tilt_rad
 from .request import MIN_PLAN_ROTATIONS, MIN_PLAN_TRANSLATIONS, Workspace
 from .view import Roughness, perturbed_scenes
 
@@ -42,6 +42,9 @@ REFINE_PASSES = 6
 REFINE_TRIES = 64
 REFINE_STEPS = (math.radians(5.0), 50.0, 0.10)
 REFINE_SHRINK = 0.65
+#: the refinement checks the view of its improving moves this many at a time (best first; one
+#: vectorised check of them all is cheaper than a few small ones)
+REFINE_CHECK_CHUNK = 64
 
 
 def station_information(setup: Setup, base_T_flange: Array, guess: Guess, pixel_sigma: float,
@@ -229,15 +232,27 @@ def refine_stations(setup: Setup, base_T_flange: Array, is_translation: NDArray[
                            [w - 1 - margin_px, h - 1 - margin_px])
             d_t = dist[i] * np.exp(rng.normal(scale=step_d, size=tries))
             Tc = look(setup, np.asarray(R), guess, uv_t, d_t)
-            _, ok, _ = feasible(setup, Tc, guess, image_size, workspace, margin_px, T0, uv0, d0, rough, sc)
-            if not ok.any():
+            pos = Tc[:, :3, 3]
+            with np.errstate(invalid="ignore"):
+                in_box = np.all((pos >= workspace.box_min) & (pos <= workspace.box_max), axis=1)
+                in_box &= tilt_rad(Tc, T0[:3, :3]) <= workspace.max_tilt_rad + 1e-9
+            if not in_box.any():
                 continue
-            Tc = Tc[ok]
+            Tc = Tc[in_box]
             Ac = info(Tc)
             g = gains(Ac, P_out, weights)
             g_now = float(gains(A[i:i + 1], P_out, weights)[0])
-            k = int(np.argmax(g))
-            if g[k] <= g_now * (1 + 1e-9):
+            # the best feasible move: the view checked in the order of the gain, until one passes
+            order = np.argsort(-g, kind="stable")
+            order = order[g[order] > g_now * (1 + 1e-9)]
+            k = -1
+            for start in range(0, len(order), REFINE_CHECK_CHUNK):
+                chunk = order[start:start + REFINE_CHECK_CHUNK]
+                _, ok, _ = feasible(setup, Tc[chunk], guess, image_size, workspace, margin_px, T0, uv0, d0, rough, sc)
+                if ok.any():
+                    k = int(chunk[np.argmax(ok)])
+                    break
+            if k < 0:
                 continue
             T[i], A[i] = Tc[k], Ac[k]
             w_T_m[i] = moving_frame(setup, Tc[k:k + 1])[0]
