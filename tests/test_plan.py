@@ -649,6 +649,42 @@ def test_the_plan_carries_the_lens_and_predict_reads_it_back(tmp_path, capsys):
     assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
 
 
+def _closed_form_sigma(req: P.PlanRequest, plan: P.Plan) -> tuple[float, float]:
+    """The closed form's step 1 from the plan's translations alone (pinhole, at the guess): the
+    predicted 1-sigma of the hand-eye rotation [deg] and of fx relative to it."""
+    T = plan.dataset.base_T_flange()
+    is_t = np.array([s.motion == "translation" for s in plan.dataset.stations])
+    A = P.station_information(req.setup, T[is_t], plan.guess, req.pixel_sigma, None)
+    keep = np.r_[0:3, 6:14]          # the hand-eye translation only shifts the point here
+    C = np.linalg.inv(np.einsum("nji,njk->ik", A[:, :, keep], A[:, :, keep]))
+    return float(np.degrees(np.sqrt(np.trace(C[:3, :3])))), float(np.sqrt(C[3, 3]) / req.intrinsics.fx)
+
+
+def test_the_closed_form_start_works_on_a_lens_plan():
+    """A plan's translations determine the closed form's start (a camera resection: spread in 3-D),
+    not only the factor graph: on this lens scene (benchmarks/plan.py, N = 40, scene 3) the graph's
+    criterion alone chose translations nearly coplanar (the closed form's hand-eye rotation 1-sigma
+    180 deg) and every calibration of the noisy capture failed."""
+    req = P.random_request(np.random.default_rng([0, 1003]), stations=40, lens=STRONG_LENS)
+    plan = P.plan(req, seed=3)
+    rot_deg, focal = _closed_form_sigma(req, plan)
+    assert rot_deg < 1.0 and focal < 0.02, (rot_deg, focal)      # measured 0.28 deg, 0.6 %
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        truth = P.perturbed_truth(req, rng)
+        ds = P.observe_plan(plan.dataset, truth, rng, pixel_sigma=req.pixel_sigma)
+        cal = calibrate(ds, Options(robust=False))
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        assert xi @ np.linalg.solve(plan.prediction.block("hand_eye"), xi) < CHI2_6_3SIGMA
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_plans_translations_determine_the_closed_form(seed):
+    req = request(60 + seed, ["eye_in_hand", "eye_to_hand"][seed % 2], lens=STRONG_LENS if seed >= 2 else None)
+    rot_deg, focal = _closed_form_sigma(req, P.plan(req, seed=seed, refine=False))
+    assert rot_deg < 2.0 and focal < 0.05, (rot_deg, focal)      # measured at most 0.50 deg, 3.1 % here
+
+
 def _calibrates_camera(ds, calibration=None):
     """calibrate's own camera model and prior for a dataset (its private helpers)."""
     from fg_handeye.calibrate import _Capture, _requested_model

@@ -72,6 +72,29 @@ def criterion_weights(d0: float, size: int = PINHOLE.layout.size) -> Array:
     return w
 
 
+def closed_form_design(layout: Layout, free: NDArray[np.bool_], focal_px: float) -> tuple[NDArray[np.intp], Array]:
+    """The closed form's step 1 as a design criterion: the columns (of the free parameters) that
+    translation stations determine, and their weights.
+
+    Pure translations at the start orientation give the intrinsics and the hand-eye rotation
+    (METHOD.md step 1: a camera resection of the translations, which needs them well spread in
+    3-D); the hand-eye translation and the point enter only as their difference, so the former's
+    columns are left out.  The weights make ``tr(W C)`` the mean-square hand-eye rotation [rad^2]
+    plus the intrinsics' relative to the focal length (an error of ``f * d`` px in cx is one of
+    ``d`` rad in the rotation)."""
+    idx = np.flatnonzero(free)
+    he_t = set(range(layout.slice("hand_eye").start + 3, layout.slice("hand_eye").stop))
+    cols = np.array([k for k, i in enumerate(idx) if i not in he_t], dtype=np.intp)
+    w = np.zeros(len(cols))
+    for k, c in enumerate(cols):
+        i = idx[c]
+        if i < 3:
+            w[k] = 1.0
+        elif layout.slice("intrinsics").start <= i < layout.slice("intrinsics").stop:
+            w[k] = 1.0 / focal_px**2
+    return cols, w
+
+
 def regulariser(guess: Guess, image_size: tuple[int, int], d0: float, layout: Layout,
                 free: NDArray[np.bool_] | None = None) -> Array:
     """A weak prior (p, p) on the free parameters that keeps the greedy start invertible before the
@@ -267,5 +290,5 @@ def refine_stations(setup: Setup, base_T_flange: Array, is_translation: NDArray[
 
 
 __all__ = ["MAX_EXCHANGE_PASSES", "REFINE_PASSES", "REFINE_SHRINK", "REFINE_STEPS", "REFINE_TRIES",
-           "criterion_weights", "gains", "rank2_update", "refine_stations", "regulariser", "select",
+           "closed_form_design", "criterion_weights", "gains", "rank2_update", "refine_stations", "regulariser", "select",
            "station_information"]

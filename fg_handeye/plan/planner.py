@@ -21,7 +21,7 @@ from ..calibrate import robot_covariance
 from ..closed_form import check_motions, classify_motions
 from ..dataset import CameraPrior, Dataset, RobotSigma, Setup, Station, moving_frame
 from ..errors import DegenerateMotionError, InvalidInputError
-from .design import criterion_weights, refine_stations, regulariser, select, station_information
+from .design import closed_form_design, criterion_weights, refine_stations, regulariser, select, station_information
 from .model import CameraSetup, Guess, camera_setup, guess_lens, guess_point, pixels
 from .output import Plan
 from .pool import MIN_TILT_RAD, Pool, candidate_pool, tilt_rad
@@ -57,8 +57,10 @@ def _plan_dataset(setup: Setup, image_size: tuple[int, int], base_T_flange: Arra
 def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int], n: int, d0: float,
             ds_model: Dataset, name: str, camera: CameraSetup, *, existing: Array | None = None,
             fixed: tuple[int, ...] = (0,), min_t: int = MIN_PLAN_TRANSLATIONS,
-            min_r: int = MIN_PLAN_ROTATIONS) -> NDArray[np.intp]:
-    """Select ``n`` pool entries for the model of ``ds_model`` (noise, robot) and ``camera``."""
+            min_r: int = MIN_PLAN_ROTATIONS) -> tuple[NDArray[np.intp], int]:
+    """Select ``n`` pool entries for the model of ``ds_model`` (noise, robot) and ``camera``; returns
+    them and how many of them (the first) are fixed: ``fixed``, or, for a plan from a request, the
+    start and the closed form's translations (:func:`design.closed_form_design`)."""
     n_t = int(pool.is_translation.sum()) - len(fixed)
     n_r = int((~pool.is_translation).sum())
     if n_t < min_t:
@@ -74,9 +76,20 @@ def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int],
     free = camera.free
     cov = robot_covariance(ds_model, pool.base_T_flange)
     A = station_information(setup, pool.base_T_flange, guess, ds_model.pixel_sigma, cov, camera.model)[:, :, free]
-    return select(A, pool.is_translation, n, prior=camera.prior_info(), weights=criterion_weights(d0, int(free.sum())),
-                  regulariser=regulariser(guess, image_size, d0, camera.layout, free), fixed=fixed,
-                  min_translations=min_t, min_rotations=min_r, existing=existing)
+    prior, reg = camera.prior_info(), regulariser(guess, image_size, d0, camera.layout, free)
+    if fixed == (0,) and min_t > 0:
+        # the closed form's translations first: the start and min_t translations that determine its
+        # step 1 best (a camera resection needs them spread in 3-D; the factor graph's criterion
+        # alone may leave them nearly coplanar, and the start then fails on noisy pixels)
+        t_idx = np.flatnonzero(pool.is_translation)            # the start first
+        cols, w_cf = closed_form_design(camera.layout, free, float(np.mean(guess.intrinsics.vector()[:2])))
+        sel = select(A[t_idx][:, :, cols], np.ones(len(t_idx), dtype=bool), 1 + min_t,
+                     prior=prior[np.ix_(cols, cols)], weights=w_cf, regulariser=reg[np.ix_(cols, cols)], fixed=(0,),
+                     min_translations=min_t, min_rotations=0)
+        fixed, min_t = tuple(int(t_idx[k]) for k in sel), 0
+    chosen = select(A, pool.is_translation, n, prior=prior, weights=criterion_weights(d0, int(free.sum())),
+                    regulariser=reg, fixed=fixed, min_translations=min_t, min_rotations=min_r, existing=existing)
+    return chosen, len(fixed)
 
 
 def request_guess(request: PlanRequest) -> Guess:
@@ -136,14 +149,14 @@ def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True) -> Plan:
     t_pool = time.perf_counter()
     model = plan_model(r)
     cs = camera_setup(model)
-    chosen = _choose(r.setup, pool, guess, r.image_size, r.stations, r.point_distance_m, model, r.name, cs)
+    chosen, n_fixed = _choose(r.setup, pool, guess, r.image_size, r.stations, r.point_distance_m, model, r.name, cs)
     T, is_t, uv = pool.base_T_flange[chosen], pool.is_translation[chosen], pool.uv_px[chosen]
     t_sel = time.perf_counter()
     if refine:
         T, uv = refine_stations(r.setup, T, is_t, guess, r.image_size, r.workspace, r.margin_px, T0=r.base_T_flange_start,
                                 uv0=r.point_pixel, d0=r.point_distance_m, rng=np.random.default_rng([seed, 1]),
                                 pixel_sigma=r.pixel_sigma, model=model, camera=cs,
-                                weights=criterion_weights(r.point_distance_m, int(cs.free.sum())))
+                                weights=criterion_weights(r.point_distance_m, int(cs.free.sum())), fixed=n_fixed)
     t_ref = time.perf_counter()
     return _finish(r.setup, r.image_size, pool, T, is_t, uv, guess, model, r.name, cs,
                    timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
@@ -242,8 +255,8 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
     if len(sub.base_T_flange) < n:
         raise _too_small(f"only {len(sub.base_T_flange)} feasible poses for {n} stations", name, pool,
                          "enlarge the box and max_tilt_deg (give a plan request), or add fewer stations")
-    chosen = _choose(dataset.setup, sub, guess, dataset.image_size, n, d0, dataset, name, cs, existing=existing,
-                     fixed=(), min_t=0, min_r=0)
+    chosen, _ = _choose(dataset.setup, sub, guess, dataset.image_size, n, d0, dataset, name, cs, existing=existing,
+                        fixed=(), min_t=0, min_r=0)
     T, is_t, uv = sub.base_T_flange[chosen], sub.is_translation[chosen], sub.uv_px[chosen]
     t_sel = time.perf_counter()
     if refine:
