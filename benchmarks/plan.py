@@ -26,7 +26,10 @@ held fixed: the request's ``camera.distortion``):
    it moves out of the margin (target: none);
 5. diagnostics: the ratio of the selection from the pool alone (``refine=False``), and its
    criterion over the convex-relaxation lower bound of every capture of N pool stations (robot
-   noise left out of the bound's model: the random scenes have none; pinhole scenes only).
+   noise left out of the bound's model: the random scenes have none; pinhole scenes only); the
+   closed form's start from the plan's translations alone (``cf deg``: its hand-eye rotation
+   1-sigma, predicted at the guess: a capture whose closed form is this poorly determined may
+   not calibrate from noisy pixels).
 
 Usage: ``python benchmarks/plan.py [--scenes 24] [--lens-scenes 8] [--draws 3] [--seed 0]``
 """
@@ -89,6 +92,18 @@ def relaxation_bound(A: np.ndarray, w: np.ndarray, n: int, iterations: int = 300
     return float(w @ np.diag(np.linalg.inv(np.einsum("n,nij->ij", x, infos))))
 
 
+def closed_form_sigma(req: P.PlanRequest, plan: P.Plan) -> float:
+    """The closed form's step 1 from the plan's translations alone (pinhole, at the guess): the
+    predicted 1-sigma of the hand-eye rotation [deg] (the hand-eye translation only shifts the
+    point there: held)."""
+    T = plan.dataset.base_T_flange()
+    is_t = np.array([st.motion == "translation" for st in plan.dataset.stations])
+    A = P.station_information(req.setup, T[is_t], plan.guess, req.pixel_sigma, None)
+    keep = np.r_[0:3, 6:14]
+    C = np.linalg.inv(np.einsum("nji,njk->ik", A[:, :, keep], A[:, :, keep]))
+    return float(np.degrees(np.sqrt(np.trace(C[:3, :3]))))
+
+
 def coordinates(req: P.PlanRequest, w_T_m: np.ndarray, truth: P.Guess) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The point's pixel (through the truth's lens), depth and normalised radius at the stations."""
     return P.pixels(w_T_m, truth.m_T_camera, truth.intrinsics.vector(), truth.w_p_point, truth.lens)
@@ -127,7 +142,7 @@ def adversarial(req: P.PlanRequest, w_T_m: np.ndarray, guess: P.Guess, rng: np.r
 def run(label: str, scenes: int, args: argparse.Namespace, lens=None) -> bool:  # noqa: ANN001
     print(f"\n{label}: {scenes} random scenes (seed {args.seed}), N = 20 and 40")
     print(f"{'N':>3} {'scene':>5} {'setup':<11} {'plan s':>6} {'cand':>5} {'n_t':>3} {'rot deg':>8} "
-          f"{'tra mm':>7} {'ratio rot':>9} {'ratio tra':>9}  {'pool only: rot':>14} {'tra':>5} {'/bound':>6}")
+          f"{'tra mm':>7} {'ratio rot':>9} {'ratio tra':>9}  {'pool only: rot':>14} {'tra':>5} {'/bound':>6} {'cf deg':>6}")
     rows: dict[int, list[tuple[float, ...]]] = {20: [], 40: []}
     checks: dict[int, list[tuple[float, float, int, int]]] = {20: [], 40: []}
     bounds: dict[int, list[tuple[float, float]]] = {20: [], 40: []}
@@ -156,11 +171,11 @@ def run(label: str, scenes: int, args: argparse.Namespace, lens=None) -> bool:  
                 A = P.station_information(req.setup, pool.base_T_flange, guess, req.pixel_sigma, None)
                 gap = float(w @ np.diag(sel.covariance)) / relaxation_bound(A, w, n)
             rows[n].append((r_rot, r_tra, t_plan, s_rot, s_tra, gap, pred.sigma_rotation_deg(),
-                            pred.sigma_translation_mm()))
+                            pred.sigma_translation_mm(), closed_form_sigma(req, plan)))
             n_t = sum(st.motion == "translation" for st in plan.dataset.stations)
             print(f"{n:>3} {s:>5} {req.setup.value:<11} {t_plan:>6.2f} {plan.pool['candidates']:>5} {n_t:>3} "
                   f"{pred.sigma_rotation_deg():>8.3f} {pred.sigma_translation_mm():>7.2f} {r_rot:>9.2f} {r_tra:>9.2f}  "
-                  f"{s_rot:>14.2f} {s_tra:>5.2f} {gap:>6.3f}", flush=True)
+                  f"{s_rot:>14.2f} {s_tra:>5.2f} {gap:>6.3f} {rows[n][-1][8]:>6.2f}", flush=True)
             # robustness: truths with the hand-eye, focal length and start distance all off at once
             T_plan = moving_frame(req.setup, plan.dataset.base_T_flange())
             w_img, h_img = req.image_size
@@ -203,7 +218,8 @@ def run(label: str, scenes: int, args: argparse.Namespace, lens=None) -> bool:  
         print(f"  translation median {np.median(a[:, 1]):.2f}  min {a[:, 1].min():.2f}  max {a[:, 1].max():.2f}  "
               f"scenes >= 3: {int((a[:, 1] >= 3).sum())}/{len(a)}")
         print(f"  the plans' predicted 1-sigma: rotation median {np.median(a[:, 6]):.3f} deg, translation median "
-              f"{np.median(a[:, 7]):.2f} mm")
+              f"{np.median(a[:, 7]):.2f} mm; the closed form's start from their translations alone: hand-eye "
+              f"rotation 1-sigma median {np.median(a[:, 8]):.2f} deg, max {a[:, 8].max():.2f} deg")
         print(f"  prediction check ({len(c)} calibrations of simulated planned captures, truth 2 cm / 10 deg / 10 % "
               f"off the guess): RMS error / predicted 1-sigma rotation {rms[0]:.3f}, translation {rms[1]:.3f} "
               f"(target 0.8-1.2)")

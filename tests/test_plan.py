@@ -100,7 +100,7 @@ def test_refinement_lowers_the_criterion_and_beats_random_captures():
     plain, refined = P.plan(req, seed=2, refine=False), P.plan(req, seed=2)
     w = P.criterion_weights(req.point_distance_m)
     crit = lambda p: float(w @ np.diag(p.prediction.covariance))  # noqa: E731
-    assert crit(refined) < 0.85 * crit(plain)       # measured 0.73 on this scene
+    assert crit(refined) < 0.85 * crit(plain)       # measured 0.74 on this scene
     # random captures of the same size from the same pool (with what the closed form needs)
     rng = np.random.default_rng(0)
     worse = []
@@ -110,7 +110,7 @@ def test_refinement_lowers_the_criterion_and_beats_random_captures():
             continue
         q = P.predict_capture(P.plan_model(req, pool.base_T_flange[idx]), guess)
         worse.append(q.sigma_rotation_deg() / plain.prediction.sigma_rotation_deg())
-    assert np.median(worse) > 2.7                   # measured 3.07 on this scene
+    assert np.median(worse) > 2.7                   # measured 3.04 on this scene
 
 
 @pytest.mark.parametrize("seed", range(2))
