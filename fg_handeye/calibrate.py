@@ -23,7 +23,7 @@ from .dataset import Dataset, Intrinsics, moving_frame
 from .consistency import explain_misfit
 from .free_start import start_without_translations
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
-from .projection import PINHOLE, CameraModel, camera_model, jacobians, project
+from .projection import PINHOLE, CameraModel, camera_model, camera_prior, jacobians, project
 from .camera import undistort_pixels
 from .graph import Estimate, Params, Problem, Refinement, refine
 from .noise import (FIT_TEST_ALPHA, chi2_quantile, f_quantile, f_sf, prior_information, fit_test, mixture_log_likelihood, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
@@ -154,25 +154,7 @@ class _Capture:
         """The camera vector's prior mean and std-devs for the graph (``graph.Problem``): the
         dataset's camera (and lens); ``inf`` where an entry is estimated without a prior, ``0``
         where it is held (a coefficient the model carries but does not estimate: at 0)."""
-        cam, model = self.ds.camera, self.model
-        if cam is None and not model.lens_names:
-            return None, None
-        mean = np.zeros(model.size)
-        sig = np.zeros(model.size)
-        if cam is None:
-            sig[:5] = np.inf
-        else:
-            mean[:5] = cam.intrinsics.vector()
-            sig[:5] = 0.0 if cam.sigma is None else cam.sigma
-        for k, name in enumerate(model.lens_names):
-            j = 5 + k
-            if cam is not None and cam.lens is not None and name in cam.lens.model.COEFFICIENTS:
-                c = cam.lens.model.COEFFICIENTS.index(name)
-                mean[j] = cam.lens.coefficients[c]
-                sig[j] = 0.0 if cam.lens.sigma is None else cam.lens.sigma[c]
-            elif name in self.estimate_lens:
-                sig[j] = np.inf
-        return mean, sig
+        return camera_prior(self.model, self.ds.camera, self.estimate_lens)
 
     def start_camera(self, K5: Array) -> Array:
         """The camera vector to start from: the dataset's camera where it gives one (else ``K5``,
@@ -855,10 +837,9 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
     :data:`AUTO_LENS` where its residuals show one: a score test at the pinhole fit of the radial
     terms (2 dof) or of all four (4 dof) is significant (each at half of
     :data:`LENS_TEST_ALPHA`).  Where the pinhole fit rejected more stations than its false alarms
-    give (a strong lens makes the image's border look like outliers), the lens is fitted too, and where it keeps stations the
-    pinhole rejected, the same tests run at a pinhole fit on the lens fit's inliers: the same
-    stations for both models, so a lens is not chosen for explaining one false alarm a little
-    better, nor missed because its evidence was rejected."""
+    give (a strong lens makes the image's border look like outliers), a lens is fitted on the
+    pinhole's inliers: where it predicts at least half of the rejected stations, the lens is
+    chosen (a gross outlier is not predicted by a lens that never saw it)."""
     lens_cap = cap.with_model(camera_model("plumb_bob"), AUTO_LENS)
     names = " ".join(AUTO_LENS)
     try:
@@ -876,29 +857,35 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
             return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
                              f"significantly better, at {LENS_TEST_ALPHA:g}: {said})")
         else:
-            cal = _solve(lens_cap, st, options)
-            keep = np.array([s.used for s in cal.stations])[cap.index]
-            was = np.array([s.used for s in pinhole.stations])[cap.index]
-            back = [cap.ids[i] for i in np.flatnonzero(keep & ~was)]
-            if back:
-                timings: dict[str, float] = {}
-                start = Estimate(m_T_c=pinhole.m_T_camera, K=cap.start_camera(pinhole.intrinsics.vector()),
-                                 w_p=pinhole.w_p_point)
-                try:
-                    fin = _least_squares(cap, keep, start, options, timings)
-                    same = _assemble(cap, st.cf, fin, keep, [], timings)
-                    significant, said2 = _lens_tests(cap, same)
-                except HandEyeError:
-                    significant, said2 = True, "the pinhole cannot fit them"
-                if significant:
-                    return cal, (f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit "
-                                 f"rejected {len(rejected)} station(s); a lens fit keeps {_list(back)}, and on the "
-                                 f"stations it keeps a lens explains the residuals significantly better, at "
-                                 f"{LENS_TEST_ALPHA:g}: {said2})")
+            back = _predicted_by_a_lens(lens_cap, pinhole, options)
+            if 2 * len(back) >= len(rejected):
+                return _solve(lens_cap, st, options), (
+                    f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit rejected "
+                    f"{len(rejected)} station(s), and a lens fitted on the others predicts {_list(back)} within "
+                    f"their error (a strong lens: the image's border looks like outliers to a pinhole); the "
+                    f"pinhole's score tests at {LENS_TEST_ALPHA:g}: {said})")
             return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
-                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said}; nor the {len(rejected)} "
-                             f"station(s) the pinhole rejected)")
+                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said}; nor does a lens fitted on "
+                             f"the other stations predict the {len(rejected)} the pinhole rejected)")
     return _solve(lens_cap, st, options), f"lens model: plumb_bob, estimating {names} (--distortion auto: {why})"
+
+
+def _predicted_by_a_lens(lens_cap: _Capture, pinhole: Calibration, options: Options) -> list[str]:
+    """The stations the pinhole rejected that a lens fitted on the pinhole's inliers predicts
+    (the deleted-residual test of a station outside the fit: its residual against the prediction's
+    covariance).  A lens that never saw them cannot bend towards a gross outlier, so an outlier is
+    not predicted; the border of a strongly distorted image is."""
+    idx = lens_cap.index
+    was = np.array([s.used for s in pinhole.stations])[idx]
+    out = np.array([s.outlier for s in pinhole.stations])[idx]
+    start = Estimate(m_T_c=pinhole.m_T_camera, K=lens_cap.model.vector(pinhole.intrinsics.vector(), None),
+                     w_p=pinhole.w_p_point)
+    try:
+        fin = _least_squares(lens_cap, was, start, options, {})
+    except HandEyeError:
+        return []
+    ok = lens_cap.inlier_test(fin.ref.estimate, was, fin.sigma, fin.estimated)
+    return [lens_cap.ids[i] for i in np.flatnonzero(out & ok)]
 
 
 def _more_than_false_alarms(r: int, n: int, alpha: float = LENS_TEST_ALPHA) -> bool:

@@ -159,18 +159,23 @@ def chi2_sf(x: float, nu: float) -> float:
     return math.exp(log_pre) * h
 
 
-def chi2_quantile(p: float, nu: float) -> float:
-    """The ``x`` with ``P(chi2_nu > x) = p`` (bisection on :func:`chi2_sf`)."""
-    lo, hi = 0.0, nu + 40.0 * math.sqrt(2.0 * nu) + 100.0
+def _upper_quantile(sf, p: float, lo: float, hi: float) -> float:  # noqa: ANN001
+    """The ``x`` in ``[lo, hi]`` with ``sf(x) = p`` for a decreasing survival function (bisection)."""
     for _ in range(200):
         mid = 0.5 * (lo + hi)
-        if chi2_sf(mid, nu) > p:
+        if sf(mid) > p:
             lo = mid
         else:
             hi = mid
         if hi - lo < 1e-12 * hi:
             break
     return 0.5 * (lo + hi)
+
+
+def chi2_quantile(p: float, nu: float) -> float:
+    """The ``x`` with ``P(chi2_nu > x) = p`` (bisection on :func:`chi2_sf`)."""
+    lo, hi = 0.0, nu + 40.0 * math.sqrt(2.0 * nu) + 100.0
+    return _upper_quantile(lambda x: chi2_sf(x, nu), p, lo, hi)
 
 
 def fit_test(chi2: float, nu: float, alpha: float = FIT_TEST_ALPHA) -> str:
@@ -273,12 +278,4 @@ def f_quantile(p: float, d1: float, d2: float) -> float:
     lo, hi = 0.0, 1.0
     while f_sf(hi, d1, d2) > p:
         hi *= 2.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if f_sf(mid, d1, d2) > p:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-12 * hi:
-            break
-    return 0.5 * (lo + hi)
+    return _upper_quantile(lambda x: f_sf(x, d1, d2), p, lo, hi)

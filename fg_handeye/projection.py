@@ -68,6 +68,33 @@ class CameraModel:
 PINHOLE = CameraModel()
 
 
+def camera_prior(model: CameraModel, cam, estimate_lens: tuple[str, ...] = ()) -> tuple[Array | None, Array | None]:
+    """The camera vector's prior mean and std-devs for the graph, from a dataset's ``camera``
+    (``dataset.CameraPrior`` or None): its intrinsics and lens, each held (std 0) or a prior (its
+    ``sigma``); ``inf`` where an entry is estimated without a prior (the intrinsics where there is
+    no camera, the lens coefficients named in ``estimate_lens``), ``0`` where the model carries a
+    coefficient it does not estimate (held at 0).  ``(None, None)``: no camera and no lens."""
+    if cam is None and not model.lens_names:
+        return None, None
+    mean = np.zeros(model.size)
+    sig = np.zeros(model.size)
+    if cam is None:
+        sig[:5] = np.inf
+    else:
+        mean[:5] = cam.intrinsics.vector()
+        sig[:5] = 0.0 if cam.sigma is None else cam.sigma
+    lens = None if cam is None else cam.lens
+    for k, name in enumerate(model.lens_names):
+        j = 5 + k
+        if lens is not None and name in lens.model.COEFFICIENTS:
+            c = lens.model.COEFFICIENTS.index(name)
+            mean[j] = lens.coefficients[c]
+            sig[j] = 0.0 if lens.sigma is None else lens.sigma[c]
+        elif name in estimate_lens:
+            sig[j] = np.inf
+    return mean, sig
+
+
 @lru_cache(maxsize=256)
 def _cached_lens(model: str, coefficients: tuple[float, ...]) -> Lens:
     """A :class:`Lens` is immutable and its validation (the monotonic radius) costs about 10 ms:

@@ -21,7 +21,7 @@ from ..camera import Intrinsics, Lens
 from ..camera import project as project_camera
 from ..dataset import Dataset, Setup, moving_frame
 from ..noise import prior_information
-from ..projection import PINHOLE, CameraModel, camera_model, camera_points
+from ..projection import PINHOLE, CameraModel, camera_model, camera_points, camera_prior
 from ..unknowns import Layout
 
 Array = NDArray[np.float64]
@@ -101,8 +101,8 @@ def camera_setup(dataset: Dataset, calibration: object | None = None) -> CameraS
     with the coefficients it estimated estimated again without a prior; else the pinhole with
     free intrinsics.
 
-    This mirrors ``calibrate._requested_model`` and ``calibrate._Capture.camera_prior``
-    (tests/test_plan.py checks that they agree).
+    The model mirrors ``calibrate._requested_model`` (tests/test_plan.py checks that they agree);
+    the priors are ``projection.camera_prior``, as calibrate's.
     """
     cam = dataset.camera
     lens = cam.lens if cam is not None else None
@@ -117,23 +117,9 @@ def camera_setup(dataset: Dataset, calibration: object | None = None) -> CameraS
         estimate = tuple(n for n, e in zip(cl.model.COEFFICIENTS, est) if e)
     else:
         model = PINHOLE
-    if cam is None and not model.lens_names:
+    mean, sig = camera_prior(model, cam, estimate)
+    if mean is None:
         return CameraSetup(model=model)
-    mean = np.zeros(model.size)
-    sig = np.zeros(model.size)
-    if cam is None:
-        sig[:5] = np.inf
-    else:
-        mean[:5] = cam.intrinsics.vector()
-        sig[:5] = 0.0 if cam.sigma is None else cam.sigma
-    for k, name in enumerate(model.lens_names):
-        j = 5 + k
-        if lens is not None and name in lens.model.COEFFICIENTS:
-            c = lens.model.COEFFICIENTS.index(name)
-            mean[j] = lens.coefficients[c]
-            sig[j] = 0.0 if lens.sigma is None else lens.sigma[c]
-        elif name in estimate:
-            sig[j] = np.inf
     return CameraSetup(model=model, prior_mean=mean, prior_sigma=sig)
 
 
