@@ -22,12 +22,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from .camera import Intrinsics, make_lens
+from . import robot_error
+from .camera import Intrinsics, make_lens, project
 from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError
-from .geometry import adjoint, log_se3, inv_T
+from .geometry import adjoint, exp_se3, inv_T, log_se3
 from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, refine_board
-from .noise import fit_test, pose_covariance, prior_information
+from .noise import chi2_quantile, fit_test, pose_covariance, prior_information
 from .projection import CameraModel, board_jacobians, camera_model
 from .result import Calibration, InitialEstimate, StationResult
 from .target import board_stations
@@ -42,6 +43,12 @@ VCE_TOL = 1e-3
 MAX_VCE_ROUNDS = 12
 #: the smallest robot noise the estimate reports (below it: none seen) [rad, m]
 ROBOT_FLOOR = (math.radians(1e-4), 1e-7)
+#: the robot's error is modelled as smooth over poses plus independent (``robot_error.py``) where
+#: that explains the stations' pose errors better than independent noise alone at this level
+#: (restricted likelihood ratio, 4 more hyperparameters, chi-square)
+SMOOTH_TEST_ALPHA = 1e-3
+#: fewer stations than this: the independent noise only (six hyperparameters need the data)
+MIN_SMOOTH_STATIONS = 8
 
 
 @dataclass(frozen=True)
@@ -140,10 +147,99 @@ def _robot_cov(b: _Board, rot: float, tra: float) -> Array:
     return pose_covariance(b.ds.setup, b.ds.base_T_flange()[b.idx], rot, tra)
 
 
-def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: float) -> tuple[float, ...]:
+def _flange_map(b: _Board) -> Array:
+    """(6n, 6n) block-diagonal map from the ``w_T_m[i]`` tangents to the flange tangents (right
+    perturbation of ``base_T_flange[i]``): the identity for eye-in-hand, ``-Ad(base_T_flange)^-1``
+    for eye-to-hand (``inv(T Exp(xi)) = inv(T) Exp(-Ad_T xi)``)."""
+    n = len(b.idx)
+    M = np.eye(6 * n)
+    if b.ds.setup is Setup.EYE_TO_HAND:
+        for i, T in enumerate(b.ds.base_T_flange()[b.idx]):
+            M[6 * i:6 * i + 6, 6 * i:6 * i + 6] = -np.linalg.inv(adjoint(T))
+    return M
+
+
+def _robot_cov_smooth(b: _Board, model: robot_error.RobotErrorModel) -> Array:
+    """(6n, 6n) joint covariance of the ``w_T_m[i]`` tangents under the smooth model."""
+    S = model.covariance(b.ds.base_T_flange()[b.idx])
+    Minv = np.linalg.inv(_flange_map(b))
+    return Minv @ S @ Minv.T
+
+
+def _pixel_poses(b: _Board, est: BoardEstimate, iterations: int = 6) -> Array:
+    """(n, 4, 4) each station's ``w_T_m`` as its corners alone give it (hand-eye, camera and board
+    at ``est``): Gauss-Newton on the pose only, from the refined (or reported) pose."""
+    poses = np.array(est.w_T_m if est.w_T_m is not None else b.w_T_m, dtype=np.float64)
+    lens = b.model.lens(est.K)
+    for i in range(len(poses)):
+        for _ in range(iterations):
+            _, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
+            w_p = b.pts[i] @ est.w_T_t[:3, :3].T + est.w_T_t[:3, 3]
+            c_T_w = inv_T(poses[i] @ est.m_T_c)
+            uv = project(w_p @ c_T_w[:3, :3].T + c_T_w[:3, 3], est.K[:5], lens)
+            step = np.linalg.lstsq(Bp.reshape(-1, 6), (b.uv[i] - uv).ravel(), rcond=None)[0]
+            poses[i] = poses[i] @ exp_se3(step)
+            if np.abs(step).max() < 1e-12:
+                break
+    return poses
+
+
+def _pose_errors(b: _Board, est: BoardEstimate) -> tuple[Array, Array]:
+    """The stations' pose errors as their corners give them, ``d (n, 6)`` (flange tangent:
+    reached = reported ``Exp(d)``), and their design ``A (6n, 12)`` by the hand-eye and the board
+    (right tangents): ``w_T_m = w_T_target target_T_camera camera_T_m``, so ``X Exp(xi)`` moves it
+    by ``-Ad(X) xi`` and ``B Exp(beta)`` by ``Ad(w_T_m^-1 B) beta``."""
+    G = _pixel_poses(b, est)
+    n = len(G)
+    d = np.stack([log_se3(inv_T(b.w_T_m[i]) @ G[i]) for i in range(n)]).ravel()
+    A = np.zeros((6 * n, 12))
+    for i in range(n):
+        A[6 * i:6 * i + 6, :6] = -adjoint(est.m_T_c)
+        A[6 * i:6 * i + 6, 6:] = adjoint(inv_T(G[i]) @ est.w_T_t)
+    M = _flange_map(b)
+    return (M @ d).reshape(n, 6), M @ A
+
+
+def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: bool, params: Params,
+                  timings: dict[str, float]) -> tuple[robot_error.RobotErrorModel, float, float, float, BoardEstimate] | None:
+    """Where the stations' pose errors are better explained as smooth over poses plus independent
+    (restricted likelihood ratio at :data:`SMOOTH_TEST_ALPHA`): that model's hyperparameters and
+    the pixel sigma, iterated with the graph; else None.  Returns (model, sigma, the likelihood
+    ratio, the pixel redundancy, the estimate)."""
+    bTf = b.ds.base_T_flange()[b.idx]
+    d, A = _pose_errors(b, est)
+    _, nll_w = robot_error.fit(bTf, d, A, smooth=False)
+    model, nll_s = robot_error.fit(bTf, d, A, smooth=True)
+    lr = 2.0 * (nll_w - nll_s)
+    if not model.smooth or lr <= chi2_quantile(SMOOTH_TEST_ALPHA, 4):
+        return None
+    r_pix = float(b.n_obs)
+    for _ in range(MAX_VCE_ROUNDS):
+        S = _robot_cov_smooth(b, model)
+        ref = refine_board(b.problem(sigma, S), est, params, covariance=False)
+        for k, v in ref.timings_s.items():
+            timings[k] = timings.get(k, 0.0) + v
+        est = replace(ref.estimate, w_T_m=None)
+        s_new, _, _, r_pix = _components(b, ref, sigma, 0.0, 0.0, S)
+        s_new = s_new if estimate_sigma else sigma
+        d, A = _pose_errors(b, ref.estimate)
+        new, _ = robot_error.fit(bTf, d, A, smooth=True, start=model)
+        old_h = np.log([model.white_rot, model.white_tra, model.smooth_rot, model.smooth_tra, model.length_m,
+                        model.length_rad])
+        new_h = np.log([new.white_rot, new.white_tra, new.smooth_rot, new.smooth_tra, new.length_m, new.length_rad])
+        done = abs(s_new - sigma) < VCE_TOL * sigma and np.abs(new_h - old_h).max() < 1e-2
+        sigma, model = s_new, new
+        if done:
+            break
+    return model, sigma, lr, r_pix, est
+
+
+def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: float,
+                S_joint: Array | None = None) -> tuple[float, ...]:
     """Foerstner's variance components (pixel, robot rotation, robot translation) at a fit: each
     residual sum of squares over its redundancy, from the dense linearised system (poses, hand-eye,
-    camera, board)."""
+    camera, board).  ``S_joint`` (6n, 6n): the poses' joint covariance (smooth robot error) instead
+    of ``rot``, ``tra`` (then only the pixel component and its redundancy mean anything)."""
     est = ref.estimate
     n = len(b.idx)
     lay_free = b.free()
@@ -160,18 +256,17 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
         A[row:row + len(Jg), 6 * i:6 * i + 6] = Bp
         A[row:row + len(Jg), 6 * n:] = Jg
         row += len(Jg)
-    S = _robot_cov(b, rot, tra)
-    w = np.empty(N_obs + 6 * n)
-    w[:N_obs] = 1.0 / sigma**2
-    Linv = []
-    for i in range(n):
-        A[N_obs + 6 * i:N_obs + 6 * i + 6, 6 * i:6 * i + 6] = np.eye(6)
-        Linv.append(np.linalg.inv(np.linalg.cholesky(S[i])))
-    # whiten: pixels by 1/sigma, pose rows by S_i^-1/2
+    A[N_obs:, :6 * n] = np.eye(6 * n)
+    # whiten: pixels by 1/sigma, pose rows by S^-1/2 (per station, or jointly)
     Aw = A.copy()
     Aw[:N_obs] *= 1.0 / sigma
-    for i in range(n):
-        Aw[N_obs + 6 * i:N_obs + 6 * i + 6] = Linv[i] @ A[N_obs + 6 * i:N_obs + 6 * i + 6]
+    if S_joint is not None:
+        Aw[N_obs:] = np.linalg.solve(np.linalg.cholesky(S_joint), A[N_obs:])
+    else:
+        S = _robot_cov(b, rot, tra)
+        for i in range(n):
+            Linv = np.linalg.inv(np.linalg.cholesky(S[i]))
+            Aw[N_obs + 6 * i:N_obs + 6 * i + 6] = Linv @ A[N_obs + 6 * i:N_obs + 6 * i + 6]
     N = Aw.T @ Aw
     pi = b.prior_info()
     if pi is not None:
@@ -231,16 +326,38 @@ def calibrate_board(ds: Dataset, params: Params = Params()) -> Calibration:
         sigma, rot, tra = s_new, rot_new, tra_new
         if done or not (estimate_sigma or estimate_robot):
             break
-    ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params)
+    smooth = None
+    if estimate_robot and len(b.idx) >= MIN_SMOOTH_STATIONS:
+        smooth = _smooth_robot(b, est, sigma, estimate_sigma, params, timings)
+    robot_fit = None
+    if smooth is None:
+        ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params)
+    else:
+        model, sigma, lr, r_pix, est = smooth
+        ref = refine_board(b.problem(sigma, _robot_cov_smooth(b, model)), est, params, with_poses=True)
+        rot, tra = model.total
     nu = max(r_pix, 2.5)
     cov = ref.covariance * (nu / (nu - 2)) if estimate_sigma else ref.covariance
+    if smooth is not None:
+        p = cov.shape[0]
+        M = np.eye(ref.covariance_with_poses.shape[0])
+        M[p:, p:] = _flange_map(b)
+        joint = M @ ref.covariance_with_poses @ M.T * ((nu / (nu - 2)) if estimate_sigma else 1.0)
+        poses = ref.estimate.w_T_m
+        delta = (_flange_map(b) @ np.concatenate([log_se3(inv_T(b.w_T_m[i]) @ poses[i])
+                                                   for i in range(len(poses))])).reshape(-1, 6)
+        robot_fit = robot_error.RobotErrorFit(model=model, base_T_flange=b.ds.base_T_flange()[b.idx], delta=delta,
+                                              joint_covariance=joint)
+        notes.append(f"robot_sigma not given: the stations' pose errors are smooth over poses (likelihood ratio "
+                     f"{lr:.1f} against independent noise; the robot errs alike at nearby poses, as a kinematic "
+                     f"model's errors do): {model.describe()}; predictions at other poses follow the stations' errors")
     if ds.pixel_sigma is not None:
         verdict = fit_test(2.0 * ref.error, b.n_obs - int(b.free().sum()) + (0 if estimate_robot else 0))
         if verdict != "ok":
             notes.append(f"the board fit's chi-square {2 * ref.error:.4g} is outside its range for pixel_sigma "
                          f"{ds.pixel_sigma:.3g} px ({verdict.replace('_', ' ')}): the pixel noise or the robot's may be "
                          f"misstated")
-    if estimate_robot:
+    if estimate_robot and smooth is None:
         notes.append(f"robot_sigma not given: estimated from the data (variance components: the corners of one image "
                      f"share their station's pose error): rotation {math.degrees(rot):.3g} deg, translation "
                      f"{tra * 1e3:.3g} mm per axis")
@@ -249,12 +366,13 @@ def calibrate_board(ds: Dataset, params: Params = Params()) -> Calibration:
                      f"freedom) beside the robot's noise")
     if not ref.converged:
         notes.append(f"the refinement stopped at its cap of {params.max_iterations} Levenberg-Marquardt iterations")
-    return _assemble(b, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra), estimate_robot)
+    return _assemble(b, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra), estimate_robot,
+                     robot_fit)
 
 
 def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array, sigma: float, estimated: bool,
-              notes: list[str], timings: dict[str, float], robot: tuple[float, float], robot_estimated: bool
-              ) -> Calibration:
+              notes: list[str], timings: dict[str, float], robot: tuple[float, float], robot_estimated: bool,
+              robot_fit: robot_error.RobotErrorFit | None = None) -> Calibration:
     ds, est = b.ds, ref.estimate
     lay = joint_layout(b.model.lens_names, board=True)
     he, ki, tg = lay.slice("hand_eye"), lay.slice("intrinsics"), lay.slice("target")
@@ -286,7 +404,7 @@ def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array,
         pixel_sigma_estimated=estimated, covariance=cov, notes=tuple(notes), iterations=ref.iterations,
         errors=ref.errors, converged=ref.converged, dataset=ds.name if ds.path is not None else None,
         timings_s=timings, w_T_target=est.w_T_t, cov_w_T_target=cov[tg, tg],
-        robot_sigma_estimated=robot if robot_estimated else None,
+        robot_sigma_estimated=robot if robot_estimated else None, robot_error=robot_fit,
         lens_choice=f"lens model: {lens.name} ({' '.join(b.model.lens_names)}) estimated from the board"
         if b.ds.camera is None or b.ds.camera.lens is None else "lens model: from the dataset")
 

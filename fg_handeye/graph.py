@@ -341,7 +341,8 @@ class BoardProblem:
     corners_target: tuple[Array, ...]  # per station (k_i, 3) the same corners in the target frame [m]
     pixel_sigma: float
     corner_ids: tuple[Array, ...] | None = None   # per station (k_i,) the corners' ids (native factors)
-    cov_w_T_m: Array | None = None    # (n, 6, 6); None = held fixed
+    #: (n, 6, 6) per station, or (6n, 6n) jointly (correlated errors); None = held fixed
+    cov_w_T_m: Array | None = None
     camera_prior: Array | None = None
     camera_prior_sigma: Array | None = None
     camera_model: CameraModel = PINHOLE
@@ -366,6 +367,9 @@ class BoardRefinement:
     iterations: int
     converged: bool
     timings_s: dict[str, float] = field(default_factory=dict)
+    #: with ``poses=True``: the joint covariance of the unknowns (as ``covariance``) and the
+    #: station poses' tangents (6 each, in station order)
+    covariance_with_poses: Array | None = None
 
 
 def _board_corner(uv: Array, p_t: Array, noise, kx: int, model: CameraModel):  # noqa: ANN001, ANN202
@@ -401,6 +405,28 @@ def _key_p(k: int) -> int:
     return gtsam.symbol("p", k)
 
 
+def _correlated_pose_prior(w_T_m: Array, cov: Array):  # noqa: ANN202
+    """One prior on all station poses with a joint covariance ``cov (6n, 6n)`` (their errors
+    correlated, ``robot_error.py``): the error ``[Logmap(w_T_m[i]^-1 X(i))]_i`` stacked."""
+    n = len(w_T_m)
+    inv = [gtsam.Pose3(np.asarray(T, dtype=np.float64)).inverse() for T in w_T_m]
+    keys = [_key_x(i) for i in range(n)]
+
+    def error(this, values, H):  # noqa: ANN001, ANN202
+        out = np.zeros(6 * n)
+        for i, k in enumerate(keys):
+            Hi = np.zeros((6, 6), order="F")
+            out[6 * i:6 * i + 6] = gtsam.Pose3.Logmap(inv[i].compose(values.atPose3(k)), Hi)
+            if H is not None:
+                Hk = np.zeros((6 * n, 6))
+                Hk[6 * i:6 * i + 6] = Hi
+                H[i] = Hk
+        return out
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=np.float64)),
+                              gtsam.KeyVector(keys), error)
+
+
 def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     """The board graph.  With a GTSAM calibration class (``Cal3_S2``, ``Cal3DS2``, ``Cal3Fisheye``)
     every corner id is a world point ``p(k)`` tied to the board by a ``ReferenceFrameFactor``
@@ -433,9 +459,12 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
                 values.insert(_key_l(cid), np.asarray(pt[k], float))
                 values.insert(_key_p(cid), est.w_T_t[:3, :3] @ pt[k] + est.w_T_t[:3, 3])
             graph.add(factor(uv[k], pix, kx, KEY_T, _key_p(cid), KEY_K))
-        noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
-        graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
+        if problem.cov_w_T_m is None or problem.cov_w_T_m.ndim == 3:
+            noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
+            graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
         values.insert(kx, gtsam.Pose3(start_poses[i]))
+    if problem.cov_w_T_m is not None and problem.cov_w_T_m.ndim == 2:
+        graph.add(_correlated_pose_prior(problem.w_T_m, problem.cov_w_T_m))
     sig = camera_sigmas(problem)  # type: ignore[arg-type]
     if sig is not None:
         prior = problem.camera_prior if problem.camera_prior is not None else np.zeros(model.size)
@@ -446,14 +475,16 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
     return graph, values
 
 
-def _board_covariance(graph, values, model: CameraModel, native: bool) -> Array:  # noqa: ANN001
-    """The joint covariance of hand-eye, camera and the board's ``w_T_target``."""
-    dims = [6, model.size, 6]
+def _board_covariance(graph, values, model: CameraModel, native: bool, n_poses: int = 0) -> Array:  # noqa: ANN001
+    """The joint covariance of hand-eye, camera and the board's ``w_T_target`` (then, with
+    ``n_poses``, the station poses' tangents)."""
+    dims = [6, model.size, 6] + [6] * n_poses
     M = None
     if native:  # B is target_T_w: w_T_target = inv(B Exp(xi)) = inv(B) Exp(-Ad_B xi)
         M = np.eye(sum(dims))
-        M[-6:, -6:] = -adjoint(values.atPose3(KEY_B).matrix())
-    return _marginals(graph, values, [KEY_T, KEY_K, KEY_B], dims, M)
+        b = 12 + model.size
+        M[b - 6:b, b - 6:b] = -adjoint(values.atPose3(KEY_B).matrix())
+    return _marginals(graph, values, [KEY_T, KEY_K, KEY_B] + [_key_x(i) for i in range(n_poses)], dims, M)
 
 
 def board_reproject(problem: BoardProblem, est: BoardEstimate) -> tuple[Array, ...]:
@@ -469,8 +500,9 @@ def board_reproject(problem: BoardProblem, est: BoardEstimate) -> tuple[Array, .
 
 
 def refine_board(problem: BoardProblem, start: BoardEstimate, params: Params = Params(), *,
-                 covariance: bool = True) -> BoardRefinement:
-    """Levenberg-Marquardt on a board graph, then (if ``covariance``) the joint marginal."""
+                 covariance: bool = True, with_poses: bool = False) -> BoardRefinement:
+    """Levenberg-Marquardt on a board graph, then (if ``covariance``) the joint marginal (with
+    ``with_poses``, also the one with the station poses: ``covariance_with_poses``)."""
     t0 = time.perf_counter()
     graph, values = _build_board(problem, start)
     result, errors, iterations, final = _optimize(graph, values, params)
@@ -486,13 +518,14 @@ def refine_board(problem: BoardProblem, start: BoardEstimate, params: Params = P
     lay_size = problem.camera_model.layout.size + 3
     cov = (_board_covariance(graph, result, problem.camera_model, native) if covariance
            else np.full((lay_size, lay_size), np.nan))
+    cov_poses = _board_covariance(graph, result, problem.camera_model, native, n) if with_poses else None
     t2 = time.perf_counter()
     uv_hat = board_reproject(problem, est)
     return BoardRefinement(estimate=est, covariance=cov,
                            residuals_px=tuple(uv - h for uv, h in zip(problem.corners_uv, uv_hat)),
                            errors=tuple(errors), error=final, iterations=iterations,
                            converged=iterations < params.max_iterations,
-                           timings_s={"lm": t1 - t0, "covariance": t2 - t1})
+                           timings_s={"lm": t1 - t0, "covariance": t2 - t1}, covariance_with_poses=cov_poses)
 
 
 def board_covariance_at(problem: BoardProblem, est: BoardEstimate) -> Array:

@@ -74,6 +74,10 @@ class Calibration:
     w_T_target: Array | None = None  # a board's pose: base_T_target (eye_in_hand) | flange_T_target
     cov_w_T_target: Array | None = None   # (6, 6) its tangent [rx ry rz tx ty tz], right perturbation
     robot_sigma_estimated: tuple[float, float] | None = None   # (rotation rad, translation m) per axis
+    #: a board calibration's robot error where it is smooth over poses (``robot_error.RobotErrorFit``:
+    #: the model, the stations' errors, their joint covariance with the unknowns), for predicting
+    #: at other poses; in memory only (not written to the result file)
+    robot_error: Any = None
 
     # ------------------------------------------------------------------ derived
     @property

@@ -1,0 +1,226 @@
+r"""The robot's pose error as a smooth function of the pose, plus an independent part (numpy only).
+
+A real arm's reported flange pose is off the reached one mostly by its kinematic model's errors
+(joint offsets, link lengths, gear and mount compliance): deterministic, and smooth in the arm's
+configuration, so two stations near each other in pose err alike; repeatability adds a small
+independent part.  The error of station ``i``, in the flange tangent (right perturbation of
+``base_T_flange[i]``, ``[rot; trans]`` rad, m), is modelled as a Gaussian process over poses:
+
+.. math::
+    \operatorname{cov}(\delta_i, \delta_j) = k_{ij}\,\operatorname{diag}(s_r^2 I_3, s_t^2 I_3)
+      + [i = j]\,\operatorname{diag}(w_r^2 I_3, w_t^2 I_3), \qquad
+    k_{ij} = \exp\!\Big(-\tfrac12\Big(\frac{|t_i - t_j|^2}{\ell_t^2} + \frac{\theta_{ij}^2}{\ell_r^2}\Big)\Big)
+
+(``t_i`` the flange position [m], ``theta_ij`` the angle between the two flange orientations
+[rad]).  With ``s_r = s_t = 0`` this is the independent per-axis noise of ``robot_sigma``.
+
+The six hyperparameters are estimated by restricted maximum likelihood (REML, Patterson and
+Thompson 1971, doi:10.1093/biomet/58.3.545) from the stations' pose errors as their corners
+alone give them (``d_i``, each station's camera pose from its own corners carried to the
+flange), with the hand-eye and the board as the fixed effects (their design ``A``), so what the
+calibration absorbs is not counted as robot noise.  Prediction at a pose the calibration did
+not see (leave-one-out, ``fg-handeye validate``) conditions the error there on the calibration
+stations' errors (kriging): the robot is predicted to err where its neighbours erred.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+#: the smallest hyperparameters the search considers: below them a part is absent [rad, m]
+FLOOR = (math.radians(1e-4), 1e-7)
+
+
+@dataclass(frozen=True)
+class RobotErrorModel:
+    """Hyperparameters of the robot's pose error (flange tangent, per axis, 1 sigma)."""
+
+    white_rot: float          # independent part, rotation [rad]
+    white_tra: float          # independent part, translation [m]
+    smooth_rot: float = 0.0   # smooth part, rotation [rad]
+    smooth_tra: float = 0.0   # smooth part, translation [m]
+    length_m: float = 1.0     # correlation length in flange position [m]
+    length_rad: float = 1.0   # correlation length in flange orientation [rad]
+
+    @property
+    def smooth(self) -> bool:
+        return self.smooth_rot > 0 or self.smooth_tra > 0
+
+    @property
+    def total(self) -> tuple[float, float]:
+        """Per-station (marginal) rotation [rad] and translation [m] per axis."""
+        return math.hypot(self.white_rot, self.smooth_rot), math.hypot(self.white_tra, self.smooth_tra)
+
+    def describe(self) -> str:
+        w = f"independent {math.degrees(self.white_rot):.3g} deg / {self.white_tra * 1e3:.3g} mm per axis"
+        if not self.smooth:
+            return w
+        return (f"smooth over poses {math.degrees(self.smooth_rot):.3g} deg / {self.smooth_tra * 1e3:.3g} mm per axis "
+                f"(correlation length {self.length_m * 1e3:.0f} mm, {math.degrees(self.length_rad):.0f} deg) plus {w}")
+
+    def kernel(self, a_T: Array, b_T: Array) -> Array:
+        """(n, m) correlation ``k_ij`` of the smooth part between flange poses ``a_T (n, 4, 4)`` and
+        ``b_T (m, 4, 4)`` (``base_T_flange``)."""
+        return kernel(a_T, b_T, self.length_m, self.length_rad)
+
+    def covariance(self, a_T: Array, b_T: Array | None = None) -> Array:
+        """(6n, 6m) covariance of the pose errors at ``a_T`` and ``b_T`` (``None``: ``a_T`` with
+        itself, the independent part on the diagonal), stacked station by station."""
+        same = b_T is None
+        b_T = a_T if b_T is None else b_T
+        S = np.kron(self.kernel(a_T, b_T), np.diag([self.smooth_rot ** 2] * 3 + [self.smooth_tra ** 2] * 3))
+        if same:
+            S += np.kron(np.eye(len(a_T)), np.diag([self.white_rot ** 2] * 3 + [self.white_tra ** 2] * 3))
+        return S
+
+
+def distances(a_T: Array, b_T: Array) -> tuple[Array, Array]:
+    """(n, m) squared distances between flange poses: positions [m^2], orientations [rad^2]."""
+    a_T, b_T = np.asarray(a_T, float), np.asarray(b_T, float)
+    dt2 = np.sum((a_T[:, None, :3, 3] - b_T[None, :, :3, 3]) ** 2, axis=2)
+    # the angle between two rotations from the trace of Ra^T Rb: cos(theta) = (tr - 1) / 2
+    tr = np.einsum("aji,bji->ab", a_T[:, :3, :3], b_T[:, :3, :3])
+    th2 = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0)) ** 2
+    return dt2, th2
+
+
+def kernel(a_T: Array, b_T: Array, length_m: float, length_rad: float) -> Array:
+    """Squared-exponential correlation over flange position and orientation (module docstring)."""
+    dt2, th2 = distances(a_T, b_T)
+    return np.exp(-0.5 * (dt2 / length_m ** 2 + th2 / length_rad ** 2))
+
+
+def _vector(m: RobotErrorModel) -> Array:
+    return np.log(np.maximum([m.white_rot, m.white_tra, m.smooth_rot, m.smooth_tra, m.length_m, m.length_rad],
+                             FLOOR * 3))
+
+
+def _model(h: Array, smooth: bool) -> RobotErrorModel:
+    e = np.exp(h)
+    if not smooth:
+        return RobotErrorModel(white_rot=float(e[0]), white_tra=float(e[1]))
+    return RobotErrorModel(*[float(v) for v in e])
+
+
+def reml(model: RobotErrorModel, base_T_flange: Array, d: Array, A: Array,
+         dist: tuple[Array, Array] | None = None) -> float:
+    """The restricted negative log-likelihood of the pose errors ``d (n, 6)`` (flange tangent)
+    under ``model``, with the fixed effects' design ``A (6n, p)`` (hand-eye and board);
+    ``dist``: :func:`distances` of the poses, if at hand.
+
+    The covariance is ``kron(k, Ds) + kron(I, Dw)`` with diagonal ``Ds``, ``Dw``: per tangent axis
+    ``a`` the stations' errors have ``Ds_a k + Dw_a I = U diag(Ds_a lambda + Dw_a) U^T`` (``k = U
+    diag(lambda) U^T``), so one eigen-decomposition of the ``n x n`` kernel serves all six axes."""
+    dt2, th2 = dist if dist is not None else distances(base_T_flange, base_T_flange)
+    k = np.exp(-0.5 * (dt2 / model.length_m ** 2 + th2 / model.length_rad ** 2))
+    lam, U = np.linalg.eigh(k)
+    lam = np.maximum(lam, 0.0)
+    n, p = len(k), A.shape[1]
+    d = np.asarray(d, float).reshape(n, 6)
+    A3 = A.reshape(n, 6, p)
+    smooth = np.array([model.smooth_rot ** 2] * 3 + [model.smooth_tra ** 2] * 3)
+    white = np.array([model.white_rot ** 2] * 3 + [model.white_tra ** 2] * 3)
+    var = lam[:, None] * smooth[None] + white[None]            # (n, 6): eigenvalues per axis
+    if np.any(var <= 0):
+        return math.inf
+    dt = U.T @ d                                               # (n, 6)
+    At = np.einsum("ji,jap->iap", U, A3)                       # (n, 6, p)
+    w = 1.0 / var
+    N = np.einsum("iap,ia,iaq->pq", At, w, At)
+    g = np.einsum("iap,ia,ia->p", At, w, dt)
+    try:
+        Lc = np.linalg.cholesky(N)
+    except np.linalg.LinAlgError:
+        return math.inf
+    z = np.linalg.solve(Lc, g)
+    quad = float(np.sum(w * dt * dt) - z @ z)                  # the GLS residual's whitened square
+    logdet_N = 2.0 * float(np.sum(np.log(np.diag(Lc))))
+    return 0.5 * (quad + float(np.sum(np.log(var))) + logdet_N + (6 * n - p) * math.log(2 * math.pi))
+
+
+def _nelder_mead(f, x0: Array, step: float = 0.7, iters: int = 400, tol: float = 1e-6) -> tuple[Array, float]:  # noqa: ANN001
+    """Downhill simplex (Nelder and Mead 1965, doi:10.1093/comjnl/7.4.308) on a few log-parameters."""
+    k = len(x0)
+    pts = [np.asarray(x0, float)] + [np.asarray(x0, float) + step * np.eye(k)[j] for j in range(k)]
+    vals = [f(p) for p in pts]
+    for _ in range(iters):
+        o = np.argsort(vals)
+        pts, vals = [pts[j] for j in o], [vals[j] for j in o]
+        if abs(vals[-1] - vals[0]) < tol and max(np.abs(p - pts[0]).max() for p in pts) < 1e-3:
+            break
+        c = np.mean(pts[:-1], axis=0)
+        xr = c + (c - pts[-1])
+        fr = f(xr)
+        if fr < vals[0]:
+            xe = c + 2.0 * (c - pts[-1])
+            fe = f(xe)
+            pts[-1], vals[-1] = (xe, fe) if fe < fr else (xr, fr)
+        elif fr < vals[-2]:
+            pts[-1], vals[-1] = xr, fr
+        else:
+            xc = c + 0.5 * (pts[-1] - c)
+            fc = f(xc)
+            if fc < vals[-1]:
+                pts[-1], vals[-1] = xc, fc
+            else:
+                pts = [pts[0]] + [pts[0] + 0.5 * (p - pts[0]) for p in pts[1:]]
+                vals = [vals[0]] + [f(p) for p in pts[1:]]
+    j = int(np.argmin(vals))
+    return pts[j], float(vals[j])
+
+
+def fit(base_T_flange: Array, d: Array, A: Array, *, smooth: bool, start: RobotErrorModel | None = None
+        ) -> tuple[RobotErrorModel, float]:
+    """REML estimate of the hyperparameters (``smooth=False``: the independent part only) and its
+    restricted negative log-likelihood."""
+    d = np.asarray(d, float)
+    if start is None:
+        rot = max(float(np.sqrt(np.mean(d[:, :3] ** 2))), FLOOR[0])
+        tra = max(float(np.sqrt(np.mean(d[:, 3:] ** 2))), FLOOR[1])
+        spread = float(np.sqrt(np.mean(np.sum((base_T_flange[:, :3, 3] - base_T_flange[:, :3, 3].mean(0)) ** 2, 1))))
+        start = RobotErrorModel(white_rot=rot / 3, white_tra=tra / 3, smooth_rot=rot, smooth_tra=tra,
+                                length_m=max(spread, 1e-3), length_rad=0.5)
+    h0 = _vector(start)
+    h0 = h0 if smooth else h0[:2]
+    lo = np.log(FLOOR * 3)[:len(h0)]
+    dist = distances(base_T_flange, base_T_flange)
+
+    def f(h: Array) -> float:
+        if np.any(h < lo - 1e-9) or (smooth and np.any(h[4:] > math.log(1e3))):
+            return math.inf
+        return reml(_model(h, smooth), base_T_flange, d, A, dist)
+
+    h, v = _nelder_mead(f, h0)
+    h, v = _nelder_mead(f, h)               # a restart: the simplex can stall on a ridge
+    return _model(h, smooth), v
+
+
+@dataclass(frozen=True)
+class RobotErrorFit:
+    """What a calibration knows of the robot's error at its stations, for predicting elsewhere."""
+
+    model: RobotErrorModel
+    base_T_flange: Array      # (n, 4, 4) the calibration stations' reported poses
+    delta: Array              # (n, 6) their estimated errors (flange tangent, posterior mean)
+    #: (p + 6n) square joint covariance of the calibration's unknowns (joint layout) and ``delta``
+    joint_covariance: Array | None = None
+
+    def predict(self, base_T_flange: Array) -> tuple[Array, Array, Array]:
+        """At new reported poses ``(m, 4, 4)``: the expected error ``(m, 6)`` (flange tangent: the
+        reached pose is ``base_T_flange Exp(delta)``), the gain ``G (6m, 6n)`` with which it follows
+        the stations' errors, and its covariance given them ``(6m, 6m)``."""
+        S = self.model.covariance(self.base_T_flange)
+        k = self.model.covariance(np.asarray(base_T_flange, float), self.base_T_flange)   # (6m, 6n)
+        G = np.linalg.solve(S, k.T).T
+        mean = (G @ self.delta.ravel()).reshape(-1, 6)
+        cond = self.model.covariance(np.asarray(base_T_flange, float)) - G @ k.T
+        return mean, G, 0.5 * (cond + cond.T)
+
+
+__all__ = ["RobotErrorModel", "RobotErrorFit", "fit", "reml", "kernel", "distances"]
