@@ -409,6 +409,16 @@ def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array,
         if b.ds.camera is None or b.ds.camera.lens is None else "lens model: from the dataset")
 
 
+def reached_pose(cal: Calibration, base_T_flange: Array) -> Array:
+    """Where the robot is expected to be when it reports ``base_T_flange`` (4, 4): the reported pose
+    corrected by the smooth robot error the calibration found at its stations (``cal.robot_error``),
+    or the reported pose where it found none."""
+    if cal.robot_error is None:
+        return np.asarray(base_T_flange, dtype=np.float64)
+    delta, _, _ = cal.robot_error.predict(np.asarray(base_T_flange, dtype=np.float64)[None])
+    return base_T_flange @ exp_se3(delta[0])
+
+
 def bound_at(ds: Dataset, m_T_camera: Array, K5: Array, lens_coefficients: Array, w_T_target: Array,
              pixel_sigma: float, params: Params = Params()) -> Array:
     """The Cramer-Rao bound of a board capture at given (true) values: the graph's covariance,

@@ -22,8 +22,9 @@ from numpy.typing import NDArray
 
 from .calibrate import Options, calibrate
 from .camera import project
-from .dataset import Dataset, moving_frame
+from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError, HandEyeError
+from .geometry import adjoint, exp_se3
 from .noise import pose_covariance
 from .projection import CameraModel, board_jacobians, camera_points, jacobians
 from .result import Calibration
@@ -94,6 +95,10 @@ def _predict(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array
     model = _model_of(cal)
     K = _camera_vector(cal, model)
     bTf = st.base_T_flange[None]
+    robot_fit = cal.robot_error
+    if robot_fit is not None:   # the robot errs here as its errors at the calibration's stations say
+        delta, G, S_cond = robot_fit.predict(bTf)
+        bTf = bTf @ exp_se3(delta[0])[None]
     w_T_m = moving_frame(ds.setup, bTf)
     order = tuple(cal.joint_order)
     if cal.w_T_target is not None:
@@ -120,6 +125,14 @@ def _predict(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array
         raise HandEyeError(f"validate: the calibration's parameters {order} are not the model's {names}")
     A = Jt.reshape(-1, len(order))
     C = A @ cal.covariance @ A.T + cal.pixel_sigma ** 2 * np.eye(A.shape[0])
+    if robot_fit is not None:
+        # d uv = J d theta + B_f (G d delta_stations + e): B_f by the flange tangent, e ~ S_cond
+        Bf = B.reshape(-1, 6)
+        if ds.setup is not Setup.EYE_IN_HAND:
+            Bf = Bf @ -adjoint(bTf[0])
+        H = np.hstack([A, Bf @ G])
+        C = H @ robot_fit.joint_covariance @ H.T + Bf @ S_cond @ Bf.T + cal.pixel_sigma ** 2 * np.eye(A.shape[0])
+        return uv_obs, uv_hat, C
     robot = cal.robot_sigma_estimated
     if robot is None and ds.robot_sigma is not None:
         robot = (ds.robot_sigma.rotation_rad, ds.robot_sigma.translation_m)
