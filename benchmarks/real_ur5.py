@@ -14,7 +14,11 @@ Per method (intrinsics and lens from cv2.calibrateCamera on all 20 stations, k3 
   calibrateCamera's intrinsics and lens, RMS of the 2-D residuals;
 - leave-one-out prediction error (px): for each station i, calibrateCamera, PnP and the method
   without station i; station i's corners predicted with the mean board-in-base of the OTHER
-  stations; RMS of the 2-D residuals over all corners of all stations;
+  stations; RMS of the 2-D residuals over all corners of all stations; fg_handeye predicts with
+  its own board estimate at the pose its robot error model expects the robot to reach when it
+  reports station i's pose (``board_calibrate.reached_pose``: the smooth robot error found at the
+  other stations, kriged to station i; the reported pose where none was found), and the figure at
+  the bare reported pose is printed beside it;
 - the difference of the method's flange_T_camera from the author's shipped result (ViSP,
   sample_output/hand2eye_transform.yaml): rotation (deg) and translation (mm).
 
@@ -28,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import struct
+from dataclasses import replace
 import sys
 import tempfile
 import time
@@ -37,6 +42,7 @@ from typing import Callable
 
 import numpy as np
 
+from fg_handeye.board_calibrate import reached_pose
 from fg_handeye.dataset import Dataset
 from fg_handeye.folder_import import import_folder
 from fg_handeye.geometry import make_T, pose_error, quat_xyzw_to_matrix
@@ -47,6 +53,8 @@ from fg_handeye.vision.opencv_handeye import (CameraModel, mean_pose, opencv_met
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / ".." / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
+if not DEFAULT.is_dir():   # a git worktree: /work/wt/NAME
+    DEFAULT = ROOT.parents[1] / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
 AUTHOR = make_T(quat_xyzw_to_matrix([-0.513082, 0.495940, 0.497788, 0.492948]), [0.336266, -0.464124, 0.025891])
 
 Result = tuple[np.ndarray, np.ndarray, CameraModel, np.ndarray]  # m_T_camera, w_T_target, camera, per-station w_T_target
@@ -193,9 +201,16 @@ def run(data: Path) -> int:
         rest = [j for j in every if j != i]
         for solve in SOLVERS:
             for name, (m_T_c, w_T_t, cam_i, w_T_t_rest) in solve(ds, rest).items():
-                # OpenCV: the mean board-in-base of the other stations; fg_handeye: its own board estimate
+                # OpenCV: the mean board-in-base of the other stations; fg_handeye: its own board estimate,
+                # at the pose the robot is expected to reach when it reports station i's pose (its error
+                # model, fitted without station i: the smooth robot error where one was found)
                 board = w_T_t if name.startswith("fg") else mean_pose(w_T_t_rest)
-                uv = predict_corners(ds.stations[i], ds.target, ds.setup, m_T_c, board, cam_i)
+                st = ds.stations[i]
+                if name.startswith("fg"):
+                    uv0 = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
+                    loo.setdefault(name + " (reported pose)", []).append(uv0 - st.corners[:, 1:])
+                    st = replace(st, base_T_flange=reached_pose(FG[name], st.base_T_flange))
+                uv = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
                 loo.setdefault(name, []).append(uv - ds.stations[i].corners[:, 1:])
     print(f"{'method':<12} {'spread deg':>10} {'spread mm':>10} {'reproj px':>10} {'LOO px':>8} "
           f"{'vs author deg':>13} {'vs author mm':>12}")
@@ -205,9 +220,12 @@ def run(data: Path) -> int:
         xi = pose_error(m_T_c, AUTHOR)
         print(f"{name:<12} {rot:>10.3f} {tra:>10.2f} {_rms(reproj):>10.3f} {_rms(loo[name]):>8.3f} "
               f"{np.degrees(np.linalg.norm(xi[:3])):>13.3f} {1e3 * np.linalg.norm(m_T_c[:3, 3] - AUTHOR[:3, 3]):>12.2f}")
-    cal = FG["fg_handeye"] if "fg_handeye" in FG else None
+    print(f"fg_handeye's LOO at the held-out station's reported pose, without its robot error model: "
+          f"{_rms(loo['fg_handeye (reported pose)']):.3f} px")
     full_fg = solve_fg(ds, every)
     cal = FG["fg_handeye"]
+    for note in cal.notes:
+        print(f"  note: {note}")
     solve_fg(ds, every, matlab_prior())
     cal_p = FG["fg+prior"]
     sd = np.sqrt(np.diag(cal.cov_m_T_camera))

@@ -34,7 +34,8 @@ from numpy.typing import NDArray
 
 from . import files
 from .dataset import Dataset, Intrinsics, Setup, Station, moving_frame, save_dataset
-from .geometry import exp_so3, inv_T, make_T, matrix_to_quat_xyzw
+from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
+from .robot_error import RobotErrorModel
 from .simulate import IMAGE_SIZES, random_intrinsics, random_rotation
 from .target import Charuco, Checkerboard, Target
 
@@ -94,6 +95,7 @@ class BoardTruth:
     pixel_sigma: float
     target: Target
     seed: int | None = None
+    robot_delta: Array | None = None   # (n, 6) the robot's pose errors (flange tangent: reached = reported Exp(delta))
 
     def to_document(self, ids: list[str]) -> dict[str, Any]:
         def pose(T: Array) -> dict[str, Any]:
@@ -167,7 +169,8 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
                    n_stations: int | None = None, sigma_px: float | None = None,
                    image_size: tuple[int, int] | None = None, lens: Array | None = None,
                    intrinsics: Intrinsics | None = None, write_pixel_sigma: bool = True,
-                   rng: np.random.Generator | None = None) -> tuple[Dataset, BoardTruth]:
+                   rng: np.random.Generator | None = None, robot_error: RobotErrorModel | None = None
+                   ) -> tuple[Dataset, BoardTruth]:
     """Simulate a board capture (free motions, lens, partial ChArUco views).
 
     Parameters
@@ -185,6 +188,12 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
         Random from ``simulate.IMAGE_SIZES``.
     lens : array, shape (5,), optional
         plumb_bob coefficients (random, see :func:`random_lens`).
+    robot_error : RobotErrorModel, optional
+        The robot's pose error (``robot_error.py``: smooth over poses plus independent): the
+        reported ``base_T_flange[i]`` is the reached one times ``Exp(-delta_i)`` (flange tangent),
+        ``delta`` drawn jointly for all stations (after everything else, so a seed's scene is
+        the same with and without it); ``BoardTruth.robot_delta`` keeps it.  Not written to
+        the dataset (``robot_sigma`` stays unset: the calibration estimates it).
 
     Returns
     -------
@@ -257,11 +266,16 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
         noisy = uv + rng.normal(scale=sigma, size=uv.shape)
         stations.append(Station(id=f"s{i:03d}", base_T_flange=base_T_flange[i], motion="free",
                                 corners=np.column_stack([ids, noisy])))
+    delta = None
+    if robot_error is not None:
+        S = robot_error.covariance(base_T_flange)
+        delta = (np.linalg.cholesky(S + 1e-18 * np.eye(len(S))) @ rng.normal(size=len(S))).reshape(n, 6)
+        stations = [replace(st, base_T_flange=st.base_T_flange @ exp_se3(-delta[i])) for i, st in enumerate(stations)]
     ds = Dataset(setup=setup, image_size=(int(w), int(h)), stations=tuple(stations),
                  pixel_sigma=sigma if write_pixel_sigma else None, target=target)
     truth = BoardTruth(setup=setup, m_T_camera=m_T_camera, w_T_target=w_T_target, intrinsics=intr,
                        distortion=lens, camera_T_target=camera_T_target, corners_true=tuple(truth_corners),
-                       pixel_sigma=sigma, target=target, seed=seed)
+                       pixel_sigma=sigma, target=target, seed=seed, robot_delta=delta)
     return ds, truth
 
 
