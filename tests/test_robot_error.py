@@ -1,0 +1,87 @@
+"""The robot's error smooth over poses (robot_error.py): the restricted likelihood, the
+hyperparameters it finds, and the prediction at poses the calibration did not see."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fg_handeye.dataset import Setup
+from fg_handeye.geometry import exp_so3, make_T
+from fg_handeye.noise import pose_covariance
+from fg_handeye.robot_error import RobotErrorFit, RobotErrorModel, fit, reml
+
+MODEL = RobotErrorModel(white_rot=math.radians(0.01), white_tra=0.1e-3, smooth_rot=math.radians(0.3),
+                        smooth_tra=1.5e-3, length_m=0.25, length_rad=math.radians(60))
+
+
+def _poses(rng: np.random.Generator, n: int) -> np.ndarray:
+    return np.stack([make_T(exp_so3(rng.normal(size=3) * 0.6), rng.uniform(-0.3, 0.3, 3) + [0.6, 0, 0.4])
+                     for _ in range(n)])
+
+
+def _draw(rng: np.random.Generator, model: RobotErrorModel, T: np.ndarray) -> np.ndarray:
+    S = model.covariance(T)
+    return (np.linalg.cholesky(S) @ rng.normal(size=len(S))).reshape(len(T), 6)
+
+
+def test_reml_is_the_dense_restricted_likelihood():
+    rng = np.random.default_rng(1)
+    T = _poses(rng, 9)
+    d = _draw(rng, MODEL, T)
+    A = rng.normal(size=(54, 12))
+    S = MODEL.covariance(T)
+    Si = np.linalg.inv(S)
+    N = A.T @ Si @ A
+    r = d.ravel() - A @ np.linalg.solve(N, A.T @ Si @ d.ravel())
+    dense = 0.5 * (r @ Si @ r + np.linalg.slogdet(S)[1] + np.linalg.slogdet(N)[1] + 42 * math.log(2 * math.pi))
+    assert reml(MODEL, T, d, A) == pytest.approx(dense, rel=1e-10)
+
+
+def test_without_the_smooth_part_it_is_robot_sigma():
+    rng = np.random.default_rng(2)
+    T = _poses(rng, 5)
+    m = RobotErrorModel(white_rot=1e-3, white_tra=2e-4)
+    S = pose_covariance(Setup.EYE_IN_HAND, T, 1e-3, 2e-4)
+    dense = m.covariance(T)
+    for i in range(5):
+        np.testing.assert_allclose(dense[6 * i:6 * i + 6, 6 * i:6 * i + 6], S[i], rtol=1e-12)
+    assert np.count_nonzero(dense - np.kron(np.eye(5), S[0])) == 0
+
+
+def test_predictions_at_held_out_poses_are_within_their_covariance():
+    """Condition on 25 stations' errors, predict 5 others: the prediction errors' NEES (chi2 with
+    6 dof each) averages 6 over 40 draws (3-sigma band 6 +- 3 sqrt(12 / 200) = 6 +- 0.73), and
+    the smooth part makes them smaller than the errors themselves."""
+    rng = np.random.default_rng(3)
+    nees, ratio = [], []
+    for _ in range(40):
+        T = _poses(rng, 30)
+        d = _draw(rng, MODEL, T)
+        f = RobotErrorFit(model=MODEL, base_T_flange=T[:25], delta=d[:25])
+        mean, G, C = f.predict(T[25:])
+        e = (d[25:] - mean).ravel()
+        nees.append(e @ np.linalg.solve(C, e) / 5)
+        ratio.append(np.sum(e ** 2) / np.sum(d[25:] ** 2))
+    assert 5.27 < np.mean(nees) < 6.73, np.mean(nees)
+    assert np.mean(ratio) < 0.7, np.mean(ratio)      # measured 0.54 (1 without the prediction)
+
+
+def test_the_hyperparameters_are_found_and_the_smooth_part_only_where_it_is():
+    """REML on 60 stations: the smooth amplitude within 40 % and the independent part within 30 %
+    (one draw; its spread measured over seeds is about 15 %); on independent noise, the smooth
+    model's likelihood gain stays below the chi-square(4) 1e-3 quantile (18.47)."""
+    rng = np.random.default_rng(4)
+    T = _poses(rng, 60)
+    A = np.zeros((360, 0))
+    d = _draw(rng, MODEL, T)
+    m, _ = fit(T, d, A, smooth=True)
+    assert abs(m.smooth_rot / MODEL.smooth_rot - 1) < 0.4 and abs(m.smooth_tra / MODEL.smooth_tra - 1) < 0.4, m
+    assert abs(m.white_tra / MODEL.white_tra - 1) < 0.3, m
+    white = RobotErrorModel(white_rot=math.radians(0.1), white_tra=0.5e-3)
+    d = _draw(rng, white, T)
+    _, nll_w = fit(T, d, A, smooth=False)
+    _, nll_s = fit(T, d, A, smooth=True)
+    assert 2 * (nll_w - nll_s) < 18.47
