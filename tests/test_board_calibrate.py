@@ -37,7 +37,7 @@ def test_board_error_bars_are_honest_with_the_robots_noise_estimated():
     hand-eye's NEES stays honest; 8 chi2(6) draws have a mean of 6 +- 1.2."""
     rng = np.random.default_rng(0)
     sig = np.r_[[np.radians(0.1)] * 3, [0.5e-3] * 3]
-    nees, rot, tra = [], [], []
+    nees, rot, tra, smooth = [], [], [], []
     for seed in range(8):
         ds, truth = simulate_board(seed=seed, n_stations=20, sigma_px=0.2)
         st = tuple(replace(s, base_T_flange=s.base_T_flange @ exp_se3(rng.normal(0, sig))) for s in ds.stations)
@@ -46,9 +46,39 @@ def test_board_error_bars_are_honest_with_the_robots_noise_estimated():
         nees.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
         rot.append(np.degrees(cal.robot_sigma_estimated[0]))
         tra.append(cal.robot_sigma_estimated[1] * 1e3)
+        smooth.append(cal.robot_error)
         assert abs(cal.pixel_sigma - 0.2) < 0.02
     assert 3.0 < np.mean(nees) < 9.0, nees
     assert 0.08 < np.mean(rot) < 0.12 and 0.4 < np.mean(tra) < 0.6, (rot, tra)   # measured 0.097 / 0.49
+    assert all(r is None for r in smooth)          # independent noise is not called smooth
+
+
+def test_a_smooth_robot_error_is_found_and_its_error_bars_are_honest():
+    """Reported poses off by an error smooth over poses (0.3 deg / 1.5 mm per axis, correlated
+    over 0.25 m and 60 deg; benchmarks/robot_error.py has the NEES over many scenes): the smooth
+    model is chosen, the hand-eye lies within its 99.9 % ellipsoid (chi2(6) 22.5) and a held-out
+    station is predicted far better at the pose the model expects than at the reported one."""
+    import math
+
+    from fg_handeye.board_calibrate import reached_pose
+    from fg_handeye.robot_error import RobotErrorModel
+    from fg_handeye.vision.opencv_handeye import CameraModel, predict_corners
+
+    model = RobotErrorModel(white_rot=math.radians(0.01), white_tra=0.05e-3, smooth_rot=math.radians(0.3),
+                            smooth_tra=1.5e-3, length_m=0.25, length_rad=math.radians(60))
+    ds, truth = simulate_board(seed=5, n_stations=20, sigma_px=0.3, robot_error=model)
+    held = ds.stations[7]
+    cal = calibrate(replace(ds, stations=ds.stations[:7] + ds.stations[8:], pixel_sigma=None))
+    assert cal.robot_error is not None
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5
+    assert abs(cal.pixel_sigma - 0.3) < 0.03
+    cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+    at = {name: predict_corners(replace(held, base_T_flange=T), ds.target, ds.setup, cal.m_T_camera,
+                                cal.w_T_target, cam) - held.corners[:, 1:]
+          for name, T in (("reported", held.base_T_flange), ("expected", reached_pose(cal, held.base_T_flange)))}
+    rms = {k: float(np.sqrt(np.mean(v ** 2))) for k, v in at.items()}
+    assert rms["expected"] < 0.5 * rms["reported"], rms
 
 
 def test_board_calibration_from_the_cli_writes_the_target(tmp_path):
@@ -85,9 +115,12 @@ def test_the_real_capture_calibrates(tmp_path, capsys):
     ds = load_dataset(out)
     cal = calibrate(ds)
     assert cal.n_used == 20
-    # measured: pixel sigma 0.123 px, robot 0.26 deg / 0.43 mm per axis, corners RMS 0.12 px
+    # measured: pixel sigma 0.123 px; the robot's error smooth over poses (likelihood ratio 229 against
+    # independent noise): 0.46 deg / 2.4 mm per axis per station, of which 0.01 deg / 0.18 mm independent
     assert 0.08 < cal.pixel_sigma < 0.2
-    assert 0.1 < np.degrees(cal.robot_sigma_estimated[0]) < 0.5 and 0.1e-3 < cal.robot_sigma_estimated[1] < 1e-3
+    assert cal.robot_error is not None
+    assert 0.25 < np.degrees(cal.robot_sigma_estimated[0]) < 0.8 and 1e-3 < cal.robot_sigma_estimated[1] < 5e-3
+    assert cal.robot_error.model.white_rot < 0.1 * cal.robot_error.model.smooth_rot
     assert cal.lens.coefficients[0] == pytest.approx(-0.28, abs=0.02)       # MATLAB's k1: -0.2818
 
 
