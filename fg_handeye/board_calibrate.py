@@ -166,10 +166,12 @@ def _robot_cov_smooth(b: _Board, model: robot_error.RobotErrorModel) -> Array:
     return Minv @ S @ Minv.T
 
 
-def _pixel_poses(b: _Board, est: BoardEstimate, iterations: int = 6) -> Array:
+def _pixel_poses(b: _Board, est: BoardEstimate, sigma: float, iterations: int = 6) -> tuple[Array, Array]:
     """(n, 4, 4) each station's ``w_T_m`` as its corners alone give it (hand-eye, camera and board
-    at ``est``): Gauss-Newton on the pose only, from the refined (or reported) pose."""
+    at ``est``): Gauss-Newton on the pose only, from the refined (or reported) pose; and (n, 6, 6)
+    its covariance from the corners' pixel noise ``sigma`` (tangent of ``w_T_m``)."""
     poses = np.array(est.w_T_m if est.w_T_m is not None else b.w_T_m, dtype=np.float64)
+    cov = np.empty((len(poses), 6, 6))
     lens = b.model.lens(est.K)
     for i in range(len(poses)):
         for _ in range(iterations):
@@ -181,15 +183,18 @@ def _pixel_poses(b: _Board, est: BoardEstimate, iterations: int = 6) -> Array:
             poses[i] = poses[i] @ exp_se3(step)
             if np.abs(step).max() < 1e-12:
                 break
-    return poses
+        Bf = Bp.reshape(-1, 6)
+        cov[i] = sigma ** 2 * np.linalg.inv(Bf.T @ Bf)
+    return poses, cov
 
 
-def _pose_errors(b: _Board, est: BoardEstimate) -> tuple[Array, Array]:
+def _pose_errors(b: _Board, est: BoardEstimate, sigma: float) -> tuple[Array, Array, Array]:
     """The stations' pose errors as their corners give them, ``d (n, 6)`` (flange tangent:
-    reached = reported ``Exp(d)``), and their design ``A (6n, 12)`` by the hand-eye and the board
+    reached = reported ``Exp(d)``), their design ``A (6n, 12)`` by the hand-eye and the board
     (right tangents): ``w_T_m = w_T_target target_T_camera camera_T_m``, so ``X Exp(xi)`` moves it
-    by ``-Ad(X) xi`` and ``B Exp(beta)`` by ``Ad(w_T_m^-1 B) beta``."""
-    G = _pixel_poses(b, est)
+    by ``-Ad(X) xi`` and ``B Exp(beta)`` by ``Ad(w_T_m^-1 B) beta``; and the covariance (n, 6, 6)
+    with which the corners measure each ``d_i``."""
+    G, P = _pixel_poses(b, est, sigma)
     n = len(G)
     d = np.stack([log_se3(inv_T(b.w_T_m[i]) @ G[i]) for i in range(n)]).ravel()
     A = np.zeros((6 * n, 12))
@@ -197,7 +202,9 @@ def _pose_errors(b: _Board, est: BoardEstimate) -> tuple[Array, Array]:
         A[6 * i:6 * i + 6, :6] = -adjoint(est.m_T_c)
         A[6 * i:6 * i + 6, 6:] = adjoint(inv_T(G[i]) @ est.w_T_t)
     M = _flange_map(b)
-    return (M @ d).reshape(n, 6), M @ A
+    Pf = np.stack([M[6 * i:6 * i + 6, 6 * i:6 * i + 6] @ P[i] @ M[6 * i:6 * i + 6, 6 * i:6 * i + 6].T
+                   for i in range(n)])
+    return (M @ d).reshape(n, 6), M @ A, Pf
 
 
 def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: bool, params: Params,
@@ -207,9 +214,9 @@ def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: b
     the pixel sigma, iterated with the graph; else None.  Returns (model, sigma, the likelihood
     ratio, the pixel redundancy, the estimate)."""
     bTf = b.ds.base_T_flange()[b.idx]
-    d, A = _pose_errors(b, est)
-    _, nll_w = robot_error.fit(bTf, d, A, smooth=False)
-    model, nll_s = robot_error.fit(bTf, d, A, smooth=True)
+    d, A, P = _pose_errors(b, est, sigma)
+    _, nll_w = robot_error.fit(bTf, d, A, smooth=False, noise=P)
+    model, nll_s = robot_error.fit(bTf, d, A, smooth=True, noise=P)
     lr = 2.0 * (nll_w - nll_s)
     if not model.smooth or lr <= chi2_quantile(SMOOTH_TEST_ALPHA, 4):
         return None
@@ -222,8 +229,8 @@ def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: b
         est = replace(ref.estimate, w_T_m=None)
         s_new, _, _, r_pix = _components(b, ref, sigma, 0.0, 0.0, S)
         s_new = s_new if estimate_sigma else sigma
-        d, A = _pose_errors(b, ref.estimate)
-        new, _ = robot_error.fit(bTf, d, A, smooth=True, start=model)
+        d, A, P = _pose_errors(b, ref.estimate, s_new)
+        new, _ = robot_error.fit(bTf, d, A, smooth=True, start=model, noise=P)
         old_h = np.log([model.white_rot, model.white_tra, model.smooth_rot, model.smooth_tra, model.length_m,
                         model.length_rad])
         new_h = np.log([new.white_rot, new.white_tra, new.smooth_rot, new.smooth_tra, new.length_m, new.length_rad])

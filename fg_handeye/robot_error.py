@@ -108,17 +108,51 @@ def _model(h: Array, smooth: bool) -> RobotErrorModel:
     return RobotErrorModel(*[float(v) for v in e])
 
 
+def _block_forward(L: Array, B: Array) -> Array:
+    """``L^-1 B`` for a lower-triangular ``L (6n, 6n)``, by 6 x 6 blocks (LAPACK's solve on a
+    shared machine costs more than this loop)."""
+    n = len(L) // 6
+    Dinv = np.linalg.inv(np.stack([L[6 * i:6 * i + 6, 6 * i:6 * i + 6] for i in range(n)]))
+    Y = np.empty_like(B)
+    for i in range(n):
+        a = 6 * i
+        Y[a:a + 6] = Dinv[i] @ (B[a:a + 6] - L[a:a + 6, :a] @ Y[:a])
+    return Y
+
+
 def reml(model: RobotErrorModel, base_T_flange: Array, d: Array, A: Array,
-         dist: tuple[Array, Array] | None = None) -> float:
+         dist: tuple[Array, Array] | None = None, noise: Array | None = None) -> float:
     """The restricted negative log-likelihood of the pose errors ``d (n, 6)`` (flange tangent)
     under ``model``, with the fixed effects' design ``A (6n, p)`` (hand-eye and board);
-    ``dist``: :func:`distances` of the poses, if at hand.
+    ``dist``: :func:`distances` of the poses, if at hand; ``noise (n, 6, 6)``: the covariance
+    with which each ``d_i`` is measured (its corners' pixel noise), added to the robot's.
 
-    The covariance is ``kron(k, Ds) + kron(I, Dw)`` with diagonal ``Ds``, ``Dw``: per tangent axis
-    ``a`` the stations' errors have ``Ds_a k + Dw_a I = U diag(Ds_a lambda + Dw_a) U^T`` (``k = U
-    diag(lambda) U^T``), so one eigen-decomposition of the ``n x n`` kernel serves all six axes."""
+    Without ``noise`` the covariance is ``kron(k, Ds) + kron(I, Dw)`` with diagonal ``Ds``,
+    ``Dw``: per tangent axis ``a`` the stations' errors have ``Ds_a k + Dw_a I = U diag(Ds_a lambda
+    + Dw_a) U^T`` (``k = U diag(lambda) U^T``): one eigen-decomposition of the ``n x n`` kernel
+    serves all six axes."""
     dt2, th2 = dist if dist is not None else distances(base_T_flange, base_T_flange)
     k = np.exp(-0.5 * (dt2 / model.length_m ** 2 + th2 / model.length_rad ** 2))
+    if noise is not None:
+        n, p = len(k), A.shape[1]
+        S = (np.kron(k, np.diag([model.smooth_rot ** 2] * 3 + [model.smooth_tra ** 2] * 3))
+             + np.kron(np.eye(n), np.diag([model.white_rot ** 2] * 3 + [model.white_tra ** 2] * 3)))
+        for i in range(n):
+            S[6 * i:6 * i + 6, 6 * i:6 * i + 6] += noise[i]
+        try:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            return math.inf
+        Y = _block_forward(L, np.column_stack([np.asarray(d, float).ravel(), A]))
+        y, Aw = Y[:, 0], Y[:, 1:]
+        N = Aw.T @ Aw
+        try:
+            Lc = np.linalg.cholesky(N)
+        except np.linalg.LinAlgError:
+            return math.inf
+        z = np.linalg.solve(Lc, Aw.T @ y)
+        return 0.5 * (float(y @ y - z @ z) + 2.0 * float(np.sum(np.log(np.diag(L))))
+                      + 2.0 * float(np.sum(np.log(np.diag(Lc)))) + (6 * n - p) * math.log(2 * math.pi))
     lam, U = np.linalg.eigh(k)
     lam = np.maximum(lam, 0.0)
     n, p = len(k), A.shape[1]
@@ -175,10 +209,10 @@ def _nelder_mead(f, x0: Array, step: float = 0.7, iters: int = 400, tol: float =
     return pts[j], float(vals[j])
 
 
-def fit(base_T_flange: Array, d: Array, A: Array, *, smooth: bool, start: RobotErrorModel | None = None
-        ) -> tuple[RobotErrorModel, float]:
+def fit(base_T_flange: Array, d: Array, A: Array, *, smooth: bool, start: RobotErrorModel | None = None,
+        noise: Array | None = None) -> tuple[RobotErrorModel, float]:
     """REML estimate of the hyperparameters (``smooth=False``: the independent part only) and its
-    restricted negative log-likelihood."""
+    restricted negative log-likelihood (``noise``: as in :func:`reml`)."""
     d = np.asarray(d, float)
     if start is None:
         rot = max(float(np.sqrt(np.mean(d[:, :3] ** 2))), FLOOR[0])
@@ -194,7 +228,7 @@ def fit(base_T_flange: Array, d: Array, A: Array, *, smooth: bool, start: RobotE
     def f(h: Array) -> float:
         if np.any(h < lo - 1e-9) or (smooth and np.any(h[4:] > math.log(1e3))):
             return math.inf
-        return reml(_model(h, smooth), base_T_flange, d, A, dist)
+        return reml(_model(h, smooth), base_T_flange, d, A, dist, noise)
 
     h, v = _nelder_mead(f, h0)
     h, v = _nelder_mead(f, h)               # a restart: the simplex can stall on a ridge

@@ -269,7 +269,8 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
     delta = None
     if robot_error is not None:
         S = robot_error.covariance(base_T_flange)
-        delta = (np.linalg.cholesky(S + 1e-18 * np.eye(len(S))) @ rng.normal(size=len(S))).reshape(n, 6)
+        lam, U = np.linalg.eigh(S)          # not Cholesky: a long correlation length makes S near singular
+        delta = (U @ (np.sqrt(np.maximum(lam, 0.0)) * rng.normal(size=len(S)))).reshape(n, 6)
         stations = [replace(st, base_T_flange=st.base_T_flange @ exp_se3(-delta[i])) for i, st in enumerate(stations)]
     ds = Dataset(setup=setup, image_size=(int(w), int(h)), stations=tuple(stations),
                  pixel_sigma=sigma if write_pixel_sigma else None, target=target)
