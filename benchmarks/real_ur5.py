@@ -18,7 +18,9 @@ Per method (intrinsics and lens from cv2.calibrateCamera on all 20 stations, k3 
   its own board estimate at the pose its robot error model expects the robot to reach when it
   reports station i's pose (``board_calibrate.reached_pose``: the smooth robot error found at the
   other stations, kriged to station i; the reported pose where none was found), and the figure at
-  the bare reported pose is printed beside it;
+  the bare reported pose is printed beside it; and, to separate the error model from the joint
+  estimate, DANIILIDIS and PARK with the same robot error model fitted to their own pose
+  residuals after the fact (``KRIGED``);
 - the difference of the method's flange_T_camera from the author's shipped result (ViSP,
   sample_output/hand2eye_transform.yaml): rotation (deg) and translation (mm).
 
@@ -106,6 +108,33 @@ def matlab_prior():  # noqa: ANN201
 
 
 SOLVERS: list[Callable[[Dataset, list[int]], dict[str, Result]]] = [solve_fg, solve_opencv]
+
+#: OpenCV methods whose leave-one-out is also measured with the robot error model of
+#: fg_handeye/robot_error.py fitted, after the fact, to their own pose residuals: how much of
+#: fg_handeye's prediction is the error model, how much the joint estimate
+KRIGED = ("DANIILIDIS", "PARK")
+
+
+def kriged_pose(ds: Dataset, rest: list[int], i: int, m_T_camera: np.ndarray, w_T_target: np.ndarray,
+                w_T_target_rest: np.ndarray) -> np.ndarray:
+    """Station i's base_T_flange corrected by the smooth robot error (REML, robot_error.py) of the
+    pose residuals the stations ``rest`` leave with a method's hand-eye and board: station j's
+    flange pose as its own board pose says, ``w_T_target w_T_target_rest[j]^-1 base_T_flange[j]``
+    (eye-in-hand), off the reported one."""
+    from fg_handeye import robot_error
+    from fg_handeye.geometry import adjoint, exp_se3, inv_T, log_se3
+
+    F = np.stack([ds.stations[j].base_T_flange for j in rest])
+    G = w_T_target @ inv_T(w_T_target_rest) @ F
+    d = np.stack([log_se3(inv_T(F[k]) @ G[k]) for k in range(len(rest))])
+    A = np.zeros((6 * len(rest), 12))
+    for k in range(len(rest)):
+        A[6 * k:6 * k + 6, :6] = -adjoint(m_T_camera)
+        A[6 * k:6 * k + 6, 6:] = adjoint(inv_T(G[k]) @ w_T_target)
+    model, _ = robot_error.fit(F, d, A, smooth=True)
+    delta, _, _ = robot_error.RobotErrorFit(model=model, base_T_flange=F, delta=d).predict(
+        ds.stations[i].base_T_flange[None])
+    return ds.stations[i].base_T_flange @ exp_se3(delta[0])
 
 
 # --- the author's MATLAB files (MAT v5, zlib-compressed elements): read here, nowhere else
@@ -212,6 +241,10 @@ def run(data: Path) -> int:
                     st = replace(st, base_T_flange=reached_pose(FG[name], st.base_T_flange))
                 uv = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
                 loo.setdefault(name, []).append(uv - ds.stations[i].corners[:, 1:])
+                if name in KRIGED:   # the same robot error model fitted to OpenCV's pose residuals
+                    st = replace(st, base_T_flange=kriged_pose(ds, rest, i, m_T_c, board, w_T_t_rest))
+                    uv = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
+                    loo.setdefault(name + "+kriged", []).append(uv - ds.stations[i].corners[:, 1:])
     print(f"{'method':<12} {'spread deg':>10} {'spread mm':>10} {'reproj px':>10} {'LOO px':>8} "
           f"{'vs author deg':>13} {'vs author mm':>12}")
     for name, (m_T_c, w_T_t, cam, per_station) in full.items():
@@ -222,6 +255,9 @@ def run(data: Path) -> int:
               f"{np.degrees(np.linalg.norm(xi[:3])):>13.3f} {1e3 * np.linalg.norm(m_T_c[:3, 3] - AUTHOR[:3, 3]):>12.2f}")
     print(f"fg_handeye's LOO at the held-out station's reported pose, without its robot error model: "
           f"{_rms(loo['fg_handeye (reported pose)']):.3f} px")
+    for name in KRIGED:
+        print(f"{name} with fg_handeye's robot error model fitted to its pose residuals (REML, kriged to the "
+              f"held-out pose): LOO {_rms(loo[name + '+kriged']):.3f} px")
     full_fg = solve_fg(ds, every)
     cal = FG["fg_handeye"]
     for note in cal.notes:
