@@ -58,7 +58,11 @@ def run(n_scenes: int, n_validate: int) -> int:
     print(f"{'robot error':<12} {'model':<22} {'smooth chosen':>13} {'NEES':>6} {'band':>13} "
           f"{'rot RMS deg':>11} {'tra RMS mm':>10}")
     for kind in ("smooth", "white"):
+        chosen = -1
         for label, on in (("smooth model on", True), ("independent only", False)):
+            if not on and kind == "white" and chosen == 0:
+                print(f"{kind:<12} {label:<22} (the same calibrations: the smooth model was never chosen)")
+                continue
             bc.MIN_SMOOTH_STATIONS = limit if on else 10 ** 9
             nees, rot, tra, chosen = [], [], [], 0
             for k in range(n_scenes):

@@ -335,7 +335,12 @@ def calibrate_board(ds: Dataset, params: Params = Params()) -> Calibration:
             break
     smooth = None
     if estimate_robot and len(b.idx) >= MIN_SMOOTH_STATIONS:
-        smooth = _smooth_robot(b, est, sigma, estimate_sigma, params, timings)
+        try:
+            smooth = _smooth_robot(b, est, sigma, estimate_sigma, params, timings)
+        except (np.linalg.LinAlgError, DegenerateMotionError) as e:
+            log.warning("the smooth robot error model failed (%s): independent robot noise only", e)
+            notes.append("the smooth robot error model could not be fitted (a singular covariance): the robot's "
+                         "noise is modelled as independent per station")
     robot_fit = None
     if smooth is None:
         ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params)

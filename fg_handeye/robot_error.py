@@ -35,6 +35,10 @@ Array = NDArray[np.float64]
 
 #: the smallest hyperparameters the search considers: below them a part is absent [rad, m]
 FLOOR = (math.radians(1e-4), 1e-7)
+#: the independent part is at least this fraction of the smooth one (per component): it keeps the
+#: joint covariance invertible where the correlation length exceeds the stations' spread (the
+#: kernel matrix then near singular); 0.3 % of a 0.5 deg smooth error is 0.0015 deg
+WHITE_MIN_RATIO = 3e-3
 
 
 @dataclass(frozen=True)
@@ -105,6 +109,8 @@ def _model(h: Array, smooth: bool) -> RobotErrorModel:
     e = np.exp(h)
     if not smooth:
         return RobotErrorModel(white_rot=float(e[0]), white_tra=float(e[1]))
+    e[0] = max(e[0], WHITE_MIN_RATIO * e[2])
+    e[1] = max(e[1], WHITE_MIN_RATIO * e[3])
     return RobotErrorModel(*[float(v) for v in e])
 
 
