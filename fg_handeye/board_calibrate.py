@@ -10,7 +10,12 @@ The noise: the pixel sigma as in the fixed-point pipeline (given and tested, or 
 robot's pose error, where the dataset gives no ``robot_sigma``, estimated from the data with the
 poses as variables: the corners of one image share their station's pose error, pixel noise does
 not, so the two are separable (variance components, Foerstner: each component's residual sum of
-squares over its redundancy, iterated).  Both noise levels are reported.
+squares over its redundancy, iterated).  Both noise levels are reported.  Where the stations'
+pose errors are smooth over poses (a real arm's kinematic errors: nearby stations err alike;
+a restricted likelihood ratio against independent noise, :data:`SMOOTH_TEST_ALPHA`), the robot's
+error is a Gaussian process over flange poses plus an independent part (``robot_error.py``): one
+joint prior on all poses in the graph, and predictions at other poses (:func:`reached_pose`,
+``validate``) follow the stations' errors.
 """
 
 from __future__ import annotations
