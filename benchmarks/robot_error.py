@@ -15,7 +15,7 @@ honest error bars; 3-sigma band over N scenes 6 +- 3 sqrt(12 / N)) and RMS error
 same with the smooth model switched off (independent noise estimated, as before); and on the
 first scenes of each kind, ``fg-handeye validate``'s consistency (5 folds) with and without it.
 
-    python benchmarks/robot_error.py [--scenes 30] [--validate 4]
+    python benchmarks/robot_error.py [--scenes 30] [--validate 4] [--setup eye_to_hand] [--kinds smooth,white]
 """
 
 from __future__ import annotations
@@ -36,6 +36,9 @@ from fg_handeye.simulate_board import simulate_board
 from fg_handeye.validate import validate
 
 
+SETUP = "eye_in_hand"
+
+
 def scene(kind: str, k: int):  # noqa: ANN201
     rng = np.random.default_rng(1000 + k)
     sigma = float(rng.uniform(0.2, 0.5))
@@ -43,21 +46,22 @@ def scene(kind: str, k: int):  # noqa: ANN201
         model = RobotErrorModel(white_rot=math.radians(rng.uniform(0.005, 0.02)), white_tra=rng.uniform(0.02, 0.1) * 1e-3,
                                 smooth_rot=math.radians(rng.uniform(0.1, 0.4)), smooth_tra=rng.uniform(0.5, 2.0) * 1e-3,
                                 length_m=rng.uniform(0.1, 0.4), length_rad=math.radians(rng.uniform(30, 90)))
-        ds, truth = simulate_board(seed=k, n_stations=20, sigma_px=sigma, robot_error=model)
+        ds, truth = simulate_board(setup=SETUP, seed=k, n_stations=20, sigma_px=sigma, robot_error=model)
     else:
-        ds, truth = simulate_board(seed=k, n_stations=20, sigma_px=sigma)
+        ds, truth = simulate_board(setup=SETUP, seed=k, n_stations=20, sigma_px=sigma)
         sig = np.r_[[np.radians(0.1)] * 3, [0.5e-3] * 3]
         ds = replace(ds, stations=tuple(replace(s, base_T_flange=s.base_T_flange @ exp_se3(rng.normal(0, sig)))
                                         for s in ds.stations))
     return replace(ds, pixel_sigma=None), truth
 
 
-def run(n_scenes: int, n_validate: int) -> int:
+def run(n_scenes: int, n_validate: int, kinds: tuple[str, ...] = ("smooth", "white")) -> int:
     t0 = time.perf_counter()
+    print(f"{SETUP}, {n_scenes} scenes per kind")
     limit = bc.MIN_SMOOTH_STATIONS
     print(f"{'robot error':<12} {'model':<22} {'smooth chosen':>13} {'NEES':>6} {'band':>13} "
           f"{'rot RMS deg':>11} {'tra RMS mm':>10}")
-    for kind in ("smooth", "white"):
+    for kind in kinds:
         chosen = -1
         for label, on in (("smooth model on", True), ("independent only", False)):
             if not on and kind == "white" and chosen == 0:
@@ -81,7 +85,7 @@ def run(n_scenes: int, n_validate: int) -> int:
     if n_validate:
         print(f"fg-handeye validate (5 folds) on the first {n_validate} scenes of each kind: consistency (1 is honest) "
               f"and prediction RMS px")
-        for kind in ("smooth", "white"):
+        for kind in kinds:
             for label, on in (("smooth model on", True), ("independent only", False)):
                 bc.MIN_SMOOTH_STATIONS = limit if on else 10 ** 9
                 cons, rms = [], []
@@ -101,8 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenes", type=int, default=30)
     p.add_argument("--validate", type=int, default=4)
+    p.add_argument("--setup", choices=("eye_in_hand", "eye_to_hand"), default="eye_in_hand")
+    p.add_argument("--kinds", default="smooth,white", help="comma-separated: smooth, white")
     a = p.parse_args(argv)
-    return run(a.scenes, a.validate)
+    global SETUP
+    SETUP = a.setup
+    return run(a.scenes, a.validate, tuple(a.kinds.split(",")))
 
 
 if __name__ == "__main__":
