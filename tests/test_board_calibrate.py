@@ -19,6 +19,8 @@ from fg_handeye.simulate_board import simulate_board
 
 ROOT = Path(__file__).resolve().parents[1]
 UR5 = ROOT / ".." / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
+if not UR5.is_dir():   # a git worktree: /work/wt/NAME
+    UR5 = ROOT.parents[1] / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
 
 
 def test_exact_board_data_recover_the_truth(setup):
