@@ -9,6 +9,7 @@ plain least-squares refinement on the inliers, repeated until the inliers are st
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -20,16 +21,17 @@ from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_mo
                           translation_tolerance)
 from .dataset import Dataset, Intrinsics, moving_frame
 from .consistency import explain_misfit
+from .free_start import start_without_translations
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
 from .projection import PINHOLE, CameraModel, camera_model, jacobians, project
 from .camera import undistort_pixels
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .noise import (FIT_TEST_ALPHA, chi2_quantile, prior_information, fit_test, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
+from .noise import (FIT_TEST_ALPHA, chi2_quantile, f_quantile, f_sf, prior_information, fit_test, mixture_log_likelihood, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
                     station_covariance, whiten)
 from .observability import information, least_determined, weak_blocks
 from .result import Calibration, InitialEstimate, StationResult
-from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start, f2_bound,
-                     deleted_residual_inliers)
+from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start,
+                     deleted_residual_inliers, deleted_residual_statistics)
 
 log = logging.getLogger(__name__)
 
@@ -237,21 +239,36 @@ class _Capture:
         uv_hat, _ = project(self.w_T_m, est.m_T_c, est.K, est.w_p, self.model)
         return self.uv - uv_hat
 
+    def _whitened(self, est: Estimate, sigma: float) -> tuple[Array, Array]:
+        J, R = self.linearise(est)
+        return whiten(J, self.commanded_residuals(est), station_covariance(sigma, R, len(self.uv)))
+
     def inlier_test(self, est: Estimate, mask: NDArray[np.bool_], sigma: float,
                     estimated: bool) -> NDArray[np.bool_]:
         """Deleted-residual outlier test of every used station at a fit on ``mask``, whitened by
         each station's covariance (pixel noise ``sigma`` plus the robot's pose noise)."""
-        J, R = self.linearise(est)
-        C = station_covariance(sigma, R, len(self.uv))
-        Jw, rw = whiten(J, self.commanded_residuals(est), C)
+        Jw, rw = self._whitened(est, sigma)
         return deleted_residual_inliers(Jw, rw, mask, len(self.free), None if estimated else 1.0,
                                         self.prior_info())
+
+    def deleted_statistics(self, est: Estimate, mask: NDArray[np.bool_], sigma: float) -> Array:
+        """(n,) the whitened squared deleted residual of every used station at a fit on ``mask``."""
+        Jw, rw = self._whitened(est, sigma)
+        return deleted_residual_statistics(Jw, rw, mask, self.prior_info())
 
     def whitened_sq(self, est: Estimate, sigma: float) -> Array:
         """(n,) ``e_i^T C_i^{-1} e_i`` of the commanded residuals (chi-square, 2 dof, for an inlier)."""
         e = self.commanded_residuals(est)
         C = station_covariance(sigma, self.pose_noise(est), len(e))
         return np.einsum("na,nab,nb->n", e, np.linalg.inv(C), e)
+
+    def log_likelihood(self, est: Estimate, mask: NDArray[np.bool_], sigma: float) -> float:
+        """How well a fit on ``mask`` explains every used station, its outliers included
+        (:func:`noise.mixture_log_likelihood` at the commanded poses, pixel noise ``sigma`` plus
+        the robot's): the robust rounds' choice between consensus hypotheses."""
+        e = self.commanded_residuals(est)
+        return mixture_log_likelihood(e, station_covariance(sigma, self.pose_noise(est), len(e)), mask,
+                                      self.ds.image_size)
 
     def scale(self, est: Estimate, mask: NDArray[np.bool_]) -> float:
         """A robust pixel sigma from the commanded residuals of ``mask`` at a fit on (about) it."""
@@ -284,9 +301,9 @@ class _Capture:
         return self.residual_dof(mask) + (0 if pi is None else int(np.count_nonzero(np.diag(pi))))
 
     def dof(self, mask: NDArray[np.bool_]) -> int:
-        """:meth:`residual_dof`, checked where the pixel noise must be estimated from it."""
+        """:meth:`fit_dof`, checked where the pixel noise must be estimated from it."""
         n = int(mask.sum())
-        nu = self.residual_dof(mask)
+        nu = self.fit_dof(mask)     # a camera prior's rows count: they free pixel redundancy
         if nu <= 2 and self.ds.pixel_sigma is None:
             raise DegenerateMotionError(
                 f"{self.ds.name}: {n} stations leave {nu} degrees of freedom, too few to estimate the "
@@ -410,8 +427,8 @@ def _polisher(cap: _Capture, options: Options):  # noqa: ANN202
 
 
 def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: Array, nu: int,
-                      options: Options, timings: dict[str, float]) -> tuple[tuple[int, float], NDArray[np.bool_], _Final, ClosedForm]:
-    """One consensus hypothesis through the robust refinement; returns (score, inliers, final, start)."""
+                      options: Options, timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final, ClosedForm]:
+    """One consensus hypothesis through the robust refinement; returns (inliers, final, start)."""
     ds = cap.ds
     n = len(cap.uv)
     front = cand.depths_m > 0
@@ -420,6 +437,11 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
     own[:5] = cand.intrinsics.vector()     # the hypothesis with its own intrinsics
     r0 = cap.residuals(replace(est, K=own), front)
     mask = front & (np.linalg.norm(r0, axis=1) < threshold_px)
+    if cap.residual_dof(mask) < 1 and cap.estimate_lens:
+        # a strong lens that the pinhole start does not know puts most stations beyond the
+        # threshold, too few to fit the lens on: every station in front starts it instead (the
+        # robust loss and the rounds below then judge them)
+        mask = front.copy()
     _check_enough(cap, mask)
     if n <= LARGE_CAPTURE:
         # least squares on the consensus set: a start close enough for the robust loss (a large
@@ -437,6 +459,25 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
     # the rejection's sigma: the stated one unless the residuals are significantly larger (a too
     # small stated sigma must not turn good stations into outliers)
     mask = (cap.whitened_sq(est, cap.rejection_sigma(est, front)) <= CHI2_2DOF_BOUND) & front
+    mask, fin = _rounds(cap, mask, est, front, options, timings)
+    if fin.estimated and n <= LARGE_CAPTURE:
+        dropped = _masked_outliers(cap, mask, fin, options, timings)
+        if dropped is not None:
+            mask, fin = _rounds(cap, dropped, replace(fin.ref.estimate, w_T_m=None), front, options, timings)
+    cal = _assemble(cap, cand, fin, mask, [], timings)
+    undetermined = [d for d in weak_blocks(cal, ds.image_size) if d.undetermined]
+    if undetermined:
+        d = undetermined[0]
+        raise DegenerateMotionError(f"{ds.name}: the inliers of this start do not determine {d.description} "
+                                    f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
+    return mask, fin, cand
+
+
+def _rounds(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, front: NDArray[np.bool_], options: Options,
+            timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final]:
+    """Least squares on ``mask`` and the deleted-residual test of every station, until the inliers
+    are stable (or cycle: the last fit is kept)."""
+    ds = cap.ds
     seen: set[bytes] = set()
     for _ in range(MAX_REJECTION_ROUNDS):
         _check_enough(cap, mask)
@@ -447,17 +488,86 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: 
             new_mask = cap.inlier_test(fin.ref.estimate, mask, fin.sigma, True) & front
         else:
             new_mask = cap.inlier_test(fin.ref.estimate, mask, cap.rejection_sigma(fin.ref.estimate, mask), False) & front
-        if new_mask.tobytes() in seen:   # stable (or cycling: keep the last fit)
+        if new_mask.tobytes() in seen:
             break
         mask = new_mask
-    chi2 = float(np.sum(fin.ref.residuals_px**2) / fin.sigma**2)
-    cal = _assemble(cap, cand, fin, mask, [], timings)
-    undetermined = [d for d in weak_blocks(cal, ds.image_size) if d.undetermined]
-    if undetermined:
-        d = undetermined[0]
-        raise DegenerateMotionError(f"{ds.name}: the inliers of this start do not determine {d.description} "
-                                    f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
-    return (int(mask.sum()), -chi2), mask, fin, cand
+    return mask, fin
+
+
+#: the search for outliers that hide each other drops at most this many stations
+MAX_MASKED_OUTLIERS = 8
+
+
+def _masked_outliers(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
+                     timings: dict[str, float]) -> NDArray[np.bool_] | None:
+    r"""Outliers that hide each other where the pixel sigma is estimated (masking): each inflates
+    the sigma, and the deleted residual, that the test of the others uses, so one at a time none
+    is rejected.
+
+    A backward search: drop the inlier with the largest deleted residual, refit, repeat (up to
+    :data:`SUSPICIOUS_REJECTED` of the stations and :data:`MAX_MASKED_OUTLIERS`, while
+    :data:`MIN_DOF_FOR_REJECTION` degrees of freedom remain).  The ``k`` stations dropped after
+    step ``k`` are tested together as a mean shift (the outlier model with ``2 k`` extra
+    parameters): ``F = ((RSS_0 - RSS_k) / 2k) / (RSS_k / nu_k) ~ F(2k, nu_k)`` for good stations,
+    ``RSS`` the pixel residuals' sum of squares and ``nu_k`` their redundancy.  Its p-value is
+    Bonferroni-corrected for the ``C(n, k)`` sets of ``k`` stations the search could have
+    dropped (at ``k = 1`` the per-station test's :data:`REJECT_PROBABILITY`), and the most
+    significant ``k`` below that level is returned (``None``: no set of stations is an outlier).
+    The caller's rounds then test every station again, so a good station dropped on the way
+    comes back.
+    """
+    n = int(mask.sum())
+    steps = min(MAX_MASKED_OUTLIERS, int(SUSPICIOUS_REJECTED * n))
+    rss0 = float(np.sum(fin.ref.residuals_px**2))
+    cur, cur_fin = mask.copy(), fin
+    best, best_p = None, REJECT_PROBABILITY
+    for k in range(1, steps + 1):
+        stat = cap.deleted_statistics(cur_fin.ref.estimate, cur, cur_fin.sigma)
+        nxt = cur.copy()
+        nxt[int(np.argmax(np.where(cur, stat, -np.inf)))] = False
+        if cap.residual_dof(nxt) < MIN_DOF_FOR_REJECTION:
+            break
+        try:
+            f = _least_squares(cap, nxt, replace(cur_fin.ref.estimate, w_T_m=None), options, timings)
+        except HandEyeError:
+            break
+        rss = float(np.sum(f.ref.residuals_px**2))
+        nu = cap.pixel_redundancy(f.ref.estimate, nxt, f.sigma)
+        F = ((rss0 - rss) / (2 * k)) / max(rss / nu, 1e-300)
+        p = f_sf(F, 2 * k, nu) * math.comb(n, k) / n
+        if p < best_p:
+            best, best_p = nxt, p
+        cur, cur_fin = nxt, f
+    return best
+
+
+def _understated(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
+                 timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final]:
+    """Stations rejected at a stated pixel_sigma that may be too small: the stated sigma can fit the
+    stations it kept (their chi-square passes) only because it rejected the others.  Where every
+    station fits together at the sigma the residuals give (the test of fit on all of them says
+    ``pixel_sigma`` is too small) and none of them is an outlier at that sigma (the deleted-residual
+    test and the search for masked outliers), the rejections were the too-small sigma's doing:
+    every station is kept and the residuals' sigma used, and the result says so."""
+    est = replace(fin.ref.estimate, w_T_m=None)
+    _, z = project(cap.w_T_m, est.m_T_c, est.K, est.w_p, cap.model)
+    front = z > 0
+    if not front.all():
+        return mask, fin
+    try:
+        alt = _least_squares(cap, front, est, options, timings)
+    except HandEyeError:
+        return mask, fin
+    if not alt.estimated or alt.sigma <= cap.ds.pixel_sigma:
+        return mask, fin
+    if not cap.inlier_test(alt.ref.estimate, front, alt.sigma, True).all():
+        return mask, fin
+    if _masked_outliers(cap, front, alt, options, timings) is not None:
+        return mask, fin
+    kept = [cap.ids[i] for i in np.flatnonzero(~mask)]
+    note = (f"{alt.note}; at the stated pixel_sigma {_list(kept)} would be outlier(s), at "
+            f"{alt.sigma:.3g} px none is: kept")
+    return front, replace(alt, note=note)
 
 
 def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):  # noqa: ANN001, ANN202
@@ -555,7 +665,7 @@ def _calibrate_board(ds: Dataset, options: Options) -> Calibration:
         summary = getattr(report, "summary", None)
         if callable(summary):
             notes.append(str(summary()))
-    cal = calibrate_board(ds, options.lm)
+    cal = calibrate_board(ds, options.lm, robust=options.robust)
     notes += list(cal.notes)
     for n in notes:
         log.warning("%s", n)
@@ -616,10 +726,16 @@ def _start(cap: _Capture, options: Options) -> _Start:
     motions = classify_motions(cap.w_T_m[:, :3, :3], [ds.stations[i].motion for i in cap.index], cap.ids,
                                tol_rad=tol)
     notes.extend(motions.notes)
-    check_motions(cap.w_T_m, motions)
-    notes.extend(_motion_notes(motions, cap.ids))
     sigma_hint = ds.pixel_sigma if ds.pixel_sigma is not None else 1.0
     threshold = max(START_THRESHOLD_PX, START_THRESHOLD_SIGMAS * sigma_hint)
+    try:
+        check_motions(cap.w_T_m, motions)
+    except DegenerateMotionError as why:   # not the seed's protocol: free motions with a known camera
+        free = start_without_translations(ds, cap.w_T_m, cap.uv_start, motions, len(cap.free), threshold, why)
+        timings["closed_form"] = time.perf_counter() - t0
+        return _Start(motions=motions, cf=free.consensus.start, cons=free.consensus if options.robust else None,
+                      share=free.share, threshold=threshold, notes=(*notes, free.note), timings=timings)
+    notes.extend(_motion_notes(motions, cap.ids))
     cons, share = None, 1.0
     used = np.zeros(len(ds.stations), dtype=bool)
     used[cap.index] = True
@@ -666,8 +782,10 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
         # from each of the best few consensus hypotheses (one on large captures, whose closed
         # form is accurate): least squares on its consensus set, a Cauchy-loss refinement over
         # every station, chi-square rejection and least squares until the inliers are stable;
-        # keep the candidate with the most inliers (then the lowest chi-square)
-        best = None
+        # keep the candidate that explains every station best (inliers Gaussian at the sigma of its
+        # fit, outliers anywhere in the image): "most inliers" would prefer a hypothesis that keeps
+        # its outliers by estimating a sigma large enough for them
+        results = []
         failure: HandEyeError | None = None
         for cand in cons.starts[:None if n <= LARGE_CAPTURE else 1]:
             try:
@@ -675,14 +793,19 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
             except HandEyeError as e:
                 failure = failure or e
                 continue
-            if best is None or got[0] > best[0]:
-                best = got
+            results.append(got)
+        # the hypotheses ranked at one pixel sigma (the smallest any of them found): a sigma of
+        # each one's own would favour the one that keeps its outliers and inflates its sigma
+        sigma_c = min((r[1].sigma for r in results), default=1.0)
+        best = max(results, key=lambda r: cap.log_likelihood(r[1].ref.estimate, r[0], sigma_c), default=None)
         if best is None:
             raise DegenerateMotionError(
                 f"{ds.name}: no subset of the {n} stations explains the others ({nu} degrees of freedom): "
                 f"too little redundancy to tell outliers from good stations, or inconsistent data "
                 f"(last problem: {failure}); add stations, or use --no-robust to use every station") from failure
-        _, mask, fin, cf = best
+        mask, fin, cf = best
+        if ds.pixel_sigma is not None and not fin.estimated and not mask.all():
+            mask, fin = _understated(cap, mask, fin, options, timings)
         # the result's "initial" is the plain closed form on the final inliers (the consensus
         # hypothesis may have been polished by least squares on its subset)
         refs = [i for i in np.flatnonzero(mask & motions.is_translation)]
@@ -713,75 +836,114 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
     return _assemble(cap, cf, fin, mask, notes, timings)
 
 
+#: the lens ``--distortion auto`` fits where the pinhole's residuals show one: OpenCV's default
+#: terms without k3 (radial k1 k2, tangential p1 p2).  All four are estimated: a term left out
+#: because it is not significant (a decentring of a few 1e-4, which the principal point and the
+#: hand-eye rotation nearly absorb) still biases the hand-eye by more than its error bars.
+AUTO_LENS = ("k1", "k2", "p1", "p2")
+#: the score tests at the pinhole fit, each at half of :data:`LENS_TEST_ALPHA` (Bonferroni)
+AUTO_LENS_TESTS = (("k1", "k2"), AUTO_LENS)
+
+
 def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration, str]:
-    """``--distortion auto`` where the dataset gives no lens: fit the pinhole; where a radial lens
-    (k1, k2) explains its inliers' residuals significantly better (a score test, chi-square with 2
-    dof at :data:`LENS_TEST_ALPHA`), fit the lens and keep the coefficients the capture determines
-    (k2 dropped where its Wald statistic is not significant)."""
+    """``--distortion auto`` where the dataset gives no lens: fit the pinhole, and fit the lens
+    :data:`AUTO_LENS` where its residuals show one: a score test at the pinhole fit of the radial
+    terms (2 dof) or of all four (4 dof) is significant (each at half of
+    :data:`LENS_TEST_ALPHA`).  Where the pinhole fit rejected stations (a strong lens makes the
+    image's border look like outliers), the lens is fitted too, and where it keeps stations the
+    pinhole rejected, the same tests run at a pinhole fit on the lens fit's inliers: the same
+    stations for both models, so a lens is not chosen for explaining one false alarm a little
+    better, nor missed because its evidence was rejected."""
+    lens_cap = cap.with_model(camera_model("plumb_bob"), AUTO_LENS)
+    names = " ".join(AUTO_LENS)
     try:
-        pinhole = _solve(cap, st, options)
+        pinhole: Calibration | None = _solve(cap, st, options)
     except (DegenerateMotionError, OptimizationError) as e:  # a strongly distorted capture may not fit a pinhole
         pinhole, why = None, f"the pinhole fit failed ({e})"
     if pinhole is not None:
-        score, bound = _lens_score(cap, pinhole)
-        if score <= bound:
-            return pinhole, (f"lens model: pinhole (--distortion auto: a radial lens k1 k2 does not explain the "
-                             f"residuals significantly better: score statistic {score:.3g} <= {bound:.3g}, "
-                             f"its bound at {LENS_TEST_ALPHA:g})")
-        why = f"score statistic {score:.4g} > {bound:.3g}, its bound at {LENS_TEST_ALPHA:g}"
-    lens_cap = cap.with_model(camera_model("plumb_bob"), ("k1", "k2"))
-    cal = _solve(lens_cap, st, options)
-    j = lens_cap.layout.index("k2")
-    k2, var = cal.lens.coefficients[1], cal.covariance[j, j]
-    wald = k2**2 / var if var > 0 else np.inf
-    wald_bound = chi2_quantile(LENS_TEST_ALPHA, 1)
-    if wald <= wald_bound:
-        k1_cap = cap.with_model(camera_model("plumb_bob"), ("k1",))
-        cal = _solve(k1_cap, st, options)
-        return cal, (f"lens model: plumb_bob, estimating k1 (--distortion auto: a radial lens explains the residuals "
-                     f"significantly better than a pinhole: {why}; k2 is not determined: Wald statistic "
-                     f"{wald:.3g} <= {wald_bound:.3g})")
-    return cal, (f"lens model: plumb_bob, estimating k1 k2 (--distortion auto: a radial lens explains the residuals "
-                 f"significantly better than a pinhole: {why}; k2 Wald statistic {wald:.3g} > {wald_bound:.3g})")
+        significant, said = _lens_tests(cap, pinhole)
+        rejected = [s.id for s in pinhole.stations if s.outlier]
+        if significant:
+            why = f"a lens explains the residuals significantly better than a pinhole, at {LENS_TEST_ALPHA:g}: {said}"
+        elif not rejected:
+            return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
+                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said})")
+        else:
+            cal = _solve(lens_cap, st, options)
+            keep = np.array([s.used for s in cal.stations])[cap.index]
+            was = np.array([s.used for s in pinhole.stations])[cap.index]
+            back = [cap.ids[i] for i in np.flatnonzero(keep & ~was)]
+            if back:
+                timings: dict[str, float] = {}
+                start = Estimate(m_T_c=pinhole.m_T_camera, K=cap.start_camera(pinhole.intrinsics.vector()),
+                                 w_p=pinhole.w_p_point)
+                try:
+                    fin = _least_squares(cap, keep, start, options, timings)
+                    same = _assemble(cap, st.cf, fin, keep, [], timings)
+                    significant, said2 = _lens_tests(cap, same)
+                except HandEyeError:
+                    significant, said2 = True, "the pinhole cannot fit them"
+                if significant:
+                    return cal, (f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit "
+                                 f"rejected {len(rejected)} station(s); a lens fit keeps {_list(back)}, and on the "
+                                 f"stations it keeps a lens explains the residuals significantly better, at "
+                                 f"{LENS_TEST_ALPHA:g}: {said2})")
+            return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
+                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said}; nor the {len(rejected)} "
+                             f"station(s) the pinhole rejected)")
+    return _solve(lens_cap, st, options), f"lens model: plumb_bob, estimating {names} (--distortion auto: {why})"
 
 
-def _lens_score(cap: _Capture, pinhole: Calibration) -> tuple[float, float]:
-    """Score (Lagrange multiplier) statistic of adding k1, k2 at the pinhole fit, and its bound.
+def _lens_tests(cap: _Capture, pinhole: Calibration) -> tuple[bool, str]:
+    """The score tests of :data:`AUTO_LENS_TESTS` at a pinhole fit: (any significant, what they said)."""
+    tests = []
+    for group in AUTO_LENS_TESTS:
+        score, bound = _lens_score(cap, pinhole, group, LENS_TEST_ALPHA / len(AUTO_LENS_TESTS))
+        tests.append((group, score, bound))
+    said = "; ".join(f"{' '.join(g)}: score statistic {sc:.3g} {'>' if sc > b else '<='} {b:.3g}" for g, sc, b in tests)
+    return any(sc > b for _, sc, b in tests), said
 
-    At the pinhole optimum on its inliers, with the residuals and Jacobians whitened by each
+
+def _lens_score(cap: _Capture, fit: Calibration, group: tuple[str, ...], alpha: float = LENS_TEST_ALPHA
+                ) -> tuple[float, float]:
+    """Score (Lagrange multiplier) statistic of adding the lens terms ``group`` at ``fit`` (a
+    pinhole fit of ``cap``), and its bound at ``alpha``.
+
+    At the fit's optimum on its inliers, with the residuals and Jacobians whitened by each
     station's covariance (pixel sigma of the fit, robot noise): ``S = g_k^T [N^-1]_kk g_k`` with
-    ``g = A^T r`` and ``N = A^T A`` (+ priors) over the pinhole's free parameters and k1, k2;
-    chi-square with 2 dof where no lens is there.  Where the pixel sigma was estimated from the
-    pinhole's residuals (which hold the lens' misfit too), ``S`` is measured against the
-    variance the residuals keep with the lens, ``(RSS0 - S) / (nu0 - 2)`` (2 F(2, nu0 - 2), for
-    which chi-square 2 is the large-sample bound)."""
+    ``g = A^T r`` and ``N = A^T A`` (+ priors) over the fit's free parameters and ``group``;
+    chi-square with ``len(group)`` dof where the terms are not there.  Where the pixel sigma was
+    estimated from the fit's residuals (which hold the terms' misfit too), ``S`` is measured
+    against the variance the residuals keep with them, ``(RSS0 - S) / (nu0 - k)`` (k F(k, nu0 - k),
+    for which chi-square k is the large-sample bound)."""
     model = camera_model("plumb_bob")
-    lens_cap = cap.with_model(model, ("k1", "k2"))
-    mask = np.array([s.used for s in pinhole.stations])[cap.index]
-    K = model.vector(pinhole.intrinsics.vector(), None)
-    est = Estimate(m_T_c=pinhole.m_T_camera, K=K, w_p=pinhole.w_p_point)
-    J, R = lens_cap.linearise(est)
-    C = station_covariance(pinhole.pixel_sigma, R, len(cap.uv))
-    Jw, rw = whiten(J[mask], lens_cap.commanded_residuals(est)[mask], C[mask])
+    test_cap = cap.with_model(model, group)
+    mask = np.array([s.used for s in fit.stations])[cap.index]
+    K = model.vector(fit.intrinsics.vector(), fit.lens)
+    est = Estimate(m_T_c=fit.m_T_camera, K=K, w_p=fit.w_p_point)
+    J, R = test_cap.linearise(est)
+    C = station_covariance(fit.pixel_sigma, R, len(cap.uv))
+    Jw, rw = whiten(J[mask], test_cap.commanded_residuals(est)[mask], C[mask])
     A = Jw.reshape(-1, Jw.shape[2])
     N = A.T @ A
-    pi = lens_cap.prior_info()
+    pi = test_cap.prior_info()
     if pi is not None:
         N = N + pi
     g = A.T @ rw.ravel()
-    free = list(lens_cap.free)
-    k = [free.index(lens_cap.layout.index(name)) for name in ("k1", "k2")]
+    free = list(test_cap.free)
+    k = [free.index(test_cap.layout.index(name)) for name in group]
     Ninv = np.linalg.pinv(N)
     score = float(g[k] @ Ninv[np.ix_(k, k)] @ g[k])
-    if pinhole.pixel_sigma_estimated:
-        # the pinhole's sigma includes what the lens would explain: measure the score against
-        # the residual variance left with the lens (to first order: RSS1 = RSS0 - S sigma0^2);
-        # the statistic is then 2 F(2, nu0 - 2), whose bound is F's, not chi-square's
-        rss0, dof0 = max(float(np.sum(rw**2)), 1e-300), max(cap.residual_dof(mask), 3)
+    if fit.pixel_sigma_estimated:
+        # the fit's sigma includes what the terms would explain: measure the score against the
+        # residual variance left with them (to first order: RSS1 = RSS0 - S sigma0^2); the
+        # statistic is then k F(k, nu0 - k), whose bound is F's, not chi-square's
+        q = len(group)
+        rss0, dof0 = max(float(np.sum(rw**2)), 1e-300), max(cap.residual_dof(mask), q + 1)
         rss1 = max(rss0 - score, 1e-12 * rss0)
-        score = score / (rss1 / (dof0 - 2))
-        return score, 2.0 * f2_bound(dof0 - 2, LENS_TEST_ALPHA)
-    return score, chi2_quantile(LENS_TEST_ALPHA, 2)
+        score = score / (rss1 / (dof0 - q))
+        return score, q * f_quantile(alpha, q, dof0 - q)
+    return score, chi2_quantile(alpha, len(group))
 
 
 def _motion_notes(motions: Motions, ids: list[str]) -> list[str]:

@@ -50,11 +50,10 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         ds = with_camera_info(ds, args.camera_info)
     if args.translation_tol_deg is not None and not args.translation_tol_deg > 0:
         raise InvalidInputError(f"--translation-tol-deg: expected a positive angle, got {args.translation_tol_deg:g}")
-    if ds.marker is None and any(s.image is not None and s.uv_px is None for s in ds.stations):
-        # a board dataset (issue 10): calibrate.detect_dataset knows markers only
-        raise HandEyeError(f"{path}: calibration from a board target is not implemented yet (its stations "
-                           f"give board images, no marker section); 'fg-handeye opencv {path}' runs "
-                           f"OpenCV's methods on it")
+    board = getattr(ds.target, "type", None) in ("checkerboard", "charuco")
+    if ds.marker is None and not board and any(s.image is not None and s.uv_px is None for s in ds.stations):
+        raise InvalidInputError(f"{path}: its stations give images but the dataset has neither a marker section "
+                                f"(a fixed point) nor a checkerboard or charuco target: say what to find in them")
     cal = calibrate(ds, Options(robust=not args.no_robust, workers=args.workers,
                                 progress=_progress(args), translation_tol_deg=args.translation_tol_deg,
                                 distortion=args.distortion))
@@ -150,11 +149,15 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     lens = _distortion_arg(args.distortion)
     if lens is None and args.distortion_in_file != "none":
         raise InvalidInputError(f"--distortion-in-file {args.distortion_in_file}: needs --distortion MODEL:c1,c2,...")
+    if lens is not None and args.camera_in_file != "none":
+        raise InvalidInputError(f"--camera-in-file {args.camera_in_file}: with --distortion, --distortion-in-file "
+                                f"says what the dataset gives of the camera")
     ds, truth = simulate(setup=args.setup, seed=args.seed, n_translations=args.translations,
                          n_rotations=args.rotations, sigma_px=args.sigma, image_size=(w, h),
                          length_unit=args.unit, shuffle=args.shuffle, hints=not args.no_hints,
                          write_pixel_sigma=not args.no_pixel_sigma, distance_m=args.distance,
-                         lens=lens, lens_in_file=args.distortion_in_file)
+                         lens=lens, lens_in_file=args.distortion_in_file, motion=args.motion,
+                         camera_in_file=args.camera_in_file)
     name = "dataset.json" if args.json else "dataset.yaml"
     images = None
     if args.images:
@@ -540,6 +543,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--distortion-in-file", choices=["none", "fixed", "prior"], default="none",
                    help="what the dataset says of the lens: none (default: to be estimated), fixed (the true "
                         "camera and lens, held fixed), prior (a camera with sigma, drawn about the truth)")
+    s.add_argument("--motion", choices=["seed", "free"], default="seed",
+                   help="seed (default: pure translations, then rotations) or free (every one of the 1 + "
+                        "translations + rotations stations a free motion: give the camera to calibrate it)")
+    s.add_argument("--camera-in-file", choices=["none", "fixed", "prior"], default="none",
+                   help="without --distortion: what the dataset says of the intrinsics: none (default), fixed "
+                        "(the true camera, held fixed), prior (a camera with sigma, drawn about the truth)")
     s.set_defaults(func=_cmd_simulate)
 
     b = sub.add_parser("import-bag", help="a ROS 1 .bag or ROS 2 bag folder to a dataset folder (dataset.yaml + images/)")

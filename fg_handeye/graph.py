@@ -347,6 +347,10 @@ class BoardProblem:
     camera_prior_sigma: Array | None = None
     camera_model: CameraModel = PINHOLE
     robust_k: float | None = None
+    #: Cauchy loss of this width (in sigmas of the 6-D whitened residual) on each station's pose
+    #: prior: a station whose commanded pose is grossly wrong then moves to its corners without
+    #: pulling the others (the robust rounds of a board calibration); None = least squares
+    robust_pose_k: float | None = None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -461,6 +465,9 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
             graph.add(factor(uv[k], pix, kx, KEY_T, _key_p(cid), KEY_K))
         if problem.cov_w_T_m is None or problem.cov_w_T_m.ndim == 3:
             noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
+            if problem.cov_w_T_m is not None and problem.robust_pose_k is not None:
+                noise = gtsam.noiseModel.Robust.Create(
+                    gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust_pose_k), noise)
             graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
         values.insert(kx, gtsam.Pose3(start_poses[i]))
     if problem.cov_w_T_m is not None and problem.cov_w_T_m.ndim == 2:

@@ -68,6 +68,23 @@ def station_covariance(sigma_px: float, R: Array | None, n: int) -> Array:
     return C
 
 
+def mixture_log_likelihood(e: Array, C: Array, inliers: NDArray[np.bool_], image_size: tuple[int, int]) -> float:
+    """Log-likelihood of every station's residual under "inlier or outlier": an inlier's residual
+    ``e_i`` (px) is Gaussian with covariance ``C_i`` (px^2), an outlier's pixel is anywhere in the
+    image (uniform over ``width x height``).
+
+    It ranks hypotheses that split the same stations differently, also where the pixel sigma is
+    estimated from each hypothesis' own inliers: keeping an outlier among the inliers costs the
+    inflated ``log det C`` of every station, rejecting a good one costs the outlier's
+    ``log(width height)`` (a station is better called an outlier only about 5 sigma out).
+    """
+    e, C = np.asarray(e, dtype=np.float64), np.asarray(C, dtype=np.float64)
+    m = np.asarray(inliers, dtype=bool)
+    w = np.einsum("na,nab,nb->n", e[m], np.linalg.inv(C[m]), e[m])
+    _, logdet = np.linalg.slogdet(2.0 * np.pi * C[m])
+    return float(-0.5 * np.sum(w + logdet) - np.count_nonzero(~m) * np.log(float(image_size[0]) * image_size[1]))
+
+
 def pose_noise_in_pixels(B: Array, S: Array) -> Array:
     """(n, 2, 2) ``B_i S_i B_i^T``: the robot's pose noise carried through the projection [px^2].
 
@@ -203,3 +220,65 @@ def rejection_sigma(stated: float, robust: float, n: int) -> float:
     if robust**2 > stated**2 * (1.0 + ROBUST_EXCEEDS_SD * 1.44 / math.sqrt(max(n, 1))):
         return robust
     return stated
+
+
+def _beta_cf(a: float, b: float, x: float) -> float:
+    """Continued fraction of the incomplete beta function (modified Lentz; Numerical Recipes 6.4)."""
+    tiny = 1e-300
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+    c, d = 1.0, 1.0 - qab * x / qap
+    d = 1.0 / (tiny if abs(d) < tiny else d)
+    h = d
+    for m in range(1, 10000):
+        m2 = 2 * m
+        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (tiny if abs(d) < tiny else d)
+        c = 1.0 + aa / c
+        c = tiny if abs(c) < tiny else c
+        h *= d * c
+        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
+        d = 1.0 + aa * d
+        d = 1.0 / (tiny if abs(d) < tiny else d)
+        c = 1.0 + aa / c
+        c = tiny if abs(c) < tiny else c
+        delta = d * c
+        h *= delta
+        if abs(delta - 1.0) < 1e-15:
+            break
+    return h
+
+
+def beta_inc(a: float, b: float, x: float) -> float:
+    """The regularised incomplete beta function ``I_x(a, b)`` (relative accuracy ~1e-14)."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x))
+    if x < (a + 1.0) / (a + b + 2.0):
+        return front * _beta_cf(a, b, x) / a
+    return 1.0 - front * _beta_cf(b, a, 1.0 - x) / b
+
+
+def f_sf(f: float, d1: float, d2: float) -> float:
+    """``P(F(d1, d2) > f)``."""
+    if f <= 0:
+        return 1.0
+    return beta_inc(0.5 * d2, 0.5 * d1, d2 / (d2 + d1 * f))
+
+
+def f_quantile(p: float, d1: float, d2: float) -> float:
+    """The ``f`` with ``P(F(d1, d2) > f) = p`` (bisection on :func:`f_sf`)."""
+    lo, hi = 0.0, 1.0
+    while f_sf(hi, d1, d2) > p:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if f_sf(mid, d1, d2) > p:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-12 * hi:
+            break
+    return 0.5 * (lo + hi)

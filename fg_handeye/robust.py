@@ -67,6 +67,23 @@ def f2_bound(m: float, alpha: float = REJECT_PROBABILITY) -> float:
     return 0.5 * m * (alpha ** (-2.0 / m) - 1.0)
 
 
+def deleted_residual_statistics(J: Array, r: Array, mask: NDArray[np.bool_],
+                                prior_info: Array | None = None) -> Array:
+    r"""(n,) each station's squared deleted residual (in the units of ``r``, squared): for a station
+    in the fit on ``mask`` :math:`r_i^T (I - H_{ii})^{-1} r_i`, outside it
+    :math:`r_i^T (I + H_{ii})^{-1} r_i`, with ``H_ii = J_i (J^T J + prior)^{-1} J_i^T``
+    (see :func:`deleted_residual_inliers`)."""
+    A = J[mask].reshape(-1, J.shape[2])
+    N = A.T @ A
+    if prior_info is not None:
+        N = N + prior_info
+    P = np.linalg.pinv(N)
+    H = np.einsum("nap,pq,nbq->nab", J, P, J)
+    sign = np.where(mask, -1.0, 1.0)[:, None, None]
+    G = np.eye(2)[None] + sign * H
+    return np.einsum("na,nab,nb->n", r, np.linalg.inv(G), r)
+
+
 def deleted_residual_inliers(J: Array, r: Array, mask: NDArray[np.bool_], n_params: int,
                              sigma_px: float | None, prior_info: Array | None = None) -> NDArray[np.bool_]:
     r"""Outlier test on deleted (leave-one-out) residuals, exact for a linear model.
@@ -88,15 +105,7 @@ def deleted_residual_inliers(J: Array, r: Array, mask: NDArray[np.bool_], n_para
         Information of priors on the parameters, in the same units as ``J^T J / sigma^2``... scaled
         by sigma^2 (i.e. ``sigma^2 * prior information``).
     """
-    A = J[mask].reshape(-1, J.shape[2])
-    N = A.T @ A
-    if prior_info is not None:
-        N = N + prior_info
-    P = np.linalg.pinv(N)
-    H = np.einsum("nap,pq,nbq->nab", J, P, J)
-    sign = np.where(mask, -1.0, 1.0)[:, None, None]
-    G = np.eye(2)[None] + sign * H
-    stat = np.einsum("na,nab,nb->n", r, np.linalg.inv(G), r)
+    stat = deleted_residual_statistics(J, r, mask, prior_info)
     if sigma_px is not None:
         return stat / sigma_px**2 <= CHI2_2DOF_BOUND
     nu = 2 * int(mask.sum()) - n_params
