@@ -190,16 +190,20 @@ def _robot_cov_smooth(b: _Board, model: robot_error.RobotErrorModel) -> Array:
     return Minv @ S @ Minv.T
 
 
-def _pixel_poses(b: _Board, est: BoardEstimate, sigma: float, iterations: int = 6) -> tuple[Array, Array]:
+def _pixel_poses(b: _Board, est: BoardEstimate, sigma: float, iterations: int = 6
+                 ) -> tuple[Array, Array, Array]:
     """(n, 4, 4) each station's ``w_T_m`` as its corners alone give it (hand-eye, camera and board
-    at ``est``): Gauss-Newton on the pose only, from the refined (or reported) pose; and (n, 6, 6)
-    its covariance from the corners' pixel noise ``sigma`` (tangent of ``w_T_m``)."""
+    at ``est``): Gauss-Newton on the pose only, from the refined (or reported) pose; (n, 6, 6)
+    its covariance from the corners' pixel noise ``sigma`` (tangent of ``w_T_m``); and (n, 6, p)
+    how it moves with the free unknowns (hand-eye, camera, board): ``-(B^T B)^-1 B^T J``."""
     poses = np.array(est.w_T_m if est.w_T_m is not None else b.w_T_m, dtype=np.float64)
     cov = np.empty((len(poses), 6, 6))
+    free = b.free()
+    moves = np.empty((len(poses), 6, int(free.sum())))
     lens = b.model.lens(est.K)
     for i in range(len(poses)):
         for _ in range(iterations):
-            _, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
+            Jb, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
             w_p = b.pts[i] @ est.w_T_t[:3, :3].T + est.w_T_t[:3, 3]
             c_T_w = inv_T(poses[i] @ est.m_T_c)
             uv = project(w_p @ c_T_w[:3, :3].T + c_T_w[:3, 3], est.K[:5], lens)
@@ -208,23 +212,24 @@ def _pixel_poses(b: _Board, est: BoardEstimate, sigma: float, iterations: int = 
             if np.abs(step).max() < 1e-12:
                 break
         Bf = Bp.reshape(-1, 6)
-        cov[i] = sigma ** 2 * np.linalg.inv(Bf.T @ Bf)
-    return poses, cov
+        info_inv = np.linalg.inv(Bf.T @ Bf)
+        cov[i] = sigma ** 2 * info_inv
+        moves[i] = -info_inv @ Bf.T @ Jb[:, :, free].reshape(-1, int(free.sum()))
+    return poses, cov, moves
 
 
 def _pose_errors(b: _Board, est: BoardEstimate, sigma: float) -> tuple[Array, Array, Array]:
     """The stations' pose errors as their corners give them, ``d (n, 6)`` (flange tangent:
-    reached = reported ``Exp(d)``), their design ``A (6n, 12)`` by the hand-eye and the board
-    (right tangents): ``w_T_m = w_T_target target_T_camera camera_T_m``, so ``X Exp(xi)`` moves it
-    by ``-Ad(X) xi`` and ``B Exp(beta)`` by ``Ad(w_T_m^-1 B) beta``; and the covariance (n, 6, 6)
-    with which the corners measure each ``d_i``."""
-    G, P = _pixel_poses(b, est, sigma)
+    reached = reported ``Exp(d)``), their design ``A (6n, p)`` by the free unknowns (hand-eye,
+    camera, board: how each station's pose from its corners moves with them), and the covariance
+    (n, 6, 6) with which the corners measure each ``d_i``.  (For the hand-eye and board alone the
+    design is ``-Ad(X)`` and ``Ad(w_T_m^-1 B)``: ``w_T_m = w_T_target target_T_camera camera_T_m``;
+    the camera's columns matter where it is far from the board: a focal length moves every
+    station's pose alike, which would otherwise pass for smooth robot error.)"""
+    G, P, moves = _pixel_poses(b, est, sigma)
     n = len(G)
     d = np.stack([log_se3(inv_T(b.w_T_m[i]) @ G[i]) for i in range(n)]).ravel()
-    A = np.zeros((6 * n, 12))
-    for i in range(n):
-        A[6 * i:6 * i + 6, :6] = -adjoint(est.m_T_c)
-        A[6 * i:6 * i + 6, 6:] = adjoint(inv_T(G[i]) @ est.w_T_t)
+    A = moves.reshape(6 * n, -1)
     M = _flange_map(b)
     Pf = np.stack([M[6 * i:6 * i + 6, 6 * i:6 * i + 6] @ P[i] @ M[6 * i:6 * i + 6, 6 * i:6 * i + 6].T
                    for i in range(n)])
