@@ -14,7 +14,13 @@ Per method (intrinsics and lens from cv2.calibrateCamera on all 20 stations, k3 
   calibrateCamera's intrinsics and lens, RMS of the 2-D residuals;
 - leave-one-out prediction error (px): for each station i, calibrateCamera, PnP and the method
   without station i; station i's corners predicted with the mean board-in-base of the OTHER
-  stations; RMS of the 2-D residuals over all corners of all stations;
+  stations; RMS of the 2-D residuals over all corners of all stations; fg_handeye predicts with
+  its own board estimate at the pose its robot error model expects the robot to reach when it
+  reports station i's pose (``board_calibrate.reached_pose``: the smooth robot error found at the
+  other stations, kriged to station i; the reported pose where none was found), and the figure at
+  the bare reported pose is printed beside it; and, to separate the error model from the joint
+  estimate, DANIILIDIS and PARK with the same robot error model fitted to their own pose
+  residuals after the fact (``KRIGED``);
 - the difference of the method's flange_T_camera from the author's shipped result (ViSP,
   sample_output/hand2eye_transform.yaml): rotation (deg) and translation (mm).
 
@@ -28,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import struct
+from dataclasses import replace
 import sys
 import tempfile
 import time
@@ -37,6 +44,7 @@ from typing import Callable
 
 import numpy as np
 
+from fg_handeye.board_calibrate import reached_pose
 from fg_handeye.dataset import Dataset
 from fg_handeye.folder_import import import_folder
 from fg_handeye.geometry import make_T, pose_error, quat_xyzw_to_matrix
@@ -47,6 +55,8 @@ from fg_handeye.vision.opencv_handeye import (CameraModel, mean_pose, opencv_met
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ROOT / ".." / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
+if not DEFAULT.is_dir():   # a git worktree: /work/wt/NAME
+    DEFAULT = ROOT.parents[1] / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
 AUTHOR = make_T(quat_xyzw_to_matrix([-0.513082, 0.495940, 0.497788, 0.492948]), [0.336266, -0.464124, 0.025891])
 
 Result = tuple[np.ndarray, np.ndarray, CameraModel, np.ndarray]  # m_T_camera, w_T_target, camera, per-station w_T_target
@@ -98,6 +108,33 @@ def matlab_prior():  # noqa: ANN201
 
 
 SOLVERS: list[Callable[[Dataset, list[int]], dict[str, Result]]] = [solve_fg, solve_opencv]
+
+#: OpenCV methods whose leave-one-out is also measured with the robot error model of
+#: fg_handeye/robot_error.py fitted, after the fact, to their own pose residuals: how much of
+#: fg_handeye's prediction is the error model, how much the joint estimate
+KRIGED = ("DANIILIDIS", "PARK")
+
+
+def kriged_pose(ds: Dataset, rest: list[int], i: int, m_T_camera: np.ndarray, w_T_target: np.ndarray,
+                w_T_target_rest: np.ndarray) -> np.ndarray:
+    """Station i's base_T_flange corrected by the smooth robot error (REML, robot_error.py) of the
+    pose residuals the stations ``rest`` leave with a method's hand-eye and board: station j's
+    flange pose as its own board pose says, ``w_T_target w_T_target_rest[j]^-1 base_T_flange[j]``
+    (eye-in-hand), off the reported one."""
+    from fg_handeye import robot_error
+    from fg_handeye.geometry import adjoint, exp_se3, inv_T, log_se3
+
+    F = np.stack([ds.stations[j].base_T_flange for j in rest])
+    G = w_T_target @ inv_T(w_T_target_rest) @ F
+    d = np.stack([log_se3(inv_T(F[k]) @ G[k]) for k in range(len(rest))])
+    A = np.zeros((6 * len(rest), 12))
+    for k in range(len(rest)):
+        A[6 * k:6 * k + 6, :6] = -adjoint(m_T_camera)
+        A[6 * k:6 * k + 6, 6:] = adjoint(inv_T(G[k]) @ w_T_target)
+    model, _ = robot_error.fit(F, d, A, smooth=True)
+    delta, _, _ = robot_error.RobotErrorFit(model=model, base_T_flange=F, delta=d).predict(
+        ds.stations[i].base_T_flange[None])
+    return ds.stations[i].base_T_flange @ exp_se3(delta[0])
 
 
 # --- the author's MATLAB files (MAT v5, zlib-compressed elements): read here, nowhere else
@@ -193,10 +230,21 @@ def run(data: Path) -> int:
         rest = [j for j in every if j != i]
         for solve in SOLVERS:
             for name, (m_T_c, w_T_t, cam_i, w_T_t_rest) in solve(ds, rest).items():
-                # OpenCV: the mean board-in-base of the other stations; fg_handeye: its own board estimate
+                # OpenCV: the mean board-in-base of the other stations; fg_handeye: its own board estimate,
+                # at the pose the robot is expected to reach when it reports station i's pose (its error
+                # model, fitted without station i: the smooth robot error where one was found)
                 board = w_T_t if name.startswith("fg") else mean_pose(w_T_t_rest)
-                uv = predict_corners(ds.stations[i], ds.target, ds.setup, m_T_c, board, cam_i)
+                st = ds.stations[i]
+                if name.startswith("fg"):
+                    uv0 = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
+                    loo.setdefault(name + " (reported pose)", []).append(uv0 - st.corners[:, 1:])
+                    st = replace(st, base_T_flange=reached_pose(FG[name], st.base_T_flange))
+                uv = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
                 loo.setdefault(name, []).append(uv - ds.stations[i].corners[:, 1:])
+                if name in KRIGED:   # the same robot error model fitted to OpenCV's pose residuals
+                    st = replace(st, base_T_flange=kriged_pose(ds, rest, i, m_T_c, board, w_T_t_rest))
+                    uv = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
+                    loo.setdefault(name + "+kriged", []).append(uv - ds.stations[i].corners[:, 1:])
     print(f"{'method':<12} {'spread deg':>10} {'spread mm':>10} {'reproj px':>10} {'LOO px':>8} "
           f"{'vs author deg':>13} {'vs author mm':>12}")
     for name, (m_T_c, w_T_t, cam, per_station) in full.items():
@@ -205,9 +253,15 @@ def run(data: Path) -> int:
         xi = pose_error(m_T_c, AUTHOR)
         print(f"{name:<12} {rot:>10.3f} {tra:>10.2f} {_rms(reproj):>10.3f} {_rms(loo[name]):>8.3f} "
               f"{np.degrees(np.linalg.norm(xi[:3])):>13.3f} {1e3 * np.linalg.norm(m_T_c[:3, 3] - AUTHOR[:3, 3]):>12.2f}")
-    cal = FG["fg_handeye"] if "fg_handeye" in FG else None
+    print(f"fg_handeye's LOO at the held-out station's reported pose, without its robot error model: "
+          f"{_rms(loo['fg_handeye (reported pose)']):.3f} px")
+    for name in KRIGED:
+        print(f"{name} with fg_handeye's robot error model fitted to its pose residuals (REML, kriged to the "
+              f"held-out pose): LOO {_rms(loo[name + '+kriged']):.3f} px")
     full_fg = solve_fg(ds, every)
     cal = FG["fg_handeye"]
+    for note in cal.notes:
+        print(f"  note: {note}")
     solve_fg(ds, every, matlab_prior())
     cal_p = FG["fg+prior"]
     sd = np.sqrt(np.diag(cal.cov_m_T_camera))

@@ -34,7 +34,8 @@ from numpy.typing import NDArray
 
 from . import files
 from .dataset import Dataset, Intrinsics, Setup, Station, moving_frame, save_dataset
-from .geometry import exp_so3, inv_T, make_T, matrix_to_quat_xyzw
+from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
+from .robot_error import RobotErrorModel
 from .simulate import IMAGE_SIZES, random_intrinsics, random_rotation
 from .target import Charuco, Checkerboard, Target
 
@@ -94,6 +95,7 @@ class BoardTruth:
     pixel_sigma: float
     target: Target
     seed: int | None = None
+    robot_delta: Array | None = None   # (n, 6) the robot's pose errors (flange tangent: reached = reported Exp(delta))
 
     def to_document(self, ids: list[str]) -> dict[str, Any]:
         def pose(T: Array) -> dict[str, Any]:
@@ -168,7 +170,8 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
                    image_size: tuple[int, int] | None = None, lens: Array | None = None,
                    intrinsics: Intrinsics | None = None, write_pixel_sigma: bool = True,
                    rng: np.random.Generator | None = None,
-                   target_T_cameras: Array | None = None) -> tuple[Dataset, BoardTruth]:
+                   target_T_cameras: Array | None = None, robot_error: RobotErrorModel | None = None
+                   ) -> tuple[Dataset, BoardTruth]:
     """Simulate a board capture (free motions, lens, partial ChArUco views).
 
     Parameters
@@ -189,6 +192,12 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
     target_T_cameras : array, shape (n, 4, 4), optional
         The cameras' poses in the target frame [m] instead of random views (degenerate captures:
         rotations about one axis, views of the centre only); each keeps the corners it sees.
+    robot_error : RobotErrorModel, optional
+        The robot's pose error (``robot_error.py``: smooth over poses plus independent): the
+        reported ``base_T_flange[i]`` is the reached one times ``Exp(-delta_i)`` (flange tangent),
+        ``delta`` drawn jointly for all stations (after everything else, so a seed's scene is
+        the same with and without it); ``BoardTruth.robot_delta`` keeps it.  Not written to
+        the dataset (``robot_sigma`` stays unset: the calibration estimates it).
 
     Returns
     -------
@@ -267,11 +276,17 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
         noisy = uv + rng.normal(scale=sigma, size=uv.shape)
         stations.append(Station(id=f"s{i:03d}", base_T_flange=base_T_flange[i], motion="free",
                                 corners=np.column_stack([ids, noisy])))
+    delta = None
+    if robot_error is not None:
+        S = robot_error.covariance(base_T_flange)
+        lam, U = np.linalg.eigh(S)          # not Cholesky: a long correlation length makes S near singular
+        delta = (U @ (np.sqrt(np.maximum(lam, 0.0)) * rng.normal(size=len(S)))).reshape(n, 6)
+        stations = [replace(st, base_T_flange=st.base_T_flange @ exp_se3(-delta[i])) for i, st in enumerate(stations)]
     ds = Dataset(setup=setup, image_size=(int(w), int(h)), stations=tuple(stations),
                  pixel_sigma=sigma if write_pixel_sigma else None, target=target)
     truth = BoardTruth(setup=setup, m_T_camera=m_T_camera, w_T_target=w_T_target, intrinsics=intr,
                        distortion=lens, camera_T_target=camera_T_target, corners_true=tuple(truth_corners),
-                       pixel_sigma=sigma, target=target, seed=seed)
+                       pixel_sigma=sigma, target=target, seed=seed, robot_delta=delta)
     return ds, truth
 
 
