@@ -549,6 +549,11 @@ def _understated(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: O
         return mask, fin
     if not cap.inlier_test(alt.ref.estimate, front, alt.sigma, True).all():
         return mask, fin
+    # gross outliers inflate the residuals' sigma enough to hide among the rest (and each other):
+    # the rejected stations must also pass at the robust (median) scale, which they do not move
+    robust = cap.scale(alt.ref.estimate, front)
+    if np.any(cap.whitened_sq(alt.ref.estimate, robust)[~mask] > CHI2_2DOF_BOUND):
+        return mask, fin
     if _masked_outliers(cap, front, alt, options, timings) is not None:
         return mask, fin
     kept = [cap.ids[i] for i in np.flatnonzero(~mask)]
@@ -838,8 +843,9 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
     terms (2 dof) or of all four (4 dof) is significant (each at half of
     :data:`LENS_TEST_ALPHA`).  Where the pinhole fit rejected more stations than its false alarms
     give (a strong lens makes the image's border look like outliers), a lens is fitted on the
-    pinhole's inliers: where it predicts at least half of the rejected stations, the lens is
-    chosen (a gross outlier is not predicted by a lens that never saw it)."""
+    pinhole's inliers: where it predicts at least half of the rejected stations, and two or more,
+    the lens is chosen (a gross outlier is not predicted by a lens that never saw it; on a small
+    capture the lens' prediction is wide enough to take one in)."""
     lens_cap = cap.with_model(camera_model("plumb_bob"), AUTO_LENS)
     names = " ".join(AUTO_LENS)
     try:
@@ -858,7 +864,7 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
                              f"significantly better, at {LENS_TEST_ALPHA:g}: {said})")
         else:
             back = _predicted_by_a_lens(lens_cap, pinhole, options)
-            if 2 * len(back) >= len(rejected):
+            if len(back) >= max(2, (len(rejected) + 1) // 2):
                 return _solve(lens_cap, st, options), (
                     f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit rejected "
                     f"{len(rejected)} station(s), and a lens fitted on the others predicts {_list(back)} within "
