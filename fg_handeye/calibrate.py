@@ -547,6 +547,12 @@ def _understated(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: O
         return mask, fin
     if not alt.estimated or alt.sigma <= cap.ds.pixel_sigma:
         return mask, fin
+    # and the kept stations must be as noisy as that sigma says: at the residuals' sigma their own
+    # chi-square (at the stated sigma it passed) must not be too small.  Gross outliers raise the
+    # residuals' sigma far beyond what the kept stations show; a too small stated sigma does not
+    kept_chi2 = 2.0 * fin.ref.error * (cap.ds.pixel_sigma / alt.sigma) ** 2
+    if fit_test(kept_chi2, cap.fit_dof(mask)) == "too_large":
+        return mask, fin
     if not cap.inlier_test(alt.ref.estimate, front, alt.sigma, True).all():
         return mask, fin
     # gross outliers inflate the residuals' sigma enough to hide among the rest (and each other):
