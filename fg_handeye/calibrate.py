@@ -896,7 +896,9 @@ def _predicted_by_a_lens(lens_cap: _Capture, pinhole: Calibration, options: Opti
         fin = _least_squares(lens_cap, was, start, options, {})
     except HandEyeError:
         return []
-    ok = lens_cap.inlier_test(fin.ref.estimate, was, fin.sigma, fin.estimated)
+    # at the pinhole's pixel sigma: a lens fit free to widen its own (a stated sigma too small for
+    # the residuals) would predict anything
+    ok = lens_cap.inlier_test(fin.ref.estimate, was, pinhole.pixel_sigma, False)
     return [lens_cap.ids[i] for i in np.flatnonzero(out & ok)]
 
 
