@@ -159,15 +159,22 @@ def _custom_projection(uv: Array, noise, kx: int, model: CameraModel):  # noqa: 
     return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_P, KEY_K]), error)
 
 
+def _pixel_noise(sigma_px: float, robust_k: float | None):  # noqa: ANN202
+    """Each pixel's noise model: isotropic ``sigma_px``, under a Cauchy loss of width ``robust_k``
+    (whitened units) where given."""
+    pix = gtsam.noiseModel.Isotropic.Sigma(2, sigma_px)
+    if robust_k is not None:
+        pix = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(robust_k), pix)
+    return pix
+
+
 def _build(problem: Problem, est: Estimate) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     n = len(problem.w_T_m)
     model = problem.camera_model
     factor, prior_factor, _ = _CALIBRATIONS[model.graph_class]
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    pix = gtsam.noiseModel.Isotropic.Sigma(2, problem.pixel_sigma)
-    if problem.robust_k is not None:
-        pix = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust_k), pix)
+    pix = _pixel_noise(problem.pixel_sigma, problem.robust_k)
     fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
     start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
     for i in range(n):
@@ -441,9 +448,7 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
     native = model.graph_class != "custom" and problem.corner_ids is not None
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    pix = gtsam.noiseModel.Isotropic.Sigma(2, problem.pixel_sigma)
-    if problem.robust_k is not None:
-        pix = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy.Create(problem.robust_k), pix)
+    pix = _pixel_noise(problem.pixel_sigma, problem.robust_k)
     fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
     rigid = gtsam.noiseModel.Isotropic.Sigma(3, BOARD_RIGID_SIGMA)
     start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
