@@ -408,8 +408,8 @@ def _polisher(cap: _Capture, options: Options):  # noqa: ANN202
     return polish
 
 
-def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, K0: Array, nu: int,
-                      options: Options, timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final, ClosedForm]:
+def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, options: Options,
+                      timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final, ClosedForm]:
     """One consensus hypothesis through the robust refinement; returns (inliers, final, start)."""
     ds = cap.ds
     n = len(cap.uv)
@@ -766,7 +766,6 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
     used = np.zeros(len(ds.stations), dtype=bool)
     used[cap.index] = True
     start = Estimate(m_T_c=cf.m_T_camera, K=cap.start_camera(cf.intrinsics.vector()), w_p=cf.w_p_point)
-    K0 = start.K
 
     nu = cap.dof(everyone)
     robust = options.robust and nu >= MIN_DOF_FOR_REJECTION * (1 if ds.pixel_sigma is not None else 2)
@@ -787,7 +786,7 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
         failure: HandEyeError | None = None
         for cand in cons.starts[:None if n <= LARGE_CAPTURE else 1]:
             try:
-                got = _robust_candidate(cap, cand, cons.threshold_px, K0, nu, options, timings)
+                got = _robust_candidate(cap, cand, cons.threshold_px, options, timings)
             except HandEyeError as e:
                 failure = failure or e
                 continue
