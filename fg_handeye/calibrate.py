@@ -526,11 +526,17 @@ def _masked_outliers(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, option
 def _understated(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
                  timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final]:
     """Stations rejected at a stated pixel_sigma that may be too small: the stated sigma can fit the
-    stations it kept (their chi-square passes) only because it rejected the others.  Where every
-    station fits together at the sigma the residuals give (the test of fit on all of them says
-    ``pixel_sigma`` is too small) and none of them is an outlier at that sigma (the deleted-residual
-    test and the search for masked outliers), the rejections were the too-small sigma's doing:
-    every station is kept and the residuals' sigma used, and the result says so."""
+    stations it kept (their chi-square passes) only because it rejected the others.  The
+    rejections are taken for the too-small sigma's doing, every station kept and the residuals'
+    sigma used (the result says so), only where all of these hold:
+
+    - all stations together fail the stated sigma's test of fit (first at the inliers' fit, so
+      a large capture's few false alarms cost no refit; then at a fit on all of them, whose
+      estimated sigma must exceed the stated one);
+    - the kept stations' chi-square at that sigma is not too small (gross outliers raise it far
+      beyond what the kept stations show);
+    - no station is an outlier at that sigma: the deleted-residual test, the rejected stations
+      at the robust (median) scale, and the search for masked outliers."""
     est = replace(fin.ref.estimate, w_T_m=None)
     _, z = project(cap.w_T_m, est.m_T_c, est.K, est.w_p, cap.model)
     front = z > 0
