@@ -68,7 +68,8 @@ def capture_diagnostics(cal: Calibration, dataset: Dataset) -> list[tuple[str, s
     """(quantity, value, warning or None) rows describing the capture geometry."""
     setup = Setup(dataset.setup)
     used_ids = {s.id for s in cal.stations if s.used}
-    st = [s for s in dataset.stations if s.id in used_ids and s.uv_px is not None]
+    board = cal.w_T_target is not None
+    st = [s for s in dataset.stations if s.id in used_ids and (s.corners is not None if board else s.uv_px is not None)]
     rows: list[tuple[str, str, str | None]] = []
     n = len(st)
     rows.append(("stations used", f"{n} of {len(dataset.stations)}",
@@ -80,7 +81,8 @@ def capture_diagnostics(cal: Calibration, dataset: Dataset) -> list[tuple[str, s
     _, depth = cal.project(w_T_m)
     med = float(np.median(depth))
     var = float((depth.max() - depth.min()) / med) if med > 0 else float("nan")
-    rows.append(("distance camera-point", f"{1e3 * depth.min():.0f} to {1e3 * depth.max():.0f} mm "
+    rows.append(("distance camera-board origin" if board else "distance camera-point",
+                 f"{1e3 * depth.min():.0f} to {1e3 * depth.max():.0f} mm "
                  f"(range {100 * var:.0f} % of the median)",
                  "little depth variation: the focal length couples with depth" if var < 0.2 else None))
     w_R_c = (w_T_m @ cal.m_T_camera)[:, :3, :3]
@@ -91,10 +93,13 @@ def capture_diagnostics(cal: Calibration, dataset: Dataset) -> list[tuple[str, s
     rel = [np.degrees(np.linalg.norm(log_so3(w_R_c[0].T @ R))) for R in w_R_c]
     rows.append(("largest rotation from the first station", f"{max(rel):.0f} deg",
                  "small rotations: the hand-eye translation is weakly determined" if max(rel) < 20 else None))
-    uv = np.stack([s.uv_px for s in st])
+    uv = np.concatenate([s.corners[:, 1:3] for s in st]) if board else np.stack([s.uv_px for s in st])
     w, h = dataset.image_size
     cover = float((np.ptp(uv[:, 0]) * np.ptp(uv[:, 1])) / (w * h))
-    rows.append(("image area covered by the point", f"{100 * cover:.0f} % (bounding box)",
+    what = "the corners" if board else "the point"
+    rows.append((f"image area covered by {what}", f"{100 * cover:.0f} % (bounding box)",
+                 f"{what} stay near one place: the principal point and the lens are poorly determined"
+                 if board and cover < 0.25 else
                  "the point stays near one place: the principal point couples with the rotation"
                  if cover < 0.25 else None))
     return rows
@@ -324,21 +329,46 @@ def _fig_weak(dirs: list[WeakDirection], order: tuple[str, ...], path: Path) -> 
     fig.savefig(path)
 
 
-def _fig_coverage(uv: Array, status: list[str], size: tuple[int, int], path: Path) -> None:
+def _fig_coverage(uv: Array, status: list[str], size: tuple[int, int], path: Path, what: str = "the point") -> None:
     w, h = size
     fig = _figure(6.0, 6.0 * h / w + 0.8)
     ax = fig.add_subplot()
     colors = {"used": "#1f77b4", "outlier": "#d62728", "skipped": "#bbbbbb"}
+    dot = 16 if len(uv) <= 200 else 3
     for s in ("used", "outlier", "skipped"):
-        m = np.array([x == s for x in status]) & np.all(np.isfinite(uv), axis=1)
+        m = np.array([x == s for x in status], dtype=bool) & np.all(np.isfinite(uv), axis=1)
         if m.any():
-            ax.scatter(uv[m, 0], uv[m, 1], s=16, color=colors[s], label=s)
+            ax.scatter(uv[m, 0], uv[m, 1], s=dot if s == "used" else 3 * dot, color=colors[s], label=s,
+                       marker="x" if s == "outlier" else "o")
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)
     ax.set_aspect("equal")
-    ax.set_title(f"where the point was seen ({w} x {h} image)")
-    ax.legend(fontsize=7)
+    ax.set_title(f"where {what} {'were' if what.endswith('s') else 'was'} seen ({w} x {h} image)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
     fig.savefig(path)
+
+
+def observed_pixels(cal: Calibration, dataset: Dataset) -> tuple[Array, list[str]]:
+    """Every observed pixel of the dataset, (n, 2), and its status (used / outlier / skipped): a
+    station's pixel for one fixed point; for a board every corner found, its station's status, or
+    outlier where the calibration rejected that corner."""
+    by_id = {s.id: s for s in dataset.stations}
+    status = {s.id: "outlier" if s.outlier else ("used" if s.used else "skipped") for s in cal.stations}
+    uv: list[Array] = []
+    out: list[str] = []
+    for r in cal.stations:
+        st = by_id.get(r.id)
+        if st is None:
+            continue
+        if cal.w_T_target is None:
+            uv.append(np.asarray(st.uv_px if st.uv_px is not None else [np.nan, np.nan], float).reshape(1, 2))
+            out.append(status[r.id])
+        elif st.corners is not None and len(st.corners):
+            uv.append(np.asarray(st.corners[:, 1:3], float))
+            rejected = set(r.rejected_corners)
+            out += ["outlier" if int(k) in rejected else status[r.id] for k in st.corners[:, 0]]
+    return (np.concatenate(uv) if uv else np.zeros((0, 2))), out
 
 
 def _nice_at_least(x: float) -> float:
@@ -401,7 +431,9 @@ def _fig_lens(cal: Calibration, uv: Array, status: list[str], size: tuple[int, i
     used = np.array([s == "used" for s in status], dtype=bool) & np.all(np.isfinite(uv), axis=1)
     outl = np.array([s == "outlier" for s in status], dtype=bool) & np.all(np.isfinite(uv), axis=1)
     if used.any():
-        ax.scatter(uv[used, 0], uv[used, 1], s=16, facecolor="#1f77b4", edgecolor="white", linewidth=0.6,
+        many = used.sum() > 200       # a board's corners: small dots, no edge
+        ax.scatter(uv[used, 0], uv[used, 1], s=3 if many else 16, facecolor="#1f77b4",
+                   edgecolor="none" if many else "white", linewidth=0.6,
                    label="observed pixel (used station)", zorder=3)
     if outl.any():
         ax.scatter(uv[outl, 0], uv[outl, 1], s=60, marker="X", facecolor="#e31ad1", edgecolor="black",
@@ -505,12 +537,36 @@ def estimate_rows(cal: Calibration) -> list[list[str]]:
         rows.append([f"intrinsics {name}", "px", *_bounds(float(v), float(s), "{:.2f}", bool(f))])
     for name, v, s in lens_rows(cal):
         rows.append([f"lens {name} ({cal.lens.name})", "-", *_coefficient_cells(v, s)])
-    sp = np.sqrt(np.clip(np.diag(cal.cov_w_p_point), 0, None))
-    for k, ax in enumerate("xyz"):
-        rows.append([f"point {ax} (in {setup.point_frame})", "mm", *_bounds(1e3 * cal.w_p_point[k], 1e3 * sp[k], "{:.2f}")])
-    half = K95_3D * 1e3 * np.sqrt(np.clip(np.linalg.eigvalsh(cal.cov_w_p_point), 0, None))
-    rows.append(["point 95 % ellipsoid semi-axes", "mm", " / ".join(f"{x:.3f}" for x in half), "", ""])
+    if cal.w_T_target is not None:
+        rows += _board_rows(cal)
+    else:
+        sp = np.sqrt(np.clip(np.diag(cal.cov_w_p_point), 0, None))
+        for k, ax in enumerate("xyz"):
+            rows.append([f"point {ax} (in {setup.point_frame})", "mm",
+                         *_bounds(1e3 * cal.w_p_point[k], 1e3 * sp[k], "{:.2f}")])
+        half = K95_3D * 1e3 * np.sqrt(np.clip(np.linalg.eigvalsh(cal.cov_w_p_point), 0, None))
+        rows.append(["point 95 % ellipsoid semi-axes", "mm", " / ".join(f"{x:.3f}" for x in half), "", ""])
     return [[_esc(r[0]), _esc(r[1]), r[2], _esc(r[3]), _esc(r[4])] for r in rows]
+
+
+def _board_rows(cal: Calibration) -> list[list[str]]:
+    """A board's pose rows (the result's ``target``): translation in the parent frame, rotation."""
+    frame = str(cal.target_frame)
+    parent = frame.split("_T_")[0]
+    T = np.asarray(cal.w_T_target)
+    st = cal.std_target_translation_mm()
+    rows = [[f"board translation {ax} ({frame}, in {parent})", "mm", *_bounds(1e3 * T[k, 3], st[k], "{:.2f}")]
+            for k, ax in enumerate("xyz")]
+    axis, angle = axis_angle_deg(T[:3, :3])
+    q = matrix_to_quat_xyzw(T[:3, :3])
+    rows.append([f"board rotation {parent}_R_target", "deg",
+                 f"{angle:.3f} about [{axis[0]:+.4f}, {axis[1]:+.4f}, {axis[2]:+.4f}]<br>"
+                 f"<small>quaternion_xyzw [{', '.join(f'{v:+.6f}' for v in q)}]</small>", "", ""])
+    sd = np.degrees(np.sqrt(np.clip(np.diag(np.asarray(cal.cov_w_T_target))[:3], 0, None)))
+    for k, ax in enumerate("xyz"):
+        rows.append([f"board rotation error about the target {ax} axis", "deg", "(tangent)",
+                     f"{sd[k]:.3f}", f"+-{Z95 * sd[k]:.3f}"])
+    return rows
 
 
 def closed_form_rows(cal: Calibration) -> list[list[str]]:
@@ -541,8 +597,9 @@ def closed_form_rows(cal: Calibration) -> list[list[str]]:
     for name, a, b, s in zip(("fx", "fy", "skew", "cx", "cy"), cal.intrinsics.vector(), ini.intrinsics.vector(), sK):
         rows.append(row(name, "px", float(a), float(b), float(s)))
     sp = np.sqrt(np.clip(np.diag(cal.cov_w_p_point), 0, None))
+    what = "board origin" if cal.w_T_target is not None else "point"
     for k, ax in enumerate("xyz"):
-        rows.append(row(f"point {ax} (in {setup.point_frame})", "mm", 1e3 * cal.w_p_point[k], 1e3 * ini.w_p_point[k],
+        rows.append(row(f"{what} {ax} (in {setup.point_frame})", "mm", 1e3 * cal.w_p_point[k], 1e3 * ini.w_p_point[k],
                         1e3 * sp[k]))
     return rows
 
@@ -649,8 +706,10 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
              f"<style>{_CSS}</style></head><body>"]
     src = f" of {_esc(cal.dataset)}" if cal.dataset else ""
     parts.append(f"<h1>fg-handeye uncertainty report</h1><p class='muted'>Calibration{src}, {_esc(setup.value)}: "
-                 f"unknown {_esc(setup.hand_eye_frame)}, the point in {_esc(setup.point_frame)}. "
-                 f"{cal.n_used} stations used; residual RMS {cal.rms_px:.3f} px; pixel_sigma "
+                 f"unknown {_esc(setup.hand_eye_frame)}, "
+                 + (f"the board pose {_esc(cal.target_frame)}. " if cal.target_frame else
+                    f"the point in {_esc(setup.point_frame)}. ")
+                 + f"{cal.n_used} stations used; residual RMS {cal.rms_px:.3f} px; pixel_sigma "
                  f"{cal.pixel_sigma:.3f} px ({'estimated from the residuals' if cal.pixel_sigma_estimated else 'given by the dataset'}).</p>")
     parts.append("<h2>Summary</h2><pre>" + _esc(cal.summary()) + "</pre>")
 
@@ -684,13 +743,19 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
     parts.append("<p class='muted'>Order: rx ry rz tx ty tz (hand-eye tangent: rotation about / translation "
                  "along the camera axes), fx fy skew cx cy"
                  + (f", {_esc(' '.join(lens_names))} (the lens)" if lens_names else "")
-                 + ", px py pz (the point). Parameters held fixed are blank.</p>")
+                 + (", trx try trz ttx tty ttz (the board pose: rotation about / translation along the target's "
+                    "axes)" if cal.target_frame else ", px py pz (the point)")
+                 + ". Parameters held fixed are blank.</p>")
 
     parts.append("<h2>Residuals</h2><div class='row'>")
     for key, alt in (("scatter", "residual scatter"), ("coverage", "image coverage")):
         if key in figures:
             parts.append(_img(key, alt))
     parts.append("</div>")
+    if cal.target_frame:
+        parts.append("<p class='muted'>A board station's residual is the RMS over its corners (per coordinate) "
+                     "at the final estimate; the image shows every corner found, the corners rejected as outliers "
+                     "marked.</p>")
     if "stations" in figures:
         parts.append(_img("stations", "residual per station"))
     flagged = [s for s in cal.stations if s.outlier or not s.used]
@@ -699,6 +764,10 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
             [_esc(s.id), "outlier" if s.outlier else "skipped", _esc(s.note or "")] for s in flagged]))
     else:
         parts.append("<p>No station was skipped or rejected.</p>")
+    corners = [s for s in cal.stations if s.rejected_corners]
+    if corners:
+        parts.append("<p>Corners rejected as outliers (the station kept): " + "; ".join(
+            f"{_esc(s.id)}: {', '.join(str(k) for k in s.rejected_corners)}" for s in corners) + ".</p>")
 
     parts.append("<h2>Where the capture is weak</h2>")
     where = (f"the median camera-point distance, {1e3 * depth:.0f} mm" if depth else
@@ -761,8 +830,9 @@ def _write_figures(cal: Calibration, dataset: Dataset | None, out: Path, dirs: l
     have = np.all(np.isfinite(res), axis=1) & np.array([st != "skipped" for st in status], dtype=bool)
     if have.any():
         outl = np.array([st == "outlier" for st in status], dtype=bool)
-        _fig_scatter(res[have], outl[have], cal.pixel_sigma, out / FIGURES["scatter"])
-        made.add("scatter")
+        if cal.w_T_target is None:    # a board station's residual is an RMS over corners, not a vector
+            _fig_scatter(res[have], outl[have], cal.pixel_sigma, out / FIGURES["scatter"])
+            made.add("scatter")
         norm = np.where(have, np.hypot(res[:, 0], res[:, 1]), np.nan)
         _fig_stations(ids, norm, status, cal.pixel_sigma, out / FIGURES["stations"])
         made.add("stations")
@@ -770,10 +840,9 @@ def _write_figures(cal: Calibration, dataset: Dataset | None, out: Path, dirs: l
     made.add("weak")
     uv = np.full((len(ids), 2), np.nan)
     if dataset is not None:
-        by_id = {s.id: s for s in dataset.stations}
-        uv = np.array([by_id[i].uv_px if i in by_id and by_id[i].uv_px is not None else [np.nan, np.nan]
-                       for i in ids], dtype=np.float64).reshape(-1, 2)
-        _fig_coverage(uv, status, dataset.image_size, out / FIGURES["coverage"])
+        uv, status = observed_pixels(cal, dataset)
+        _fig_coverage(uv, status, dataset.image_size, out / FIGURES["coverage"],
+                      "the corners" if cal.w_T_target is not None else "the point")
         made.add("coverage")
     if cal.lens is not None:
         size = dataset.image_size if dataset is not None else _image_size_guess(cal)

@@ -84,6 +84,20 @@ class Calibration:
 
     # ------------------------------------------------------------------ derived
     @property
+    def target_frame(self) -> str | None:
+        """A board calibration's target pose name (``base_T_target`` eye-in-hand, ``flange_T_target``
+        eye-to-hand), None for one fixed point."""
+        if self.w_T_target is None:
+            return None
+        return "base_T_target" if self.setup is Setup.EYE_IN_HAND else "flange_T_target"
+
+    def std_target_translation_mm(self) -> Array:
+        """A board's 1-sigma translation as written, in the parent frame (base or flange) [mm]
+        (the tangent's translation is in the target frame, as :meth:`std_translation_mm`'s)."""
+        R = np.asarray(self.w_T_target)[:3, :3]
+        return 1e3 * np.sqrt(np.diag(R @ np.asarray(self.cov_w_T_target)[3:, 3:] @ R.T))
+
+    @property
     def residuals_px(self) -> Array:
         """(n, 2) residuals, NaN where a station was not used or has no pixel."""
         out = np.full((len(self.stations), 2), np.nan)
@@ -148,7 +162,7 @@ class Calibration:
             "pixel_sigma": {"value": float(self.pixel_sigma), "estimated": bool(self.pixel_sigma_estimated)},
         }
         if self.w_T_target is not None:
-            doc["target"] = {"frame": "base_T_target" if self.setup is Setup.EYE_IN_HAND else "flange_T_target",
+            doc["target"] = {"frame": self.target_frame,
                              **pose(self.w_T_target), "covariance": np.asarray(self.cov_w_T_target).tolist()}
         if self.robot_sigma_estimated is not None:
             doc["robot_sigma_estimated"] = {"rotation_deg": float(np.degrees(self.robot_sigma_estimated[0])),
@@ -308,6 +322,12 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
             raise ctx.fail("field joint_covariance.order: expected a list of parameter names")
         order = tuple(names)
         joint = _matrix(ctx, jc["matrix"], len(order), "joint_covariance.matrix")
+    robot = None
+    rs = doc.get("robot_sigma_estimated")
+    if rs is not None:
+        rs = _mapping(ctx, rs, "robot_sigma_estimated")
+        robot = (np.radians(_number(ctx, rs.get("rotation_deg"), "robot_sigma_estimated.rotation_deg", nonneg=True)),
+                 1e-3 * _number(ctx, rs.get("translation_mm"), "robot_sigma_estimated.translation_mm", nonneg=True))
     notes = doc.get("notes") or []
     if not isinstance(notes, list) or not all(isinstance(x, str) for x in notes):
         raise ctx.fail("field notes: expected a list of strings")
@@ -321,7 +341,7 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
                        notes=tuple(notes), iterations=iters, errors=errs,
                        converged=doc.get("converged") is not False,
                        lens=lens, lens_estimated=lens_est, cov_lens=cov_lens, joint_order=order,
-                       w_T_target=w_T_target, cov_w_T_target=cov_target,
+                       w_T_target=w_T_target, cov_w_T_target=cov_target, robot_sigma_estimated=robot,
                        lens_choice=doc.get("lens_model") if isinstance(doc.get("lens_model"), str) else None,
                        dataset=doc.get("dataset") if isinstance(doc.get("dataset"), str) else None)
 
@@ -372,16 +392,20 @@ def summary(cal: Calibration) -> str:
     else:
         lines.append("lens: none (ideal pinhole)")
     if cal.w_T_target is not None:
-        frame = "base_T_target" if cal.setup is Setup.EYE_IN_HAND else "flange_T_target"
+        frame = cal.target_frame
+        parent = frame.split("_T_")[0]
         sd = np.sqrt(np.diag(cal.cov_w_T_target))
-        lines.append(f"board {frame} (1 sigma): translation {_vec(cal.w_T_target[:3, 3] * 1e3, '{:+.2f}')} mm, "
-                     f"rotation 1 sigma {_vec(np.degrees(sd[:3]), '{:.3f}')} deg, translation 1 sigma "
-                     f"{_vec(sd[3:] * 1e3, '{:.2f}')} mm")
+        lines.append(f"board {frame} (1 sigma):")
+        lines.append(f"  translation      {_vec(cal.w_T_target[:3, 3] * 1e3, '{:+.2f}')} mm  "
+                     f"+- {_vec(cal.std_target_translation_mm(), '{:.2f}')} mm (in {parent})")
+        lines.append(f"  quaternion_xyzw  {_vec(matrix_to_quat_xyzw(cal.w_T_target[:3, :3]), '{:+.6f}')}")
+        lines.append(f"  rotation 1 sigma {_vec(np.degrees(sd[:3]), '{:.3f}')} deg (about the x, y, z axes of target)")
     if cal.robot_sigma_estimated is not None:
         lines.append(f"robot noise (estimated, per axis): rotation {np.degrees(cal.robot_sigma_estimated[0]):.3g} deg, "
                      f"translation {cal.robot_sigma_estimated[1] * 1e3:.3g} mm")
-    lines.append(f"point in {cal.setup.point_frame} (1 sigma): {_vec(cal.w_p_point * 1e3, '{:+.2f}')} mm "
-                 f"+- {_vec(1e3 * np.sqrt(np.diag(cal.cov_w_p_point)), '{:.2f}')} mm")
+    if cal.w_T_target is None:      # a board's point is its origin: written above
+        lines.append(f"point in {cal.setup.point_frame} (1 sigma): {_vec(cal.w_p_point * 1e3, '{:+.2f}')} mm "
+                     f"+- {_vec(1e3 * np.sqrt(np.diag(cal.cov_w_p_point)), '{:.2f}')} mm")
     how = ("estimated from the residuals; the covariance is scaled to match"
            if cal.pixel_sigma_estimated else "given by the dataset")
     lines.append(f"residual RMS: {cal.rms_px:.3f} px; pixel_sigma {cal.pixel_sigma:.3f} px ({how})")

@@ -94,6 +94,8 @@ class Paths:
     camera_closed_form: str = "/world/base/flange/camera_closed_form"
     point: str = "/world/base/point"
     point_closed_form: str = "/world/base/point_closed_form"
+    #: a board's pose (base_T_target eye-in-hand, flange_T_target eye-to-hand) and its corners
+    target: str = "/world/base/target"
     flange_origins: str = "/world/base/flange_origins"
     residual_metrics: str = "/metrics/residual_px"
     lm_error: str = "/optim/error"
@@ -139,7 +141,8 @@ def entity_paths(setup: Setup | str) -> Paths:
     if Setup(setup) is Setup.EYE_IN_HAND:
         return Paths()
     return Paths(camera="/world/base/camera", camera_closed_form="/world/base/camera_closed_form",
-                 point="/world/base/flange/point", point_closed_form="/world/base/flange/point_closed_form")
+                 point="/world/base/flange/point", point_closed_form="/world/base/flange/point_closed_form",
+                 target="/world/base/flange/target")
 
 
 # ---------------------------------------------------------------------- numpy helpers
@@ -183,8 +186,29 @@ def _station_rows(dataset: Dataset, cal: Calibration) -> list[dict[str, Any]]:
         rows.append(dict(index=i, id=st.id, uv_obs=st.uv_px, uv_ref=uv_ref[i], uv_cf=uv_cf[i],
                          depth=float(depth[i]), camera_p_point=c_p[i], used=used, outlier=outlier,
                          note=note, residual_px=None if sr is None else sr.residual_px,
-                         image=st.image))
+                         image=st.image, corners=_board_corners(dataset, cal, i)))
     return rows
+
+
+def _board_corners(dataset: Dataset, cal: Calibration, i: int) -> dict[str, Any] | None:
+    """A board station's corners: observed (k, 2), reprojected at the final estimate (k, 2; at the
+    pose the robot is estimated to have reached where the calibration found a smooth robot error,
+    else at the reported one) and which were rejected; None for one fixed point or no corners."""
+    st = dataset.stations[i]
+    if cal.w_T_target is None or dataset.target is None or st.corners is None or not len(st.corners):
+        return None
+    from .board_calibrate import reached_pose
+    from .camera import project
+
+    ids = st.corners[:, 0].astype(int)
+    w_T_m = moving_frame(dataset.setup, reached_pose(cal, st.base_T_flange)[None])[0]
+    c_T_w = inv_T(w_T_m @ cal.m_T_camera)
+    w_p = np.asarray(dataset.target.points_target(ids)) @ cal.w_T_target[:3, :3].T + cal.w_T_target[:3, 3]
+    c_p = w_p @ c_T_w[:3, :3].T + c_T_w[:3, 3]
+    sr = next((r for r in cal.stations if r.id == st.id), None)
+    rejected = np.isin(ids, list(sr.rejected_corners) if sr is not None else [])
+    return dict(uv_obs=np.asarray(st.corners[:, 1:3], float), uv_ref=project(c_p, cal.intrinsics.vector(), cal.lens),
+                rejected=rejected)
 
 
 def _image_file(dataset: Dataset, image: str | None) -> Path | None:
@@ -250,10 +274,15 @@ def log_static_scene(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration
     rec.log(P.image + "/border", rr.LineStrips2D([[[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5],
                                                    [-0.5, -0.5]]], colors=[C_SKIPPED], radii=[-1.0],
                                                  draw_order=1.0), static=True)
-    uv_all = dataset.uv_px()
+    if cal.w_T_target is not None:
+        uv_all = np.concatenate([st.corners[:, 1:3] for st in dataset.stations if st.corners is not None] or
+                                [np.zeros((0, 2))])
+    else:
+        uv_all = dataset.uv_px()
     uv_all = uv_all[np.all(np.isfinite(uv_all), axis=1)]
     if len(uv_all):
-        rec.log(P.image + "/all_observed", rr.Points2D(uv_all, colors=[(150, 150, 150, 150)], radii=[-2.5],
+        rec.log(P.image + "/all_observed", rr.Points2D(uv_all, colors=[(150, 150, 150, 150)],
+                                                       radii=[-1.0 if len(uv_all) > 200 else -2.5],
                                                        draw_order=5.0), static=True)
     ini = cal.initial
     log_pose(rec, P.camera_closed_form, ini.m_T_camera, static=True, axis_length=0.03)
@@ -262,7 +291,47 @@ def log_static_scene(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration
                                             image_plane_distance=0.25 * depth, color=C_CLOSED_FORM),
             static=True)
 
-    # the fixed point: refined with its 3 sigma ellipsoid, and the closed form
+    if cal.w_T_target is not None and dataset.target is not None:
+        _log_board(rec, dataset, cal)
+    else:
+        _log_point(rec, dataset, cal)
+
+    # where the flange went, for orientation in the 3-D view
+    o = dataset.base_T_flange()[:, :3, 3]
+    rec.log(P.flange_origins, rr.Points3D(o, radii=[0.002], colors=[(150, 150, 150, 120)],
+                                          labels=[s.id for s in dataset.stations], show_labels=False),
+            static=True)
+
+    rec.log(P.summary, rr.TextDocument(cal.summary(), media_type=rr.MediaType.TEXT), static=True)
+
+
+def _log_board(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) -> None:
+    """A board: its pose (``<parent>_T_target``) with axes, every corner of its layout, and the
+    3 sigma ellipsoid of its translation (the tangent's translation is in the target's own axes)."""
+    import rerun as rr
+
+    P = entity_paths(dataset.setup)
+    frame = str(cal.target_frame)
+    log_pose(rec, P.target, np.asarray(cal.w_T_target), static=True, axis_length=0.05)
+    ids = sorted({int(k) for st in dataset.stations if st.corners is not None for k in st.corners[:, 0]})
+    pts = np.asarray(dataset.target.points_target(np.asarray(ids, dtype=int))) if ids else np.zeros((0, 3))
+    rec.log(P.target + "/corners", rr.Points3D(pts, colors=[C_POINT], radii=[0.002]), static=True)
+    cov = np.asarray(cal.cov_w_T_target)[3:, 3:]
+    half, _ = covariance_ellipsoid(cov)
+    sd = np.degrees(np.sqrt(np.clip(np.diag(np.asarray(cal.cov_w_T_target))[:3], 0, None)))
+    log_ellipsoid(rec, P.target + "/translation_covariance", np.zeros(3), cov, color=C_ELLIPSOID,
+                  label=f"{frame} translation 3 sigma: {_fmt_mm(half)}; rotation 1 sigma "
+                        f"[{', '.join(f'{x:.2g}' for x in sd)}] deg")
+    rec.log(P.target + "/label", rr.Points3D([np.zeros(3)], colors=[C_POINT], radii=[0.004],
+                                             labels=[f"board ({frame})"], show_labels=True), static=True)
+
+
+def _log_point(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) -> None:
+    """The fixed point: refined with its 3 sigma ellipsoid, and the closed form."""
+    import rerun as rr
+
+    P = entity_paths(dataset.setup)
+    ini = cal.initial
     half, _ = covariance_ellipsoid(cal.cov_w_p_point)
     rec.log(P.point, rr.Points3D([cal.w_p_point], colors=[C_POINT], radii=[0.008],
                                  labels=[f"point ({dataset.setup.point_frame})"], show_labels=True),
@@ -272,14 +341,6 @@ def log_static_scene(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration
     rec.log(P.point_closed_form, rr.Points3D([ini.w_p_point], colors=[C_CLOSED_FORM], radii=[0.005],
                                              labels=["point (closed form)"], show_labels=False),
             static=True)
-
-    # where the flange went, for orientation in the 3-D view
-    o = dataset.base_T_flange()[:, :3, 3]
-    rec.log(P.flange_origins, rr.Points3D(o, radii=[0.002], colors=[(150, 150, 150, 120)],
-                                          labels=[s.id for s in dataset.stations], show_labels=False),
-            static=True)
-
-    rec.log(P.summary, rr.TextDocument(cal.summary(), media_type=rr.MediaType.TEXT), static=True)
 
 
 def lens_grid(image_size: tuple[int, int], columns: int = LENS_GRID_COLUMNS) -> Array:
@@ -391,7 +452,20 @@ def log_stations(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) ->
         flagged = r["outlier"] or not r["used"]
         mark = C_OUTLIER if r["outlier"] else (C_SKIPPED if not r["used"] else C_OBSERVED)
         uv_obs = r["uv_obs"]
-        if uv_obs is not None:
+        board = r["corners"]
+        if board is not None:
+            o, q, bad = board["uv_obs"], board["uv_ref"], board["rejected"]
+            colours = np.where(bad[:, None], np.array(C_OUTLIER), np.array(mark))
+            rec.log(P.image + "/observed", rr.Points2D(o, colors=colours, radii=np.where(bad, -5.0, -2.5),
+                                                       draw_order=30.0))
+            rec.log(P.image + "/residual", rr.LineStrips2D(np.stack([o, q], axis=1), colors=[C_RESIDUAL],
+                                                           radii=[-0.75], draw_order=25.0))
+            rec.log(P.image + "/residual_x20", rr.LineStrips2D(
+                np.stack([o, o + RESIDUAL_MAGNIFICATION * (q - o)], axis=1), radii=[-1.0], draw_order=24.0,
+                colors=np.where(bad[:, None], np.array(C_OUTLIER), np.array(C_RESIDUAL))))
+            rec.log(P.image + "/reprojected", rr.Points2D(q, colors=[C_SKIPPED if not r["used"] else C_REFINED],
+                                                          radii=[-2.0], draw_order=20.0))
+        elif uv_obs is not None:
             rec.log(P.image + "/observed", rr.Points2D([uv_obs], colors=[mark], radii=[-7.0 if flagged else -5.0],
                                                        labels=[f"{sid} observed" + ("" if not flagged else f" ({status})")],
                                                        show_labels=flagged, draw_order=[30.0]))
@@ -407,13 +481,15 @@ def log_stations(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) ->
         else:
             for sub in ("/observed", "/residual", "/residual_x20"):
                 rec.log(P.image + sub, rr.Clear(recursive=False))
-        rec.log(P.image + "/reprojected", rr.Points2D([r["uv_ref"]], colors=[C_SKIPPED if not r["used"] else C_REFINED],
-                                                      radii=[-4.0], draw_order=20.0,
-                                                      labels=[f"{sid} reprojected" + ("" if r["used"] else f" ({status})")],
-                                                      show_labels=not r["used"]))
-        rec.log(P.image + "/closed_form", rr.Points2D([r["uv_cf"]], colors=[C_CLOSED_FORM], radii=[-3.5],
-                                                      draw_order=15.0, labels=[f"{sid} closed form"],
-                                                      show_labels=False))
+        if board is None:        # a board's reprojections are logged above; its closed form is OpenCV's
+            rec.log(P.image + "/reprojected", rr.Points2D([r["uv_ref"]],
+                                                          colors=[C_SKIPPED if not r["used"] else C_REFINED],
+                                                          radii=[-4.0], draw_order=20.0,
+                                                          labels=[f"{sid} reprojected" + ("" if r["used"] else f" ({status})")],
+                                                          show_labels=not r["used"]))
+            rec.log(P.image + "/closed_form", rr.Points2D([r["uv_cf"]], colors=[C_CLOSED_FORM], radii=[-3.5],
+                                                          draw_order=15.0, labels=[f"{sid} closed form"],
+                                                          show_labels=False))
 
         if r["used"] and r["residual_px"] is not None:
             du, dv = (float(x) for x in r["residual_px"])

@@ -345,3 +345,51 @@ def _saved(ds, folder: Path) -> Path:
 def test_closed_form_note_only_for_a_lens_found_by_the_calibration(lens_report, report):
     assert "The closed form has no lens" in lens_report.read_text(encoding="utf-8")
     assert "The closed form has no lens" not in report.read_text(encoding="utf-8")
+
+
+@pytest.fixture(scope="module")
+def board_report(tmp_path_factory):
+    from fg_handeye.board_calibrate import calibrate_board
+    from fg_handeye.simulate_board import simulate_board
+
+    ds, truth = simulate_board(setup=Setup.EYE_IN_HAND, seed=4, n_stations=9, sigma_px=0.4)
+    cal = calibrate_board(ds)
+    out = tmp_path_factory.mktemp("board") / "report"
+    return ds, truth, cal, write_report(cal, out, ds)
+
+
+def test_board_report_names_the_board_not_a_point(board_report):
+    """A board's report gives the board pose's rows (translation in base with its 1 sigma, the
+    rotation), says what the last block of the correlations is, and counts its stations."""
+    ds, truth, cal, path = board_report
+    text = path.read_text(encoding="utf-8")
+    assert "the board pose base_T_target" in text and "the point in base" not in text
+    assert "point x (in base)" not in text and "trx try trz ttx tty ttz (the board pose" in text
+    sd = cal.std_target_translation_mm()
+    R = cal.w_T_target[:3, :3]
+    np.testing.assert_allclose(sd, 1e3 * np.sqrt(np.diag(R @ cal.cov_w_T_target[3:, 3:] @ R.T)))
+    for k, ax in enumerate("xyz"):
+        row = re.search(rf"board translation {ax} \(base_T_target, in base\)</td><td>mm</td><td>([-0-9.]+)</td>"
+                        rf"<td>([0-9.]+)</td>", text)
+        assert row, ax
+        assert float(row.group(1)) == pytest.approx(1e3 * cal.w_T_target[k, 3], abs=0.01)
+        assert float(row.group(2)) == pytest.approx(sd[k], abs=0.01)
+        # the truth inside 4 sigma of the estimate, axis by axis
+        assert abs(1e3 * (cal.w_T_target[k, 3] - truth.w_T_target[k, 3])) < 4 * sd[k] + 1e-3
+    diag = {q: (v, w) for q, v, w in capture_diagnostics(cal, ds)}
+    assert diag["stations used"][0] == "9 of 9"
+    assert "image area covered by the corners" in diag and "distance camera-board origin" in diag
+    assert "residuals_scatter.png" not in _img_srcs(text)          # a board station's residual is an RMS
+    assert {"coverage.png", "residuals_stations.png"} <= set(_img_srcs(text))
+
+
+def test_board_result_file_keeps_the_board_and_robot_noise(board_report, tmp_path):
+    ds, _, cal, _ = board_report
+    cal = replace(cal, robot_sigma_estimated=(np.radians(0.02), 3e-4))
+    cal.save(tmp_path / "r.yaml")
+    back = load_result(tmp_path / "r.yaml")
+    np.testing.assert_allclose(back.w_T_target, cal.w_T_target, atol=1e-12)
+    np.testing.assert_allclose(back.robot_sigma_estimated, cal.robot_sigma_estimated, rtol=1e-12)
+    assert back.target_frame == "base_T_target"
+    s = back.summary()
+    assert "board base_T_target (1 sigma):" in s and "point in base" not in s and "robot noise" in s

@@ -424,3 +424,46 @@ def test_weak_lens_gets_magnified_arrows(tmp_path):
 def test_strong_lens_has_no_magnified_copy(lens_logged):
     ds, cal, store, cols = lens_logged
     assert viz.entity_paths(ds.setup).lens_displacement_magnified not in set(store.schema().entity_paths())
+
+
+@pytest.fixture(scope="module", params=[Setup.EYE_IN_HAND, Setup.EYE_TO_HAND], ids=lambda s: s.value)
+def board_logged(request, tmp_path_factory):
+    from fg_handeye.board_calibrate import calibrate_board
+    from fg_handeye.simulate_board import simulate_board
+
+    tmp = tmp_path_factory.mktemp("board_" + request.param.value)
+    ds, truth = simulate_board(setup=request.param, seed=2, n_stations=8, sigma_px=0.3)
+    cal = calibrate_board(ds)
+    rejected = list(cal.stations)
+    k = int(ds.stations[1].corners[3, 0])
+    rejected[1] = replace(rejected[1], rejected_corners=(k,))    # one corner marked as rejected
+    cal = replace(cal, stations=tuple(rejected))
+    p = _log(tmp, ds, cal)
+    store = RrdReader(p).store()
+    return ds, truth, cal, _columns(store)
+
+
+def test_board_recording_shows_the_board_and_every_corner(board_logged):
+    """A board calibration logs the board's pose and corners (not a point), and per station every
+    observed corner beside its reprojection, within a few pixel sigmas of it."""
+    ds, truth, cal, cols = board_logged
+    P = viz.entity_paths(ds.setup)
+    assert P.target in cols and P.target + "/corners" in cols and P.point not in cols
+    (_, t), = _get(cols, P.target, "Transform3D:translation")
+    t = np.asarray(t).reshape(3)
+    np.testing.assert_allclose(t, cal.w_T_target[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(t, truth.w_T_target[:3, 3], atol=5e-3)   # the board where it is
+    (_, pts), = _get(cols, P.target + "/corners", "Points3D:positions")
+    ids = sorted({int(k) for st in ds.stations for k in st.corners[:, 0]})
+    np.testing.assert_allclose(pts, ds.target.points_target(np.array(ids)), atol=1e-6)
+    obs = _get(cols, P.image + "/observed", "Points2D:positions")
+    rep = _get(cols, P.image + "/reprojected", "Points2D:positions")
+    assert [i for i, _ in obs] == list(range(len(ds.stations))) == [i for i, _ in rep]
+    for (i, o), (_, q) in zip(obs, rep):
+        np.testing.assert_allclose(o, ds.stations[i].corners[:, 1:3], atol=1e-3)
+        # the reprojections are the fit's: the RMS residual is the pixel noise (0.3 px), not more
+        rms = float(np.sqrt(np.mean(np.sum((np.asarray(o) - np.asarray(q)) ** 2, axis=1)) / 2))
+        assert rms < 0.45, (i, rms)
+    radii = _get(cols, P.image + "/observed", "Points2D:radii")
+    big = [r for r in radii[1][1] if r < -4.0]
+    assert len(big) == 1         # the rejected corner is marked, the others not
