@@ -33,7 +33,7 @@ from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError
 from .geometry import adjoint, exp_se3, inv_T, log_se3
 from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, board_reproject, refine_board
-from .noise import chi2_quantile, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
+from .noise import FIT_TEST_ALPHA, chi2_quantile, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
 from .projection import CameraModel, board_jacobians, camera_model
 from .result import Calibration, InitialEstimate, StationResult
 from .robust import CAUCHY_K
@@ -361,6 +361,13 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
             b_fit, est, sigma, rot, tra, rejection = _reject(b, start, sigma, rot, tra, params, timings)
         ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, rot, tra, estimate_sigma, estimate_robot, params,
                                                timings)
+        understated = None
+        if not estimate_sigma:
+            understated, fit = _understated_sigma(b_fit, ref, rot, tra, estimate_robot, params, timings)
+            if understated is not None:   # the error bars and the rest use the residuals' sigma
+                ref, sigma, rot, tra, r_pix = fit
+                estimate_sigma = True
+                notes.append(understated)
         est = replace(ref.estimate, w_T_m=None)
         smooth = None
         if estimate_robot and len(b_fit.idx) >= MIN_SMOOTH_STATIONS:
@@ -396,7 +403,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
         notes.append(f"robot_sigma not given: the stations' pose errors are smooth over poses (likelihood ratio "
                      f"{lr:.1f} against independent noise; the robot errs alike at nearby poses, as a kinematic "
                      f"model's errors do): {model.describe()}; predictions at other poses follow the stations' errors")
-    if ds.pixel_sigma is not None:
+    if ds.pixel_sigma is not None and understated is None:
         verdict = fit_test(2.0 * ref.error, b_fit.n_obs - int(b_fit.free().sum()))
         if verdict != "ok":
             notes.append(f"the board fit's chi-square {2 * ref.error:.4g} is outside its range for pixel_sigma "
@@ -406,7 +413,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
         notes.append(f"robot_sigma not given: estimated from the data (variance components: the corners of one image "
                      f"share their station's pose error): rotation {math.degrees(rot):.3g} deg, translation "
                      f"{tra * 1e3:.3g} mm per axis")
-    if estimate_sigma:
+    if estimate_sigma and understated is None:
         notes.append(f"pixel_sigma not given: estimated {sigma:.3f} px from the residuals ({nu:.1f} degrees of "
                      f"freedom) beside the robot's noise")
     if not ref.converged:
@@ -722,6 +729,29 @@ def _vce_fit(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float
         if done or not (estimate_sigma or estimate_robot):
             break
     return ref, sigma, rot, tra, r_pix
+
+
+def _understated_sigma(b: _Board, ref: BoardRefinement, rot: float, tra: float, estimate_robot: bool,
+                       params: Params, timings: dict[str, float]
+                       ) -> tuple[str | None, tuple[BoardRefinement, float, float, float, float] | None]:
+    """A stated pixel sigma the residuals show too small (as calibrate.py's ``_least_squares``):
+    where the fit's chi-square at the stated sigma (and the robot's noise, stated or estimated) is
+    above its range, the sigma is estimated jointly with the robot's (variance components) and,
+    where that is larger than the stated one, used for the error bars; returns the note saying so
+    and that fit, or (None, None) where the stated sigma stands."""
+    stated = b.ds.pixel_sigma
+    dof = b.n_obs - int(b.free().sum())
+    chi2 = 2.0 * ref.error
+    if fit_test(chi2, dof) != "too_small":
+        return None, None
+    est = replace(ref.estimate, w_T_m=None)
+    fit = _vce_fit(b, est, stated, rot, tra, True, estimate_robot, params, timings)
+    if fit[1] <= stated:           # the pixels agree with it: the robot's (stated) noise is what is off
+        return None, None
+    how = (f"chi-square {chi2:.4g} with {dof} degrees of freedom, outside its "
+           f"{100 * (1 - 2 * FIT_TEST_ALPHA):.1f} % range")
+    return (f"pixel_sigma {stated:.3g} px is smaller than the residuals show ({fit[1]:.3g} px; {how}): the error "
+            f"bars use {fit[1]:.3g} px"), fit
 
 
 def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: float, params: Params,

@@ -154,3 +154,20 @@ def test_the_custom_board_factor_agrees_with_the_native_one():
     other = graph.board_covariance_at(replace(b.problem(0.5, None), camera_model=custom), est)
     d = np.sqrt(np.diag(native))
     assert np.max(np.abs(native - other) / np.outer(d, d)) < 1e-3
+
+
+def test_a_stated_pixel_sigma_too_small_is_not_believed():
+    """pixel_sigma stated at half the real noise: the residuals show it, the sigma is estimated
+    and the error bars are those of the true sigma (the stated one would halve them), and the
+    notes say so; stated at twice the noise, the larger stated one is kept and the notes say so."""
+    ds, truth = simulate_board(seed=3, n_stations=12, sigma_px=0.5)
+    ref = calibrate(ds)                                      # stated at the truth
+    half = calibrate(replace(ds, pixel_sigma=0.25))
+    double = calibrate(replace(ds, pixel_sigma=1.0))
+    assert not any("smaller than the residuals" in n for n in ref.notes)
+    assert any("pixel_sigma 0.25 px is smaller than the residuals show" in n for n in half.notes), half.notes
+    assert abs(half.pixel_sigma - 0.5) < 0.05 and half.pixel_sigma_estimated
+    ratio = np.sqrt(np.trace(half.cov_m_T_camera) / np.trace(ref.cov_m_T_camera))
+    assert 0.9 < ratio < 1.15, ratio                        # 0.5 without the test
+    assert double.pixel_sigma == 1.0 and not double.pixel_sigma_estimated
+    assert any("outside its range for pixel_sigma 1 px (too large)" in n for n in double.notes), double.notes
