@@ -612,7 +612,8 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     for st in ds.stations:
         board = st.corners is not None or (st.image is not None and ds.marker is None)
         if st.uv_px is None and board and st.id not in reasons:
-            reasons[st.id] = "board corners only: calibration from a board target is not implemented yet"
+            reasons[st.id] = ("board corners only, in a capture of the fixed point: a calibration uses the point or "
+                              "the board, not both (give the board stations a dataset of their own)")
             log.warning("skipped station %s: %s", st.id, reasons[st.id])
     uv_all = ds.uv_px()
     used = np.all(np.isfinite(uv_all), axis=1)

@@ -269,5 +269,5 @@ def test_corners_only_stations_are_named(tmp_path, capsys):
     p = _edit(tmp_path, corners)
     code, out, err = run(capsys, "calibrate", p)
     assert code == 0, err
-    assert "skipped s000: board corners only: calibration from a board target is not implemented yet" in out
+    assert "skipped s000: board corners only, in a capture of the fixed point: a calibration uses the point" in out
     assert "s001" in err
