@@ -43,7 +43,8 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
     return T
 
 
-def _inv(T: np.ndarray) -> np.ndarray:
+def inv_se3(T: np.ndarray) -> np.ndarray:
+    """Inverse of SE(3) matrices (..., 4, 4)."""
     R, t = T[..., :3, :3], T[..., :3, 3]
     out = np.zeros_like(T)
     out[..., :3, :3] = np.swapaxes(R, -1, -2)
@@ -52,7 +53,7 @@ def _inv(T: np.ndarray) -> np.ndarray:
     return out
 
 
-def _plumb_bob(x: np.ndarray, y: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def plumb_bob(x: np.ndarray, y: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """OpenCV's radial-tangential distortion (k1 k2 p1 p2 k3), written out from its documentation."""
     k1, k2, p1, p2, k3 = c
     r2 = x * x + y * y
@@ -67,13 +68,13 @@ def pixels(setup: str, base_T_flange: np.ndarray, hand_eye: np.ndarray, K: np.nd
     eye_to_hand: hand_eye = base_T_camera, point in flange; ``lens``: plumb_bob k1 k2 p1 p2 k3."""
     ph = np.r_[point, 1.0]
     if setup == "eye_in_hand":
-        camera_T_base = _inv(base_T_flange @ hand_eye)
+        camera_T_base = inv_se3(base_T_flange @ hand_eye)
         c = camera_T_base @ ph
     else:
-        c = (_inv(hand_eye) @ base_T_flange) @ ph
+        c = (inv_se3(hand_eye) @ base_T_flange) @ ph
     x, y = c[:, 0] / c[:, 2], c[:, 1] / c[:, 2]
     if lens is not None:
-        x, y = _plumb_bob(x, y, lens)
+        x, y = plumb_bob(x, y, lens)
     fx, fy, s, cx, cy = K
     return np.stack([fx * x + s * y + cx, fy * y + cy], axis=1)
 
