@@ -54,9 +54,12 @@ from dataclasses import replace
 from fg_handeye.dataset import Dataset, load_dataset, save_dataset
 from fg_handeye.geometry import pose_error
 from fg_handeye.simulate_board import random_board_scene, write_board_simulation
+from fg_handeye.target import MIN_CORNERS
 from fg_handeye.vision.board import detect_dataset_boards, symmetry_pose
-from fg_handeye.board_calibrate import bound_at
 from fg_handeye.vision.opencv_handeye import opencv_methods
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import board_yardstick  # noqa: E402  (the independent bound: numpy only, no estimator code)
 
 Array = np.ndarray
 Solver = Callable[[Dataset], dict[str, tuple[Array, Array]]]
@@ -110,6 +113,34 @@ def _corner_errors(ds: Dataset, truth) -> list[float]:  # noqa: ANN001
     return out
 
 
+def _truth_errors(ds: Dataset, truth) -> tuple[list[Array], list[Array], list[Array]]:  # noqa: ANN001
+    """Per station with corners: the detected corners' errors (M, 2) [px] from the TRUE projections
+    (each matched to the nearest), those true projections (M, 2), and the pixels' Jacobian (2M, 6)
+    by a camera-frame perturbation of the true camera pose (board_yardstick.camera_jacobian)."""
+    camera = np.r_[truth.intrinsics.vector(), truth.distortion]
+    points = truth.target.all_points()
+    errs, uvs, Bs = [], [], []
+    for i, (s, t) in enumerate(zip(ds.stations, truth.corners_true)):
+        if s.corners is None or len(s.corners) < MIN_CORNERS:
+            continue
+        j = np.linalg.norm(s.corners[:, None, 1:] - t[None, :, 1:], axis=2).argmin(axis=1)
+        errs.append(s.corners[:, 1:] - t[j, 1:])
+        uvs.append(t[j, 1:])
+        Bs.append(board_yardstick.camera_jacobian(truth.camera_T_target[i], points[t[j, 0].astype(int)], camera))
+    return errs, uvs, Bs
+
+
+def yardstick_bound(ds: Dataset, truth, w_T_target: Array, sigma_px: float,  # noqa: ANN001
+                    camera_cov: Array | None = None) -> Array:
+    """board_yardstick.bound at the truth on the stations with at least MIN_CORNERS corners (the
+    ones a board calibration uses), their points in the board frame ``w_T_target`` defines."""
+    used = [s for s in ds.stations if s.corners is not None and len(s.corners) >= MIN_CORNERS]
+    pts = [ds.target.points_target(s.corners[:, 0].astype(int)) for s in used]
+    bTf = np.stack([s.base_T_flange for s in used])
+    return board_yardstick.bound(ds.setup.value, bTf, pts, truth.m_T_camera, w_T_target,
+                                 truth.intrinsics.vector(), truth.distortion, sigma_px, camera_cov=camera_cov)
+
+
 def _render_scene(seed: int, k: int, cache: str | None) -> tuple[Dataset, object, dict[str, str]]:
     """Scene ``k`` of ``--images``: simulated from ``default_rng([seed, k])``, rendered, the board
     found in every image (one process); read back from ``cache`` where it is there already."""
@@ -150,6 +181,7 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
     n_stations = []
     fg_stats: list[tuple[float, ...]] = []   # (NEES, rot^2/bound, tra^2/bound, the same with station noise)
+    per_scene: list[tuple] = []              # --images: each scene's fitted noise, checks and ratios
     scenes: dict[str, list[int]] = {}        # the scenes each method solved
     t0 = time.perf_counter()
     detected = render_scenes(n_scenes, seed, cache, jobs) if images else []
@@ -166,9 +198,15 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                 det_err.extend(e_scene)
                 bound_sigma = float(np.sqrt(np.mean(np.square(e_scene)) / 2))   # per coordinate
                 ds = replace(ds, pixel_sigma=None)
+                # the detector's error structure from the ground truth (not from any estimate)
+                t_errs, t_uvs, t_B = _truth_errors(ds, truth)
+                noise = board_yardstick.fit_station_noise(t_errs, t_B)
+                checks = (board_yardstick.structure_check(t_errs, t_uvs, t_B, noise.sigma_iid_px, None, ds.image_size),
+                          board_yardstick.structure_check(t_errs, t_uvs, t_B, noise.sigma_px, noise.cov,
+                                                          ds.image_size))
             else:
                 ds, truth = random_board_scene(rng)
-                bound_sigma = truth.pixel_sigma
+                bound_sigma, noise = truth.pixel_sigma, None
             kinds[truth.target.type] += 1
             kinds[ds.setup.value] += 1
             n_stations.append(len(ds.stations))
@@ -190,18 +228,19 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                             # the board frame the corner order defines (a symmetry of the truth's)
                             w_T_t = min((truth.w_T_target @ S for S in board_frames(truth.target)),
                                         key=lambda T: float(np.linalg.norm(pose_error(w_T_target, T)[:3])))
-                            crb = bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion,
-                                           w_T_t, bound_sigma)
+                            crb = yardstick_bound(ds, truth, w_T_t, bound_sigma)
                             row = [float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
                                    float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
                                    float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), np.nan, np.nan]
-                            if images and cal.robot_sigma_estimated is not None:
-                                # the detector's errors are partly shared by the corners of one image;
-                                # the bound with that station-level noise at the level fg estimated
-                                crb2 = bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion,
-                                                w_T_t, bound_sigma, robot=tuple(cal.robot_sigma_estimated))
+                            if noise is not None:
+                                # the bound under the noise model fitted to the true errors: iid plus a
+                                # camera-frame component shared by one image's corners
+                                crb2 = yardstick_bound(ds, truth, w_T_t, noise.sigma_px, noise.cov)
                                 row[3] = float(xi[:3] @ xi[:3] / np.trace(crb2[:3, :3]))
                                 row[4] = float(xi[3:] @ xi[3:] / np.trace(crb2[3:6, 3:6]))
+                                rs = cal.robot_sigma_estimated
+                                per_scene.append((k, truth.target.type, ds.setup.value, len(ds.stations), noise,
+                                                  checks, row, None if rs is None else tuple(rs)))
                             fg_stats.append(tuple(row))
                         except Exception as e:  # noqa: BLE001
                             failures.setdefault("bound", []).append(f"scene {k}: {type(e).__name__}: {e}")
@@ -243,13 +282,15 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
             ratios_tra.append((a[1] / o[1], n, len(common)))
         best_rot, best_tra = max(ratios_rot), max(ratios_tra)    # against the best method: the largest ratio
         ratio_rot, ratio_tra = float(np.sqrt(np.mean(f[:, 1]))), float(np.sqrt(np.mean(f[:, 2])))
-        print(f"fg_handeye: RMS error / Cramer-Rao bound (the graph at the truth): rotation {ratio_rot:.3f}, "
+        print(f"fg_handeye: RMS error / Cramer-Rao bound (board_yardstick, iid corner noise): rotation {ratio_rot:.3f}, "
               f"translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye {np.mean(f[:, 0]):.2f} "
               f"(median {np.median(f[:, 0]):.2f}; target 4.5-8)")
-        if images and np.isfinite(f[:, 3]).any():
+        if images and per_scene:
+            _print_noise(per_scene)
             g = f[np.isfinite(f[:, 3])]
-            print(f"  the bound with the station-level noise fg estimated (the detector's errors shared by one image's "
-                  f"corners): rotation {np.sqrt(np.mean(g[:, 3])):.3f}, translation {np.sqrt(np.mean(g[:, 4])):.3f}")
+            ratio_rot, ratio_tra = float(np.sqrt(np.mean(g[:, 3]))), float(np.sqrt(np.mean(g[:, 4])))
+            print(f"fg_handeye: RMS error / Cramer-Rao bound under the fitted noise (iid + station component): "
+                  f"rotation {ratio_rot:.3f}, translation {ratio_tra:.3f} (target <= 1.1)")
         print(f"fg_handeye / best OpenCV method (on the scenes both solved): rotation {best_rot[0]:.3f} vs {best_rot[1]} "
               f"({best_rot[2]} scenes; target <= 0.75), translation {best_tra[0]:.3f} vs {best_tra[1]} "
               f"({best_tra[2]} scenes; target <= 0.5)")
@@ -261,6 +302,30 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
         for m in msgs[:10]:
             print(f"  {m}")
     return 0
+
+
+def _print_noise(per_scene: list[tuple]) -> None:
+    """--images: per scene the detector's noise fitted to the true errors, how much low-order
+    structure per image each model leaves, fg_handeye's ratios to both bounds."""
+    print("the detector's errors (detected - true projections), per scene: iid sigma alone, and the ML fit of iid + "
+          "a camera-frame station component (rotation, translation per axis); dLL: log-likelihood gain of the fit; "
+          "structure left per image (q/dof, 1 = accounted for) for the per-image mean / affine / quadratic maps, "
+          "under iid alone and under the fit; fg_handeye's error^2 / bound (iid and fitted) and its robot noise")
+    print(f"{'scene':>5} {'board':<12} {'setup':<11} {'st':>3} {'iid px':>7} {'fit px':>7} {'rot deg':>8} "
+          f"{'tra mm':>8} {'dLL':>6} {'left iid m/a/q':>15} {'left fit m/a/q':>15} {'rot^2':>6} {'tra^2':>6} "
+          f"{'rot^2f':>6} {'tra^2f':>6}  fg robot deg/mm")
+    for k, kind, setup, n, nz, (ci, cf), row, rs in per_scene:
+        left = [f"{c['mean']:.2f}/{c['affine']:.2f}/{c['quadratic']:.2f}" for c in (ci, cf)]
+        fg = "-" if rs is None else f"{np.degrees(rs[0]):.1e}/{rs[1] * 1e3:.1e}"
+        print(f"{k:>5} {kind:<12} {setup:<11} {n:>3} {nz.sigma_iid_px:>7.4f} {nz.sigma_px:>7.4f} "
+              f"{np.degrees(nz.rotation_rad):>8.1e} {nz.translation_m * 1e3:>8.1e} {nz.loglik - nz.loglik_iid:>6.1f} "
+              f"{left[0]:>15} {left[1]:>15} {row[1]:>6.2f} {row[2]:>6.2f} {row[3]:>6.2f} {row[4]:>6.2f}  {fg}")
+    ci = np.array([[p[5][0][m] for m in ("mean", "affine", "quadratic")] for p in per_scene])
+    cf = np.array([[p[5][1][m] for m in ("mean", "affine", "quadratic")] for p in per_scene])
+    print(f"structure left, mean over scenes (mean / affine / quadratic): iid {' / '.join(f'{v:.2f}' for v in ci.mean(0))}, "
+          f"fitted {' / '.join(f'{v:.2f}' for v in cf.mean(0))}; fitted station component, median over scenes: "
+          f"rotation {np.degrees(np.median([p[4].rotation_rad for p in per_scene])):.1e} deg, translation "
+          f"{1e3 * np.median([p[4].translation_m for p in per_scene]):.1e} mm")
 
 
 def main(argv: list[str] | None = None) -> int:
