@@ -2,11 +2,13 @@
 OpenCV method, where fg_handeye sits at its bound and the bound is ~0.92x OpenCV's error).
 
 On vs_opencv.py's simulated scenes (corners, 0.2-1 px, no robot noise): the Cramer-Rao bound of
-the hand-eye rotation (the board graph at the truth, poses exact, the model fg_handeye
-estimates: fx fy cx cy, k1 k2 p1 p2, hand-eye, board pose) beside the same bound with parts of
+the hand-eye rotation (board_yardstick.py, the independent yardstick: poses exact, the model
+fg_handeye estimates: fx fy cx cy, k1 k2 p1 p2, hand-eye, board pose) beside the same bound with parts of
 the camera known (tangential p1 p2; the whole lens; the intrinsics too), and the errors of
 fg_handeye with the robot's noise estimated (its default) and with the poses stated exact
-(``robot_sigma`` 1e-9), and of the best OpenCV method.  Everything RMS over scenes (deg).
+(``robot_sigma`` 1e-9), and of the best OpenCV method.  Everything RMS over scenes (deg).  As a
+cross-check, the largest relative difference over scenes between the yardstick's model bound and
+the board graph's own linearisation at the truth (``board_calibrate.bound_at``).
 
     python benchmarks/board_bound.py [--scenes 40] [--seed 0]
 """
@@ -23,34 +25,44 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from pathlib import Path  # noqa: E402
+
 from fg_handeye import board_calibrate as bc  # noqa: E402
-from fg_handeye.camera import make_lens  # noqa: E402
 from fg_handeye.dataset import RobotSigma  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
 from fg_handeye.geometry import pose_error  # noqa: E402
-from fg_handeye.graph import BoardEstimate, board_covariance_at  # noqa: E402
 from fg_handeye.simulate_board import random_board_scene  # noqa: E402
+from fg_handeye.target import MIN_CORNERS  # noqa: E402
 from fg_handeye.vision.opencv_handeye import opencv_methods  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import board_yardstick  # noqa: E402  (the independent bound: numpy only, no estimator code)
 
 #: which camera parameters each bound variant holds known (names of the camera vector)
 VARIANTS = {"model (fg)": (), "p1 p2 known": ("p1", "p2"), "lens known": ("k1", "k2", "p1", "p2"),
             "camera known": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2")}
 
 
-def bounds(ds, truth) -> dict[str, float]:  # noqa: ANN001
-    """Trace of the hand-eye rotation block of each variant's bound [rad^2]."""
-    b = bc._board(ds)
-    K = b.model.vector(truth.intrinsics.vector(), make_lens("plumb_bob", truth.distortion))
-    est = BoardEstimate(m_T_c=truth.m_T_camera, K=K, w_T_t=truth.w_T_target)
-    names = ("fx", "fy", "skew", "cx", "cy") + b.model.lens_names
-    out = {}
+def bounds(ds, truth) -> tuple[dict[str, float], float]:  # noqa: ANN001
+    """Trace of the hand-eye rotation block of each variant's bound [rad^2] (board_yardstick), and
+    the model bound's largest relative difference from the graph's own (bound_at: a cross-check)."""
+    used = [s for s in ds.stations if s.corners is not None and len(s.corners) >= MIN_CORNERS]
+    bTf = np.stack([s.base_T_flange for s in used])
+    pts = [ds.target.points_target(s.corners[:, 0].astype(int)) for s in used]
+    out, model = {}, None
     for name, known in VARIANTS.items():
-        sig = b.prior_sigma.copy()
-        for n in known:
-            sig[names.index(n)] = 0.0
-        prob = replace(b.problem(truth.pixel_sigma, None), camera_prior_sigma=sig)
-        out[name] = float(np.trace(board_covariance_at(prob, est)[:3, :3]))
-    return out
+        free = tuple(n for n in board_yardstick.BOARD_FREE if n not in known)
+        crb = board_yardstick.bound(ds.setup.value, bTf, pts, truth.m_T_camera, truth.w_T_target,
+                                    truth.intrinsics.vector(), truth.distortion, truth.pixel_sigma, camera_free=free)
+        out[name] = float(np.trace(crb[:3, :3]))
+        model = crb if model is None else model
+    graph = bc.bound_at(ds, truth.m_T_camera, truth.intrinsics.vector(), truth.distortion, truth.w_T_target,
+                        truth.pixel_sigma)
+    keep = np.r_[0:8, 9:15, 16:22]                      # the yardstick's 22 without skew and k3
+    g = np.delete(np.delete(graph, 8, 0), 8, 1)         # the graph's 21 without skew
+    y = model[np.ix_(keep, keep)]
+    d = np.sqrt(np.diag(g))
+    return out, float(np.max(np.abs(g - y) / np.outer(d, d)))
 
 
 def run(n_scenes: int, seed: int) -> int:
@@ -59,11 +71,11 @@ def run(n_scenes: int, seed: int) -> int:
     b2: dict[str, list[float]] = {k: [] for k in VARIANTS}
     err: dict[str, list[float]] = {"fg_handeye": [], "fg_handeye, poses exact": [], "best OpenCV": []}
     nees: dict[str, list[float]] = {"fg_handeye": [], "fg_handeye, poses exact": []}
-    fails = []
+    fails, cross = [], []
     for k in range(n_scenes):
         ds, truth = random_board_scene(rng)
         try:
-            bd = bounds(ds, truth)
+            bd, diff = bounds(ds, truth)
             got = {}
             for name, d in (("fg_handeye", ds),
                             ("fg_handeye, poses exact", replace(ds, robot_sigma=RobotSigma(rotation_rad=1e-9,
@@ -77,6 +89,7 @@ def run(n_scenes: int, seed: int) -> int:
             continue
         for name, v in bd.items():
             b2[name].append(v)
+        cross.append(diff)
         for name, (e2, ne) in got.items():
             err[name].append(e2)
             nees[name].append(ne)
@@ -95,6 +108,9 @@ def run(n_scenes: int, seed: int) -> int:
         r = float(np.degrees(np.sqrt(np.mean(err[name][:n]))))
         print(f"{name:<34} {r:>8.4f} {r / cv_rms:>14.3f}   mean NEES {np.mean(nees[name][:n]):.2f}")
     print(f"{'best OpenCV (' + best + ')':<34} {cv_rms:>8.4f} {1.0:>14.3f}")
+    print(f"cross-check: the yardstick's model bound against the graph's own at the truth (bound_at), largest "
+          f"relative difference of any entry (per sqrt of the diagonals): median {np.median(cross):.1e}, max "
+          f"{np.max(cross):.1e} over {len(cross)} scenes (the graph's 1 um board-rigidity prior, BOARD_RIGID_SIGMA)")
     for f in fails[:5]:
         print(f"failed: {f}")
     return 0

@@ -25,14 +25,22 @@ rendered alone, in parallel (``--jobs N``: scenes rendered and detected in N pro
 back from ``--cache DIR`` (the detected dataset of each scene kept there; rendering dominates the
 run).  The dataset's ``pixel_sigma`` is removed (the detector's noise, about 0.04 px with tails, is
 not the scene's 0.2-1 px: fg_handeye estimates it), and the bound uses each scene's measured
-corner noise (per coordinate: RMS distance to the true projections / sqrt 2) and the board frame
-the detected order defines.
+corner noise (iid: per coordinate, RMS distance to the true projections / sqrt 2; or the fitted
+model below) and the board frame the detected order defines.
+
+The Cramer-Rao bound is board_yardstick.py's (numpy only, no estimator code), at the truth.  With
+``--images`` the detector's error structure is measured from the ground truth (detected minus the
+true projections): per scene an ML fit of iid noise plus a camera-frame pose perturbation shared
+by one image's corners (board_yardstick.fit_station_noise), the low-order structure per image
+each model leaves (structure_check), and fg_handeye's ratios to the bound under iid noise and
+under the fitted model.
 
 With ``--true-camera`` the seven methods also run given the true intrinsics and lens (rows
-marked ``*``): the share of their error that comes from calibrateCamera.
+marked ``*``): the share of their error that comes from calibrateCamera.  With
+``--fg-poses-exact`` fg_handeye also runs told the robot's poses are exact (row ``fg_exact``).
 
     python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images [--cache DIR] [--jobs N] [--render-only]]
-                                   [--true-camera]
+                                   [--true-camera] [--fg-poses-exact]
 """
 
 from __future__ import annotations
@@ -80,8 +88,19 @@ def solve_fg(ds: Dataset) -> dict[str, tuple[Array, Array]]:
     from fg_handeye.calibrate import calibrate
 
     cal = calibrate(ds)
-    LAST["cal"] = cal
+    LAST["fg_handeye"] = cal
     return {"fg_handeye": (cal.m_T_camera, cal.w_T_target)}
+
+
+def solve_fg_exact(ds: Dataset) -> dict[str, tuple[Array, Array]]:
+    """``--fg-poses-exact``: fg_handeye told the poses are exact (``robot_sigma`` 1e-9, as they are
+    in these scenes) instead of estimating the robot's noise: a diagnostic of what that costs."""
+    from fg_handeye.calibrate import calibrate
+    from fg_handeye.dataset import RobotSigma
+
+    cal = calibrate(replace(ds, robot_sigma=RobotSigma(rotation_rad=1e-9, translation_m=1e-9)))
+    LAST["fg_exact"] = cal
+    return {"fg_exact": (cal.m_T_camera, cal.w_T_target)}
 
 
 SOLVERS: list[Solver] = [solve_fg, solve_opencv]
@@ -173,14 +192,15 @@ def render_scenes(n_scenes: int, seed: int, cache: str | None, jobs: int) -> lis
 
 
 def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = False, *,
-        cache: str | None = None, jobs: int = 1, render_only: bool = False) -> int:
+        cache: str | None = None, jobs: int = 1, render_only: bool = False, fg_exact: bool = False) -> int:
     rng = np.random.default_rng(seed)
     n_lost, det_err = 0, []
     errors: dict[str, list[tuple[float, float, float, float]]] = {}
     failures: dict[str, list[str]] = {}
     kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
     n_stations = []
-    fg_stats: list[tuple[float, ...]] = []   # (NEES, rot^2/bound, tra^2/bound, the same with station noise)
+    # per fg_handeye variant: (NEES, rot^2/bound, tra^2/bound, the same under the fitted noise)
+    fg_stats: dict[str, list[tuple[float, ...]]] = {}
     per_scene: list[tuple] = []              # --images: each scene's fitted noise, checks and ratios
     scenes: dict[str, list[int]] = {}        # the scenes each method solved
     t0 = time.perf_counter()
@@ -214,7 +234,10 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                 path = Path(tmp) / f"scene{k}.yaml"
                 save_dataset(ds, path)
                 ds = load_dataset(path)
-            for solve in SOLVERS + ([opencv_with_true_camera(truth)] if true_camera else []):
+            crbs: dict[tuple[int, bool], Array] = {}   # this scene's bounds, by board frame and noise model
+            solvers = SOLVERS + ([solve_fg_exact] if fg_exact else []) + ([opencv_with_true_camera(truth)]
+                                                                            if true_camera else [])
+            for solve in solvers:
                 try:
                     out = solve(ds)
                 except Exception as e:  # noqa: BLE001 - a failure is a result of the benchmark
@@ -222,26 +245,32 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                     continue
                 for name, (m_T_camera, w_T_target) in out.items():
                     xi = pose_error(m_T_camera, truth.m_T_camera)
-                    if name == "fg_handeye":
-                        cal = LAST["cal"]
+                    if name in LAST:
+                        cal = LAST.pop(name)
                         try:
                             # the board frame the corner order defines (a symmetry of the truth's)
-                            w_T_t = min((truth.w_T_target @ S for S in board_frames(truth.target)),
-                                        key=lambda T: float(np.linalg.norm(pose_error(w_T_target, T)[:3])))
-                            crb = yardstick_bound(ds, truth, w_T_t, bound_sigma)
+                            frames = [truth.w_T_target @ S for S in board_frames(truth.target)]
+                            sym = int(np.argmin([np.linalg.norm(pose_error(w_T_target, T)[:3]) for T in frames]))
+                            w_T_t = frames[sym]
+                            if (sym, False) not in crbs:
+                                crbs[sym, False] = yardstick_bound(ds, truth, w_T_t, bound_sigma)
+                            crb = crbs[sym, False]
                             row = [float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
                                    float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
                                    float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), np.nan, np.nan]
                             if noise is not None:
                                 # the bound under the noise model fitted to the true errors: iid plus a
                                 # camera-frame component shared by one image's corners
-                                crb2 = yardstick_bound(ds, truth, w_T_t, noise.sigma_px, noise.cov)
+                                if (sym, True) not in crbs:
+                                    crbs[sym, True] = yardstick_bound(ds, truth, w_T_t, noise.sigma_px, noise.cov)
+                                crb2 = crbs[sym, True]
                                 row[3] = float(xi[:3] @ xi[:3] / np.trace(crb2[:3, :3]))
                                 row[4] = float(xi[3:] @ xi[3:] / np.trace(crb2[3:6, 3:6]))
                                 rs = cal.robot_sigma_estimated
-                                per_scene.append((k, truth.target.type, ds.setup.value, len(ds.stations), noise,
-                                                  checks, row, None if rs is None else tuple(rs)))
-                            fg_stats.append(tuple(row))
+                                if name == "fg_handeye":
+                                    per_scene.append((k, truth.target.type, ds.setup.value, len(ds.stations), noise,
+                                                      checks, row, None if rs is None else tuple(rs)))
+                            fg_stats.setdefault(name, []).append(tuple(row))
                         except Exception as e:  # noqa: BLE001
                             failures.setdefault("bound", []).append(f"scene {k}: {type(e).__name__}: {e}")
                     xt = min((pose_error(w_T_target, truth.w_T_target @ S) for S in board_frames(truth.target)),
@@ -267,13 +296,13 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
         print(f"{name:<12} {len(e):>6} {rms[0]:>9.4f} {rms[1]:>9.3f} {np.median(e[:, 1]):>10.3f} "
               f"{rms[2]:>10.4f} {rms[3]:>9.3f}")
     ok = True
-    if "fg_handeye" in errors and fg_stats:
-        f = np.array(fg_stats)
+    if "fg_handeye" in errors and fg_stats.get("fg_handeye"):
+        f = np.array(fg_stats["fg_handeye"])
         # the ratios on the scenes both solved (a method's failures are not fg_handeye's wins)
         ratios_rot, ratios_tra = [], []
         fg_rows = dict(zip(scenes["fg_handeye"], errors["fg_handeye"]))
         for n, r in errors.items():
-            if n == "fg_handeye" or n.endswith("*"):
+            if n.startswith("fg_") or n.endswith("*"):
                 continue
             common = [(fg_rows[k], row) for k, row in zip(scenes[n], r) if k in fg_rows]
             a = np.sqrt(np.mean(np.array([c[0] for c in common]) ** 2, axis=0))
@@ -282,8 +311,8 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
             ratios_tra.append((a[1] / o[1], n, len(common)))
         best_rot, best_tra = max(ratios_rot), max(ratios_tra)    # against the best method: the largest ratio
         ratio_rot, ratio_tra = float(np.sqrt(np.mean(f[:, 1]))), float(np.sqrt(np.mean(f[:, 2])))
-        print(f"fg_handeye: RMS error / Cramer-Rao bound (board_yardstick, iid corner noise): rotation {ratio_rot:.3f}, "
-              f"translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye {np.mean(f[:, 0]):.2f} "
+        print(f"fg_handeye: RMS error / Cramer-Rao bound (board_yardstick, iid corner noise): "
+              f"rotation {ratio_rot:.3f}, translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye {np.mean(f[:, 0]):.2f} "
               f"(median {np.median(f[:, 0]):.2f}; target 4.5-8)")
         if images and per_scene:
             _print_noise(per_scene)
@@ -291,6 +320,14 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
             ratio_rot, ratio_tra = float(np.sqrt(np.mean(g[:, 3]))), float(np.sqrt(np.mean(g[:, 4])))
             print(f"fg_handeye: RMS error / Cramer-Rao bound under the fitted noise (iid + station component): "
                   f"rotation {ratio_rot:.3f}, translation {ratio_tra:.3f} (target <= 1.1)")
+        if fg_stats.get("fg_exact"):
+            x = np.array(fg_stats["fg_exact"])
+            line = (f"fg_exact (robot_sigma stated 1e-9: the poses exact, as they are here): RMS error / bound (iid) "
+                    f"rotation {np.sqrt(np.mean(x[:, 1])):.3f}, translation {np.sqrt(np.mean(x[:, 2])):.3f}")
+            if np.isfinite(x[:, 3]).any():
+                g = x[np.isfinite(x[:, 3])]
+                line += f"; under the fitted noise {np.sqrt(np.mean(g[:, 3])):.3f}, {np.sqrt(np.mean(g[:, 4])):.3f}"
+            print(line + f"; mean NEES {np.mean(x[:, 0]):.2f}")
         print(f"fg_handeye / best OpenCV method (on the scenes both solved): rotation {best_rot[0]:.3f} vs {best_rot[1]} "
               f"({best_rot[2]} scenes; target <= 0.75), translation {best_tra[0]:.3f} vs {best_tra[1]} "
               f"({best_tra[2]} scenes; target <= 0.5)")
@@ -322,7 +359,8 @@ def _print_noise(per_scene: list[tuple]) -> None:
               f"{left[0]:>15} {left[1]:>15} {row[1]:>6.2f} {row[2]:>6.2f} {row[3]:>6.2f} {row[4]:>6.2f}  {fg}")
     ci = np.array([[p[5][0][m] for m in ("mean", "affine", "quadratic")] for p in per_scene])
     cf = np.array([[p[5][1][m] for m in ("mean", "affine", "quadratic")] for p in per_scene])
-    print(f"structure left, mean over scenes (mean / affine / quadratic): iid {' / '.join(f'{v:.2f}' for v in ci.mean(0))}, "
+    print(f"structure left, mean over scenes (mean / affine / quadratic): "
+          f"iid {' / '.join(f'{v:.2f}' for v in ci.mean(0))}, "
           f"fitted {' / '.join(f'{v:.2f}' for v in cf.mean(0))}; fitted station component, median over scenes: "
           f"rotation {np.degrees(np.median([p[4].rotation_rad for p in per_scene])):.1e} deg, translation "
           f"{1e3 * np.median([p[4].translation_m for p in per_scene]):.1e} mm")
@@ -338,9 +376,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cache", help="--images: keep each scene's detected dataset in this folder and reuse it")
     p.add_argument("--jobs", type=int, default=1, help="--images: render and detect the scenes in N processes")
     p.add_argument("--render-only", action="store_true", help="--images: render and detect (fill --cache), then stop")
+    p.add_argument("--fg-poses-exact", action="store_true",
+                   help="also fg_handeye told the poses are exact (row fg_exact): what estimating the "
+                        "robot's noise costs")
     args = p.parse_args(argv)
     return run(args.scenes, args.seed, args.images, args.true_camera, cache=args.cache, jobs=args.jobs,
-               render_only=args.render_only)
+               render_only=args.render_only, fg_exact=args.fg_poses_exact)
 
 
 if __name__ == "__main__":
