@@ -20,17 +20,17 @@ Station ``i``'s 2M pixels ``u_i`` (rows ``u0, v0, u1, v1, ...``) are
 
 with ``w_T_m[i] = base_T_flange[i]`` (eye-in-hand) or its inverse (eye-to-hand), and the errors
 
-.. math:: e_i \sim N(0, C_i), \quad C_i = \sigma^2 I + B^r_i S_r B^{rT}_i + B^c_i S_c B^{cT}_i
+.. math:: e_i \sim N(0, C_i), \quad C_i = \sigma_i^2 I + B^r_i S_r B^{rT}_i + B^c_i S_c B^{cT}_i
 
 where ``B^r_i`` is the pixels' Jacobian by the robot's pose error (``base_T_flange[i] Exp(delta)``,
 flange frame, as yardstick.py) and ``B^c_i`` by a perturbation of the camera's pose shared by the
 image's corners (``Exp(delta) camera_T_target``, camera frame): a station-level component of the
-detector's error.  The bound is :math:`(\sum_i J_i^T C_i^{-1} J_i)^{-1}` over the estimated
-entries.
+detector's error; ``sigma_i`` one for all stations or one per station.  The bound is
+:math:`(\sum_i J_i^T C_i^{-1} J_i)^{-1}` over the estimated entries.
 
-:func:`fit_station_noise` fits ``sigma`` and ``S_c`` by maximum likelihood (EM) from known errors
-(detected minus true projections), and :func:`structure_check` tests what low-order structure
-(per-image mean, affine, quadratic maps of the image) a fitted model leaves unexplained.
+:func:`fit_station_noise` fits ``sigma`` (pooled or per image) and ``S_c`` by maximum likelihood
+(EM) from known errors (detected minus true projections), and :func:`structure_check` tests what
+low-order structure (per-image mean, affine, quadratic maps of the image) a fitted model leaves.
 """
 
 from __future__ import annotations
@@ -123,7 +123,7 @@ def free_mask(camera_free: tuple[str, ...] = BOARD_FREE) -> np.ndarray:
 
 
 def bound(setup: str, base_T_flange: np.ndarray, target_points: list[np.ndarray], m_T_camera: np.ndarray,
-          w_T_target: np.ndarray, K5: np.ndarray, lens: np.ndarray, sigma_px: float, *,
+          w_T_target: np.ndarray, K5: np.ndarray, lens: np.ndarray, sigma_px: float | np.ndarray, *,
           camera_free: tuple[str, ...] = BOARD_FREE, robot_cov: np.ndarray | None = None,
           camera_cov: np.ndarray | None = None) -> np.ndarray:
     """The Cramer-Rao bound (22, 22) of [hand-eye 6, camera 10, board 6] at the given (true) values.
@@ -138,7 +138,7 @@ def bound(setup: str, base_T_flange: np.ndarray, target_points: list[np.ndarray]
     m_T_camera, w_T_target : array, shape (4, 4)
         The hand-eye and the board's pose (the board frame ``target_points`` are given in).
     K5 : [fx, fy, skew, cx, cy] [px];  lens : plumb_bob [k1, k2, p1, p2(, k3)]
-    sigma_px : the independent part of the corner noise, per coordinate [px]
+    sigma_px : the independent part of the corner noise, per coordinate [px]: one, or (n,) per station
     camera_free : the camera entries estimated (the others known)
     robot_cov, camera_cov : array, shape (6, 6), optional
         Covariance of the robot's pose error (flange tangent, ``base_T_flange Exp(delta)``) and of
@@ -155,9 +155,10 @@ def bound(setup: str, base_T_flange: np.ndarray, target_points: list[np.ndarray]
     free = free_mask(camera_free)
     nf = int(free.sum())
     N = np.zeros((nf, nf))
-    for bTf, pts in zip(base_T_flange, target_points):
+    sig = np.broadcast_to(np.asarray(sigma_px, float), (len(base_T_flange),))
+    for bTf, pts, si in zip(base_T_flange, target_points, sig):
         J, Br, Bc = station_jacobians(setup, bTf, np.asarray(pts, float), m_T_camera, w_T_target, camera, free)
-        C = sigma_px ** 2 * np.eye(len(J))
+        C = si ** 2 * np.eye(len(J))
         if robot_cov is not None:
             C += Br @ robot_cov @ Br.T
         if camera_cov is not None:
@@ -176,10 +177,11 @@ def bound(setup: str, base_T_flange: np.ndarray, target_points: list[np.ndarray]
 
 @dataclass(frozen=True)
 class StationNoise:
-    """A fitted noise model ``e_i = B_i delta_i + n_i``: ``n`` iid ``sigma_px`` per coordinate,
-    ``delta_i ~ N(0, cov)`` (camera frame, [rad; m]); log-likelihoods of it and of iid noise alone."""
+    """A fitted noise model ``e_i = B_i delta_i + n_i``: ``n`` iid per coordinate with
+    ``sigma_px`` (one for all images, or one per image), ``delta_i ~ N(0, cov)`` (camera frame,
+    [rad; m]); its log-likelihood, and that of iid noise alone with one pooled sigma."""
 
-    sigma_px: float
+    sigma_px: np.ndarray          # (n,) per image (all equal where one sigma was fitted)
     cov: np.ndarray
     loglik: float
     loglik_iid: float
@@ -195,13 +197,13 @@ class StationNoise:
         return float(np.sqrt(np.mean(np.diag(self.cov)[3:])))
 
 
-def _loglik(stats: tuple, s2: float, S_diag: np.ndarray) -> float:
-    """sum_i log N(e_i; 0, s2 I + B_i S B_i^T), from per-image BtB, Bte, ete and 2M (determinant
+def _loglik(stats: tuple, s2: np.ndarray, S_diag: np.ndarray) -> float:
+    """sum_i log N(e_i; 0, s2_i I + B_i S B_i^T), from per-image BtB, Bte, ete and 2M (determinant
     lemma and Woodbury: only 6 x 6 matrices)."""
     BtB, Bte, ete, m = stats
     live = S_diag > 0
-    A = BtB[:, live][:, :, live] / s2 + np.diag(1.0 / S_diag[live])
-    b = Bte[:, live] / s2
+    A = BtB[:, live][:, :, live] / s2[:, None, None] + np.diag(1.0 / S_diag[live])
+    b = Bte[:, live] / s2[:, None]
     quad = ete / s2 - np.einsum("ni,ni->n", b, np.linalg.solve(A, b[..., None])[..., 0])
     logdet = m * np.log(s2) + np.sum(np.log(S_diag[live])) + np.linalg.slogdet(A)[1]
     return float(-0.5 * np.sum(quad + logdet + m * np.log(2 * np.pi)))
@@ -209,8 +211,8 @@ def _loglik(stats: tuple, s2: float, S_diag: np.ndarray) -> float:
 
 def fit_station_noise(errors: list[np.ndarray], B: list[np.ndarray], *,
                       groups: tuple[tuple[int, ...], ...] = ((0, 1, 2), (3, 4, 5)),
-                      max_iter: int = 20000, tol: float = 1e-10) -> StationNoise:
-    """Maximum-likelihood fit (EM) of ``sigma`` and the station-level covariance.
+                      per_image_sigma: bool = False, max_iter: int = 20000, tol: float = 1e-10) -> StationNoise:
+    """Maximum-likelihood fit (EM) of the pixel sigma and the station-level covariance.
 
     Parameters
     ----------
@@ -219,6 +221,7 @@ def fit_station_noise(errors: list[np.ndarray], B: list[np.ndarray], *,
     B : list of arrays, shape (2M_i, 6)
         Per image the pixels' Jacobian by the camera-frame perturbation (:func:`camera_jacobian`).
     groups : the entries of ``delta`` that share one variance (default: rotation, translation).
+    per_image_sigma : one iid sigma per image instead of one for all.
     """
     e = [np.asarray(x, float).ravel() for x in errors]
     BtB = np.stack([b.T @ b for b in B])
@@ -228,19 +231,20 @@ def fit_station_noise(errors: list[np.ndarray], B: list[np.ndarray], *,
     stats = (BtB, Bte, ete, m)
     s2_iid = float(ete.sum() / m.sum())
     ll_iid = float(-0.5 * np.sum(ete / s2_iid + m * np.log(2 * np.pi * s2_iid)))
-    # start: half the variance in each group's station component
-    s2 = 0.5 * s2_iid
+    # start: half the variance in the iid part, half in the station component's groups
+    s2 = np.full(len(e), 0.5 * s2_iid)
     S = np.zeros(6)
     for g in groups:
         share = np.mean([np.trace(BtB[i][np.ix_(g, g)]) for i in range(len(B))]) / np.mean(m)
         S[list(g)] = 0.5 * s2_iid / len(groups) / share
-    ll_old, it = -np.inf, 0
+    ll, ll_old, it = -np.inf, -np.inf, 0
     for it in range(1, max_iter + 1):
-        A = BtB / s2 + np.diag(1.0 / S)
+        A = BtB / s2[:, None, None] + np.diag(1.0 / S)
         P = np.linalg.inv(A)                                   # posterior covariance of delta_i
-        mu = np.einsum("nij,nj->ni", P, Bte / s2)              # posterior mean
+        mu = np.einsum("nij,nj->ni", P, Bte / s2[:, None])     # posterior mean
         r2 = ete - 2 * np.einsum("ni,ni->n", mu, Bte) + np.einsum("ni,nij,nj->n", mu, BtB, mu)
-        s2 = float(np.sum(r2 + np.einsum("nij,nji->n", BtB, P)) / m.sum())
+        r2 = r2 + np.einsum("nij,nji->n", BtB, P)              # E ||e_i - B_i delta_i||^2
+        s2 = r2 / m if per_image_sigma else np.full(len(e), r2.sum() / m.sum())
         second = mu ** 2 + np.einsum("nii->ni", P)             # E[delta_k^2] per image
         for g in groups:
             S[list(g)] = max(float(np.mean(second[:, list(g)])), 1e-30)
@@ -248,7 +252,7 @@ def fit_station_noise(errors: list[np.ndarray], B: list[np.ndarray], *,
         if abs(ll - ll_old) < tol * max(1.0, abs(ll)):
             break
         ll_old = ll
-    return StationNoise(sigma_px=float(np.sqrt(s2)), cov=np.diag(S), loglik=ll, loglik_iid=ll_iid,
+    return StationNoise(sigma_px=np.sqrt(s2), cov=np.diag(S), loglik=ll, loglik_iid=ll_iid,
                         sigma_iid_px=float(np.sqrt(s2_iid)), iterations=it)
 
 
@@ -268,21 +272,24 @@ def _design(uv: np.ndarray, order: int, centre: np.ndarray, scale: float) -> np.
 
 
 def structure_check(errors: list[np.ndarray], uv_true: list[np.ndarray], B: list[np.ndarray],
-                    sigma_px: float, cov: np.ndarray | None, image_size: tuple[int, int]) -> dict[str, float]:
+                    sigma_px: float | np.ndarray, cov: np.ndarray | None, image_size: tuple[int, int]
+                    ) -> dict[str, float]:
     """How much low-order structure per image the noise model leaves: for the per-image mean
     (order 0, 2 dof), affine (order 1, 6 dof) and quadratic (order 2, 12 dof) maps, the mean over
     images of ``q_i = (D^T e_i)^T (D^T C_i D)^{-1} (D^T e_i)`` divided by its dof: 1 where the
-    model accounts for that structure, above 1 where the errors hold more of it than the model says."""
+    model accounts for that structure, above 1 where the errors hold more of it than the model says.
+    ``sigma_px``: one for all images or one per image."""
     w, h = image_size
+    sig = np.broadcast_to(np.asarray(sigma_px, float), (len(errors),))
     centre, scale = np.array([w / 2, h / 2]), max(w, h) / 2
     out = {}
     for order, name in ((0, "mean"), (1, "affine"), (2, "quadratic")):
         q = []
-        for err, uv, b in zip(errors, uv_true, B):
+        for err, uv, b, si in zip(errors, uv_true, B, sig):
             if len(uv) < 8:
                 continue
             D = _design(uv, order, centre, scale)
-            C = sigma_px ** 2 * np.eye(len(D)) + (b @ cov @ b.T if cov is not None else 0.0)
+            C = si ** 2 * np.eye(len(D)) + (b @ cov @ b.T if cov is not None else 0.0)
             g = D.T @ np.asarray(err, float).ravel()
             q.append(g @ np.linalg.solve(D.T @ C @ D, g) / D.shape[1])
         out[name] = float(np.mean(q))

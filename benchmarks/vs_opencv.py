@@ -199,7 +199,7 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     failures: dict[str, list[str]] = {}
     kinds = {"checkerboard": 0, "charuco": 0, "eye_in_hand": 0, "eye_to_hand": 0}
     n_stations = []
-    # per fg_handeye variant: (NEES, rot^2/bound, tra^2/bound, the same under the fitted noise)
+    # per fg_handeye variant: NEES, then rot^2/bound, tra^2/bound under each noise model (MODELS)
     fg_stats: dict[str, list[tuple[float, ...]]] = {}
     per_scene: list[tuple] = []              # --images: each scene's fitted noise, checks and ratios
     scenes: dict[str, list[int]] = {}        # the scenes each method solved
@@ -220,13 +220,15 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                 ds = replace(ds, pixel_sigma=None)
                 # the detector's error structure from the ground truth (not from any estimate)
                 t_errs, t_uvs, t_B = _truth_errors(ds, truth)
-                noise = board_yardstick.fit_station_noise(t_errs, t_B)
-                checks = (board_yardstick.structure_check(t_errs, t_uvs, t_B, noise.sigma_iid_px, None, ds.image_size),
-                          board_yardstick.structure_check(t_errs, t_uvs, t_B, noise.sigma_px, noise.cov,
-                                                          ds.image_size))
+                fits = (board_yardstick.fit_station_noise(t_errs, t_B),
+                        board_yardstick.fit_station_noise(t_errs, t_B, per_image_sigma=True))
+                models = [(bound_sigma, None)] + [(nz.sigma_px, nz.cov) for nz in fits]
+                checks = [board_yardstick.structure_check(t_errs, t_uvs, t_B, sg, cv, ds.image_size)
+                          for sg, cv in [(fits[0].sigma_iid_px, None)] + models[1:]]
             else:
                 ds, truth = random_board_scene(rng)
-                bound_sigma, noise = truth.pixel_sigma, None
+                bound_sigma = truth.pixel_sigma
+                models = [(bound_sigma, None)]
             kinds[truth.target.type] += 1
             kinds[ds.setup.value] += 1
             n_stations.append(len(ds.stations))
@@ -234,7 +236,7 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                 path = Path(tmp) / f"scene{k}.yaml"
                 save_dataset(ds, path)
                 ds = load_dataset(path)
-            crbs: dict[tuple[int, bool], Array] = {}   # this scene's bounds, by board frame and noise model
+            crbs: dict[tuple[int, int], Array] = {}    # this scene's bounds, by board frame and noise model
             solvers = SOLVERS + ([solve_fg_exact] if fg_exact else []) + ([opencv_with_true_camera(truth)]
                                                                             if true_camera else [])
             for solve in solvers:
@@ -252,24 +254,17 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                             frames = [truth.w_T_target @ S for S in board_frames(truth.target)]
                             sym = int(np.argmin([np.linalg.norm(pose_error(w_T_target, T)[:3]) for T in frames]))
                             w_T_t = frames[sym]
-                            if (sym, False) not in crbs:
-                                crbs[sym, False] = yardstick_bound(ds, truth, w_T_t, bound_sigma)
-                            crb = crbs[sym, False]
-                            row = [float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
-                                   float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
-                                   float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6])), np.nan, np.nan]
-                            if noise is not None:
-                                # the bound under the noise model fitted to the true errors: iid plus a
-                                # camera-frame component shared by one image's corners
-                                if (sym, True) not in crbs:
-                                    crbs[sym, True] = yardstick_bound(ds, truth, w_T_t, noise.sigma_px, noise.cov)
-                                crb2 = crbs[sym, True]
-                                row[3] = float(xi[:3] @ xi[:3] / np.trace(crb2[:3, :3]))
-                                row[4] = float(xi[3:] @ xi[3:] / np.trace(crb2[3:6, 3:6]))
+                            row = [float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))]
+                            for j, (sg, cv) in enumerate(models):
+                                if (sym, j) not in crbs:
+                                    crbs[sym, j] = yardstick_bound(ds, truth, w_T_t, sg, cv)
+                                crb = crbs[sym, j]
+                                row += [float(xi[:3] @ xi[:3] / np.trace(crb[:3, :3])),
+                                        float(xi[3:] @ xi[3:] / np.trace(crb[3:6, 3:6]))]
+                            if name == "fg_handeye" and images:
                                 rs = cal.robot_sigma_estimated
-                                if name == "fg_handeye":
-                                    per_scene.append((k, truth.target.type, ds.setup.value, len(ds.stations), noise,
-                                                      checks, row, None if rs is None else tuple(rs)))
+                                per_scene.append((k, truth.target.type, ds.setup.value, len(ds.stations), fits,
+                                                  checks, row, None if rs is None else tuple(rs)))
                             fg_stats.setdefault(name, []).append(tuple(row))
                         except Exception as e:  # noqa: BLE001
                             failures.setdefault("bound", []).append(f"scene {k}: {type(e).__name__}: {e}")
@@ -312,22 +307,20 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
         best_rot, best_tra = max(ratios_rot), max(ratios_tra)    # against the best method: the largest ratio
         ratio_rot, ratio_tra = float(np.sqrt(np.mean(f[:, 1]))), float(np.sqrt(np.mean(f[:, 2])))
         print(f"fg_handeye: RMS error / Cramer-Rao bound (board_yardstick, iid corner noise): "
-              f"rotation {ratio_rot:.3f}, translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye {np.mean(f[:, 0]):.2f} "
-              f"(median {np.median(f[:, 0]):.2f}; target 4.5-8)")
+              f"rotation {ratio_rot:.3f}, translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye "
+              f"{np.mean(f[:, 0]):.2f} (median {np.median(f[:, 0]):.2f}; target 4.5-8)")
         if images and per_scene:
             _print_noise(per_scene)
-            g = f[np.isfinite(f[:, 3])]
-            ratio_rot, ratio_tra = float(np.sqrt(np.mean(g[:, 3]))), float(np.sqrt(np.mean(g[:, 4])))
-            print(f"fg_handeye: RMS error / Cramer-Rao bound under the fitted noise (iid + station component): "
-                  f"rotation {ratio_rot:.3f}, translation {ratio_tra:.3f} (target <= 1.1)")
-        if fg_stats.get("fg_exact"):
-            x = np.array(fg_stats["fg_exact"])
-            line = (f"fg_exact (robot_sigma stated 1e-9: the poses exact, as they are here): RMS error / bound (iid) "
-                    f"rotation {np.sqrt(np.mean(x[:, 1])):.3f}, translation {np.sqrt(np.mean(x[:, 2])):.3f}")
-            if np.isfinite(x[:, 3]).any():
-                g = x[np.isfinite(x[:, 3])]
-                line += f"; under the fitted noise {np.sqrt(np.mean(g[:, 3])):.3f}, {np.sqrt(np.mean(g[:, 4])):.3f}"
-            print(line + f"; mean NEES {np.mean(x[:, 0]):.2f}")
+        for name, x in fg_stats.items():
+            x = np.array(x)
+            r = np.sqrt(np.mean(x[:, 1:], axis=0))
+            if name == "fg_handeye" and r.size == 2:
+                continue                                      # corners: the iid line above says it
+            print(f"{name}: RMS error / Cramer-Rao bound, rotation and translation, under each noise model: "
+                  + "; ".join(f"{MODELS[j]} {r[2 * j]:.3f} {r[2 * j + 1]:.3f}" for j in range(len(r) // 2))
+                  + f"; mean NEES {np.mean(x[:, 0]):.2f}")
+            if name == "fg_handeye":
+                ratio_rot, ratio_tra = float(r[-2]), float(r[-1])    # the bound: the last (fullest) model
         print(f"fg_handeye / best OpenCV method (on the scenes both solved): rotation {best_rot[0]:.3f} vs {best_rot[1]} "
               f"({best_rot[2]} scenes; target <= 0.75), translation {best_tra[0]:.3f} vs {best_tra[1]} "
               f"({best_tra[2]} scenes; target <= 0.5)")
@@ -341,29 +334,36 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     return 0
 
 
+#: the noise models of the bound (--images: all three; corners: the first, the scene's own)
+MODELS = ("iid", "iid + station", "per-image sigma + station")
+
+
 def _print_noise(per_scene: list[tuple]) -> None:
     """--images: per scene the detector's noise fitted to the true errors, how much low-order
-    structure per image each model leaves, fg_handeye's ratios to both bounds."""
-    print("the detector's errors (detected - true projections), per scene: iid sigma alone, and the ML fit of iid + "
-          "a camera-frame station component (rotation, translation per axis); dLL: log-likelihood gain of the fit; "
-          "structure left per image (q/dof, 1 = accounted for) for the per-image mean / affine / quadratic maps, "
-          "under iid alone and under the fit; fg_handeye's error^2 / bound (iid and fitted) and its robot noise")
-    print(f"{'scene':>5} {'board':<12} {'setup':<11} {'st':>3} {'iid px':>7} {'fit px':>7} {'rot deg':>8} "
-          f"{'tra mm':>8} {'dLL':>6} {'left iid m/a/q':>15} {'left fit m/a/q':>15} {'rot^2':>6} {'tra^2':>6} "
-          f"{'rot^2f':>6} {'tra^2f':>6}  fg robot deg/mm")
-    for k, kind, setup, n, nz, (ci, cf), row, rs in per_scene:
-        left = [f"{c['mean']:.2f}/{c['affine']:.2f}/{c['quadratic']:.2f}" for c in (ci, cf)]
+    structure per image each model leaves, fg_handeye's ratios to each model's bound."""
+    print("the detector's errors (detected - true projections), per scene. iid px: one sigma per coordinate; fit: ML "
+          "of iid + a camera-frame station component (rotation deg, translation mm per axis), dLL its log-likelihood "
+          "gain over iid; per-image: the same with one sigma per image (its range), dLL over the fit; left: the "
+          "structure per image (q/dof, 1 = accounted for) of the per-image mean / affine / quadratic maps under iid, "
+          "the fit and per-image; fg_handeye's error^2 / bound (rotation, translation) under the three; fg's robot noise")
+    print(f"{'scene':>5} {'board':<12} {'setup':<11} {'st':>3} {'iid px':>7} {'rot deg':>8} {'tra mm':>8} {'dLL':>5} "
+          f"{'per-image px':>13} {'dLL':>6} {'left iid':>14} {'left fit':>14} {'left per-im':>14} "
+          f"{'iid r/t':>11} {'fit r/t':>11} {'p-i r/t':>11}  fg robot deg/mm")
+    for k, kind, setup, n, (nz, nh), cs, row, rs in per_scene:
+        left = [f"{c['mean']:.2f}/{c['affine']:.2f}/{c['quadratic']:.2f}" for c in cs]
+        ratios = [f"{row[1 + 2 * j]:.2f}/{row[2 + 2 * j]:.2f}" for j in range(3)]
         fg = "-" if rs is None else f"{np.degrees(rs[0]):.1e}/{rs[1] * 1e3:.1e}"
-        print(f"{k:>5} {kind:<12} {setup:<11} {n:>3} {nz.sigma_iid_px:>7.4f} {nz.sigma_px:>7.4f} "
-              f"{np.degrees(nz.rotation_rad):>8.1e} {nz.translation_m * 1e3:>8.1e} {nz.loglik - nz.loglik_iid:>6.1f} "
-              f"{left[0]:>15} {left[1]:>15} {row[1]:>6.2f} {row[2]:>6.2f} {row[3]:>6.2f} {row[4]:>6.2f}  {fg}")
-    ci = np.array([[p[5][0][m] for m in ("mean", "affine", "quadratic")] for p in per_scene])
-    cf = np.array([[p[5][1][m] for m in ("mean", "affine", "quadratic")] for p in per_scene])
-    print(f"structure left, mean over scenes (mean / affine / quadratic): "
-          f"iid {' / '.join(f'{v:.2f}' for v in ci.mean(0))}, "
-          f"fitted {' / '.join(f'{v:.2f}' for v in cf.mean(0))}; fitted station component, median over scenes: "
-          f"rotation {np.degrees(np.median([p[4].rotation_rad for p in per_scene])):.1e} deg, translation "
-          f"{1e3 * np.median([p[4].translation_m for p in per_scene]):.1e} mm")
+        print(f"{k:>5} {kind:<12} {setup:<11} {n:>3} {nz.sigma_iid_px:>7.4f} {np.degrees(nz.rotation_rad):>8.1e} "
+              f"{nz.translation_m * 1e3:>8.1e} {nz.loglik - nz.loglik_iid:>5.1f} "
+              f"{f'{nh.sigma_px.min():.3f}-{nh.sigma_px.max():.3f}':>13} {nh.loglik - nz.loglik:>6.1f} "
+              f"{left[0]:>14} {left[1]:>14} {left[2]:>14} {ratios[0]:>11} {ratios[1]:>11} {ratios[2]:>11}  {fg}")
+    c = np.array([[[p[5][j][m] for m in ("mean", "affine", "quadratic")] for j in range(3)] for p in per_scene])
+    print("structure left, mean over scenes (mean / affine / quadratic): "
+          + "; ".join(f"{MODELS[j]} {' / '.join(f'{v:.2f}' for v in c[:, j].mean(0))}" for j in range(3))
+          + f"; station component (fit), median over scenes: rotation "
+          f"{np.degrees(np.median([p[4][0].rotation_rad for p in per_scene])):.1e} deg, translation "
+          f"{1e3 * np.median([p[4][0].translation_m for p in per_scene]):.1e} mm; per-image sigma's gain, median "
+          f"{np.median([p[4][1].loglik - p[4][0].loglik for p in per_scene]):.0f} nats")
 
 
 def main(argv: list[str] | None = None) -> int:

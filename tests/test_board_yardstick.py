@@ -94,7 +94,7 @@ def test_the_fit_recovers_a_station_component(seed):
         uvs.append(uv)
         Bs.append(B)
     fit = by.fit_station_noise(errs, Bs)
-    assert abs(fit.sigma_px / sigma - 1) < 0.05, fit.sigma_px
+    assert abs(fit.sigma_px[0] / sigma - 1) < 0.05, fit.sigma_px[0]
     assert abs(fit.rotation_rad / rot - 1) < 0.35, fit.rotation_rad
     assert abs(fit.translation_m / tra - 1) < 0.35, fit.translation_m
     assert fit.loglik - fit.loglik_iid > 100
@@ -112,5 +112,26 @@ def test_the_fit_finds_no_component_where_there_is_none():
     Bs = [B for B, _ in geo]
     fit = by.fit_station_noise(errs, Bs, max_iter=3000)
     station_var = np.mean([np.trace(B @ fit.cov @ B.T) / len(B) for B in Bs])
-    assert station_var < 0.05 * fit.sigma_px ** 2, station_var / fit.sigma_px ** 2
-    assert abs(fit.sigma_px / 0.05 - 1) < 0.05
+    assert station_var < 0.05 * fit.sigma_px[0] ** 2, station_var / fit.sigma_px[0] ** 2
+    assert abs(fit.sigma_px[0] / 0.05 - 1) < 0.05
+
+
+def test_the_fit_recovers_each_images_sigma():
+    """iid noise whose sigma differs per image (0.02-0.1 px) plus a station component: the per-image
+    fit finds each image's sigma (to 1/sqrt(2M) statistically) and the component; one pooled sigma
+    fits worse by far."""
+    rng = np.random.default_rng(11)
+    geo, _ = _station_geometry(6, 40)
+    sig = rng.uniform(0.02, 0.1, len(geo))
+    errs, Bs = [], []
+    for (B, uv), s in zip(geo, sig):
+        delta = np.r_[rng.normal(scale=1e-4, size=3), rng.normal(scale=2e-4, size=3)]
+        errs.append((B @ delta).reshape(-1, 2) + rng.normal(scale=s, size=uv.shape))
+        Bs.append(B)
+    fit = by.fit_station_noise(errs, Bs, per_image_sigma=True)
+    pooled = by.fit_station_noise(errs, Bs)
+    m = np.array([e.size for e in errs])
+    z = (fit.sigma_px / sig - 1) * np.sqrt(2 * m)          # each about N(0, 1)
+    assert np.sqrt(np.mean(z ** 2)) < 1.5, z
+    assert fit.loglik - pooled.loglik > 50
+    assert abs(fit.rotation_rad / 1e-4 - 1) < 0.35 and abs(fit.translation_m / 2e-4 - 1) < 0.35
