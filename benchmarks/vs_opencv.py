@@ -31,9 +31,10 @@ model below) and the board frame the detected order defines.
 The Cramer-Rao bound is board_yardstick.py's (numpy only, no estimator code), at the truth.  With
 ``--images`` the detector's error structure is measured from the ground truth (detected minus the
 true projections): per scene an ML fit of iid noise plus a camera-frame pose perturbation shared
-by one image's corners (board_yardstick.fit_station_noise), the low-order structure per image
-each model leaves (structure_check), and fg_handeye's ratios to the bound under iid noise and
-under the fitted model.
+by one image's corners (board_yardstick.fit_station_noise), with one sigma for all images and
+with one per image, the low-order structure per image each model leaves (structure_check), and
+fg_handeye's ratios to the bound under each of the three models (MODELS); the targets are judged
+against the last, the fullest.
 
 With ``--true-camera`` the seven methods also run given the true intrinsics and lens (rows
 marked ``*``): the share of their error that comes from calibrateCamera.  With
