@@ -31,7 +31,8 @@ held fixed: the request's ``camera.distortion``):
    1-sigma, predicted at the guess: a capture whose closed form is this poorly determined may
    not calibrate from noisy pixels).
 
-Usage: ``python benchmarks/plan.py [--scenes 24] [--lens-scenes 8] [--draws 3] [--seed 0]``
+Usage: ``python benchmarks/plan.py [--scenes 24] [--lens-scenes 8] [--draws 3] [--seed 0]
+[--criterion distance|balanced|minimax]``
 """
 
 from __future__ import annotations
@@ -154,7 +155,7 @@ def run(label: str, scenes: int, args: argparse.Namespace, lens=None) -> bool:  
             rng = np.random.default_rng([args.seed, s] if lens is None else [args.seed, 1000 + s])
             req = P.random_request(rng, stations=n, lens=lens)
             t0 = time.perf_counter()
-            plan = P.plan(req, seed=s)
+            plan = P.plan(req, seed=s, criterion=args.criterion)
             t_plan = time.perf_counter() - t0
             pred = plan.prediction
             guess, pool = P.request_pool(req, seed=s)
@@ -162,7 +163,7 @@ def run(label: str, scenes: int, args: argparse.Namespace, lens=None) -> bool:  
             r_rot = float(np.median([q.sigma_rotation_deg() for q in rand])) / pred.sigma_rotation_deg()
             r_tra = float(np.median([q.sigma_translation_mm() for q in rand])) / pred.sigma_translation_mm()
             # the selection alone (no refinement), and how close it is to the best any pool capture can do
-            sel = P.plan(req, seed=s, refine=False).prediction
+            sel = P.plan(req, seed=s, refine=False, criterion=args.criterion).prediction
             s_rot = float(np.median([q.sigma_rotation_deg() for q in rand])) / sel.sigma_rotation_deg()
             s_tra = float(np.median([q.sigma_translation_mm() for q in rand])) / sel.sigma_translation_mm()
             gap = np.nan
@@ -258,9 +259,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--draws", type=int, default=3, help="noise draws per planned capture")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--truths", type=int, default=40, help="perturbed truths per plan for the robustness check")
+    ap.add_argument("--criterion", choices=P.CRITERIA, default="distance", help="the plans' design criterion")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
-    print("fg_handeye planning benchmark")
+    print(f"fg_handeye planning benchmark (criterion: {args.criterion})")
     met = run("pinhole", args.scenes, args) if args.scenes else True
     if args.lens_scenes:
         met &= run("lens plumb_bob k1 -0.3 (held fixed)", args.lens_scenes, args, STRONG_LENS)

@@ -256,9 +256,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         from .result import load_result
 
         p = plan_additions(load_dataset(args.source), load_result(args.result), args.add, request=request,
-                           seed=args.seed)
+                           seed=args.seed, criterion=args.criterion)
     else:
-        p = plan(request, seed=args.seed)
+        p = plan(request, seed=args.seed, criterion=args.criterion)
     written = write_plan(p, args.output, args.csv)
     what = "new stations to add to the capture" if args.add is not None else "stations"
     print(f"planned {len(p.dataset.stations)} {what} from {p.pool['candidates']} feasible candidates "
@@ -298,6 +298,11 @@ def _add_plan_parsers(sub: argparse._SubParsersAction) -> None:
     pl.add_argument("--from", dest="source", metavar="DATASET", help="with --add: the capture")
     pl.add_argument("--result", metavar="RESULT", help="with --add: its calibration (the guess)")
     pl.add_argument("--seed", type=int, default=0, help="seed of the candidate pool (default 0)")
+    pl.add_argument("--criterion", choices=("distance", "balanced", "minimax"), default="distance",
+                    help="what the stations minimise: distance (default), the hand-eye error's mean-square "
+                         "displacement at the working distance; balanced, the rotation's and the translation's "
+                         "variance each relative to a typical capture's; minimax, both improved by the same "
+                         "factor (docs/plan.md)")
     pl.set_defaults(func=_cmd_plan)
     pr = sub.add_parser("predict", help="predict the accuracy of a capture or a plan (no pixels needed)")
     pr.add_argument("dataset", help="dataset v1 or plan")

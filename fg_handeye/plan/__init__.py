@@ -41,12 +41,12 @@ The steps of :func:`plan`:
 
 from __future__ import annotations
 
-from .design import (MAX_EXCHANGE_PASSES, REFINE_PASSES, REFINE_SHRINK, REFINE_STEPS, REFINE_TRIES, criterion_weights,
-                     gains, rank2_update, refine_stations, regulariser, select, station_information)
+from .design import (MAX_EXCHANGE_PASSES, REFINE_PASSES, REFINE_SHRINK, REFINE_STEPS, REFINE_TRIES, balanced_weights,
+                     criterion_weights, gains, rank2_update, refine_stations, regulariser, select, station_information)
 from .model import (LENS_RADIUS_FRACTION, CameraSetup, Guess, camera_setup, guess_lens, guess_point, pixels,
                     radius_limit, ray_directions)
 from .output import Plan, csv_text, prediction_path, write_plan
-from .planner import FREE_SIGMA_PX, plan, plan_additions, plan_camera, plan_model, request_guess, request_pool
+from .planner import CRITERIA, FREE_SIGMA_PX, plan, plan_additions, plan_camera, plan_model, request_guess, request_pool
 from .pool import (DISTANCE_RANGE, MAX_DRAWS_FACTOR, MIN_TILT_RAD, POOL_ROTATIONS, POOL_TRANSLATIONS, Pool,
                    candidate_pool, feasible, look, tilt_rad)
 from .prediction import (PREDICTION_VERSION, PlanLayout, Prediction, guess_for, layout, predict_capture, predict_file,
@@ -59,7 +59,8 @@ from .view import (FAR_SIDE, MIN_DEPTH_FRACTION, ROUGH_DISTANCE, ROUGH_FOCAL, RO
                    SIDES, WORST_CASE_ITERATIONS, WORST_CASE_PAD, Roughness, check_view, first_order, perturbed_scenes,
                    worst_case)
 
-__all__ = ["camera_setup", "CameraSetup", "candidate_pool", "check_view", "criterion_weights", "csv_text",
+__all__ = ["balanced_weights", "camera_setup", "CameraSetup", "candidate_pool", "check_view", "CRITERIA",
+           "criterion_weights", "csv_text",
            "DISTANCE_RANGE", "FAR_SIDE", "feasible", "first_order", "FREE_SIGMA_PX", "gains", "Guess", "guess_for",
            "guess_lens", "guess_point", "layout", "LENS_RADIUS_FRACTION", "load_request", "look", "MAX_DRAWS_FACTOR",
            "MAX_EXCHANGE_PASSES", "MIN_DEPTH_FRACTION", "MIN_PLAN_ROTATIONS", "MIN_PLAN_STATIONS",

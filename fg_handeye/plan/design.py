@@ -17,6 +17,7 @@ moves the chosen stations in the continuous workspace.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,6 +70,34 @@ def criterion_weights(d0: float, size: int = PINHOLE.layout.size) -> Array:
     w = np.zeros(size)
     w[3:6] = 1.0
     w[0:3] = d0**2
+    return w
+
+
+def balanced_weights(A: Array, n: int, prior: Array, existing: Array | None = None, *,
+                     rotation_weight: float = 1.0) -> Array:
+    r"""Diagonal weights (p,) of the balanced criterion: each hand-eye block relative to what a
+    typical capture of ``n`` stations from the pool gives.
+
+    The typical capture is the pool's mean information: the first candidate ``A[0]`` (the start)
+    once and ``n - 1`` times the mean of the others, plus the camera's prior and ``existing``
+    (p, p), the information of stations already captured.  Its covariance :math:`\bar C` sets
+    the scales:
+
+    .. math:: \mathrm{tr}(W C) = \lambda \frac{\mathrm{tr}\,C_{rr}}{\mathrm{tr}\,\bar C_{rr}}
+              + \frac{\mathrm{tr}\,C_{tt}}{\mathrm{tr}\,\bar C_{tt}},
+
+    with :math:`\lambda` = ``rotation_weight``: the squared hand-eye rotation and translation
+    1-sigma, each in units of a typical capture's, so that (at ``rotation_weight`` 1) a plan
+    improves both alike instead of trading one for the other (the distance criterion,
+    :func:`criterion_weights`, counts the rotation at the working distance).  A typical capture
+    scores ``1 + rotation_weight``; a plan ``k`` times better in both blocks, ``(1 + rotation_weight) / k^2``.
+    """
+    infos = np.einsum("nji,njk->nik", A, A)
+    H = prior + infos[0] + (n - 1) * infos[1:].mean(axis=0) + (existing if existing is not None else 0.0)
+    C = np.linalg.inv(H)
+    w = np.zeros(len(H))
+    w[0:3] = rotation_weight / np.trace(C[0:3, 0:3])
+    w[3:6] = 1.0 / np.trace(C[3:6, 3:6])
     return w
 
 
@@ -203,13 +232,15 @@ def refine_stations(setup: Setup, base_T_flange: Array, is_translation: NDArray[
                     image_size: tuple[int, int], workspace: Workspace, margin_px: float, T0: Array, uv0: Array,
                     d0: float, rng: np.random.Generator, *, pixel_sigma: float, model: Dataset, camera: CameraSetup,
                     weights: Array, fixed: int = 1, existing: Array | None = None, rough: Roughness = Roughness(),
-                    passes: int | None = None, tries: int | None = None) -> tuple[Array, Array]:
+                    passes: int | None = None, tries: int | None = None,
+                    reweight: Callable[[Array], Array] | None = None) -> tuple[Array, Array]:
     """Move each selected station (but the first ``fixed``) in the continuous workspace, one at a
     time, to where it lowers ``tr(W C)`` most: ``tries`` feasible perturbations of its flange
     rotation (translations keep the start orientation), pixel and distance, steps shrinking each
     pass.  Every candidate passes the same checks as the pool's (box, tilt, ``check_view``).
     ``model`` gives the robot's noise, ``camera`` the unknowns and the prior; ``existing`` (p, p)
-    is the information of stations already captured.
+    is the information of stations already captured.  ``reweight``, if given, maps the covariance
+    (p, p) of the stations after each pass to the weights of the next (the minimax criterion).
 
     Returns the stations (n, 4, 4) and their pixels at the guess (n, 2).
     """
@@ -285,10 +316,12 @@ def refine_stations(setup: Setup, base_T_flange: Array, is_translation: NDArray[
             P = rank2_update(P_out, A[i])
         H = prior + (existing if existing is not None else 0.0) + np.einsum("nji,njk->ik", A, A)
         P = np.linalg.inv(H)
+        if reweight is not None:
+            weights = reweight(P)
         step_rot, step_px, step_d = step_rot * REFINE_SHRINK, step_px * REFINE_SHRINK, step_d * REFINE_SHRINK
     return T, uv
 
 
 __all__ = ["MAX_EXCHANGE_PASSES", "REFINE_PASSES", "REFINE_SHRINK", "REFINE_STEPS", "REFINE_TRIES",
-           "closed_form_design", "criterion_weights", "gains", "rank2_update", "refine_stations", "regulariser", "select",
-           "station_information"]
+           "balanced_weights", "closed_form_design", "criterion_weights", "gains", "rank2_update", "refine_stations",
+           "regulariser", "select", "station_information"]

@@ -11,7 +11,9 @@
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -21,7 +23,8 @@ from ..calibrate import robot_covariance
 from ..closed_form import check_motions, classify_motions
 from ..dataset import CameraPrior, Dataset, RobotSigma, Setup, Station, moving_frame
 from ..errors import DegenerateMotionError, InvalidInputError
-from .design import closed_form_design, criterion_weights, refine_stations, regulariser, select, station_information
+from .design import (balanced_weights, closed_form_design, criterion_weights, refine_stations, regulariser, select,
+                     station_information)
 from .model import CameraSetup, Guess, camera_setup, guess_lens, guess_point, pixels
 from .output import Plan
 from .pool import MIN_TILT_RAD, Pool, candidate_pool, tilt_rad
@@ -54,13 +57,44 @@ def _plan_dataset(setup: Setup, image_size: tuple[int, int], base_T_flange: Arra
                    robot_sigma=robot_sigma, camera=camera, length_unit=length_unit)
 
 
+#: the design criteria :func:`plan` offers: "distance", the mean-square displacement the hand-eye
+#: error causes at the working distance (``design.criterion_weights``, the default), and
+#: "balanced", each hand-eye block relative to a typical capture from the pool
+#: (``design.balanced_weights``), and "minimax", the balanced criterion with the rotation weighted
+#: so that both blocks improve by the same factor (:func:`_minimax`)
+CRITERIA = ("distance", "balanced", "minimax")
+#: "minimax": selections tried at most, the imbalance (log of the two blocks' relative
+#: variances) accepted, the first guess of its slope by the log rotation weight (measured about
+#: 0.3 on the benchmark's scenes), and the log weights searched
+MINIMAX_STEPS = 4
+MINIMAX_TOLERANCE = 0.03
+MINIMAX_SLOPE = 0.3
+MINIMAX_LOG_RANGE = 3.0
+
+
+def _weights(A: Array, n: int, prior: Array, d0: float, existing: Array | None, criterion: str,
+             rotation_weight: float) -> Array:
+    if criterion == "balanced":
+        return balanced_weights(A, n, prior, existing, rotation_weight=rotation_weight)
+    return criterion_weights(d0, A.shape[2])
+
+
+def _check_criterion(criterion: str, rotation_weight: float) -> None:
+    if criterion not in CRITERIA:
+        raise InvalidInputError(f"criterion: expected one of {', '.join(CRITERIA)}, got {criterion!r}")
+    if not (np.isfinite(rotation_weight) and rotation_weight > 0):
+        raise InvalidInputError(f"rotation_weight: expected a positive number, got {rotation_weight!r}")
+
+
 def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int], n: int, d0: float,
             ds_model: Dataset, name: str, camera: CameraSetup, *, existing: Array | None = None,
             fixed: tuple[int, ...] = (0,), min_t: int = MIN_PLAN_TRANSLATIONS,
-            min_r: int = MIN_PLAN_ROTATIONS) -> tuple[NDArray[np.intp], int]:
+            min_r: int = MIN_PLAN_ROTATIONS, criterion: str = "distance",
+            rotation_weight: float = 1.0) -> tuple[NDArray[np.intp], int, Array, Callable[[Array], Array] | None]:
     """Select ``n`` pool entries for the model of ``ds_model`` (noise, robot) and ``camera``; returns
-    them and how many of them (the first) are fixed: ``fixed``, or, for a plan from a request, the
-    start and the closed form's translations (:func:`design.closed_form_design`)."""
+    them, how many of them (the first) are fixed (``fixed``, or, for a plan from a request, the
+    start and the closed form's translations: :func:`design.closed_form_design`), the
+    criterion's weights and, for the minimax, how the refinement updates them."""
     n_t = int(pool.is_translation.sum()) - len(fixed)
     n_r = int((~pool.is_translation).sum())
     if n_t < min_t:
@@ -87,9 +121,71 @@ def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int],
                      prior=prior[np.ix_(cols, cols)], weights=w_cf, regulariser=reg[np.ix_(cols, cols)], fixed=(0,),
                      min_translations=min_t, min_rotations=0)
         fixed, min_t = tuple(int(t_idx[k]) for k in sel), 0
-    chosen = select(A, pool.is_translation, n, prior=prior, weights=criterion_weights(d0, int(free.sum())),
-                    regulariser=reg, fixed=fixed, min_translations=min_t, min_rotations=min_r, existing=existing)
-    return chosen, len(fixed)
+
+    def run(w: Array) -> NDArray[np.intp]:
+        return select(A, pool.is_translation, n, prior=prior, weights=w, regulariser=reg, fixed=fixed,
+                      min_translations=min_t, min_rotations=min_r, existing=existing)
+
+    if criterion != "minimax":
+        weights = _weights(A, n, prior, d0, existing, criterion, rotation_weight)
+        return run(weights), len(fixed), weights, None
+    mm = _Minimax(A, n, prior, existing)
+    chosen = mm.select(A, prior + (existing if existing is not None else 0.0), run)
+    return chosen, len(fixed), mm.weights(), mm.reweight
+
+
+class _Minimax:
+    """The minimax criterion: the balanced criterion (``design.balanced_weights``) with the
+    rotation weighted so that the hand-eye rotation and translation improve by the same factor
+    over the typical capture.  The larger of the two relative variances is then the smallest
+    the criteria of this family reach.  The weight's log follows secant steps on the imbalance
+    (the log of the two relative variances' quotient): over :data:`MINIMAX_STEPS` selections,
+    then once per refinement pass (:meth:`reweight`)."""
+
+    def __init__(self, A: Array, n: int, prior: Array, existing: Array | None) -> None:
+        self.w1 = balanced_weights(A, n, prior, existing)
+        self.log_weight, self.slope = 0.0, MINIMAX_SLOPE
+
+    def weights(self, log_weight: float | None = None) -> Array:
+        w = self.w1.copy()
+        w[0:3] *= math.exp(self.log_weight if log_weight is None else log_weight)
+        return w
+
+    def imbalance(self, C: Array) -> float:
+        return float(np.log(self.w1[0] * np.trace(C[0:3, 0:3]) / (self.w1[3] * np.trace(C[3:6, 3:6]))))
+
+    def step(self, g: float) -> float:
+        return float(np.clip(self.log_weight + g / self.slope, -MINIMAX_LOG_RANGE, MINIMAX_LOG_RANGE))
+
+    def select(self, A: Array, base: Array, run: Callable[[Array], NDArray[np.intp]]) -> NDArray[np.intp]:
+        def imbalance(chosen: NDArray[np.intp]) -> float:
+            return self.imbalance(np.linalg.inv(base + np.einsum("nji,njk->ik", A[chosen], A[chosen])))
+
+        x = self.log_weight
+        chosen = run(self.weights(x))
+        g = imbalance(chosen)
+        best = (abs(g), chosen, x)
+        for _ in range(MINIMAX_STEPS - 1):
+            if abs(g) < MINIMAX_TOLERANCE:
+                break
+            self.log_weight = x
+            x_new = self.step(g)
+            if x_new == x:
+                break
+            c_new = run(self.weights(x_new))
+            g_new = imbalance(c_new)
+            if abs(g_new) < best[0]:
+                best = (abs(g_new), c_new, x_new)
+            if g_new != g:
+                self.slope = float(np.clip((g - g_new) / (x_new - x), 0.05, 5.0))
+            x, g = x_new, g_new
+        self.log_weight = best[2]
+        return best[1]
+
+    def reweight(self, C: Array) -> Array:
+        """The weights for the next refinement pass, from the stations' covariance ``C`` now."""
+        self.log_weight = self.step(self.imbalance(C))
+        return self.weights()
 
 
 def request_guess(request: PlanRequest) -> Guess:
@@ -131,11 +227,14 @@ def plan_model(request: PlanRequest, base_T_flange: Array | None = None) -> Data
                          r.pixel_sigma, r.robot_sigma, plan_camera(r), r.length_unit)
 
 
-def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True) -> Plan:
+def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion: str = "distance",
+         rotation_weight: float = 1.0) -> Plan:
     """Plan ``request.stations`` stations (the start first) and predict their covariance.
 
     The stations are chosen from the candidate pool (``design.select``), then, with ``refine``,
-    moved in the continuous workspace (``design.refine_stations``).
+    moved in the continuous workspace (``design.refine_stations``), both minimising ``criterion``
+    (:data:`CRITERIA`; "balanced" weighs its rotation block by ``rotation_weight``,
+    ``design.balanced_weights``; "minimax" chooses that weight).
 
     Raises
     ------
@@ -144,19 +243,22 @@ def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True) -> Plan:
         calibration; the message says what to enlarge.
     """
     t_start = time.perf_counter()
+    _check_criterion(criterion, rotation_weight)
     r = request
     guess, pool = request_pool(r, seed)
     t_pool = time.perf_counter()
     model = plan_model(r)
     cs = camera_setup(model)
-    chosen, n_fixed = _choose(r.setup, pool, guess, r.image_size, r.stations, r.point_distance_m, model, r.name, cs)
+    chosen, n_fixed, weights, reweight = _choose(r.setup, pool, guess, r.image_size, r.stations, r.point_distance_m,
+                                                 model, r.name, cs, criterion=criterion,
+                                                 rotation_weight=rotation_weight)
     T, is_t, uv = pool.base_T_flange[chosen], pool.is_translation[chosen], pool.uv_px[chosen]
     t_sel = time.perf_counter()
     if refine:
         T, uv = refine_stations(r.setup, T, is_t, guess, r.image_size, r.workspace, r.margin_px, T0=r.base_T_flange_start,
                                 uv0=r.point_pixel, d0=r.point_distance_m, rng=np.random.default_rng([seed, 1]),
                                 pixel_sigma=r.pixel_sigma, model=model, camera=cs,
-                                weights=criterion_weights(r.point_distance_m, int(cs.free.sum())), fixed=n_fixed)
+                                weights=weights, fixed=n_fixed, reweight=reweight)
     t_ref = time.perf_counter()
     return _finish(r.setup, r.image_size, pool, T, is_t, uv, guess, model, r.name, cs,
                    timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
@@ -191,7 +293,7 @@ def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_
 
 
 def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanRequest | None = None,  # noqa: ANN001
-                   seed: int = 0, refine: bool = True) -> Plan:
+                   seed: int = 0, refine: bool = True, criterion: str = "distance") -> Plan:
     """The ``n`` stations that most reduce the predicted hand-eye covariance of an existing capture.
 
     The guess is the calibration (its lens included), and so is the camera model (the dataset's
@@ -201,9 +303,11 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
     from the capture: the box of its flange positions, its largest tilt from the reference
     orientation, its smallest observed margin (at least 10 px).  The plan holds only the new
     stations (ids ``a000``..., motion hints relative to the capture's reference); its prediction
-    is of the whole capture.
+    is of the whole capture.  ``criterion`` is :func:`plan`'s (the typical capture of "balanced"
+    and "minimax" is the existing one plus ``n`` typical pool stations).
     """
     t_start = time.perf_counter()
+    _check_criterion(criterion, 1.0)
     name = dataset.name
     if n < 1:
         raise InvalidInputError(f"--add: expected a positive number of stations, got {n}")
@@ -255,14 +359,14 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
     if len(sub.base_T_flange) < n:
         raise _too_small(f"only {len(sub.base_T_flange)} feasible poses for {n} stations", name, pool,
                          "enlarge the box and max_tilt_deg (give a plan request), or add fewer stations")
-    chosen, _ = _choose(dataset.setup, sub, guess, dataset.image_size, n, d0, dataset, name, cs, existing=existing,
-                        fixed=(), min_t=0, min_r=0)
+    chosen, _, weights, reweight = _choose(dataset.setup, sub, guess, dataset.image_size, n, d0, dataset, name, cs,
+                                           existing=existing, fixed=(), min_t=0, min_r=0, criterion=criterion)
     T, is_t, uv = sub.base_T_flange[chosen], sub.is_translation[chosen], sub.uv_px[chosen]
     t_sel = time.perf_counter()
     if refine:
         T, uv = refine_stations(dataset.setup, T, is_t, guess, dataset.image_size, workspace, margin, T0=T0, uv0=uv0,
                                 d0=d0, rng=np.random.default_rng([seed, 1]), pixel_sigma=dataset.pixel_sigma,
-                                model=dataset, camera=cs, weights=criterion_weights(d0, int(cs.free.sum())), fixed=0,
+                                model=dataset, camera=cs, weights=weights, reweight=reweight, fixed=0,
                                 existing=existing, rough=rough)
     t_ref = time.perf_counter()
     p = _finish(dataset.setup, dataset.image_size, sub, T, is_t, uv, guess, dataset, name, cs,
@@ -273,4 +377,4 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
     return replace(p, before=before)
 
 
-__all__ = ["FREE_SIGMA_PX", "plan", "plan_additions", "plan_camera", "plan_model", "request_guess", "request_pool"]
+__all__ = ["CRITERIA", "FREE_SIGMA_PX", "plan", "plan_additions", "plan_camera", "plan_model", "request_guess", "request_pool"]
