@@ -24,15 +24,17 @@ held fixed: the request's ``camera.distortion``):
    conditional-gradient ascent on the exact projection (10 steps from the first-order
    maximiser, and 6 steps from each of 6 random starts): the (station, side) pairs whose point
    it moves out of the margin (target: none);
-5. diagnostics: the ratio of the selection from the pool alone (``refine=False``), and its
-   criterion over the convex-relaxation lower bound of every capture of N pool stations (robot
-   noise left out of the bound's model: the random scenes have none; pinhole scenes only); the
+5. diagnostics: the ratio of the selection from the pool alone (``refine=False``), and the
+   distance criterion's selection's criterion over the convex-relaxation lower bound of every
+   capture of N pool stations (``/bound``, whatever ``--criterion`` is: a check of the selection
+   method; robot noise left out of the bound's model: the random scenes have none; pinhole
+   scenes only); the
    closed form's start from the plan's translations alone (``cf deg``: its hand-eye rotation
    1-sigma, predicted at the guess: a capture whose closed form is this poorly determined may
    not calibrate from noisy pixels).
 
 Usage: ``python benchmarks/plan.py [--scenes 24] [--lens-scenes 8] [--draws 3] [--seed 0]
-[--criterion distance|balanced|minimax]``
+[--criterion minimax|distance|balanced]`` (the plans' criterion, ``plan.plan``'s default)
 """
 
 from __future__ import annotations
@@ -167,10 +169,12 @@ def run(label: str, scenes: int, args: argparse.Namespace, lens=None) -> bool:  
             s_rot = float(np.median([q.sigma_rotation_deg() for q in rand])) / sel.sigma_rotation_deg()
             s_tra = float(np.median([q.sigma_translation_mm() for q in rand])) / sel.sigma_translation_mm()
             gap = np.nan
-            if lens is None:
+            if lens is None:     # the selection method against its bound: the distance criterion's selection
+                sel_d = sel if args.criterion == "distance" else P.plan(req, seed=s, refine=False,
+                                                                         criterion="distance").prediction
                 w = P.criterion_weights(req.point_distance_m)
                 A = P.station_information(req.setup, pool.base_T_flange, guess, req.pixel_sigma, None)
-                gap = float(w @ np.diag(sel.covariance)) / relaxation_bound(A, w, n)
+                gap = float(w @ np.diag(sel_d.covariance)) / relaxation_bound(A, w, n)
             rows[n].append((r_rot, r_tra, t_plan, s_rot, s_tra, gap, pred.sigma_rotation_deg(),
                             pred.sigma_translation_mm(), closed_form_sigma(req, plan)))
             n_t = sum(st.motion == "translation" for st in plan.dataset.stations)
@@ -259,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--draws", type=int, default=3, help="noise draws per planned capture")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--truths", type=int, default=40, help="perturbed truths per plan for the robustness check")
-    ap.add_argument("--criterion", choices=P.CRITERIA, default="distance", help="the plans' design criterion")
+    ap.add_argument("--criterion", choices=P.CRITERIA, default="minimax", help="the plans' design criterion")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     print(f"fg_handeye planning benchmark (criterion: {args.criterion})")

@@ -3,7 +3,7 @@ N = 20, 40, 80, against the typical capture of the pool, and the criterion's tra
 
 For each random scene (``plan.random_request``, the scenes of benchmarks/plan.py, pinhole):
 
-1. the plan (``plan.plan``, the distance criterion) and 20 random captures of N pool stations
+1. the plan (``plan.plan``, the distance and the minimax criteria) and 20 random captures of N pool stations
    (the start, then N - 1 drawn without replacement, redrawn until the closed form's needs are
    met: benchmarks/plan.py's baseline), at N = 20, 40 and 80; and the *typical capture*: the
    start plus N - 1 times the pool's mean information (what a random capture tends to as N
@@ -15,7 +15,7 @@ For each random scene (``plan.random_request``, the scenes of benchmarks/plan.py
 2. the criterion's trade-off at N = 20 and 40: the distance criterion (the default) against
    the balanced one (``design.balanced_weights``) with the rotation weighted 1 and 2, and the
    minimax (the weight chosen so that both blocks improve alike over the typical capture);
-3. the refinement's freedom at N = 40: the plan with 16 passes of 256 tries
+3. the refinement's freedom at N = 40: the distance criterion's plan with 16 passes of 256 tries
    (``design.REFINE_PASSES``/``REFINE_TRIES``, 6 and 64 by default).
 
 The random captures' covariances are the information of ``design.station_information`` summed
@@ -43,6 +43,8 @@ from fg_handeye.plan import design as D  # noqa: E402
 
 NS = (20, 40, 80)
 DRAWS = 20
+#: the criteria measured at every N (the balanced one at N = 20 and 40 only)
+MAIN = ("distance", "minimax")
 
 
 def sigmas(C: np.ndarray) -> np.ndarray:
@@ -61,9 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     print(f"fg_handeye planning: the ratio against N, {args.scenes} random scenes (seed {args.seed}), pinhole")
-    print(f"{'scene':>5} {'N':>3}  {'ratio rot/tra':>13}  {'typical/plan':>12}  {'random/typical':>14}  "
-          f"{'plan x sqrtN':>13}  {'random x sqrtN':>14}  {'chk':>7}")
-    rows: dict[int, list[np.ndarray]] = {n: [] for n in NS}
+    print(f"{'scene':>5} {'N':>3} {'criterion':<9}  {'ratio rot/tra':>13}  {'typical/plan':>12}  "
+          f"{'random/typical':>14}  {'plan x sqrtN':>13}  {'random x sqrtN':>14}  {'chk':>7}")
+    rows: dict[tuple[str, int], list[np.ndarray]] = {(c, n): [] for c in MAIN for n in NS}
     front: dict[tuple[int, str], list[np.ndarray]] = {}
     effort: list[np.ndarray] = []
     p_unknowns = 0
@@ -78,7 +80,6 @@ def main(argv: list[str] | None = None) -> int:
         chk = np.nan
         for n in NS:
             rq = replace(req, stations=n)
-            plan = of(P.plan(rq, seed=s))
             rand = []
             while len(rand) < DRAWS:
                 idx = np.r_[0, 1 + rng.choice(len(A) - 1, n - 1, replace=False)]
@@ -92,42 +93,47 @@ def main(argv: list[str] | None = None) -> int:
                 rand.append(sigmas(C))
             rand_med = np.median(rand, axis=0)
             typical = sigmas(np.linalg.inv(infos[0] + (n - 1) * mean_info))
-            row = np.r_[rand_med / plan, typical / plan, rand_med / typical, plan * np.sqrt(n), rand_med * np.sqrt(n)]
-            rows[n].append(row)
-            print(f"{s:>5} {n:>3}  {row[0]:>6.2f} {row[1]:>6.2f}  {row[2]:>5.2f} {row[3]:>6.2f}  {row[4]:>6.2f} "
-                  f"{row[5]:>7.2f}  {row[6]:>5.3f} {row[7]:>7.2f}  {row[8]:>6.3f} {row[9]:>7.2f}  {chk:>7.1e}",
-                  flush=True)
+            planned = {}
+            for crit in MAIN:
+                plan = planned[crit] = of(P.plan(rq, seed=s, criterion=crit))
+                row = np.r_[rand_med / plan, typical / plan, rand_med / typical, plan * np.sqrt(n),
+                            rand_med * np.sqrt(n)]
+                rows[crit, n].append(row)
+                print(f"{s:>5} {n:>3} {crit:<9}  {row[0]:>6.2f} {row[1]:>6.2f}  {row[2]:>5.2f} {row[3]:>6.2f}  "
+                      f"{row[4]:>6.2f} {row[5]:>7.2f}  {row[6]:>5.3f} {row[7]:>7.2f}  {row[8]:>6.3f} {row[9]:>7.2f}  "
+                      f"{chk:>7.1e}", flush=True)
+                if n < 80:
+                    front.setdefault((n, crit), []).append(row[:2])
             if n == 80:
                 continue
-            front.setdefault((n, "distance"), []).append(row[:2])
             for lam in (1.0, 2.0):
                 b = of(P.plan(rq, seed=s, criterion="balanced", rotation_weight=lam))
                 front.setdefault((n, f"balanced, rotation x {lam:g}"), []).append(rand_med / b)
-            front.setdefault((n, "minimax"), []).append(rand_med / of(P.plan(rq, seed=s, criterion="minimax")))
             if n == 40:
                 passes, tries = D.REFINE_PASSES, D.REFINE_TRIES
                 D.REFINE_PASSES, D.REFINE_TRIES = 16, 256
                 try:
-                    long = of(P.plan(rq, seed=s))
+                    long = of(P.plan(rq, seed=s, criterion="distance"))
                 finally:
                     D.REFINE_PASSES, D.REFINE_TRIES = passes, tries
-                effort.append(long / plan)
+                effort.append(long / planned["distance"])
     print()
     print("medians over the scenes (rotation / translation):")
-    for n in NS:
-        a = np.median(np.array(rows[n]), axis=0)
+    for crit, n in rows:
+        a = np.median(np.array(rows[crit, n]), axis=0)
         gauss = np.sqrt(2 * n / (2 * n - p_unknowns - 1))
-        print(f"  N = {n:>2}: ratio random/planned {a[0]:.2f} / {a[1]:.2f}; typical/planned {a[2]:.2f} / {a[3]:.2f}; "
-              f"random/typical {a[4]:.2f} / {a[5]:.2f} (Gaussian design: {gauss:.2f}); plan x sqrt(N) {a[6]:.3f} deg / "
-              f"{a[7]:.2f} mm; random x sqrt(N) {a[8]:.3f} deg / {a[9]:.2f} mm")
+        print(f"  {crit:<9} N = {n:>2}: ratio random/planned {a[0]:.2f} / {a[1]:.2f}; typical/planned {a[2]:.2f} / "
+              f"{a[3]:.2f}; random/typical {a[4]:.2f} / {a[5]:.2f} (Gaussian design: {gauss:.2f}); plan x sqrt(N) "
+              f"{a[6]:.3f} deg / {a[7]:.2f} mm; random x sqrt(N) {a[8]:.3f} deg / {a[9]:.2f} mm")
     print("the criterion's trade-off (ratio random/planned, medians; rotation / translation):")
     for (n, name), v in front.items():
         a = np.median(np.array(v), axis=0)
         print(f"  N = {n}: {name:<26} {a[0]:.2f} / {a[1]:.2f}   min of the two per scene, median "
               f"{np.median(np.min(np.array(v), axis=1)):.2f}")
     e = np.array(effort)
-    print(f"the refinement at 16 passes x 256 tries (N = 40) / at 6 x 64: 1-sigma rotation median {np.median(e[:, 0]):.3f} "
-          f"(min {e[:, 0].min():.3f}), translation median {np.median(e[:, 1]):.3f} (min {e[:, 1].min():.3f})")
+    print(f"the refinement at 16 passes x 256 tries (N = 40, distance) / at 6 x 64: 1-sigma rotation median "
+          f"{np.median(e[:, 0]):.3f} (min {e[:, 0].min():.3f}), translation median {np.median(e[:, 1]):.3f} "
+          f"(min {e[:, 1].min():.3f})")
     print(f"total {time.perf_counter() - t_all:.1f} s")
     return 0
 

@@ -298,11 +298,11 @@ def _add_plan_parsers(sub: argparse._SubParsersAction) -> None:
     pl.add_argument("--from", dest="source", metavar="DATASET", help="with --add: the capture")
     pl.add_argument("--result", metavar="RESULT", help="with --add: its calibration (the guess)")
     pl.add_argument("--seed", type=int, default=0, help="seed of the candidate pool (default 0)")
-    pl.add_argument("--criterion", choices=("distance", "balanced", "minimax"), default="distance",
-                    help="what the stations minimise: distance (default), the hand-eye error's mean-square "
-                         "displacement at the working distance; balanced, the rotation's and the translation's "
-                         "variance each relative to a typical capture's; minimax, both improved by the same "
-                         "factor (docs/plan.md)")
+    pl.add_argument("--criterion", choices=("minimax", "distance", "balanced"), default="minimax",
+                    help="what the stations minimise: minimax (default), the hand-eye rotation's and "
+                         "translation's variance improved by the same factor over a typical capture; distance, "
+                         "the hand-eye error's mean-square displacement at the working distance; balanced, the "
+                         "sum of the two variances each relative to a typical capture's (docs/plan.md)")
     pl.set_defaults(func=_cmd_plan)
     pr = sub.add_parser("predict", help="predict the accuracy of a capture or a plan (no pixels needed)")
     pr.add_argument("dataset", help="dataset v1 or plan")

@@ -97,7 +97,8 @@ def test_planned_stations_satisfy_every_constraint_at_perturbed_truths(seed):
 def test_refinement_lowers_the_criterion_and_beats_random_captures():
     req = request(2, "eye_in_hand")
     guess, pool = P.request_pool(req, seed=2)
-    plain, refined = P.plan(req, seed=2, refine=False), P.plan(req, seed=2)
+    plain = P.plan(req, seed=2, refine=False, criterion="distance")
+    refined = P.plan(req, seed=2, criterion="distance")
     w = P.criterion_weights(req.point_distance_m)
     crit = lambda p: float(w @ np.diag(p.prediction.covariance))  # noqa: E731
     assert crit(refined) < 0.85 * crit(plain)       # measured 0.74 on this scene
@@ -182,10 +183,13 @@ def test_planned_capture_calibrates_within_3_sigma_of_the_truth(setup):
                         sigma_px=0.5, robot_sigma=req.robot_sigma, rng=rng,
                         motions=[s.motion for s in plan.dataset.stations], ids=[s.id for s in plan.dataset.stations])
         assert all(s.uv_px is not None for s in ds.stations)
-        # every planned station kept: the prediction is for this capture (the robust default may
-        # reject a good station with its nominal 1e-3 false-alarm rate, and a planned station has
-        # high leverage: seed 2 loses one and its tx, ty 1-sigma grows 1.9x)
-        cal = calibrate(ds, Options(robust=False))
+        # every planned station kept and the pinhole: the prediction is for this capture and model
+        # (the robust default may reject a good station with its nominal 1e-3 false-alarm rate, and a
+        # planned station has high leverage: seed 2 loses one and its tx, ty 1-sigma grows 1.9x;
+        # --distortion auto's score test has a false-alarm rate of its own, about 5e-4: on the
+        # minimax plan of seed 2 this draw's k1 k2 statistic is 17 > 15.2, while over 100 other draws
+        # its mean is 1.83, chi-square 2 dof, and none exceeds 15.2)
+        cal = calibrate(ds, Options(robust=False, distortion="none"))
         xi = pose_error(cal.m_T_camera, truth.m_T_camera)
         nees_pred.append(float(xi @ np.linalg.solve(plan.prediction.block("hand_eye"), xi)))
         nees_cal.append(float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)))

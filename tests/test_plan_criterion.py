@@ -1,4 +1,4 @@
-"""The plan's design criteria (issue 12): distance (the default), balanced and minimax.
+"""The plan's design criteria (issue 12): minimax (the default), distance and balanced.
 
 The balanced criterion scores each hand-eye block relative to the typical capture of the pool
 (``design.balanced_weights``); the minimax one weighs the rotation so that both blocks improve
@@ -129,7 +129,11 @@ def test_a_criterion_that_does_not_exist_is_refused(tmp_path, capsys):
     # the CLI offers exactly the planner's criteria
     action = next(a for a in cli.build_parser()._subparsers._group_actions[0].choices["plan"]._actions
                   if a.dest == "criterion")
-    assert tuple(action.choices) == P.CRITERIA and action.default == "distance"
+    import inspect
+
+    assert tuple(action.choices) == P.CRITERIA and action.default == "minimax"
+    assert inspect.signature(P.plan).parameters["criterion"].default == action.default
+    assert inspect.signature(P.plan_additions).parameters["criterion"].default == action.default
 
 
 def test_plan_cli_with_the_minimax_criterion(tmp_path, capsys):

@@ -30,8 +30,9 @@ The steps of :func:`plan`:
 3. selection: the per-station information of the factor graph ``calibrate`` builds for the
    plan's dataset (its camera model, the lens held fixed or estimated from its prior; pixel
    noise, robot noise marginalised into it, the camera's prior), linearised at the guess;
-   greedy, then a Fedorov exchange, minimising :math:`\mathrm{tr}(C_{tt}) + d_0^2\,
-   \mathrm{tr}(C_{rr})` of the marginal hand-eye covariance, while keeping what the closed form
+   greedy, then a Fedorov exchange, minimising a criterion of the marginal hand-eye covariance
+   (:data:`CRITERIA`: by default the larger of the rotation's and the translation's variance,
+   each relative to a typical capture from the pool), while keeping what the closed form
    needs (:data:`MIN_PLAN_TRANSLATIONS` translations, :data:`MIN_PLAN_ROTATIONS` rotations);
    then each chosen station moved in the continuous workspace where that lowers the criterion;
 4. the order: nearest neighbour from the start, then 2-opt;

@@ -7,9 +7,11 @@ station's pixel covariance: the pixel noise plus the robot's pose noise carried 
 projection (the station's pose is a variable with the robot's prior in the graph, seen only by
 its own projection: marginalising it is exact).  The camera's prior adds its information.
 
-The criterion is A-optimal on the marginal hand-eye covariance,
-:math:`\mathrm{tr}(C_{tt}) + d_0^2\,\mathrm{tr}(C_{rr})`: the mean-square displacement at the
-working distance :math:`d_0` that the hand-eye error causes.  :func:`select` chooses from a
+The criteria are weighted traces of the marginal hand-eye covariance, ``tr(W C)``:
+:func:`criterion_weights`, :math:`\mathrm{tr}(C_{tt}) + d_0^2\,\mathrm{tr}(C_{rr})`, the
+mean-square displacement at the working distance :math:`d_0` that the hand-eye error causes;
+:func:`balanced_weights`, each block relative to a typical capture from the pool (the planner's
+minimax criterion chooses the rotation's weight of the latter).  :func:`select` chooses from a
 pool (greedy with rank-2 Woodbury updates, then a Fedorov exchange); :func:`refine_stations`
 moves the chosen stations in the continuous workspace.
 """

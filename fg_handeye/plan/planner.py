@@ -57,12 +57,12 @@ def _plan_dataset(setup: Setup, image_size: tuple[int, int], base_T_flange: Arra
                    robot_sigma=robot_sigma, camera=camera, length_unit=length_unit)
 
 
-#: the design criteria :func:`plan` offers: "distance", the mean-square displacement the hand-eye
-#: error causes at the working distance (``design.criterion_weights``, the default), and
-#: "balanced", each hand-eye block relative to a typical capture from the pool
-#: (``design.balanced_weights``), and "minimax", the balanced criterion with the rotation weighted
-#: so that both blocks improve by the same factor (:func:`_minimax`)
-CRITERIA = ("distance", "balanced", "minimax")
+#: the design criteria :func:`plan` offers: "minimax" (the default), the balanced criterion with
+#: the rotation weighted so that both hand-eye blocks improve by the same factor (:class:`_Minimax`);
+#: "distance", the mean-square displacement the hand-eye error causes at the working distance
+#: (``design.criterion_weights``); "balanced", each hand-eye block relative to a typical capture
+#: from the pool (``design.balanced_weights``)
+CRITERIA = ("minimax", "distance", "balanced")
 #: "minimax": selections tried at most, the imbalance (log of the two blocks' relative
 #: variances) accepted, the first guess of its slope by the log rotation weight (measured about
 #: 0.3 on the benchmark's scenes), and the log weights searched
@@ -227,7 +227,7 @@ def plan_model(request: PlanRequest, base_T_flange: Array | None = None) -> Data
                          r.pixel_sigma, r.robot_sigma, plan_camera(r), r.length_unit)
 
 
-def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion: str = "distance",
+def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion: str = "minimax",
          rotation_weight: float = 1.0) -> Plan:
     """Plan ``request.stations`` stations (the start first) and predict their covariance.
 
@@ -293,7 +293,7 @@ def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_
 
 
 def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanRequest | None = None,  # noqa: ANN001
-                   seed: int = 0, refine: bool = True, criterion: str = "distance") -> Plan:
+                   seed: int = 0, refine: bool = True, criterion: str = "minimax") -> Plan:
     """The ``n`` stations that most reduce the predicted hand-eye covariance of an existing capture.
 
     The guess is the calibration (its lens included), and so is the camera model (the dataset's
