@@ -270,6 +270,102 @@ def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: b
     return model, sigma, lr, r_pix, est
 
 
+def _constant_transform(b: _Board, ref_gls: BoardRefinement, sigma: float, model: robot_error.RobotErrorModel,
+                        params: Params) -> tuple[BoardRefinement, Array]:
+    """The hand-eye and board as the best constant transform at the reported poses, the camera of
+    the generalised least squares (``ref_gls``), and their joint covariance under the smooth
+    robot error (tangents of the board layout, zero where an entry is held).
+
+    The generalised least squares under the smooth model is the efficient estimate of the true
+    hand-eye, but its weights trade the capture's mean pose error (the smooth error's
+    near-constant component where the correlation length exceeds the workspace) against the
+    hand-eye: used at the robot's bare reported poses, without the error model, it is off by that
+    mean.  Here the graph is fitted again, the camera held at its generalised least squares value
+    (a lens and focal length are the images' own, and the error model's predictions pair with
+    them), with the robot's independent part only as each station's pose prior: the hand-eye and
+    board a user of the reported poses needs.  Its covariance is that two-stage estimator's
+    sandwich under the full error covariance (:func:`_two_stage_covariance`): it counts the smooth
+    error's mean over the capture as error against the true hand-eye, which it is."""
+    W = _robot_cov(b, model.white_rot, model.white_tra)
+    K = np.asarray(ref_gls.estimate.K, float)
+    prob = replace(b.problem(sigma, W), camera_prior=K, camera_prior_sigma=np.zeros(len(K)))
+    ref = refine_board(prob, replace(ref_gls.estimate, w_T_m=None), params, covariance=False)
+    return ref, _two_stage_covariance(b, ref_gls.estimate, ref.estimate, sigma, _robot_cov_smooth(b, model), W)
+
+
+def _pixel_jacobian(b: _Board, est: BoardEstimate) -> tuple[Array, Array]:
+    """The corners' dense Jacobian at ``est`` (its station poses, or the reported ones): by the
+    station poses' tangents ``(m, 6n)`` and by the free unknowns of the board layout ``(m, q)``."""
+    n = len(b.idx)
+    free = b.free()
+    poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
+    rows_x, rows_p = [], []
+    for i in range(n):
+        Jb, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
+        rows_x.append(Jb[:, :, free].reshape(-1, int(free.sum())))
+        Bf = np.zeros((2 * len(b.pts[i]), 6 * n))
+        Bf[:, 6 * i:6 * i + 6] = Bp.reshape(-1, 6)
+        rows_p.append(Bf)
+    return np.vstack(rows_p), np.vstack(rows_x)
+
+
+def _two_stage_covariance(b: _Board, est_gls: BoardEstimate, est_c: BoardEstimate, sigma: float, S: Array,
+                          W: Array) -> Array:
+    """The covariance of the reported unknowns when the camera comes from the generalised least
+    squares (pose priors ``S (6n, 6n)``, the true covariance of the pose errors) and the hand-eye
+    and board from a second fit with that camera held and independent pose priors ``W (n, 6, 6)``.
+
+    Each estimate is linear in the noise (pixels ``e ~ sigma^2 I``, the robot's pose errors
+    ``r ~ S``, the camera prior's ``z ~ Pi`` in information units): the first is
+    ``N_g^-1 (J^T e / sigma^2 + [S^-1 r; z])``, the second ``N_w^-1 (H^T (e - J_c e_c) / sigma^2 +
+    [W^-1 r; 0])`` with ``e_c`` the first's camera error; the covariance is the sum of each
+    source's gain times its covariance times the gain transposed (the sandwich).  With ``S = W``
+    and the camera free it is the graph's own ``N^-1``."""
+    n = len(b.idx)
+    lay = joint_layout(b.model.lens_names, board=True)
+    free = b.free()
+    q = int(free.sum())
+    cam_full = np.zeros(lay.size, dtype=bool)
+    cam_full[np.r_[lay.indices("intrinsics"), lay.indices("lens")]] = True
+    cam = cam_full[free]                                       # over the free unknowns
+    pi = b.prior_info()
+    pi = np.zeros((q, q)) if pi is None else pi
+    S_inv = np.linalg.inv(S)
+    # stage 1: everything free, the smooth pose priors
+    Jp, Jx = _pixel_jacobian(b, est_gls)
+    J = np.hstack([Jp, Jx])
+    N_g = J.T @ J / sigma ** 2
+    N_g[:6 * n, :6 * n] += S_inv
+    N_g[6 * n:, 6 * n:] += pi
+    G = np.linalg.inv(N_g)
+    c_rows = 6 * n + np.flatnonzero(cam)
+    g_pix = G[c_rows] @ J.T / sigma ** 2                       # camera error by source
+    g_pose = G[c_rows, :6 * n] @ S_inv
+    g_pr = G[c_rows, 6 * n:]
+    # stage 2: the camera held, independent pose priors
+    Jp, Jx = _pixel_jacobian(b, est_c)
+    H = np.hstack([Jp, Jx[:, ~cam]])
+    N_w = H.T @ H / sigma ** 2
+    for i in range(n):
+        N_w[6 * i:6 * i + 6, 6 * i:6 * i + 6] += np.linalg.inv(W[i])
+    Gw = np.linalg.inv(N_w)[6 * n:]                            # the hand-eye and board rows
+    W_inv = np.zeros((6 * n, 6 * n))
+    for i in range(n):
+        W_inv[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(W[i])
+    D = Gw @ H.T @ Jx[:, cam] / sigma ** 2                     # how the held camera's error moves them
+    t_pix = np.zeros((q, J.shape[0]))
+    t_pose = np.zeros((q, 6 * n))
+    t_pr = np.zeros((q, q))
+    t_pix[cam], t_pose[cam], t_pr[cam] = g_pix, g_pose, g_pr
+    t_pix[~cam] = Gw @ H.T / sigma ** 2 - D @ g_pix
+    t_pose[~cam] = Gw[:, :6 * n] @ W_inv - D @ g_pose
+    t_pr[~cam] = -D @ g_pr
+    cov_free = sigma ** 2 * t_pix @ t_pix.T + t_pose @ S @ t_pose.T + t_pr @ pi @ t_pr.T
+    cov = np.zeros((lay.size, lay.size))
+    cov[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
+    return cov
+
+
 def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: float,
                 S_joint: Array | None = None) -> tuple[float, ...]:
     """Foerstner's variance components (pixel, robot rotation, robot translation) at a fit: each
@@ -278,20 +374,12 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     of ``rot``, ``tra`` (then only the pixel component and its redundancy mean anything)."""
     est = ref.estimate
     n = len(b.idx)
-    lay_free = b.free()
-    rows_pix = []
     poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
-    for i in range(n):
-        Jb, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
-        rows_pix.append((i, Jb[:, :, lay_free].reshape(-1, int(lay_free.sum())), Bp.reshape(-1, 6)))
-    p = int(lay_free.sum())
-    N_obs = sum(r[1].shape[0] for r in rows_pix)
+    Jp, Jx = _pixel_jacobian(b, est)
+    N_obs, p = Jx.shape
     A = np.zeros((N_obs + 6 * n, 6 * n + p))
-    row = 0
-    for i, Jg, Bp in rows_pix:
-        A[row:row + len(Jg), 6 * i:6 * i + 6] = Bp
-        A[row:row + len(Jg), 6 * n:] = Jg
-        row += len(Jg)
+    A[:N_obs, :6 * n] = Jp
+    A[:N_obs, 6 * n:] = Jx
     A[N_obs:, :6 * n] = np.eye(6 * n)
     # whiten: pixels by 1/sigma, pose rows by S^-1/2 (per station, or jointly)
     Aw = A.copy()
@@ -374,7 +462,9 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
             ref = refine_board(b_fit.problem(sigma, _robot_cov(b_fit, rot, tra)), est, params)
         else:
             model, sigma, lr, r_pix, est = smooth
-            ref = refine_board(b_fit.problem(sigma, _robot_cov_smooth(b_fit, model)), est, params, with_poses=True)
+            ref_gls = refine_board(b_fit.problem(sigma, _robot_cov_smooth(b_fit, model)), est, params,
+                                   with_poses=True)
+            ref, cov_c = _constant_transform(b_fit, ref_gls, sigma, model, params)
             rot, tra = model.total
     except (np.linalg.LinAlgError, DegenerateMotionError) as e:
         if isinstance(e, DegenerateMotionError) and "singular" not in str(e) and "positive definite" not in str(e):
@@ -382,22 +472,32 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
         raise _named_degeneracy(b_fit, est, sigma, rot, tra) from e
     robot_fit = None
     nu = max(r_pix, 2.5)
-    cov = ref.covariance * (nu / (nu - 2)) if estimate_sigma else ref.covariance
+    scale = nu / (nu - 2) if estimate_sigma else 1.0
+    cov = ref.covariance * scale
+    fitted = ref
     if smooth is not None:
+        fitted = ref_gls
+        cov = cov_c * scale
         p = cov.shape[0]
-        M = np.eye(ref.covariance_with_poses.shape[0])
+        M = np.eye(ref_gls.covariance_with_poses.shape[0])
         M[p:, p:] = _flange_map(b_fit)
-        joint = M @ ref.covariance_with_poses @ M.T * ((nu / (nu - 2)) if estimate_sigma else 1.0)
-        poses = ref.estimate.w_T_m
+        joint = M @ ref_gls.covariance_with_poses @ M.T * scale
+        poses = ref_gls.estimate.w_T_m
         delta = (_flange_map(b_fit) @ np.concatenate([log_se3(inv_T(b_fit.w_T_m[i]) @ poses[i])
                                                        for i in range(len(poses))])).reshape(-1, 6)
+        g = ref_gls.estimate
         robot_fit = robot_error.RobotErrorFit(model=model, base_T_flange=b_fit.ds.base_T_flange()[b_fit.idx],
-                                              delta=delta, joint_covariance=joint)
+                                              delta=delta, joint_covariance=joint, m_T_camera=g.m_T_c,
+                                              w_T_target=g.w_T_t, camera=np.asarray(g.K, float))
         notes.append(f"robot_sigma not given: the stations' pose errors are smooth over poses (likelihood ratio "
                      f"{lr:.1f} against independent noise; the robot errs alike at nearby poses, as a kinematic "
                      f"model's errors do): {model.describe()}; predictions at other poses follow the stations' errors")
+        notes.append("the hand-eye and board given are the best constant transform at the reported poses (fitted "
+                     "with the robot's independent noise only, so the smooth error's mean over the capture goes "
+                     "into them); their error bars include that mean's spread (a sandwich covariance under the "
+                     "smooth model)")
     if ds.pixel_sigma is not None:
-        verdict = fit_test(2.0 * ref.error, b_fit.n_obs - int(b_fit.free().sum()))
+        verdict = fit_test(2.0 * fitted.error, b_fit.n_obs - int(b_fit.free().sum()))
         if verdict != "ok":
             notes.append(f"the board fit's chi-square {2 * ref.error:.4g} is outside its range for pixel_sigma "
                          f"{ds.pixel_sigma:.3g} px ({verdict.replace('_', ' ')}): the pixel noise or the robot's may be "
@@ -461,11 +561,22 @@ def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array,
 def reached_pose(cal: Calibration, base_T_flange: Array) -> Array:
     """Where the robot is expected to be when it reports ``base_T_flange`` (4, 4): the reported pose
     corrected by the smooth robot error the calibration found at its stations (``cal.robot_error``),
-    or the reported pose where it found none."""
+    or the reported pose where it found none.  The correction is the one to use with the
+    calibration's own hand-eye and board (``cal.m_T_camera``, ``cal.w_T_target``: the best constant
+    transform, which holds the capture's mean pose error that the error model kriges)."""
     if cal.robot_error is None:
         return np.asarray(base_T_flange, dtype=np.float64)
-    delta, _, _ = cal.robot_error.predict(np.asarray(base_T_flange, dtype=np.float64)[None])
-    return base_T_flange @ exp_se3(delta[0])
+    fit = cal.robot_error
+    delta, _, _ = fit.predict(np.asarray(base_T_flange, dtype=np.float64)[None])
+    reached = base_T_flange @ exp_se3(delta[0])
+    if fit.m_T_camera is None or cal.w_T_target is None:
+        return reached
+    # the errors are those of the joint estimate (fit.m_T_camera, fit.w_T_target); the pose at which
+    # the calibration's own hand-eye X and board B see the board as that estimate does at the
+    # corrected pose M: B^-1 M' X = B_g^-1 M X_g, so M' = B B_g^-1 M X_g X^-1 (M the moving frame)
+    M = moving_frame(cal.setup, reached[None])[0]
+    M_c = cal.w_T_target @ inv_T(fit.w_T_target) @ M @ fit.m_T_camera @ inv_T(cal.m_T_camera)
+    return moving_frame(cal.setup, M_c[None])[0]
 
 
 def bound_at(ds: Dataset, m_T_camera: Array, K5: Array, lens_coefficients: Array, w_T_target: Array,

@@ -250,6 +250,13 @@ class RobotErrorFit:
     delta: Array              # (n, 6) their estimated errors (flange tangent, posterior mean)
     #: (p + 6n) square joint covariance of the calibration's unknowns (joint layout) and ``delta``
     joint_covariance: Array | None = None
+    #: the joint estimate that ``delta`` and ``joint_covariance`` belong to (the generalised least
+    #: squares under this model): ``m_T_camera`` (4, 4), ``w_T_target`` (4, 4) and the camera vector
+    #: (intrinsics then lens coefficients); a calibration that reports another hand-eye (the best
+    #: constant transform at the reported poses) predicts through these; None: the calibration's own
+    m_T_camera: Array | None = None
+    w_T_target: Array | None = None
+    camera: Array | None = None
 
     def predict(self, base_T_flange: Array) -> tuple[Array, Array, Array]:
         """At new reported poses ``(m, 4, 4)``: the expected error ``(m, 6)`` (flange tangent: the

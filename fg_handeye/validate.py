@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .calibrate import Options, calibrate
-from .camera import project
+from .camera import Intrinsics, project
 from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError, HandEyeError
 from .geometry import adjoint, exp_se3
@@ -92,10 +92,16 @@ def _camera_vector(cal: Calibration, model: CameraModel) -> Array:
 def _predict(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array] | None:
     """(observed (k, 2), predicted (k, 2), covariance of the difference (2k, 2k)) of station i."""
     st = ds.stations[i]
+    robot_fit = cal.robot_error
+    if robot_fit is not None and robot_fit.m_T_camera is not None:
+        # the stations' errors and their joint covariance belong to the estimate under the error
+        # model, not to the best constant transform the calibration reports: predict through it
+        lens = _model_of(cal).lens(robot_fit.camera)
+        cal = replace(cal, m_T_camera=robot_fit.m_T_camera, w_T_target=robot_fit.w_T_target,
+                      intrinsics=Intrinsics.from_vector(robot_fit.camera[:5]), lens=lens)
     model = _model_of(cal)
     K = _camera_vector(cal, model)
     bTf = st.base_T_flange[None]
-    robot_fit = cal.robot_error
     if robot_fit is not None:   # the robot errs here as its errors at the calibration's stations say
         delta, G, S_cond = robot_fit.predict(bTf)
         bTf = bTf @ exp_se3(delta[0])[None]
