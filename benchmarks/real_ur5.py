@@ -13,14 +13,14 @@ Per method (intrinsics and lens from cv2.calibrateCamera on all 20 stations, k3 
   board pose (its own for SHAH/LI, the mean over stations for calibrateHandEye) through
   calibrateCamera's intrinsics and lens, RMS of the 2-D residuals;
 - leave-one-out prediction error (px): for each station i, calibrateCamera, PnP and the method
-  without station i; station i's corners predicted with the mean board-in-base of the OTHER
-  stations; RMS of the 2-D residuals over all corners of all stations; fg_handeye predicts with
-  its own board estimate at the pose its robot error model expects the robot to reach when it
-  reports station i's pose (``board_calibrate.reached_pose``: the smooth robot error found at the
-  other stations, kriged to station i; the reported pose where none was found), and the figure at
-  the bare reported pose is printed beside it; and, to separate the error model from the joint
-  estimate, DANIILIDIS and PARK with the same robot error model fitted to their own pose
-  residuals after the fact (``KRIGED``);
+  without station i; station i's corners predicted at its reported pose with the mean
+  board-in-base of the OTHER stations (fg_handeye: its own board estimate; both are what a user
+  of the result gets); RMS of the 2-D residuals over all corners of all stations;
+- kriged (px): the same at the pose a robot error model expects the robot to reach when it
+  reports station i's pose: fg_handeye's own (``board_calibrate.reached_pose``: the smooth robot
+  error found at the other stations, kriged to station i), and, to separate the error model from
+  the joint estimate, DANIILIDIS and PARK with the same robot error model fitted to their own
+  pose residuals after the fact (``KRIGED``);
 - the difference of the method's flange_T_camera from the author's shipped result (ViSP,
   sample_output/hand2eye_transform.yaml): rotation (deg) and translation (mm).
 
@@ -235,26 +235,31 @@ def run(data: Path) -> int:
                 # model, fitted without station i: the smooth robot error where one was found)
                 board = w_T_t if name.startswith("fg") else mean_pose(w_T_t_rest)
                 st = ds.stations[i]
-                if name.startswith("fg"):
-                    uv0 = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
-                    loo.setdefault(name + " (reported pose)", []).append(uv0 - st.corners[:, 1:])
-                    st = replace(st, base_T_flange=reached_pose(FG[name], st.base_T_flange))
                 uv = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
-                loo.setdefault(name, []).append(uv - ds.stations[i].corners[:, 1:])
-                if name in KRIGED:   # the same robot error model fitted to OpenCV's pose residuals
-                    st = replace(st, base_T_flange=kriged_pose(ds, rest, i, m_T_c, board, w_T_t_rest))
-                    uv = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
-                    loo.setdefault(name + "+kriged", []).append(uv - ds.stations[i].corners[:, 1:])
-    print(f"{'method':<12} {'spread deg':>10} {'spread mm':>10} {'reproj px':>10} {'LOO px':>8} "
+                loo.setdefault(name, []).append(uv - st.corners[:, 1:])
+                if name.startswith("fg"):   # at the pose its error model expects the robot to reach
+                    st_k = replace(st, base_T_flange=reached_pose(FG[name], st.base_T_flange))
+                elif name in KRIGED:        # the same robot error model fitted to OpenCV's pose residuals
+                    st_k = replace(st, base_T_flange=kriged_pose(ds, rest, i, m_T_c, board, w_T_t_rest))
+                else:
+                    continue
+                uv = predict_corners(st_k, ds.target, ds.setup, m_T_c, board, cam_i)
+                loo.setdefault(name + "+kriged", []).append(uv - st.corners[:, 1:])
+    print("reproj px: in sample, at the reported poses; LOO px: the held-out station predicted at its reported "
+          "pose (the result's hand-eye and board alone); kriged px: at the pose the robot error model expects")
+    print(f"{'method':<12} {'spread deg':>10} {'spread mm':>10} {'reproj px':>10} {'LOO px':>8} {'kriged px':>9} "
           f"{'vs author deg':>13} {'vs author mm':>12}")
     for name, (m_T_c, w_T_t, cam, per_station) in full.items():
         rot, tra = pose_spread(per_station)
         reproj = [predict_corners(s, ds.target, ds.setup, m_T_c, w_T_t, cam) - s.corners[:, 1:] for s in ds.stations]
         xi = pose_error(m_T_c, AUTHOR)
-        print(f"{name:<12} {rot:>10.3f} {tra:>10.2f} {_rms(reproj):>10.3f} {_rms(loo[name]):>8.3f} "
+        kr = f"{_rms(loo[name + '+kriged']):>9.3f}" if name + "+kriged" in loo else f"{'-':>9}"
+        print(f"{name:<12} {rot:>10.3f} {tra:>10.2f} {_rms(reproj):>10.3f} {_rms(loo[name]):>8.3f} {kr} "
               f"{np.degrees(np.linalg.norm(xi[:3])):>13.3f} {1e3 * np.linalg.norm(m_T_c[:3, 3] - AUTHOR[:3, 3]):>12.2f}")
-    print(f"fg_handeye's LOO at the held-out station's reported pose, without its robot error model: "
-          f"{_rms(loo['fg_handeye (reported pose)']):.3f} px")
+    print(f"fg_handeye leave-one-out: {_rms(loo['fg_handeye']):.3f} px at the held-out station's reported pose "
+          f"(the result file's hand-eye and board, what a user of the reported poses gets), "
+          f"{_rms(loo['fg_handeye+kriged']):.3f} px with the robot error model kriged to it (in memory only: "
+          f"board_calibrate.reached_pose)")
     for name in KRIGED:
         print(f"{name} with fg_handeye's robot error model fitted to its pose residuals (REML, kriged to the "
               f"held-out pose): LOO {_rms(loo[name + '+kriged']):.3f} px")
@@ -275,6 +280,15 @@ def run(data: Path) -> int:
     print(f"with the author's camera as a prior: differs by {np.round(np.degrees(xi[:3]), 3)} deg, "
           f"{np.round(xi[3:] * 1e3, 2)} mm: {np.round(z, 2)} combined sigmas (target: all <= 3)")
     del full_fg
+    fit = cal.robot_error
+    if fit is not None and fit.m_T_camera is not None:
+        gls_cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+        reproj = [predict_corners(s, ds.target, ds.setup, fit.m_T_camera, fit.w_T_target, gls_cam) - s.corners[:, 1:]
+                  for s in ds.stations]
+        xi = pose_error(fit.m_T_camera, AUTHOR)
+        print(f"fg_handeye's estimate under the error model (GLS, kept with it in memory, not reported): in sample at "
+              f"the reported poses {_rms(reproj):.3f} px; vs author {np.degrees(np.linalg.norm(xi[:3])):.3f} deg, "
+              f"{1e3 * np.linalg.norm(fit.m_T_camera[:3, 3] - AUTHOR[:3, 3]):.2f} mm")
     from fg_handeye.validate import validate
 
     v = validate(ds)

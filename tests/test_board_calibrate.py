@@ -154,3 +154,115 @@ def test_the_custom_board_factor_agrees_with_the_native_one():
     other = graph.board_covariance_at(replace(b.problem(0.5, None), camera_model=custom), est)
     d = np.sqrt(np.diag(native))
     assert np.max(np.abs(native - other) / np.outer(d, d)) < 1e-3
+
+
+#: a smooth robot error correlated over more than the workspace (the UR5 capture's kind: 0.73 m,
+#: 65 deg): much of it is a mean offset over the capture, which a constant transform takes up
+_LONG = dict(white_rot=np.radians(0.01), white_tra=0.05e-3, smooth_rot=np.radians(0.3), smooth_tra=1.5e-3,
+             length_m=0.7, length_rad=np.radians(65))
+
+
+def _bare_rms(ds, idx, m_T_camera, w_T_target, cam) -> float:  # noqa: ANN001
+    from fg_handeye.vision.opencv_handeye import predict_corners
+
+    e = np.concatenate([predict_corners(ds.stations[i], ds.target, ds.setup, m_T_camera, w_T_target, cam)
+                        - ds.stations[i].corners[:, 1:] for i in idx])
+    return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
+
+def test_the_reported_hand_eye_predicts_at_the_bare_poses_better_than_the_gls_one():
+    """Under a smooth robot error the reported hand-eye and board are the best constant transform
+    at the reported poses; the generalised least squares estimate (kept with the error model,
+    ``cal.robot_error.m_T_camera``) is off by the capture's mean pose error when used without the
+    model.  Three scenes, 4 stations held out of each: at the reported poses, in sample and held
+    out, the reported one predicts better (measured held out 5.09 / 7.32 / 3.67 px against 5.47 /
+    8.32 / 4.06 px; in sample 4.58 / 8.92 / 4.74 against 5.27 / 9.62 / 5.72)."""
+    from fg_handeye.robot_error import RobotErrorModel
+    from fg_handeye.vision.opencv_handeye import CameraModel
+
+    held = [3, 9, 15, 21]
+    for seed in (5, 7, 10):
+        ds, _ = simulate_board(seed=seed, n_stations=24, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
+        cal = calibrate(replace(ds, stations=tuple(s for i, s in enumerate(ds.stations) if i not in held),
+                                pixel_sigma=None))
+        fit = cal.robot_error
+        assert fit is not None and fit.m_T_camera is not None
+        cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+        used = [i for i in range(24) if i not in held]
+        for idx in (used, held):
+            mine = _bare_rms(ds, idx, cal.m_T_camera, cal.w_T_target, cam)
+            gls = _bare_rms(ds, idx, fit.m_T_camera, fit.w_T_target, cam)
+            assert mine < 0.97 * gls, (seed, idx, mine, gls)
+
+
+def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses():
+    """The reported hand-eye and board against a direct Gauss-Newton written here (numpy, numeric
+    Jacobians) on the corners: the hand-eye, the board and each station's pose as unknowns, the
+    pose held to the reported one by the robot's independent part only, the camera at the
+    calibration's.  They agree to 1 % of the hand-eye's 1 sigma."""
+    from fg_handeye.camera import project
+    from fg_handeye.geometry import inv_T
+    from fg_handeye.robot_error import RobotErrorModel
+
+    ds, _ = simulate_board(seed=5, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
+    cal = calibrate(replace(ds, pixel_sigma=None))
+    model = cal.robot_error.model
+    K5, lens, sigma = cal.intrinsics.vector(), cal.lens, cal.pixel_sigma
+    n = len(ds.stations)
+    T = np.stack([s.base_T_flange for s in ds.stations])
+    pts = [ds.target.points_target(s.corners[:, 0].astype(int)) for s in ds.stations]
+    uv = np.concatenate([s.corners[:, 1:3] for s in ds.stations])
+    w = np.r_[[model.white_rot] * 3, [model.white_tra] * 3]
+    X0, B0 = cal.robot_error.m_T_camera, cal.robot_error.w_T_target      # start from the GLS answer
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        X, B = X0 @ exp_se3(x[:6]), B0 @ exp_se3(x[6:12])
+        out = []
+        for i in range(n):
+            c_T_w = inv_T(T[i] @ exp_se3(x[12 + 6 * i:18 + 6 * i]) @ X)
+            w_p = pts[i] @ B[:3, :3].T + B[:3, 3]
+            out.append(project(w_p @ c_T_w[:3, :3].T + c_T_w[:3, 3], K5, lens))
+        return np.r_[(np.concatenate(out) - uv).ravel() / sigma, x[12:] / np.tile(w, n)]
+
+    x = np.zeros(12 + 6 * n)
+    for _ in range(8):
+        r = residuals(x)
+        J = np.empty((len(r), len(x)))
+        for k in range(len(x)):
+            h = np.zeros(len(x))
+            h[k] = 1e-7
+            J[:, k] = (residuals(x + h) - residuals(x - h)) / 2e-7
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        x = x + step
+        if np.abs(step).max() < 1e-10:
+            break
+    xi = pose_error(cal.m_T_camera, X0 @ exp_se3(x[:6]))
+    sd = np.sqrt(np.diag(cal.cov_m_T_camera))
+    assert np.abs(xi / sd).max() < 0.01, xi / sd
+    xb = pose_error(cal.w_T_target, B0 @ exp_se3(x[6:12]))
+    assert np.abs(xb / np.sqrt(np.diag(cal.cov_w_T_target))).max() < 0.01
+    # and it is not the GLS answer it started from
+    assert np.abs(pose_error(X0, cal.m_T_camera) / sd).max() > 0.1
+
+
+def test_the_two_stage_covariance_is_the_graphs_where_the_pose_priors_are_the_truth():
+    """The sandwich of board_calibrate._two_stage_covariance, with the working pose priors the true
+    ones and the camera held at the joint answer, is the graph's own joint covariance."""
+    from fg_handeye import board_calibrate as bc
+
+    ds, _ = simulate_board(seed=2, n_stations=10, sigma_px=0.3)
+    b = bc._board(ds)
+    W = bc._robot_cov(b, np.radians(0.05), 0.3e-3)
+    ref = bc.refine_board(b.problem(0.3, W), bc._start(b))
+    S = np.zeros((6 * len(b.idx),) * 2)
+    for i in range(len(b.idx)):
+        S[6 * i:6 * i + 6, 6 * i:6 * i + 6] = W[i]
+    cov = bc._two_stage_covariance(b, ref.estimate, ref.estimate, 0.3, S, W)
+    free = b.free()
+    sd = np.sqrt(np.diag(ref.covariance))
+    # in units of the graph's sigmas; measured: up to 3.1e-3 on the focal lengths and principal point
+    # (the dense Jacobian against the graph's own linearisation), below 1e-3 on the hand-eye
+    np.testing.assert_allclose(cov[np.ix_(free, free)] / np.outer(sd[free], sd[free]),
+                               ref.covariance[np.ix_(free, free)] / np.outer(sd[free], sd[free]), atol=6e-3)
+    np.testing.assert_allclose(cov[:6, :6] / np.outer(sd[:6], sd[:6]), ref.covariance[:6, :6] / np.outer(sd[:6], sd[:6]),
+                               atol=1e-3)
