@@ -280,13 +280,18 @@ def _constant_transform(b: _Board, ref_gls: BoardRefinement, sigma: float, model
     hand-eye, but its weights trade the capture's mean pose error (the smooth error's
     near-constant component where the correlation length exceeds the workspace) against the
     hand-eye: used at the robot's bare reported poses, without the error model, it is off by that
-    mean.  Here the graph is fitted again, the camera held at its generalised least squares value
-    (a lens and focal length are the images' own, and the error model's predictions pair with
-    them), with the robot's independent part only as each station's pose prior: the hand-eye and
-    board a user of the reported poses needs.  Its covariance is that two-stage estimator's
-    sandwich under the full error covariance (:func:`_two_stage_covariance`): it counts the smooth
-    error's mean over the capture as error against the true hand-eye, which it is."""
-    W = _robot_cov(b, model.white_rot, model.white_tra)
+    mean.  Here the graph is fitted again with each station's pose prior the model's own
+    per-station covariance, its correlation between stations dropped (working independence), and
+    the camera held at its generalised least squares value (a lens and focal length are the
+    images' own, and the error model's predictions pair with them): the hand-eye and board that
+    leave the smallest robot error at the reported poses, in the robot error's metric.  (Projecting
+    the hand-eye and board columns out of the smooth covariance instead gives the same answer to
+    0.01 px on the UR5 capture; weights nearer the pixels' own, the independent part alone or the
+    poses held, predict 0.4 px better there but leave the hand-eye 3-6x farther from the truth in
+    simulation: benchmarks/RESULTS.md, issue 10, helper ur5c.)  Its covariance is that two-stage
+    estimator's sandwich under the full error covariance (:func:`_two_stage_covariance`): it counts
+    the smooth error's mean over the capture as error against the true hand-eye, which it is."""
+    W = _robot_cov(b, *model.total)
     K = np.asarray(ref_gls.estimate.K, float)
     prob = replace(b.problem(sigma, W), camera_prior=K, camera_prior_sigma=np.zeros(len(K)))
     ref = refine_board(prob, replace(ref_gls.estimate, w_T_m=None), params, covariance=False)
@@ -345,13 +350,12 @@ def _two_stage_covariance(b: _Board, est_gls: BoardEstimate, est_c: BoardEstimat
     # stage 2: the camera held, independent pose priors
     Jp, Jx = _pixel_jacobian(b, est_c)
     H = np.hstack([Jp, Jx[:, ~cam]])
-    N_w = H.T @ H / sigma ** 2
-    for i in range(n):
-        N_w[6 * i:6 * i + 6, 6 * i:6 * i + 6] += np.linalg.inv(W[i])
-    Gw = np.linalg.inv(N_w)[6 * n:]                            # the hand-eye and board rows
     W_inv = np.zeros((6 * n, 6 * n))
     for i in range(n):
         W_inv[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(W[i])
+    N_w = H.T @ H / sigma ** 2
+    N_w[:6 * n, :6 * n] += W_inv
+    Gw = np.linalg.inv(N_w)[6 * n:]                            # the hand-eye and board rows
     D = Gw @ H.T @ Jx[:, cam] / sigma ** 2                     # how the held camera's error moves them
     t_pix = np.zeros((q, J.shape[0]))
     t_pose = np.zeros((q, 6 * n))
@@ -493,9 +497,9 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                      f"{lr:.1f} against independent noise; the robot errs alike at nearby poses, as a kinematic "
                      f"model's errors do): {model.describe()}; predictions at other poses follow the stations' errors")
         notes.append("the hand-eye and board given are the best constant transform at the reported poses (fitted "
-                     "with the robot's independent noise only, so the smooth error's mean over the capture goes "
-                     "into them); their error bars include that mean's spread (a sandwich covariance under the "
-                     "smooth model)")
+                     "with each station's robot noise as independent, so the smooth error's mean over the capture "
+                     "goes into them: use them at the robot's reported poses); their error bars include that "
+                     "mean's spread (a sandwich covariance under the smooth model)")
     if ds.pixel_sigma is not None:
         verdict = fit_test(2.0 * fitted.error, b_fit.n_obs - int(b_fit.free().sum()))
         if verdict != "ok":
