@@ -78,8 +78,10 @@ class Calibration:
     cov_w_T_target: Array | None = None   # (6, 6) its tangent [rx ry rz tx ty tz], right perturbation
     robot_sigma_estimated: tuple[float, float] | None = None   # (rotation rad, translation m) per axis
     #: a board calibration's robot error where it is smooth over poses (``robot_error.RobotErrorFit``:
-    #: the model, the stations' errors, their joint covariance with the unknowns), for predicting
-    #: at other poses; in memory only (not written to the result file)
+    #: the model, the stations' errors, their joint covariance with the unknowns and the joint
+    #: estimate they belong to, which is not ``m_T_camera``: that is the best constant transform at
+    #: the reported poses), for predicting at other poses; in memory only (not written to the
+    #: result file: the v1 format has no place for it)
     robot_error: Any = None
 
     # ------------------------------------------------------------------ derived
