@@ -458,7 +458,15 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
         if estimate_robot and len(b_fit.idx) >= MIN_SMOOTH_STATIONS:
             try:
                 smooth = _smooth_robot(b_fit, est, sigma, estimate_sigma, params, timings)
+                if smooth is not None:   # the joint estimate under the model, with the poses' covariance
+                    ref_gls = refine_board(b_fit.problem(smooth[1], _robot_cov_smooth(b_fit, smooth[0])), smooth[4],
+                                           params, with_poses=True)
+                    ref_c, cov_c = _constant_transform(b_fit, ref_gls, smooth[1], smooth[0], params)
             except (np.linalg.LinAlgError, DegenerateMotionError) as e:
+                # a near-singular joint covariance (a correlation length beyond the stations' spread)
+                # can fail the REML's Cholesky or the graph's marginals with the poses (robot_error.py's
+                # scene 13 at OPENBLAS_NUM_THREADS=1, not at 2: the REML's arithmetic moves the model)
+                smooth = None
                 log.warning("the smooth robot error model failed (%s): independent robot noise only", e)
                 notes.append("the smooth robot error model could not be fitted (a singular covariance): the robot's "
                              "noise is modelled as independent per station")
@@ -466,9 +474,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
             ref = refine_board(b_fit.problem(sigma, _robot_cov(b_fit, rot, tra)), est, params)
         else:
             model, sigma, lr, r_pix, est = smooth
-            ref_gls = refine_board(b_fit.problem(sigma, _robot_cov_smooth(b_fit, model)), est, params,
-                                   with_poses=True)
-            ref, cov_c = _constant_transform(b_fit, ref_gls, sigma, model, params)
+            ref = ref_c
             rot, tra = model.total
     except (np.linalg.LinAlgError, DegenerateMotionError) as e:
         if isinstance(e, DegenerateMotionError) and "singular" not in str(e) and "positive definite" not in str(e):
