@@ -11,8 +11,11 @@ reached ones by
   case), where the smooth model must not be chosen by mistake (its test is at 1e-3).
 
 Per kind: how often the calibration chose the smooth model, the hand-eye's mean NEES (6 for
-honest error bars; 3-sigma band over N scenes 6 +- 3 sqrt(12 / N)) and RMS errors, beside the
-same with the smooth model switched off (independent noise estimated, as before); and on the
+honest error bars; 3-sigma band over N scenes 6 +- 3 sqrt(12 / N)) and RMS errors, of the
+reported hand-eye (where the smooth model is chosen: the best constant transform at the
+reported poses) and of the joint estimate under the model kept with it in memory
+(``cal.robot_error.m_T_camera``, its covariance from ``joint_covariance``; "its joint estimate"),
+beside the same with the smooth model switched off (independent noise estimated); and on the
 first scenes of each kind, ``fg-handeye validate``'s consistency (5 folds) with and without it.
 
     python benchmarks/robot_error.py [--scenes 30] [--validate 4] [--setup eye_to_hand] [--kinds smooth,white]
@@ -68,19 +71,29 @@ def run(n_scenes: int, n_validate: int, kinds: tuple[str, ...] = ("smooth", "whi
                 print(f"{kind:<12} {label:<22} (the same calibrations: the smooth model was never chosen)")
                 continue
             bc.MIN_SMOOTH_STATIONS = limit if on else 10 ** 9
-            nees, rot, tra, chosen = [], [], [], 0
+            rows: dict[str, tuple[list, list, list]] = {"reported": ([], [], []), "joint": ([], [], [])}
+            chosen = 0
             for k in range(n_scenes):
                 ds, truth = scene(kind, k)
                 cal = calibrate(ds)
-                xi = pose_error(cal.m_T_camera, truth.m_T_camera)
-                nees.append(float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)))
-                rot.append(np.linalg.norm(xi[:3]))
-                tra.append(np.linalg.norm(cal.m_T_camera[:3, 3] - truth.m_T_camera[:3, 3]))
-                chosen += cal.robot_error is not None
+                fit = cal.robot_error
+                # the reported hand-eye (the best constant transform at the reported poses where the
+                # smooth model is chosen) and the joint estimate under the model, kept with it
+                joint = ((fit.m_T_camera, fit.joint_covariance[:6, :6]) if fit is not None
+                         else (cal.m_T_camera, cal.cov_m_T_camera))
+                for name, (X, C) in (("reported", (cal.m_T_camera, cal.cov_m_T_camera)), ("joint", joint)):
+                    xi = pose_error(X, truth.m_T_camera)
+                    rows[name][0].append(float(xi @ np.linalg.solve(C, xi)))
+                    rows[name][1].append(np.linalg.norm(xi[:3]))
+                    rows[name][2].append(np.linalg.norm(X[:3, 3] - truth.m_T_camera[:3, 3]))
+                chosen += fit is not None
             half = 3 * math.sqrt(12 / n_scenes)
-            print(f"{kind:<12} {label:<22} {chosen:>6} of {n_scenes:<4} {np.mean(nees):>6.2f} "
-                  f"{6 - half:>6.2f}-{6 + half:<6.2f} {np.degrees(np.sqrt(np.mean(np.square(rot)))):>11.4f} "
-                  f"{1e3 * np.sqrt(np.mean(np.square(tra))):>10.3f}", flush=True)
+            for name in ("reported", "joint") if on else ("reported",):
+                nees, rot, tra = rows[name]
+                tag = label if name == "reported" else "  its joint estimate"
+                print(f"{kind:<12} {tag:<22} {chosen:>6} of {n_scenes:<4} {np.mean(nees):>6.2f} "
+                      f"{6 - half:>6.2f}-{6 + half:<6.2f} {np.degrees(np.sqrt(np.mean(np.square(rot)))):>11.4f} "
+                      f"{1e3 * np.sqrt(np.mean(np.square(tra))):>10.3f}", flush=True)
     bc.MIN_SMOOTH_STATIONS = limit
     if n_validate:
         print(f"fg-handeye validate (5 folds) on the first {n_validate} scenes of each kind: consistency (1 is honest) "
