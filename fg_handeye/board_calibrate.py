@@ -287,7 +287,7 @@ def _constant_transform(b: _Board, ref_gls: BoardRefinement, sigma: float, model
     leave the smallest robot error at the reported poses, in the robot error's metric.  (Projecting
     the hand-eye and board columns out of the smooth covariance instead gives the same answer to
     0.01 px on the UR5 capture; weights nearer the pixels' own, the independent part alone or the
-    poses held, predict 0.4 px better there but leave the hand-eye 3-6x farther from the truth in
+    poses held, predict 0.4 px better there but leave the hand-eye 3.5-6.6x farther from the truth in
     simulation: benchmarks/RESULTS.md, issue 10, helper ur5c.)  Its covariance is that two-stage
     estimator's sandwich under the full error covariance (:func:`_two_stage_covariance`): it counts
     the smooth error's mean over the capture as error against the true hand-eye, which it is."""
