@@ -165,6 +165,23 @@ def test_the_custom_board_factor_agrees_with_the_native_one():
     assert np.max(np.abs(native - other) / np.outer(d, d)) < 1e-3
 
 
+def test_a_stated_pixel_sigma_too_small_is_not_believed():
+    """pixel_sigma stated at half the real noise: the residuals show it, the sigma is estimated
+    and the error bars are those of the true sigma (the stated one would halve them), and the
+    notes say so; stated at twice the noise, the larger stated one is kept and the notes say so."""
+    ds, truth = simulate_board(seed=3, n_stations=12, sigma_px=0.5)
+    ref = calibrate(ds)                                      # stated at the truth
+    half = calibrate(replace(ds, pixel_sigma=0.25))
+    double = calibrate(replace(ds, pixel_sigma=1.0))
+    assert not any("smaller than the residuals" in n for n in ref.notes)
+    assert any("pixel_sigma 0.25 px is smaller than the residuals show" in n for n in half.notes), half.notes
+    assert abs(half.pixel_sigma - 0.5) < 0.05 and half.pixel_sigma_estimated
+    ratio = np.sqrt(np.trace(half.cov_m_T_camera) / np.trace(ref.cov_m_T_camera))
+    assert 0.9 < ratio < 1.15, ratio                        # 0.5 without the test
+    assert double.pixel_sigma == 1.0 and not double.pixel_sigma_estimated
+    assert any("outside its range for pixel_sigma 1 px (too large)" in n for n in double.notes), double.notes
+
+
 #: a smooth robot error correlated over more than the workspace (the UR5 capture's kind: 0.73 m,
 #: 65 deg): much of it is a mean offset over the capture, which a constant transform takes up
 _LONG = dict(white_rot=np.radians(0.01), white_tra=0.05e-3, smooth_rot=np.radians(0.3), smooth_tra=1.5e-3,
