@@ -469,6 +469,9 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                     ref_gls = refine_board(b_fit.problem(smooth[1], _robot_cov_smooth(b_fit, smooth[0])), smooth[4],
                                            params, with_poses=True)
                     ref_c, cov_c = _constant_transform(b_fit, ref_gls, smooth[1], smooth[0], params)
+                    for r in (ref_gls, ref_c):
+                        for k, v in r.timings_s.items():
+                            timings[k] = timings.get(k, 0.0) + v
             except (np.linalg.LinAlgError, DegenerateMotionError) as e:
                 # a near-singular joint covariance (a correlation length beyond the stations' spread)
                 # can fail the REML's Cholesky or the graph's marginals with the poses (robot_error.py's
