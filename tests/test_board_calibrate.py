@@ -134,6 +134,15 @@ def test_the_real_capture_calibrates(tmp_path, capsys):
     assert 0.25 < np.degrees(cal.robot_sigma_estimated[0]) < 0.8 and 1e-3 < cal.robot_sigma_estimated[1] < 5e-3
     assert cal.robot_error.model.white_rot < 0.1 * cal.robot_error.model.smooth_rot
     assert cal.lens.coefficients[0] == pytest.approx(-0.28, abs=0.02)       # MATLAB's k1: -0.2818
+    # the hand-eye and board written out are the best constant transform at the reported poses:
+    # measured 5.44 px RMS there (OpenCV's methods 4.8-10.2; the estimate under the error model, kept
+    # with it in memory, 11.0)
+    from fg_handeye.vision.opencv_handeye import CameraModel
+
+    cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+    bare = _bare_rms(ds, range(20), cal.m_T_camera, cal.w_T_target, cam)
+    gls = _bare_rms(ds, range(20), cal.robot_error.m_T_camera, cal.robot_error.w_T_target, cam)
+    assert bare < 6.0 and gls > 1.5 * bare, (bare, gls)
 
 
 def test_the_custom_board_factor_agrees_with_the_native_one():
@@ -171,3 +180,140 @@ def test_a_stated_pixel_sigma_too_small_is_not_believed():
     assert 0.9 < ratio < 1.15, ratio                        # 0.5 without the test
     assert double.pixel_sigma == 1.0 and not double.pixel_sigma_estimated
     assert any("outside its range for pixel_sigma 1 px (too large)" in n for n in double.notes), double.notes
+
+
+#: a smooth robot error correlated over more than the workspace (the UR5 capture's kind: 0.73 m,
+#: 65 deg): much of it is a mean offset over the capture, which a constant transform takes up
+_LONG = dict(white_rot=np.radians(0.01), white_tra=0.05e-3, smooth_rot=np.radians(0.3), smooth_tra=1.5e-3,
+             length_m=0.7, length_rad=np.radians(65))
+
+
+def _bare_rms(ds, idx, m_T_camera, w_T_target, cam) -> float:  # noqa: ANN001
+    from fg_handeye.vision.opencv_handeye import predict_corners
+
+    e = np.concatenate([predict_corners(ds.stations[i], ds.target, ds.setup, m_T_camera, w_T_target, cam)
+                        - ds.stations[i].corners[:, 1:] for i in idx])
+    return float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
+
+
+def test_the_reported_hand_eye_predicts_at_the_bare_poses_better_than_the_gls_one():
+    """Under a smooth robot error the reported hand-eye and board are the best constant transform
+    at the reported poses; the generalised least squares estimate (kept with the error model,
+    ``cal.robot_error.m_T_camera``) is off by the capture's mean pose error when used without the
+    model: at the reported poses the reported one predicts better in each of three scenes
+    (measured 5.15 / 9.05 / 5.12 px against 5.27 / 9.62 / 5.72 px).  (At 4 held-out stations it
+    is a wash in simulation, 2 of 4 scenes better; on the UR5 capture's leave-one-out 5.8 px
+    against 10.9: benchmarks/real_ur5.py.)"""
+    from fg_handeye.robot_error import RobotErrorModel
+    from fg_handeye.vision.opencv_handeye import CameraModel
+
+    held = [3, 9, 15, 21]
+    for seed in (5, 7, 10):
+        ds, _ = simulate_board(seed=seed, n_stations=24, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
+        ds = replace(ds, stations=tuple(s for i, s in enumerate(ds.stations) if i not in held), pixel_sigma=None)
+        cal = calibrate(ds)
+        fit = cal.robot_error
+        assert fit is not None and fit.m_T_camera is not None
+        cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+        used = range(len(ds.stations))
+        mine = _bare_rms(ds, used, cal.m_T_camera, cal.w_T_target, cam)
+        gls = _bare_rms(ds, used, fit.m_T_camera, fit.w_T_target, cam)
+        assert mine < 0.99 * gls, (seed, mine, gls)
+
+
+def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses():
+    """The reported hand-eye and board against a direct Gauss-Newton written here (numpy, numeric
+    Jacobians) on the corners: the hand-eye, the board and each station's pose as unknowns, the
+    pose held to the reported one by the robot error model's per-station covariance (its
+    correlation between stations dropped), the camera at the calibration's.  They agree to 1 % of the hand-eye's 1 sigma."""
+    from fg_handeye.camera import project
+    from fg_handeye.geometry import inv_T
+    from fg_handeye.robot_error import RobotErrorModel
+
+    ds, _ = simulate_board(seed=5, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
+    cal = calibrate(replace(ds, pixel_sigma=None))
+    model = cal.robot_error.model
+    K5, lens, sigma = cal.intrinsics.vector(), cal.lens, cal.pixel_sigma
+    n = len(ds.stations)
+    T = np.stack([s.base_T_flange for s in ds.stations])
+    pts = [ds.target.points_target(s.corners[:, 0].astype(int)) for s in ds.stations]
+    uv = np.concatenate([s.corners[:, 1:3] for s in ds.stations])
+    w = np.r_[[model.total[0]] * 3, [model.total[1]] * 3]
+    X0, B0 = cal.robot_error.m_T_camera, cal.robot_error.w_T_target      # start from the GLS answer
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        X, B = X0 @ exp_se3(x[:6]), B0 @ exp_se3(x[6:12])
+        out = []
+        for i in range(n):
+            c_T_w = inv_T(T[i] @ exp_se3(x[12 + 6 * i:18 + 6 * i]) @ X)
+            w_p = pts[i] @ B[:3, :3].T + B[:3, 3]
+            out.append(project(w_p @ c_T_w[:3, :3].T + c_T_w[:3, 3], K5, lens))
+        return np.r_[(np.concatenate(out) - uv).ravel() / sigma, x[12:] / np.tile(w, n)]
+
+    x = np.zeros(12 + 6 * n)
+    for _ in range(8):
+        r = residuals(x)
+        J = np.empty((len(r), len(x)))
+        for k in range(len(x)):
+            h = np.zeros(len(x))
+            h[k] = 1e-7
+            J[:, k] = (residuals(x + h) - residuals(x - h)) / 2e-7
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        x = x + step
+        if np.abs(step).max() < 1e-10:
+            break
+    xi = pose_error(cal.m_T_camera, X0 @ exp_se3(x[:6]))
+    sd = np.sqrt(np.diag(cal.cov_m_T_camera))
+    assert np.abs(xi / sd).max() < 0.01, xi / sd
+    xb = pose_error(cal.w_T_target, B0 @ exp_se3(x[6:12]))
+    assert np.abs(xb / np.sqrt(np.diag(cal.cov_w_T_target))).max() < 0.01
+    # and it is not the GLS answer it started from
+    assert np.abs(pose_error(X0, cal.m_T_camera) / sd).max() > 0.1
+
+
+def test_the_two_stage_covariance_is_the_graphs_where_the_pose_priors_are_the_truth():
+    """The sandwich of board_calibrate._two_stage_covariance, with the working pose priors the true
+    ones and the camera held at the joint answer, is the graph's own joint covariance."""
+    from fg_handeye import board_calibrate as bc
+
+    ds, _ = simulate_board(seed=2, n_stations=10, sigma_px=0.3)
+    b = bc._board(ds)
+    W = bc._robot_cov(b, np.radians(0.05), 0.3e-3)
+    ref = bc.refine_board(b.problem(0.3, W), bc._start(b))
+    S = np.zeros((6 * len(b.idx),) * 2)
+    for i in range(len(b.idx)):
+        S[6 * i:6 * i + 6, 6 * i:6 * i + 6] = W[i]
+    cov = bc._two_stage_covariance(b, ref.estimate, ref.estimate, 0.3, S, W)
+    free = b.free()
+    sd = np.sqrt(np.diag(ref.covariance))
+    # in units of the graph's sigmas; measured: up to 3.1e-3 on the focal lengths and principal point
+    # (the dense Jacobian against the graph's own linearisation), below 1e-3 on the hand-eye
+    np.testing.assert_allclose(cov[np.ix_(free, free)] / np.outer(sd[free], sd[free]),
+                               ref.covariance[np.ix_(free, free)] / np.outer(sd[free], sd[free]), atol=6e-3)
+    np.testing.assert_allclose(cov[:6, :6] / np.outer(sd[:6], sd[:6]), ref.covariance[:6, :6] / np.outer(sd[:6], sd[:6]),
+                               atol=1e-3)
+
+
+@pytest.mark.parametrize("setup, seed", [("eye_in_hand", 5), ("eye_to_hand", 2)])
+def test_reached_pose_with_the_reported_hand_eye_is_the_joint_estimates_prediction(setup, seed):
+    """The error model's stations' errors belong to the joint estimate under it, not to the
+    constant transform the calibration reports; reached_pose turns its prediction into a pose to
+    use with the reported hand-eye and board: the corners land where the joint estimate puts
+    them at the kriged pose (to 1e-8 px)."""
+    from fg_handeye.board_calibrate import reached_pose
+    from fg_handeye.robot_error import RobotErrorModel
+    from fg_handeye.vision.opencv_handeye import CameraModel, predict_corners
+
+    ds, _ = simulate_board(setup=setup, seed=seed, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
+    cal = calibrate(replace(ds, pixel_sigma=None))
+    fit = cal.robot_error
+    assert fit is not None
+    cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+    for st in ds.stations[:5]:
+        mine = predict_corners(replace(st, base_T_flange=reached_pose(cal, st.base_T_flange)), ds.target, ds.setup,
+                               cal.m_T_camera, cal.w_T_target, cam)
+        kriged = st.base_T_flange @ exp_se3(fit.predict(st.base_T_flange[None])[0][0])
+        joint = predict_corners(replace(st, base_T_flange=kriged), ds.target, ds.setup, fit.m_T_camera,
+                                fit.w_T_target, cam)
+        assert np.abs(mine - joint).max() < 1e-8
+        assert np.abs(pose_error(cal.m_T_camera, fit.m_T_camera)).max() > 1e-4     # they differ
