@@ -33,7 +33,7 @@ from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError
 from .geometry import adjoint, exp_se3, inv_T, log_se3
 from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, board_reproject, refine_board
-from .noise import FIT_TEST_ALPHA, chi2_quantile, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
+from .noise import FIT_TEST_ALPHA, chi2_quantile, chi2_sf, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
 from .projection import CameraModel, board_jacobians, camera_model
 from .result import Calibration, InitialEstimate, StationResult
 from .robust import CAUCHY_K
@@ -69,6 +69,9 @@ class _Board:
     model: CameraModel
     prior_mean: Array | None
     prior_sigma: Array | None
+    #: per station, its pixel sigma relative to the capture's (``sigma * rel[i]``): the images'
+    #: noise differs (blur, focus, distance; :func:`_station_sigmas`); None = one sigma for all
+    rel: Array | None = None
 
     @property
     def n_obs(self) -> int:
@@ -82,9 +85,13 @@ class _Board:
         """Information of the camera's prior on the :meth:`free` parameters, or None."""
         return prior_information(joint_layout(self.model.lens_names, board=True), self.prior_sigma)[1]
 
+    def station_sigma(self, sigma: float) -> Array:
+        """(n,) each station's pixel sigma [px] at the capture's ``sigma``."""
+        return sigma * (self.rel if self.rel is not None else np.ones(len(self.idx)))
+
     def problem(self, sigma: float, cov_w_T_m: Array | None) -> BoardProblem:
         return BoardProblem(w_T_m=self.w_T_m, corners_uv=self.uv, corners_target=self.pts, corner_ids=self.ids,
-                            pixel_sigma=sigma,
+                            pixel_sigma=sigma if self.rel is None else self.station_sigma(sigma),
                             cov_w_T_m=cov_w_T_m, camera_prior=self.prior_mean, camera_prior_sigma=self.prior_sigma,
                             camera_model=self.model)
 
@@ -213,7 +220,7 @@ def _pixel_poses(b: _Board, est: BoardEstimate, sigma: float, iterations: int = 
                 break
         Bf = Bp.reshape(-1, 6)
         info_inv = np.linalg.inv(Bf.T @ Bf)
-        cov[i] = sigma ** 2 * info_inv
+        cov[i] = (sigma * (b.rel[i] if b.rel is not None else 1.0)) ** 2 * info_inv
         moves[i] = -info_inv @ Bf.T @ Jb[:, :, free].reshape(-1, int(free.sum()))
     return poses, cov, moves
 
@@ -307,9 +314,10 @@ def _pixel_jacobian(b: _Board, est: BoardEstimate) -> tuple[Array, Array]:
     rows_x, rows_p = [], []
     for i in range(n):
         Jb, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
-        rows_x.append(Jb[:, :, free].reshape(-1, int(free.sum())))
+        w = 1.0 / b.rel[i] if b.rel is not None else 1.0     # per-station sigma: rows in units of the capture's
+        rows_x.append(w * Jb[:, :, free].reshape(-1, int(free.sum())))
         Bf = np.zeros((2 * len(b.pts[i]), 6 * n))
-        Bf[:, 6 * i:6 * i + 6] = Bp.reshape(-1, 6)
+        Bf[:, 6 * i:6 * i + 6] = w * Bp.reshape(-1, 6)
         rows_p.append(Bf)
     return np.vstack(rows_p), np.vstack(rows_x)
 
@@ -371,11 +379,15 @@ def _two_stage_covariance(b: _Board, est_gls: BoardEstimate, est_c: BoardEstimat
 
 
 def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: float,
-                S_joint: Array | None = None) -> tuple[float, ...]:
+                S_joint: Array | None = None, stations: list[tuple[float, float]] | None = None
+                ) -> tuple[float, ...]:
     """Foerstner's variance components (pixel, robot rotation, robot translation) at a fit: each
     residual sum of squares over its redundancy, from the dense linearised system (poses, hand-eye,
     camera, board).  ``S_joint`` (6n, 6n): the poses' joint covariance (smooth robot error) instead
-    of ``rot``, ``tra`` (then only the pixel component and its redundancy mean anything)."""
+    of ``rot``, ``tra`` (then only the pixel component and its redundancy mean anything).  With
+    per-station sigmas (``b.rel``) the pixel component is the capture's ``sigma`` they scale.
+    ``stations``, where given, gets each station's pixel residual sum of squares [px^2] and its
+    redundancy."""
     est = ref.estimate
     n = len(b.idx)
     poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
@@ -402,7 +414,13 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     Ninv = np.linalg.inv(N)
     h = np.sum((Aw @ Ninv) * Aw, axis=1)          # diag(Aw Ninv Aw^T), through BLAS
     r_pix = N_obs - h[:N_obs].sum()
-    v_pix = np.concatenate([r.ravel() for r in ref.residuals_px])
+    rel = b.rel if b.rel is not None else np.ones(n)
+    v_pix = np.concatenate([r.ravel() / rel[i] for i, r in enumerate(ref.residuals_px)])
+    if stations is not None:
+        ends = np.cumsum([2 * len(u) for u in b.uv])
+        for i, r in enumerate(ref.residuals_px):
+            stations.append((float(np.sum(np.square(r))), float(ends[i] - (ends[i - 1] if i else 0)
+                                                                  - h[(ends[i - 1] if i else 0):ends[i]].sum())))
     # pose residuals: the refined pose off the commanded one, in its tangent
     d = np.stack([log_se3(inv_T(b.w_T_m[i]) @ poses[i]) for i in range(n)])
     # for eye-to-hand the covariance is Ad S Ad^T: measure the residual in the flange tangent
@@ -454,6 +472,12 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
         ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, rot, tra, estimate_sigma, estimate_robot, params,
                                                timings)
         understated = None
+        if estimate_sigma:
+            het = _station_sigmas(b_fit, ref, sigma, rot, tra, estimate_robot, params, timings)
+            if het is not None:
+                b_fit, (ref, sigma, rot, tra, r_pix), het_note = het
+                if het_note:
+                    notes.append(het_note)
         if not estimate_sigma:
             understated, fit = _understated_sigma(b_fit, ref, rot, tra, estimate_robot, params, timings)
             if understated is not None:   # the error bars and the rest use the residuals' sigma
@@ -461,8 +485,13 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                 estimate_sigma = True
                 notes.append(understated)
         est = replace(ref.estimate, w_T_m=None)
+        unseen = _robot_unseen(b_fit, est, sigma) if estimate_robot else None
+        if unseen is not None:        # the poses agree with their corners: no robot noise to estimate
+            ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, *ROBOT_FLOOR, estimate_sigma, False, params,
+                                                   timings)
+            est = replace(ref.estimate, w_T_m=None)
         smooth = None
-        if estimate_robot and len(b_fit.idx) >= MIN_SMOOTH_STATIONS:
+        if estimate_robot and unseen is None and len(b_fit.idx) >= MIN_SMOOTH_STATIONS:
             try:
                 smooth = _smooth_robot(b_fit, est, sigma, estimate_sigma, params, timings)
                 if smooth is not None:   # the joint estimate under the model, with the poses' covariance
@@ -522,7 +551,9 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
             notes.append(f"the board fit's chi-square {2 * fitted.error:.4g} is outside its range for pixel_sigma "
                          f"{ds.pixel_sigma:.3g} px ({verdict.replace('_', ' ')}): the pixel noise or the robot's may be "
                          f"misstated")
-    if estimate_robot and smooth is None:
+    if unseen is not None:
+        notes.append(unseen)
+    elif estimate_robot and smooth is None:
         notes.append(f"robot_sigma not given: estimated from the data (variance components: the corners of one image "
                      f"share their station's pose error): rotation {math.degrees(rot):.3g} deg, translation "
                      f"{tra * 1e3:.3g} mm per axis")
@@ -679,7 +710,7 @@ def _subset(b: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDArray[np.bool
     pos = [k for k in np.flatnonzero(keep_st)]
     return replace(b, idx=[b.idx[k] for k in pos], w_T_m=b.w_T_m[pos],
                    uv=tuple(b.uv[k][keep_c[k]] for k in pos), pts=tuple(b.pts[k][keep_c[k]] for k in pos),
-                   ids=tuple(b.ids[k][keep_c[k]] for k in pos))
+                   ids=tuple(b.ids[k][keep_c[k]] for k in pos), rel=None if b.rel is None else b.rel[pos])
 
 
 @dataclass(frozen=True)
@@ -715,16 +746,17 @@ def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDAr
     L = np.linalg.cholesky(S)
     Linv = np.linalg.inv(L)
     rows, res = [], []
+    s_k = b_all.station_sigma(sigma)          # per station where the images' noise differs
     for j, k in enumerate(pos):
         Jb, Bp = board_jacobians(poses[j], est.m_T_c, est.K, est.w_T_t, b_all.pts[k], b_all.model)
         A = np.zeros((len(Jb), 2, q))
-        A[:, :, 6 * j:6 * j + 6] = Bp / sigma
-        A[:, :, 6 * n:] = Jb[:, :, free] / sigma
+        A[:, :, 6 * j:6 * j + 6] = Bp / s_k[k]
+        A[:, :, 6 * n:] = Jb[:, :, free] / s_k[k]
         rows.append(A)
     every = _subset(b_all, keep_st, tuple(np.ones(len(u), dtype=bool) for u in b_all.uv))
     uv_hat = board_reproject(every.problem(sigma, None), replace(est, w_T_m=poses))
     for j, k in enumerate(pos):
-        res.append((b_all.uv[k] - uv_hat[j]) / sigma)
+        res.append((b_all.uv[k] - uv_hat[j]) / s_k[k])
     P = np.zeros((n, 6, q))
     for j in range(n):
         P[j, :, 6 * j:6 * j + 6] = Linv[j]
@@ -855,6 +887,120 @@ def _vce_fit(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float
     return ref, sigma, rot, tra, r_pix
 
 
+#: Bartlett's test of one pixel sigma for every image, false-alarm probability
+STATION_SIGMA_ALPHA = 1e-3
+#: a station's own pixel sigma is shrunk toward the capture's as if that were this many more
+#: degrees of freedom of its own (a partial ChArUco view of a few corners keeps near the capture's)
+STATION_SIGMA_PRIOR_DOF = 10.0
+MAX_STATION_SIGMA_ROUNDS = 4
+
+
+def _station_sigmas(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: float, estimate_robot: bool,
+                    params: Params, timings: dict[str, float]
+                    ) -> tuple[_Board, tuple[BoardRefinement, float, float, float, float], str] | None:
+    """Where the pixel sigma is estimated and the images' noise differs (blur, focus, distance):
+    one pixel sigma per station.  Bartlett's test (each station's residual sum of squares over its
+    redundancy, against one pooled sigma; chi-square with n - 1 dof at
+    :data:`STATION_SIGMA_ALPHA`) decides; then each station's sigma (shrunk toward the pooled one
+    by :data:`STATION_SIGMA_PRIOR_DOF`) and the capture's and the robot's levels are iterated with
+    the fit.  One sigma for every image where they agree: None.  Else the board with its
+    per-station ``rel``, the last fit as :func:`_vce_fit` gives it, and the note."""
+    def per_station(bb: _Board, fit: BoardRefinement, s: float) -> tuple[Array, Array]:
+        st: list[tuple[float, float]] = []
+        _components(bb, fit, s, rot, tra, stations=st)
+        return np.array([x[0] for x in st]), np.array([max(x[1], 1e-9) for x in st])
+
+    ss, r = per_station(b, ref, sigma)
+    ok = r > 1.0
+    k = int(ok.sum())
+    if k < 3:
+        return None
+    s2, rs = ss[ok] / r[ok], r[ok]
+    sp2 = float(ss[ok].sum() / rs.sum())
+    stat = (rs.sum() * math.log(sp2) - float(np.sum(rs * np.log(np.maximum(s2, 1e-300))))) \
+        / (1.0 + (np.sum(1.0 / rs) - 1.0 / rs.sum()) / (3.0 * (k - 1)))
+    if chi2_sf(stat, k - 1) > STATION_SIGMA_ALPHA:
+        if b.rel is None:
+            return None
+        bb = replace(b, rel=None)      # the robust rounds' scales differed; the fit's do not
+        return bb, _vce_fit(bb, replace(ref.estimate, w_T_m=None), sigma, rot, tra, True, estimate_robot, params,
+                            timings), ""
+    bb, fit = b, (ref, sigma, rot, tra, 0.0)
+    est = replace(ref.estimate, w_T_m=None)
+    for _ in range(MAX_STATION_SIGMA_ROUNDS):
+        pooled = float(ss.sum() / r.sum())
+        own = np.sqrt((ss + STATION_SIGMA_PRIOR_DOF * pooled) / (r + STATION_SIGMA_PRIOR_DOF))
+        rel = own / math.sqrt(pooled)
+        done = bb.rel is not None and np.max(np.abs(rel / bb.rel - 1.0)) < 1e-2
+        bb = replace(b, rel=rel)
+        fit = _vce_fit(bb, est, fit[1], fit[2], fit[3], True, estimate_robot, params, timings)
+        est = replace(fit[0].estimate, w_T_m=None)
+        if done:
+            break
+        ss, r = per_station(bb, fit[0], fit[1])
+    lo, hi = bb.station_sigma(fit[1]).min(), bb.station_sigma(fit[1]).max()
+    note = (f"the pixel noise differs between the images (Bartlett's test {stat:.1f} on {k - 1} degrees of "
+            f"freedom, p = {chi2_sf(stat, k - 1):.2g}): one pixel sigma per station, {lo:.3g} to {hi:.3g} px "
+            f"(the capture's {fit[1]:.3g} px)")
+    return bb, fit, note
+
+
+#: the test that the stations' poses show robot noise at all, false-alarm probability
+ROBOT_SEEN_ALPHA = 1e-3
+
+
+def _robust_rel(b: _Board, est: BoardEstimate) -> Array | None:
+    """Each station's pixel scale relative to the capture's, robustly, for the robust rounds: the
+    corners' residuals with the station's pose fitted to its own corners (so a wrong robot pose
+    does not pass for a noisy image), their median absolute value (so an outlier corner does not
+    either), shrunk as :func:`_station_sigmas` does; None where Bartlett's test on them (with a
+    median's efficiency, 0.37 of the degrees of freedom) finds one scale for every image."""
+    poses, _, _ = _pixel_poses(replace(b, rel=None), est, 1.0)
+    uv_hat = board_reproject(b.problem(1.0, None), replace(est, w_T_m=poses))
+    res = [np.abs(b.uv[i] - uv_hat[i]).ravel() for i in range(len(b.idx))]
+    scale2 = np.array([(1.4826 * np.median(r)) ** 2 for r in res])
+    dof = np.array([max(0.37 * (len(r) - 6), 1.0) for r in res])
+    pooled2 = (1.4826 * float(np.median(np.concatenate(res)))) ** 2
+    k = len(res)
+    if k < 3 or pooled2 <= 0:
+        return None
+    sp2 = float(np.sum(dof * scale2) / dof.sum())
+    stat = (dof.sum() * math.log(sp2) - float(np.sum(dof * np.log(np.maximum(scale2, 1e-300))))) \
+        / (1.0 + (np.sum(1.0 / dof) - 1.0 / dof.sum()) / (3.0 * (k - 1)))
+    if chi2_sf(stat, k - 1) > STATION_SIGMA_ALPHA:
+        return None
+    own = np.sqrt((dof * scale2 + STATION_SIGMA_PRIOR_DOF * pooled2) / (dof + STATION_SIGMA_PRIOR_DOF))
+    return own / math.sqrt(pooled2)
+
+
+def _robot_unseen(b: _Board, est: BoardEstimate, sigma: float) -> str | None:
+    """Where ``robot_sigma`` is not given: do the stations' poses, as their corners give them,
+    disagree with the reported ones beyond the corners' own noise?  Under "no robot noise" the
+    pose errors ``d`` (:func:`_pose_errors`) are ``A beta + e`` with ``e_i ~ N(0, P_i)`` (``beta``
+    the free unknowns' correction), so the generalised least-squares residual's chi-square has
+    ``6 n - rank A`` degrees of freedom.  Where it is within its range (upper tail
+    :data:`ROBOT_SEEN_ALPHA`) the robot's noise is below what the capture can see: the poses are
+    taken as reported (the estimate's floor, :data:`ROBOT_FLOOR`) and the note says so; else None
+    (the variance components estimate it).  A variance component left free where there is none
+    comes out positive by chance and loosens every pose, which costs the hand-eye accuracy."""
+    d, A, P = _pose_errors(b, est, sigma)
+    n = len(d)
+    W = np.zeros((6 * n, 6 * n))
+    for i in range(n):
+        W[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(P[i])
+    y = d.ravel()
+    N = A.T @ W @ A
+    beta = np.linalg.lstsq(N, A.T @ W @ y, rcond=None)[0]
+    e = y - A @ beta
+    chi2 = float(e @ W @ e)
+    dof = 6 * n - int(np.linalg.matrix_rank(N))
+    if dof <= 0 or chi2_sf(chi2, dof) <= ROBOT_SEEN_ALPHA:
+        return None
+    return (f"robot_sigma not given: the stations' poses agree with their corners within the pixel noise "
+            f"(chi-square {chi2:.1f} on {dof} degrees of freedom, p = {chi2_sf(chi2, dof):.2g}): no robot noise is "
+            f"seen, the poses are taken as reported")
+
+
 def _understated_sigma(b: _Board, ref: BoardRefinement, rot: float, tra: float, estimate_robot: bool,
                        params: Params, timings: dict[str, float]
                        ) -> tuple[str | None, tuple[BoardRefinement, float, float, float, float] | None]:
@@ -901,6 +1047,8 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
     for k, v in ls.timings_s.items():
         timings[k] = timings.get(k, 0.0) + v
     est = replace(ls.estimate, w_T_m=None)
+    if ds.pixel_sigma is None:
+        b = replace(b, rel=_robust_rel(b, est))
     levels = robust = (sigma, rot, tra)
     t = None
     for _ in range(MAX_ROBUST_ROUNDS):

@@ -346,7 +346,7 @@ class BoardProblem:
     w_T_m: Array                      # (n, 4, 4) commanded moving-frame poses
     corners_uv: tuple[Array, ...]     # per station (k_i, 2) observed corners [px]
     corners_target: tuple[Array, ...]  # per station (k_i, 3) the same corners in the target frame [m]
-    pixel_sigma: float
+    pixel_sigma: float | Array        # [px]: one for every corner, or (n,) one per station
     corner_ids: tuple[Array, ...] | None = None   # per station (k_i,) the corners' ids (native factors)
     #: (n, 6, 6) per station, or (6n, 6n) jointly (correlated errors); None = held fixed
     cov_w_T_m: Array | None = None
@@ -448,7 +448,9 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
     native = model.graph_class != "custom" and problem.corner_ids is not None
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    pix = _pixel_noise(problem.pixel_sigma, problem.robust_k)
+    n_st = len(problem.corners_uv)
+    sig_st = np.broadcast_to(np.asarray(problem.pixel_sigma, dtype=np.float64), (n_st,))
+    pixs = {float(v): _pixel_noise(float(v), problem.robust_k) for v in np.unique(sig_st)}
     fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
     rigid = gtsam.noiseModel.Isotropic.Sigma(3, BOARD_RIGID_SIGMA)
     start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
@@ -456,6 +458,7 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
     seen: set[int] = set()
     for i, (uv, pt) in enumerate(zip(problem.corners_uv, problem.corners_target)):
         kx = _key_x(i)
+        pix = pixs[float(sig_st[i])]
         for k in range(len(uv)):
             if not native:
                 graph.add(_board_corner(uv[k], pt[k], pix, kx, model))

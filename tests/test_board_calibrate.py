@@ -3,13 +3,14 @@ lens and the robot's noise estimated; against the simulator's truth and on the r
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fg_handeye import cli
+from fg_handeye import board_calibrate as bc, cli
 from fg_handeye.calibrate import calibrate
 from fg_handeye.dataset import RobotSigma, load_dataset, save_dataset
 from fg_handeye.errors import DegenerateMotionError
@@ -317,3 +318,43 @@ def test_reached_pose_with_the_reported_hand_eye_is_the_joint_estimates_predicti
                                 fit.w_T_target, cam)
         assert np.abs(mine - joint).max() < 1e-8
         assert np.abs(pose_error(cal.m_T_camera, fit.m_T_camera)).max() > 1e-4     # they differ
+
+
+def _noisy_per_station(ds, truth, sigmas, rng):
+    """The simulated capture with each station's corners re-drawn at its own pixel sigma."""
+    st = tuple(replace(s, corners=np.column_stack([c[:, 0], c[:, 1:3] + rng.normal(scale=sg, size=c[:, 1:3].shape)]))
+               for s, c, sg in zip(ds.stations, truth.corners_true, sigmas))
+    return replace(ds, stations=st, pixel_sigma=None)
+
+
+def test_images_of_different_noise_get_their_own_pixel_sigma():
+    """Half the images at 0.15 px, half at 0.6 px (blur differs from image to image): Bartlett's
+    test sees it, each station gets its own sigma (the note's range spans the two), the hand-eye's
+    error bars stay honest (6 scenes: NEES of 6 draws of chi2(6) averages 6 +- 2.4 at 2 sigma), and
+    a capture of one noise level keeps one sigma."""
+    rng = np.random.default_rng(7)
+    nees = []
+    for seed in range(6):
+        ds, truth = simulate_board(seed=seed, n_stations=14, sigma_px=0.3)
+        sig = np.where(np.arange(len(ds.stations)) % 2 == 0, 0.15, 0.6)
+        cal = calibrate(_noisy_per_station(ds, truth, sig, rng))
+        note = next((n for n in cal.notes if "pixel noise differs between the images" in n), None)
+        assert note is not None, cal.notes
+        lo, hi = (float(x) for x in re.search(r"one pixel sigma per station, ([0-9.]+) to ([0-9.]+) px", note).groups())
+        assert 0.1 < lo < 0.2 and 0.45 < hi < 0.75, note
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        nees.append(float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)))
+    assert 2.5 < np.mean(nees) < 10.0, nees
+    ds, truth = simulate_board(seed=1, n_stations=14, sigma_px=0.3)
+    cal = calibrate(replace(ds, pixel_sigma=None))
+    assert not any("pixel noise differs" in n for n in cal.notes), cal.notes
+
+
+def test_exact_poses_show_no_robot_noise():
+    """Poses exactly where the robot went, robot_sigma not given: the pose residuals agree with the
+    corners' noise, so no robot noise is estimated (a variance component left free comes out
+    positive by chance and loosens every pose): the note says so and the level is the floor."""
+    ds, truth = simulate_board(seed=5, n_stations=16, sigma_px=0.3, setup="eye_to_hand")
+    cal = calibrate(ds)
+    assert any("no robot noise is seen" in n for n in cal.notes), cal.notes
+    np.testing.assert_allclose(cal.robot_sigma_estimated, bc.ROBOT_FLOOR)
