@@ -563,7 +563,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     if not ref.converged:
         notes.append(f"the refinement stopped at its cap of {params.max_iterations} Levenberg-Marquardt iterations")
     if rejection is not None:
-        notes.extend(_rejection_notes(rejection, b))
+        notes.extend(_rejection_notes(rejection, b, poses_agree=unseen is not None))
     cal = _assemble(b_fit, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra), estimate_robot,
                     robot_fit)
     cal = _flag(cal, rejection) if rejection is not None else cal
@@ -1120,8 +1120,11 @@ def _short(items: list[str], k: int = 10) -> str:
     return ", ".join(items[:k]) + (f" and {len(items) - k} more" if len(items) > k else "")
 
 
-def _rejection_notes(rej: BoardRejection, b: _Board) -> list[str]:
-    """The summary's lines on what the robust rounds set aside."""
+def _rejection_notes(rej: BoardRejection, b: _Board, poses_agree: bool = False) -> list[str]:
+    """The summary's lines on what the robust rounds set aside.  ``poses_agree``: the final fit's
+    test found the stations' poses in agreement with their corners (:func:`_robot_unseen`), so
+    the rounds' many failed pose tests (at the medians' levels) are not reported as a
+    disagreement the final fit does not see."""
     notes = []
     n = len(b.idx)
     n_corners = sum(len(u) for u in b.uv)
@@ -1139,7 +1142,7 @@ def _rejection_notes(rej: BoardRejection, b: _Board) -> list[str]:
         if total > SUSPICIOUS_CORNERS * n_corners:
             notes.append(f"{total} of {n_corners} corners ({100 * total / n_corners:.1f} %) disagree with the rest: "
                          f"check the detections (board size, square size, lens) before trusting the result")
-    if rej.pose_spread:
+    if rej.pose_spread and not poses_agree:
         notes.append(f"{rej.pose_spread} of {n} stations' poses disagree with their corners beyond the pixel noise "
                      f"and the robot noise the medians show (more than {100 * SUSPICIOUS_STATIONS:.0f} % of the "
                      f"stations, so none is rejected): the robot's pose error, or errors the corners of one image "
