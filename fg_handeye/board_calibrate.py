@@ -33,7 +33,7 @@ from .dataset import Dataset, Setup, moving_frame
 from .errors import DegenerateMotionError
 from .geometry import adjoint, exp_se3, inv_T, log_se3
 from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, board_reproject, refine_board
-from .noise import FIT_TEST_ALPHA, chi2_quantile, chi2_sf, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
+from .noise import FIT_TEST_ALPHA, bartlett, chi2_quantile, chi2_sf, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
 from .projection import CameraModel, board_jacobians, camera_model
 from .result import Calibration, InitialEstimate, StationResult
 from .robust import CAUCHY_K
@@ -469,11 +469,12 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     try:
         if robust:
             b_fit, est, sigma, rot, tra, rejection = _reject(b, start, sigma, rot, tra, params, timings)
+        fit_stations: list[tuple[float, float]] = []
         ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, rot, tra, estimate_sigma, estimate_robot, params,
-                                               timings)
+                                               timings, stations=fit_stations)
         understated = None
         if estimate_sigma:
-            het = _station_sigmas(b_fit, ref, sigma, rot, tra, estimate_robot, params, timings)
+            het = _station_sigmas(b_fit, ref, fit_stations, sigma, rot, tra, estimate_robot, params, timings)
             if het is not None:
                 b_fit, (ref, sigma, rot, tra, r_pix), het_note = het
                 if het_note:
@@ -864,17 +865,22 @@ def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool
 
 
 def _vce_fit(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float, estimate_sigma: bool,
-             estimate_robot: bool, params: Params, timings: dict[str, float], tol: float = VCE_TOL
+             estimate_robot: bool, params: Params, timings: dict[str, float], tol: float = VCE_TOL,
+             stations: list[tuple[float, float]] | None = None
              ) -> tuple[BoardRefinement, float, float, float, float]:
     """Least squares with the noise levels as variance components (:func:`_components`), iterated
-    to ``tol`` (relative); returns the last fit (no covariance), the levels and the pixel redundancy."""
+    to ``tol`` (relative); returns the last fit (no covariance), the levels and the pixel redundancy.
+    ``stations``, where given, gets the last fit's per-station pixel sums of squares and
+    redundancies (as :func:`_components` gives them)."""
     ref, r_pix = None, float(b.n_obs)
     for _ in range(MAX_VCE_ROUNDS):
         ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params, covariance=False)
         for k, v in ref.timings_s.items():
             timings[k] = timings.get(k, 0.0) + v
         est = replace(ref.estimate, w_T_m=None)
-        s_new, rot_new, tra_new, r_pix = _components(b, ref, sigma, rot, tra)
+        if stations is not None:
+            stations.clear()
+        s_new, rot_new, tra_new, r_pix = _components(b, ref, sigma, rot, tra, stations=stations)
         if not estimate_sigma:
             s_new = sigma
         if not estimate_robot:
@@ -895,31 +901,33 @@ STATION_SIGMA_PRIOR_DOF = 10.0
 MAX_STATION_SIGMA_ROUNDS = 4
 
 
-def _station_sigmas(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: float, estimate_robot: bool,
-                    params: Params, timings: dict[str, float]
+def _shrunk_rel(var: Array, dof: Array, pooled: float) -> Array:
+    """Each station's pixel sigma relative to the capture's: its variance estimate ``var`` (with
+    ``dof``) shrunk toward ``pooled`` as if that were :data:`STATION_SIGMA_PRIOR_DOF` more."""
+    return np.sqrt((dof * var + STATION_SIGMA_PRIOR_DOF * pooled) / (dof + STATION_SIGMA_PRIOR_DOF) / pooled)
+
+
+def _station_sigmas(b: _Board, ref: BoardRefinement, fit_stations: list[tuple[float, float]], sigma: float,
+                    rot: float, tra: float, estimate_robot: bool, params: Params, timings: dict[str, float]
                     ) -> tuple[_Board, tuple[BoardRefinement, float, float, float, float], str] | None:
     """Where the pixel sigma is estimated and the images' noise differs (blur, focus, distance):
     one pixel sigma per station.  Bartlett's test (each station's residual sum of squares over its
     redundancy, against one pooled sigma; chi-square with n - 1 dof at
     :data:`STATION_SIGMA_ALPHA`) decides; then each station's sigma (shrunk toward the pooled one
     by :data:`STATION_SIGMA_PRIOR_DOF`) and the capture's and the robot's levels are iterated with
-    the fit.  One sigma for every image where they agree: None.  Else the board with its
-    per-station ``rel``, the last fit as :func:`_vce_fit` gives it, and the note."""
-    def per_station(bb: _Board, fit: BoardRefinement, s: float) -> tuple[Array, Array]:
-        st: list[tuple[float, float]] = []
-        _components(bb, fit, s, rot, tra, stations=st)
+    the fit.  ``fit_stations``: ``ref``'s per-station figures (:func:`_vce_fit`'s ``stations``).
+    One sigma for every image where they agree: None.  Else the board with its per-station
+    ``rel``, the last fit as :func:`_vce_fit` gives it, and the note."""
+    def per_station(st: list[tuple[float, float]]) -> tuple[Array, Array]:
         return np.array([x[0] for x in st]), np.array([max(x[1], 1e-9) for x in st])
 
-    ss, r = per_station(b, ref, sigma)
+    ss, r = per_station(fit_stations)
     ok = r > 1.0
     k = int(ok.sum())
     if k < 3:
         return None
-    s2, rs = ss[ok] / r[ok], r[ok]
-    sp2 = float(ss[ok].sum() / rs.sum())
-    stat = (rs.sum() * math.log(sp2) - float(np.sum(rs * np.log(np.maximum(s2, 1e-300))))) \
-        / (1.0 + (np.sum(1.0 / rs) - 1.0 / rs.sum()) / (3.0 * (k - 1)))
-    if chi2_sf(stat, k - 1) > STATION_SIGMA_ALPHA:
+    stat, p = bartlett(ss[ok] / r[ok], r[ok])
+    if p > STATION_SIGMA_ALPHA:
         if b.rel is None:
             return None
         bb = replace(b, rel=None)      # the robust rounds' scales differed; the fit's do not
@@ -927,20 +935,19 @@ def _station_sigmas(b: _Board, ref: BoardRefinement, sigma: float, rot: float, t
                             timings), ""
     bb, fit = b, (ref, sigma, rot, tra, 0.0)
     est = replace(ref.estimate, w_T_m=None)
+    st: list[tuple[float, float]] = []
     for _ in range(MAX_STATION_SIGMA_ROUNDS):
-        pooled = float(ss.sum() / r.sum())
-        own = np.sqrt((ss + STATION_SIGMA_PRIOR_DOF * pooled) / (r + STATION_SIGMA_PRIOR_DOF))
-        rel = own / math.sqrt(pooled)
+        rel = _shrunk_rel(ss / r, r, float(ss.sum() / r.sum()))
         done = bb.rel is not None and np.max(np.abs(rel / bb.rel - 1.0)) < 1e-2
         bb = replace(b, rel=rel)
-        fit = _vce_fit(bb, est, fit[1], fit[2], fit[3], True, estimate_robot, params, timings)
+        fit = _vce_fit(bb, est, fit[1], fit[2], fit[3], True, estimate_robot, params, timings, stations=st)
         est = replace(fit[0].estimate, w_T_m=None)
         if done:
             break
-        ss, r = per_station(bb, fit[0], fit[1])
+        ss, r = per_station(st)
     lo, hi = bb.station_sigma(fit[1]).min(), bb.station_sigma(fit[1]).max()
     note = (f"the pixel noise differs between the images (Bartlett's test {stat:.1f} on {k - 1} degrees of "
-            f"freedom, p = {chi2_sf(stat, k - 1):.2g}): one pixel sigma per station, {lo:.3g} to {hi:.3g} px "
+            f"freedom, p = {p:.2g}): one pixel sigma per station, {lo:.3g} to {hi:.3g} px "
             f"(the capture's {fit[1]:.3g} px)")
     return bb, fit, note
 
@@ -964,13 +971,9 @@ def _robust_rel(b: _Board, est: BoardEstimate) -> Array | None:
     k = len(res)
     if k < 3 or pooled2 <= 0:
         return None
-    sp2 = float(np.sum(dof * scale2) / dof.sum())
-    stat = (dof.sum() * math.log(sp2) - float(np.sum(dof * np.log(np.maximum(scale2, 1e-300))))) \
-        / (1.0 + (np.sum(1.0 / dof) - 1.0 / dof.sum()) / (3.0 * (k - 1)))
-    if chi2_sf(stat, k - 1) > STATION_SIGMA_ALPHA:
+    if bartlett(scale2, dof)[1] > STATION_SIGMA_ALPHA:
         return None
-    own = np.sqrt((dof * scale2 + STATION_SIGMA_PRIOR_DOF * pooled2) / (dof + STATION_SIGMA_PRIOR_DOF))
-    return own / math.sqrt(pooled2)
+    return _shrunk_rel(scale2, dof, pooled2)
 
 
 def _robot_unseen(b: _Board, est: BoardEstimate, sigma: float) -> str | None:

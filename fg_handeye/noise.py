@@ -178,6 +178,18 @@ def chi2_quantile(p: float, nu: float) -> float:
     return _upper_quantile(lambda x: chi2_sf(x, nu), p, lo, hi)
 
 
+def bartlett(variances: Array, dof: Array) -> tuple[float, float]:
+    """Bartlett's test that independent variance estimates ``variances`` (each with ``dof``
+    degrees of freedom) share one variance: the statistic (chi-square with ``k - 1`` dof) and its
+    upper-tail probability."""
+    v, r = np.asarray(variances, dtype=np.float64), np.asarray(dof, dtype=np.float64)
+    k = len(v)
+    pooled = float(np.sum(r * v) / r.sum())
+    stat = (r.sum() * math.log(pooled) - float(np.sum(r * np.log(np.maximum(v, 1e-300))))) \
+        / (1.0 + (np.sum(1.0 / r) - 1.0 / r.sum()) / (3.0 * (k - 1)))
+    return float(stat), chi2_sf(float(stat), k - 1)
+
+
 def fit_test(chi2: float, nu: float, alpha: float = FIT_TEST_ALPHA) -> str:
     """Two-sided chi-square test of the whitened sum of squares ``chi2`` with ``nu`` degrees of
     freedom: ``"ok"``, ``"too_small"`` (the stated noise is smaller than the residuals show) or
