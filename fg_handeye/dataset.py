@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 from . import files
 from .camera import Intrinsics, Lens, make_lens  # Intrinsics lived here: old imports keep working
 from .errors import InvalidInputError
-from .fields import Ctx, choice, mapping, number, show, vector
+from .fields import Ctx, choice, format_version, mapping, number, show, vector
 from .geometry import QUAT_NORM_TOL, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 FORMAT_VERSION = 1
@@ -197,11 +197,7 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
     ctx = _Ctx(str(path) if path is not None else "<dataset>")
     if not isinstance(doc, dict):
         raise ctx.fail(f"expected a mapping with the key fg_handeye, got {_show(doc)}")
-    if "fg_handeye" not in doc:
-        raise ctx.fail("field fg_handeye: missing (the format version, 1); is this a dataset?")
-    version = doc["fg_handeye"]
-    if isinstance(version, bool) or version != FORMAT_VERSION:
-        raise ctx.fail(f"field fg_handeye: unsupported format version {_show(version)}, expected 1")
+    format_version(ctx, doc, "fg_handeye", FORMAT_VERSION, "a dataset")
     if "setup" not in doc:
         raise ctx.fail("field setup: missing (eye_in_hand or eye_to_hand)")
     setup = Setup(_choice(ctx, doc["setup"], "setup", tuple(s.value for s in Setup)))

@@ -64,6 +64,16 @@ def show(value: Any) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
+def format_version(ctx: Ctx, doc: Any, key: str, expected: int, what: str) -> None:
+    """A document's format version: ``doc[key] == expected``, else the field named and what the
+    file should be (``what``: "a dataset", "a result file", ...)."""
+    if not isinstance(doc, dict) or key not in doc:
+        raise ctx.fail(f"field {key}: missing (the format version, {expected}); is this {what}?")
+    v = doc[key]
+    if isinstance(v, bool) or v != expected:
+        raise ctx.fail(f"field {key}: unsupported format version {show(v)}, expected {expected}")
+
+
 def mapping(ctx: Ctx, value: Any, name: str, station: str | None = None) -> dict:
     """A mapping (returned as is)."""
     if not isinstance(value, dict):

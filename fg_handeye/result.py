@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from . import files
 from .camera import Lens, make_lens
 from .dataset import Intrinsics, Setup
-from .fields import Ctx as _Ctx, mapping as _mapping, number as _number, vector as _vector
+from .fields import Ctx as _Ctx, format_version as _format_version, mapping as _mapping, number as _number, vector as _vector
 from .geometry import QUAT_NORM_TOL, axis_angle_deg, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 Array = NDArray[np.float64]
@@ -245,11 +245,7 @@ def _intrinsics(ctx: _Ctx, value: Any, name: str) -> Intrinsics:
 def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration:
     """Validate a results v1 document and build a :class:`Calibration`."""
     ctx = _Ctx(str(path) if path is not None else "<result>")
-    if not isinstance(doc, dict) or "fg_handeye_result" not in doc:
-        raise ctx.fail("field fg_handeye_result: missing; is this a result file?")
-    v = doc["fg_handeye_result"]
-    if isinstance(v, bool) or v != RESULT_VERSION:
-        raise ctx.fail(f"field fg_handeye_result: unsupported version {v!r}, expected 1")
+    _format_version(ctx, doc, "fg_handeye_result", RESULT_VERSION, "a result file")
     setup = doc.get("setup")
     if setup not in [s.value for s in Setup]:
         raise ctx.fail(f"field setup: expected eye_in_hand or eye_to_hand, got {setup!r}")

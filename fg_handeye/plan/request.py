@@ -27,7 +27,7 @@ from .. import files
 from ..camera import Intrinsics, Lens
 from ..closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS
 from ..dataset import MAX_REACH_M, RobotSigma, Setup, parse_dataset
-from ..fields import Ctx, choice, mapping, number, vector
+from ..fields import Ctx, choice, format_version, mapping, number, vector
 from ..geometry import QUAT_NORM_TOL, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from .model import ray_directions
 
@@ -107,11 +107,7 @@ def parse_request(doc: Any, path: str | os.PathLike | None = None) -> PlanReques
         the message names the field.
     """
     ctx = Ctx(str(path) if path is not None else "<request>")
-    if not isinstance(doc, dict) or "fg_handeye_plan_request" not in doc:
-        raise ctx.fail("field fg_handeye_plan_request: missing (the format version, 1); is this a plan request?")
-    v = doc["fg_handeye_plan_request"]
-    if isinstance(v, bool) or v != REQUEST_VERSION:
-        raise ctx.fail(f"field fg_handeye_plan_request: unsupported version {v!r}, expected 1")
+    format_version(ctx, doc, "fg_handeye_plan_request", REQUEST_VERSION, "a plan request")
     for key in ("setup", "image_size", "hand_eye_guess", "start", "workspace", "margin_px", "pixel_sigma", "stations"):
         if key not in doc:
             raise ctx.fail(f"field {key}: missing")
