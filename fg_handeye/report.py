@@ -522,15 +522,7 @@ def estimate_rows(cal: Calibration) -> list[list[str]]:
     half = K95_3D * 1e3 * np.sqrt(np.clip(np.linalg.eigvalsh(Ct), 0, None))
     rows.append(["hand-eye translation 95 % ellipsoid semi-axes", "mm",
                  " / ".join(f"{x:.2f}" for x in half), "", ""])
-    axis, angle = axis_angle_deg(R)
-    q = matrix_to_quat_xyzw(R)
-    rows.append([f"hand-eye rotation {parent}_R_{child}", "deg",
-                 f"{angle:.3f} about [{axis[0]:+.4f}, {axis[1]:+.4f}, {axis[2]:+.4f}]<br>"
-                 f"<small>quaternion_xyzw [{', '.join(f'{v:+.6f}' for v in q)}]</small>", "", ""])
-    sd = cal.std_rotation_deg()
-    for k, ax in enumerate("xyz"):
-        rows.append([f"hand-eye rotation error about the camera {ax} axis", "deg", "(tangent)",
-                     f"{sd[k]:.3f}", f"+-{Z95 * sd[k]:.3f}"])
+    rows += _rotation_rows("hand-eye", f"{parent}_R_{child}", R, cal.std_rotation_deg(), "camera")
     sK = np.sqrt(np.clip(np.diag(cal.cov_intrinsics), 0, None))
     fixed = sK <= FIXED_STD
     for name, v, s, f in zip(("fx", "fy", "skew", "cx", "cy"), cal.intrinsics.vector(), sK, fixed):
@@ -549,6 +541,20 @@ def estimate_rows(cal: Calibration) -> list[list[str]]:
     return [[_esc(r[0]), _esc(r[1]), r[2], _esc(r[3]), _esc(r[4])] for r in rows]
 
 
+def _rotation_rows(what: str, name: str, R: Array, sd_deg: Array, axes: str) -> list[list[str]]:
+    """A rotation's rows: axis-angle and quaternion, then its 1 sigma about each of the ``axes``
+    frame's axes (the tangent) with the 95 % half-width."""
+    axis, angle = axis_angle_deg(R)
+    q = matrix_to_quat_xyzw(R)
+    rows = [[f"{what} rotation {name}", "deg",
+             f"{angle:.3f} about [{axis[0]:+.4f}, {axis[1]:+.4f}, {axis[2]:+.4f}]<br>"
+             f"<small>quaternion_xyzw [{', '.join(f'{v:+.6f}' for v in q)}]</small>", "", ""]]
+    for k, ax in enumerate("xyz"):
+        rows.append([f"{what} rotation error about the {axes} {ax} axis", "deg", "(tangent)",
+                     f"{sd_deg[k]:.3f}", f"+-{Z95 * sd_deg[k]:.3f}"])
+    return rows
+
+
 def _board_rows(cal: Calibration) -> list[list[str]]:
     """A board's pose rows (the result's ``target``): translation in the parent frame, rotation."""
     frame = str(cal.target_frame)
@@ -557,16 +563,8 @@ def _board_rows(cal: Calibration) -> list[list[str]]:
     st = cal.std_target_translation_mm()
     rows = [[f"board translation {ax} ({frame}, in {parent})", "mm", *_bounds(1e3 * T[k, 3], st[k], "{:.2f}")]
             for k, ax in enumerate("xyz")]
-    axis, angle = axis_angle_deg(T[:3, :3])
-    q = matrix_to_quat_xyzw(T[:3, :3])
-    rows.append([f"board rotation {parent}_R_target", "deg",
-                 f"{angle:.3f} about [{axis[0]:+.4f}, {axis[1]:+.4f}, {axis[2]:+.4f}]<br>"
-                 f"<small>quaternion_xyzw [{', '.join(f'{v:+.6f}' for v in q)}]</small>", "", ""])
     sd = np.degrees(np.sqrt(np.clip(np.diag(np.asarray(cal.cov_w_T_target))[:3], 0, None)))
-    for k, ax in enumerate("xyz"):
-        rows.append([f"board rotation error about the target {ax} axis", "deg", "(tangent)",
-                     f"{sd[k]:.3f}", f"+-{Z95 * sd[k]:.3f}"])
-    return rows
+    return rows + _rotation_rows("board", f"{parent}_R_target", T[:3, :3], sd, "target")
 
 
 def closed_form_rows(cal: Calibration) -> list[list[str]]:

@@ -47,6 +47,13 @@ class StationResult:
     rejected_corners: tuple[int, ...] = ()
 
 
+def _parent_frame_std_mm(a_T_b: Array, cov: Array) -> Array:
+    """1-sigma [mm] of ``a_T_b``'s translation in frame ``a``, from the (6, 6) right-perturbation
+    covariance ``[rot; trans]`` whose translation part is in frame ``b``: ``R C_vv R^T``."""
+    R = a_T_b[:3, :3]
+    return 1e3 * np.sqrt(np.diag(R @ cov[3:, 3:] @ R.T))
+
+
 @dataclass(frozen=True, kw_only=True)
 class Calibration:
     """A calibration: estimates, covariances (tangent at the estimate), residuals, provenance."""
@@ -96,8 +103,7 @@ class Calibration:
     def std_target_translation_mm(self) -> Array:
         """A board's 1-sigma translation as written, in the parent frame (base or flange) [mm]
         (the tangent's translation is in the target frame, as :meth:`std_translation_mm`'s)."""
-        R = np.asarray(self.w_T_target)[:3, :3]
-        return 1e3 * np.sqrt(np.diag(R @ np.asarray(self.cov_w_T_target)[3:, 3:] @ R.T))
+        return _parent_frame_std_mm(np.asarray(self.w_T_target), np.asarray(self.cov_w_T_target))
 
     @property
     def residuals_px(self) -> Array:
@@ -127,8 +133,7 @@ class Calibration:
 
         The tangent's translation part is in the camera frame (``t_true = t_hat + R_hat v`` to
         first order), so the parent-frame covariance is ``R_hat C_vv R_hat^T``."""
-        R = self.m_T_camera[:3, :3]
-        return 1e3 * np.sqrt(np.diag(R @ self.cov_m_T_camera[3:, 3:] @ R.T))
+        return _parent_frame_std_mm(self.m_T_camera, self.cov_m_T_camera)
 
     # ------------------------------------------------------------------ I/O
     def to_document(self) -> dict[str, Any]:

@@ -274,9 +274,10 @@ def log_static_scene(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration
     rec.log(P.image + "/border", rr.LineStrips2D([[[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5],
                                                    [-0.5, -0.5]]], colors=[C_SKIPPED], radii=[-1.0],
                                                  draw_order=1.0), static=True)
-    if cal.w_T_target is not None:
-        uv_all = np.concatenate([st.corners[:, 1:3] for st in dataset.stations if st.corners is not None] or
-                                [np.zeros((0, 2))])
+    if cal.w_T_target is not None:        # every corner found, as the report's coverage shows them
+        from .report import observed_pixels
+
+        uv_all = observed_pixels(cal, dataset)[0]
     else:
         uv_all = dataset.uv_px()
     uv_all = uv_all[np.all(np.isfinite(uv_all), axis=1)]
