@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 from fg_handeye.board_calibrate import calibrate_board  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
 from fg_handeye.geometry import exp_se3, pose_error  # noqa: E402
-from fg_handeye.simulate_board import random_board_scene  # noqa: E402
+from fg_handeye.simulate_board import move_corners, random_board_scene  # noqa: E402
 
 
 def spoil(ds, rng: np.random.Generator, kind: str):  # noqa: ANN001, ANN201
@@ -47,13 +47,7 @@ def spoil(ds, rng: np.random.Generator, kind: str):  # noqa: ANN001, ANN201
         st[k] = replace(st[k], base_T_flange=st[k].base_T_flange @ exp_se3(xi))
         wrong = st[k].id
         others = [i for i in range(len(st)) if i != k]
-        for i in rng.choice(others, min(5, len(others)), replace=False):
-            c = st[i].corners.copy()
-            j = int(rng.integers(len(c)))
-            ang = rng.uniform(0, 2 * np.pi)
-            c[j, 1:] += rng.uniform(5, 30) * np.array([np.cos(ang), np.sin(ang)])
-            st[i] = replace(st[i], corners=c)
-            moved.add((st[i].id, int(c[j, 0])))
+        moved = move_corners(st, rng, rng.choice(others, min(5, len(others)), replace=False))
     return replace(ds, stations=tuple(st), pixel_sigma=None), wrong, moved
 
 

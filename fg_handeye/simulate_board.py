@@ -305,6 +305,22 @@ def visible(camera_p: Array, intrinsics: Intrinsics, lens: Array, image_size: tu
     return front & (r < 0.95 * r_lim) & inside
 
 
+def move_corners(stations: list[Station], rng: np.random.Generator, which: Any,
+                 px: tuple[float, float] = (5.0, 30.0)) -> set[tuple[str, int]]:
+    """Outlier corners: in each station ``stations[k]`` for ``k`` in ``which`` (in place), one
+    corner drawn at random moved by ``px`` (uniform) in a random direction; returns the moved
+    ``(station id, corner id)`` pairs."""
+    moved = set()
+    for k in which:
+        c = stations[k].corners.copy()
+        j = int(rng.integers(len(c)))
+        ang = rng.uniform(0, 2 * np.pi)
+        c[j, 1:] += rng.uniform(*px) * np.array([np.cos(ang), np.sin(ang)])
+        stations[k] = replace(stations[k], corners=c)
+        moved.add((stations[k].id, int(c[j, 0])))
+    return moved
+
+
 def random_board_scene(rng: np.random.Generator, **overrides: Any) -> tuple[Dataset, BoardTruth]:
     """A board scene with everything random (the vs_opencv benchmark's distribution): either
     setup, checkerboard or ChArUco, 8-30 stations, 0.2-1 px."""

@@ -13,7 +13,7 @@ from fg_handeye.calibrate import calibrate
 from fg_handeye.dataset import save_dataset
 from fg_handeye.geometry import exp_se3, pose_error
 from fg_handeye.result import load_result
-from fg_handeye.simulate_board import simulate_board
+from fg_handeye.simulate_board import move_corners, simulate_board
 
 #: chi-square with 6 dof, 99.9 %: a capture's hand-eye NEES beyond it is a failure of the error bars
 CHI2_6_999 = 22.46
@@ -30,14 +30,7 @@ def _spoil(ds, rng, n_corners=3, pose_error_xi=None, robot=None):
     if pose_error_xi is not None:
         wrong = int(rng.integers(len(st)))
         st[wrong] = replace(st[wrong], base_T_flange=st[wrong].base_T_flange @ exp_se3(pose_error_xi))
-    moved = set()
-    for k in rng.choice([i for i in range(len(st)) if i != wrong], n_corners, replace=False):
-        c = st[k].corners.copy()
-        j = int(rng.integers(len(c)))
-        a = rng.uniform(0, 2 * np.pi)
-        c[j, 1:] += rng.uniform(5, 30) * np.array([np.cos(a), np.sin(a)])
-        st[k] = replace(st[k], corners=c)
-        moved.add((st[k].id, int(c[j, 0])))
+    moved = move_corners(st, rng, rng.choice([i for i in range(len(st)) if i != wrong], n_corners, replace=False))
     return replace(ds, stations=tuple(st)), (None if wrong is None else st[wrong].id), moved
 
 
