@@ -479,7 +479,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                 b_fit, (ref, sigma, rot, tra, r_pix), het_note = het
                 if het_note:
                     notes.append(het_note)
-        if not estimate_sigma:
+        else:
             understated, fit = _understated_sigma(b_fit, ref, rot, tra, estimate_robot, params, timings)
             if understated is not None:   # the error bars and the rest use the residuals' sigma
                 ref, sigma, rot, tra, r_pix = fit
