@@ -733,8 +733,8 @@ def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDAr
 
     - a corner in the fit: :math:`r^T (I - H_{cc})^{-1} r` (chi-square 2), its residual predicted
       without it; a corner set aside: :math:`r^T (I + H_{cc})^{-1} r`;
-    - a station's pose: the same for its 6 prior rows (chi-square 6): the pose its corners and the
-      rest imply against the commanded one, with both covariances.
+    - a station's pose (chi-square 6): the pose its corners and the rest imply against the
+      commanded one, with both covariances (:func:`_pose_errors`).
     """
     pos = np.flatnonzero(keep_st)
     n = len(pos)
@@ -777,21 +777,22 @@ def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDAr
         corner.append(np.einsum("ka,kab,kb->k", r, np.linalg.inv(G), r))
         inside.append(inn)
         z2_pix.append(corner[-1][inn])
-    # the poses: d = Log(commanded^-1 refined) in the w_T_m tangent, whitened by L^-1
-    d = np.stack([log_se3(inv_T(b_all.w_T_m[k]) @ poses[j]) for j, k in enumerate(pos)])
-    dw = np.einsum("nab,nb->na", Linv, d)
-    Hp = np.einsum("naq,nbq->nab", P @ Ninv, P)
-    G = np.eye(6)[None] - Hp
-    pose = np.einsum("na,nab,nb->n", dw, np.linalg.inv(G), dw)
-    # per axis, standardised in the flange tangent where the robot's noise is per axis
-    if b_all.ds.setup is Setup.EYE_TO_HAND:
-        bTf = b_all.ds.base_T_flange()[[b_all.idx[k] for k in pos]]
-        M = np.stack([-np.linalg.inv(adjoint(T)) for T in bTf])
-    else:
-        M = np.broadcast_to(np.eye(6), (n, 6, 6))
-    df = np.einsum("nab,nb->na", M, d)
-    V = np.einsum("nab,nbc,ncd,ned,nfe->naf", M, L, G, L, M)    # M L (I - H) L^T M^T
-    z2 = df**2 / np.maximum(np.einsum("naa->na", V), 1e-300)
+    # the poses: each station's pose as its corners give it (:func:`_pose_errors`), d_i, against
+    # the commanded one: at the fit, d_i = A_i beta + e_i with Var(e_i) = V_i = P_i + S_i (the
+    # corners' noise and the robot's, flange tangent), so d_i has the covariance V_i - A_i C A_i^T
+    # (C: the fit's covariance of the free unknowns) and d_i^T that^-1 d_i is the deleted-residual
+    # statistic of station i's pose prior.  (The prior rows' own (I - H)^-1, from N, lose every
+    # digit where the robot's sigma is far below what the corners resolve: H -> I.)
+    d, A, Pc = _pose_errors(b_in, replace(est, w_T_m=poses), sigma)
+    Ai = A.reshape(n, 6, -1)
+    V = Pc + np.diag(np.r_[[rot**2] * 3, [tra**2] * 3])[None]
+    Vr = V - np.einsum("nai,ij,nbj->nab", Ai, Ninv[6 * n:, 6 * n:], Ai)
+    pose = np.einsum("na,nab,nb->n", d, np.linalg.pinv(Vr, rcond=1e-10, hermitian=True), d)
+    # per axis, the robot's error each station shows (its best linear prediction S V^-1 d: what
+    # the fit moves the pose by) standardised by its variance S V^-1 Vr V^-1 S
+    Gs = np.diag(np.r_[[rot**2] * 3, [tra**2] * 3])[None] @ np.linalg.inv(V)
+    u = np.einsum("nab,nb->na", Gs, d)
+    z2 = u**2 / np.maximum(np.einsum("nab,nbc,nac->na", Gs, Vr, Gs), 1e-300)
     return _Tests(corner=tuple(corner), inside=tuple(inside), pose=pose, z2_pix=np.concatenate(z2_pix),
                   z2_rot=z2[:, :3].sum(axis=1), z2_tra=z2[:, 3:].sum(axis=1))
 

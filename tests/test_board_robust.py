@@ -85,3 +85,22 @@ def test_good_corners_are_rarely_flagged():
         flagged_stations += sum(s.outlier for s in cal.stations)
     assert n_corners > 2000
     assert flagged_corners <= 2 and flagged_stations <= 1, (flagged_corners, flagged_stations)
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_exact_poses_under_tiny_pixel_noise_pass_the_pose_test(seed):
+    """Eye-to-hand, 0.02 px (the rendered images' noise), poses exact, neither sigma given: the
+    robot's sigma goes to its floor, far below what the corners resolve, and the pose test's
+    statistics must stay chi-square there: no station set aside, none counted as disagreeing.
+    (Computed from the pose priors' rows, (I - H)^-1 with H -> I lost its digits: 10 (seed 1) and
+    4 (seed 4, all 4 rejected) of 16 good stations failed the test, and 4-12 in every seed 0-7.)"""
+    import math
+
+    from fg_handeye import board_calibrate as bc
+    from fg_handeye.graph import Params
+
+    ds, _ = simulate_board(seed=seed, setup="eye_to_hand", sigma_px=0.02, write_pixel_sigma=False, n_stations=16)
+    b = bc._board(ds)
+    *_, rej = bc._reject(b, bc._start(b), 1.0, math.radians(0.05), 0.5e-3, Params(), {})
+    assert rej.stations == {} and rej.pose_spread == 0
+    assert calibrate(ds).n_used == 16
