@@ -327,7 +327,10 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
               f"({best_tra[2]} scenes; target <= 0.5)")
         ok = (ratio_rot <= 1.1 and ratio_tra <= 1.1 and 4.5 <= np.mean(f[:, 0]) <= 8
               and best_rot[0] <= 0.75 and best_tra[0] <= 0.5)
-        print("targets met" if ok and not failures else "TARGETS MISSED")
+        # an OpenCV method that fails on a scene is left out of its ratios (printed below); fg_handeye
+        # failing, or the bound, is a miss
+        ours = [k for k in failures if k.startswith("solve_fg") or k == "bound"]
+        print("targets met" if ok and not ours else "TARGETS MISSED")
     for solver, msgs in failures.items():
         print(f"{solver}: {len(msgs)} failures")
         for m in msgs[:10]:

@@ -955,17 +955,31 @@ def _station_sigmas(b: _Board, ref: BoardRefinement, fit_stations: list[tuple[fl
 
 #: the test that the stations' poses show robot noise at all, false-alarm probability
 ROBOT_SEEN_ALPHA = 1e-3
+#: :func:`_robust_rel`: a station's own pose is fitted again without its corners beyond this many
+#: of its robust scales (5 sigma: a good corner beyond it once in ~3e6)
+OWN_FIT_TRIM = 5.0
 
 
 def _robust_rel(b: _Board, est: BoardEstimate) -> Array | None:
     """Each station's pixel scale relative to the capture's, robustly, for the robust rounds: the
     corners' residuals with the station's pose fitted to its own corners (so a wrong robot pose
-    does not pass for a noisy image), their median absolute value (so an outlier corner does not
-    either), shrunk as :func:`_station_sigmas` does; None where Bartlett's test on them (with a
+    does not pass for a noisy image, and fitted again without the corners beyond
+    :data:`OWN_FIT_TRIM` robust scales), their median absolute value (so an outlier corner does
+    not either), shrunk as :func:`_station_sigmas` does; None where Bartlett's test on them (with a
     median's efficiency, 0.37 of the degrees of freedom) finds one scale for every image."""
-    poses, _, _ = _pixel_poses(replace(b, rel=None), est, 1.0)
+    b = replace(b, rel=None)
+    poses, _, _ = _pixel_poses(b, est, 1.0)
     uv_hat = board_reproject(b.problem(1.0, None), replace(est, w_T_m=poses))
-    res = [np.abs(b.uv[i] - uv_hat[i]).ravel() for i in range(len(b.idx))]
+    res = [np.abs(b.uv[i] - uv_hat[i]) for i in range(len(b.idx))]
+    # an outlier corner pulls its station's least-squares pose, and with it every residual there:
+    # the pose again without the corners beyond OWN_FIT_TRIM of the station's robust scale
+    keep = tuple(np.all(r <= OWN_FIT_TRIM * 1.4826 * max(float(np.median(r)), 1e-12), axis=1) for r in res)
+    if not all(k.all() for k in keep):
+        b_k = _subset(b, np.ones(len(b.idx), dtype=bool), keep)
+        poses, _, _ = _pixel_poses(b_k, replace(est, w_T_m=poses), 1.0)
+        uv_hat = board_reproject(b_k.problem(1.0, None), replace(est, w_T_m=poses))
+        res = [np.abs(b_k.uv[i] - uv_hat[i]) for i in range(len(b.idx))]
+    res = [r.ravel() for r in res]
     scale2 = np.array([(1.4826 * np.median(r)) ** 2 for r in res])
     dof = np.array([max(0.37 * (len(r) - 6), 1.0) for r in res])
     pooled2 = (1.4826 * float(np.median(np.concatenate(res)))) ** 2

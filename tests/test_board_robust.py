@@ -104,3 +104,25 @@ def test_exact_poses_under_tiny_pixel_noise_pass_the_pose_test(seed):
     *_, rej = bc._reject(b, bc._start(b), 1.0, math.radians(0.05), 0.5e-3, Params(), {})
     assert rej.stations == {} and rej.pose_spread == 0
     assert calibrate(ds).n_used == 16
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_an_outlier_corner_does_not_pass_for_a_noisy_image(seed):
+    """One corner moved 20-30 px in each of 3 of 12 stations, iid 0.3 px otherwise: the robust
+    rounds' per-station scales (each station's pose fitted to its own corners) must find one
+    scale for every image.  (Before the own fit left such corners out, they pulled the station's
+    pose and every residual with it: those stations came out 1.2-2.3x, the others 0.75-0.97x, and
+    the good corners of the latter were then tested at too small a sigma: 18 false corners in the
+    40 dirty scenes of board_outliers.py, design 1e-4 per corner, against 3 without outliers.)"""
+    import math
+
+    from fg_handeye import board_calibrate as bc
+    from fg_handeye.graph import Params, refine_board
+
+    ds, _ = simulate_board(seed=seed, sigma_px=0.3, n_stations=12, write_pixel_sigma=False)
+    st = list(ds.stations)
+    move_corners(st, np.random.default_rng(seed), [1, 4, 7], px=(20.0, 30.0))
+    b = bc._board(replace(ds, stations=tuple(st)))
+    ls = refine_board(b.problem(1.0, bc._robot_cov(b, math.radians(0.05), 0.5e-3)), bc._start(b), Params(),
+                      covariance=False)
+    assert bc._robust_rel(b, replace(ls.estimate, w_T_m=None)) is None
