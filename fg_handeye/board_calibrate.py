@@ -783,14 +783,15 @@ def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDAr
     # (C: the fit's covariance of the free unknowns) and d_i^T that^-1 d_i is the deleted-residual
     # statistic of station i's pose prior.  (The prior rows' own (I - H)^-1, from N, lose every
     # digit where the robot's sigma is far below what the corners resolve: H -> I.)
-    d, A, Pc = _pose_errors(b_in, replace(est, w_T_m=poses), sigma)
+    d, A, Pc = _pose_errors(b_in, est, sigma)
     Ai = A.reshape(n, 6, -1)
-    V = Pc + np.diag(np.r_[[rot**2] * 3, [tra**2] * 3])[None]
+    S_f = np.diag(np.r_[[rot**2] * 3, [tra**2] * 3])      # the robot's noise, per axis of the flange tangent
+    V = Pc + S_f[None]
     Vr = V - np.einsum("nai,ij,nbj->nab", Ai, Ninv[6 * n:, 6 * n:], Ai)
     pose = np.einsum("na,nab,nb->n", d, np.linalg.pinv(Vr, rcond=1e-10, hermitian=True), d)
     # per axis, the robot's error each station shows (its best linear prediction S V^-1 d: what
     # the fit moves the pose by) standardised by its variance S V^-1 Vr V^-1 S
-    Gs = np.diag(np.r_[[rot**2] * 3, [tra**2] * 3])[None] @ np.linalg.inv(V)
+    Gs = S_f[None] @ np.linalg.inv(V)
     u = np.einsum("nab,nb->na", Gs, d)
     z2 = u**2 / np.maximum(np.einsum("nab,nbc,nac->na", Gs, Vr, Gs), 1e-300)
     return _Tests(corner=tuple(corner), inside=tuple(inside), pose=pose, z2_pix=np.concatenate(z2_pix),
@@ -967,22 +968,26 @@ def _robust_rel(b: _Board, est: BoardEstimate) -> Array | None:
     :data:`OWN_FIT_TRIM` robust scales), their median absolute value (so an outlier corner does
     not either), shrunk as :func:`_station_sigmas` does; None where Bartlett's test on them (with a
     median's efficiency, 0.37 of the degrees of freedom) finds one scale for every image."""
+    def own_fit(b_: _Board, start: BoardEstimate) -> tuple[Array, list[Array]]:
+        """Each station's pose fitted to its own corners, and their absolute residuals (k, 2)."""
+        poses, _, _ = _pixel_poses(b_, start, 1.0)
+        uv_hat = board_reproject(b_.problem(1.0, None), replace(est, w_T_m=poses))
+        return poses, [np.abs(b_.uv[i] - uv_hat[i]) for i in range(len(b_.idx))]
+
+    def mad(r: Array) -> float:
+        return 1.4826 * float(np.median(r))
+
     b = replace(b, rel=None)
-    poses, _, _ = _pixel_poses(b, est, 1.0)
-    uv_hat = board_reproject(b.problem(1.0, None), replace(est, w_T_m=poses))
-    res = [np.abs(b.uv[i] - uv_hat[i]) for i in range(len(b.idx))]
+    poses, res = own_fit(b, est)
     # an outlier corner pulls its station's least-squares pose, and with it every residual there:
     # the pose again without the corners beyond OWN_FIT_TRIM of the station's robust scale
-    keep = tuple(np.all(r <= OWN_FIT_TRIM * 1.4826 * max(float(np.median(r)), 1e-12), axis=1) for r in res)
+    keep = tuple(np.all(r <= OWN_FIT_TRIM * max(mad(r), 1e-12), axis=1) for r in res)
     if not all(k.all() for k in keep):
-        b_k = _subset(b, np.ones(len(b.idx), dtype=bool), keep)
-        poses, _, _ = _pixel_poses(b_k, replace(est, w_T_m=poses), 1.0)
-        uv_hat = board_reproject(b_k.problem(1.0, None), replace(est, w_T_m=poses))
-        res = [np.abs(b_k.uv[i] - uv_hat[i]) for i in range(len(b.idx))]
+        _, res = own_fit(_subset(b, np.ones(len(b.idx), dtype=bool), keep), replace(est, w_T_m=poses))
     res = [r.ravel() for r in res]
-    scale2 = np.array([(1.4826 * np.median(r)) ** 2 for r in res])
+    scale2 = np.array([mad(r) ** 2 for r in res])
     dof = np.array([max(0.37 * (len(r) - 6), 1.0) for r in res])
-    pooled2 = (1.4826 * float(np.median(np.concatenate(res)))) ** 2
+    pooled2 = mad(np.concatenate(res)) ** 2
     k = len(res)
     if k < 3 or pooled2 <= 0:
         return None
