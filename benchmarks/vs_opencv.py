@@ -41,7 +41,7 @@ marked ``*``): the share of their error that comes from calibrateCamera.  With
 ``--fg-poses-exact`` fg_handeye also runs told the robot's poses are exact (row ``fg_exact``).
 
     python benchmarks/vs_opencv.py [--scenes 120] [--seed 0] [--images [--cache DIR] [--jobs N] [--render-only]]
-                                   [--true-camera] [--fg-poses-exact]
+                                   [--true-camera] [--fg-poses-exact] [--dump FILE.json]
 """
 
 from __future__ import annotations
@@ -193,7 +193,8 @@ def render_scenes(n_scenes: int, seed: int, cache: str | None, jobs: int) -> lis
 
 
 def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = False, *,
-        cache: str | None = None, jobs: int = 1, render_only: bool = False, fg_exact: bool = False) -> int:
+        cache: str | None = None, jobs: int = 1, render_only: bool = False, fg_exact: bool = False,
+        dump: str | None = None) -> int:
     rng = np.random.default_rng(seed)
     n_lost, det_err = 0, []
     errors: dict[str, list[tuple[float, float, float, float]]] = {}
@@ -202,6 +203,9 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
     n_stations = []
     # per fg_handeye variant: NEES, then rot^2/bound, tra^2/bound under each noise model (MODELS)
     fg_stats: dict[str, list[tuple[float, ...]]] = {}
+    # per fg_handeye variant and scene: rot^2, tr(bound rot), tra^2, tr(bound tra) under the fullest model
+    fg_raw: dict[str, list[tuple[float, ...]]] = {}
+    scene_info: list[dict] = []              # --dump: each scene's kind, size and noise
     per_scene: list[tuple] = []              # --images: each scene's fitted noise, checks and ratios
     scenes: dict[str, list[int]] = {}        # the scenes each method solved
     t0 = time.perf_counter()
@@ -231,6 +235,8 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                 bound_sigma = truth.pixel_sigma
                 models = [(bound_sigma, None)]
             kinds[truth.target.type] += 1
+            scene_info.append({"scene": k, "board": truth.target.type, "setup": ds.setup.value,
+                               "stations": len(ds.stations), "pixel_sigma": float(bound_sigma)})
             kinds[ds.setup.value] += 1
             n_stations.append(len(ds.stations))
             if not images:
@@ -267,6 +273,8 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
                                 per_scene.append((k, truth.target.type, ds.setup.value, len(ds.stations), fits,
                                                   checks, row, None if rs is None else tuple(rs)))
                             fg_stats.setdefault(name, []).append(tuple(row))
+                            fg_raw.setdefault(name, []).append((k, float(xi[:3] @ xi[:3]), float(np.trace(crb[:3, :3])),
+                                                                float(xi[3:] @ xi[3:]), float(np.trace(crb[3:6, 3:6]))))
                         except Exception as e:  # noqa: BLE001
                             failures.setdefault("bound", []).append(f"scene {k}: {type(e).__name__}: {e}")
                     xt = min((pose_error(w_T_target, truth.w_T_target @ S) for S in board_frames(truth.target)),
@@ -310,6 +318,19 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
         print(f"fg_handeye: RMS error / Cramer-Rao bound (board_yardstick, iid corner noise): "
               f"rotation {ratio_rot:.3f}, translation {ratio_tra:.3f} (target <= 1.1); mean NEES of the hand-eye "
               f"{np.mean(f[:, 0]):.2f} (median {np.median(f[:, 0]):.2f}; target 4.5-8)")
+        for name, x in fg_raw.items():
+            # the other reading of "RMS / bound": the RMS error over the scenes against the RMS of their
+            # bounds (the scale the ratios to OpenCV are taken on; a few scenes with large bounds carry it),
+            # with the spread the bound itself predicts for it (Gaussian errors at the bound, 2000 draws)
+            x = np.array(x)[:, 1:]
+            pooled = np.sqrt(x[:, [0, 2]].sum(0) / x[:, [1, 3]].sum(0))
+            g = np.random.default_rng(0).chisquare(3, size=(2000, len(x)))
+            sim = [np.sqrt((g * x[:, c][None] / 3).sum(1) / x[:, c].sum()) for c in (1, 3)]
+            band = [f"{np.percentile(v, 2.5):.2f}-{np.percentile(v, 97.5):.2f}" for v in sim]
+            print(f"{name}: RMS error over scenes / RMS bound (fullest model): rotation {pooled[0]:.3f} (95 % at the "
+                  f"bound {band[0]}), translation {pooled[1]:.3f} (95 % {band[1]}); the largest 5 scenes hold "
+                  f"{np.sort(x[:, 1])[-5:].sum() / x[:, 1].sum():.0%} / {np.sort(x[:, 3])[-5:].sum() / x[:, 3].sum():.0%} "
+                  f"of the bound's sum")
         if images and per_scene:
             _print_noise(per_scene)
         for name, x in fg_stats.items():
@@ -335,6 +356,15 @@ def run(n_scenes: int, seed: int, images: bool = False, true_camera: bool = Fals
         print(f"{solver}: {len(msgs)} failures")
         for m in msgs[:10]:
             print(f"  {m}")
+    if dump:
+        import json
+        out = {"scenes": scene_info,
+               "errors": {n: [dict(zip(("scene", "rot_deg", "tra_mm", "board_deg", "board_mm"), (k, *r)))
+                              for k, r in zip(scenes[n], rows)] for n, rows in errors.items()},
+               "fg_bound": {n: [dict(zip(("scene", "rot2_rad2", "bound_rot_rad2", "tra2_m2", "bound_tra_m2"), r))
+                                for r in rows] for n, rows in fg_raw.items()}}
+        Path(dump).write_text(json.dumps(out, indent=1))
+        print(f"per-scene figures written to {dump}")
     return 0
 
 
@@ -383,9 +413,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fg-poses-exact", action="store_true",
                    help="also fg_handeye told the poses are exact (row fg_exact): what estimating the "
                         "robot's noise costs")
+    p.add_argument("--dump", help="write each scene's errors and bounds to this JSON file")
     args = p.parse_args(argv)
     return run(args.scenes, args.seed, args.images, args.true_camera, cache=args.cache, jobs=args.jobs,
-               render_only=args.render_only, fg_exact=args.fg_poses_exact)
+               render_only=args.render_only, fg_exact=args.fg_poses_exact, dump=args.dump)
 
 
 if __name__ == "__main__":
