@@ -131,13 +131,29 @@ def _board(ds: Dataset) -> _Board:
                   prior_mean=mean, prior_sigma=sig)
 
 
+#: the start's cv2.calibrateCamera uses the stations with at least this many corners (where 3 or
+#: more have them): a partial view of 4-7 corners gives its homography no redundancy, and three
+#: such views among 12 sent calibrateCamera's closed-form start to fx = 28 px against 488 (rms
+#: 8.7 px); a rendered ChArUco capture of 25 stations with two 4-corner views (vs_opencv.py
+#: --images, seed 1, scene 51) to fx = 102 px against 1778, which the graph then called singular.
+#: Every station still enters the graph.
+START_CAMERA_MIN_CORNERS = 8
+START_CAMERA_MIN_STATIONS = 3
+
+
+def _camera_stations(b: _Board) -> list[int]:
+    """The stations the start's camera calibration uses (:data:`START_CAMERA_MIN_CORNERS`)."""
+    many = [i for i in b.idx if len(b.ds.stations[i].corners) >= START_CAMERA_MIN_CORNERS]
+    return many if len(many) >= START_CAMERA_MIN_STATIONS else list(b.idx)
+
+
 def _start(b: _Board) -> BoardEstimate:
     """Camera from calibrateCamera (or the dataset), PnP per station, Park's AX = XB."""
     from .vision import opencv_handeye as ocv   # OpenCV lives there
 
     cam = b.ds.camera
     if cam is None:
-        camera = ocv.calibrate_camera(b.ds, b.idx)
+        camera = ocv.calibrate_camera(b.ds, _camera_stations(b))
     else:
         d = np.zeros(5)
         if cam.lens is not None and cam.lens.name == "plumb_bob":

@@ -126,3 +126,29 @@ def test_an_outlier_corner_does_not_pass_for_a_noisy_image(seed):
     ls = refine_board(b.problem(1.0, bc._robot_cov(b, math.radians(0.05), 0.5e-3)), bc._start(b), Params(),
                       covariance=False)
     assert bc._robust_rel(b, replace(ls.estimate, w_T_m=None)) is None
+
+
+@pytest.mark.parametrize("seed", [23, 29])
+def test_a_few_four_corner_views_do_not_spoil_the_start(seed):
+    """Three partial ChArUco views cut to 4 neighbouring corners among 12 stations: on all
+    stations cv2.calibrateCamera's closed-form start lands at a focal length a tenth of the truth
+    or less (rms 9-51 px), and the graph, started there, called the capture singular. The start's
+    camera now comes from the stations with 8 or more corners: the calibration holds its bounds."""
+    from fg_handeye.target import board_stations
+    from fg_handeye.vision import opencv_handeye as ocv
+
+    ds, truth = simulate_board(seed=seed, board="charuco", n_stations=12, sigma_px=0.2)
+    st = list(ds.stations)
+    rng = np.random.default_rng(seed)
+    for i in rng.choice(len(st), 3, replace=False):
+        c = st[i].corners
+        if len(c) >= 6:
+            d = np.hypot(*(c[:, 1:3] - c[rng.integers(len(c)), 1:3]).T)
+            st[i] = replace(st[i], corners=c[np.argsort(d)[:4]])
+    ds = replace(ds, stations=tuple(st))
+    f_all = ocv.calibrate_camera(ds, board_stations(ds.stations, ds.target)[0]).intrinsics.fx
+    assert f_all < 0.2 * truth.intrinsics.fx             # the failure this guards against is there
+    cal = calibrate(ds)
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5   # chi-square(6) 99.9 %
+    assert all(s.used for s in cal.stations)
