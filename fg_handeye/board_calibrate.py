@@ -488,6 +488,16 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
         fit_stations: list[tuple[float, float]] = []
         ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, rot, tra, estimate_sigma, estimate_robot, params,
                                                timings, stations=fit_stations)
+        robot_raised = False
+        if not estimate_robot:
+            low = _understated_robot(b_fit, replace(ref.estimate, w_T_m=None), sigma, rot, tra, estimate_sigma,
+                                     params, timings)
+            if low is not None:     # the stated robot noise is too small: the error bars use the data's
+                notes.append(low[0])
+                rot, tra = low[1]
+                robot_raised = True
+                ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, replace(ref.estimate, w_T_m=None), sigma, rot, tra,
+                                                       estimate_sigma, False, params, timings, stations=fit_stations)
         understated = None
         if estimate_sigma:
             het = _station_sigmas(b_fit, ref, fit_stations, sigma, rot, tra, estimate_robot, params, timings)
@@ -581,8 +591,8 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
         notes.append(f"the refinement stopped at its cap of {params.max_iterations} Levenberg-Marquardt iterations")
     if rejection is not None:
         notes.extend(_rejection_notes(rejection, b, poses_agree=unseen is not None))
-    cal = _assemble(b_fit, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra), estimate_robot,
-                    robot_fit)
+    cal = _assemble(b_fit, start, ref, cov, sigma, estimate_sigma, notes, timings, (rot, tra),
+                    estimate_robot or robot_raised, robot_fit)
     cal = _flag(cal, rejection) if rejection is not None else cal
     return _judge_board(cal, b_fit)
 
@@ -1012,6 +1022,21 @@ def _robust_rel(b: _Board, est: BoardEstimate) -> Array | None:
     return _shrunk_rel(scale2, dof, pooled2)
 
 
+def _gls_chi2(d: Array, A: Array, V: Array) -> tuple[float, int]:
+    """The generalised least-squares residual's chi-square of the pose errors ``d (n, 6)`` with
+    design ``A (6n, p)`` and per-station covariances ``V (n, 6, 6)``, and its degrees of freedom
+    ``6 n - rank``."""
+    n = len(d)
+    W = np.zeros((6 * n, 6 * n))
+    for i in range(n):
+        W[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(V[i])
+    y = d.ravel()
+    N = A.T @ W @ A
+    beta = np.linalg.lstsq(N, A.T @ W @ y, rcond=None)[0]
+    e = y - A @ beta
+    return float(e @ W @ e), 6 * n - int(np.linalg.matrix_rank(N))
+
+
 def _robot_unseen(b: _Board, est: BoardEstimate, sigma: float) -> str | None:
     """Where ``robot_sigma`` is not given: do the stations' poses, as their corners give them,
     disagree with the reported ones beyond the corners' own noise?  Under "no robot noise" the
@@ -1023,21 +1048,35 @@ def _robot_unseen(b: _Board, est: BoardEstimate, sigma: float) -> str | None:
     (the variance components estimate it).  A variance component left free where there is none
     comes out positive by chance and loosens every pose, which costs the hand-eye accuracy."""
     d, A, P = _pose_errors(b, est, sigma)
-    n = len(d)
-    W = np.zeros((6 * n, 6 * n))
-    for i in range(n):
-        W[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(P[i])
-    y = d.ravel()
-    N = A.T @ W @ A
-    beta = np.linalg.lstsq(N, A.T @ W @ y, rcond=None)[0]
-    e = y - A @ beta
-    chi2 = float(e @ W @ e)
-    dof = 6 * n - int(np.linalg.matrix_rank(N))
+    chi2, dof = _gls_chi2(d, A, P)
     if dof <= 0 or chi2_sf(chi2, dof) <= ROBOT_SEEN_ALPHA:
         return None
     return (f"robot_sigma not given: the stations' poses agree with their corners within the pixel noise "
             f"(chi-square {chi2:.1f} on {dof} degrees of freedom, p = {chi2_sf(chi2, dof):.2g}): no robot noise is "
             f"seen, the poses are taken as reported")
+
+
+def _understated_robot(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float, estimate_sigma: bool,
+                       params: Params, timings: dict[str, float]) -> tuple[str, tuple[float, float]] | None:
+    """Where ``robot_sigma`` is given: do the stations' poses, as their corners give them, disagree
+    with the reported ones beyond the corners' noise and the stated robot noise (the chi-square of
+    :func:`_robot_unseen` with ``P_i + diag(rot^2, tra^2)``, upper tail :data:`ROBOT_SEEN_ALPHA`)?
+    Then the robot's noise is estimated (variance components, beside the pixel sigma where that
+    is estimated) and, per block, the larger of it and the stated one is used for the error bars;
+    returns the note and those levels, or None where the stated noise stands."""
+    d, A, P = _pose_errors(b, est, sigma)
+    S = np.diag([rot ** 2] * 3 + [tra ** 2] * 3)
+    chi2, dof = _gls_chi2(d, A, P + S)
+    if dof <= 0 or chi2_sf(chi2, dof) > ROBOT_SEEN_ALPHA:
+        return None
+    _, _, r_est, t_est, _ = _vce_fit(b, est, sigma, rot, tra, estimate_sigma, True, params, timings)
+    if r_est <= rot and t_est <= tra:
+        return None
+    r_use, t_use = max(r_est, rot), max(t_est, tra)
+    return (f"robot_sigma {math.degrees(rot):.3g} deg / {tra * 1e3:.3g} mm is smaller than the stations' poses show "
+            f"(their chi-square against their corners {chi2:.1f} on {dof} degrees of freedom, p = "
+            f"{chi2_sf(chi2, dof):.2g}; variance components give {math.degrees(r_est):.3g} deg / {t_est * 1e3:.3g} mm): "
+            f"the error bars use {math.degrees(r_use):.3g} deg / {t_use * 1e3:.3g} mm per axis"), (r_use, t_use)
 
 
 def _understated_sigma(b: _Board, ref: BoardRefinement, rot: float, tra: float, estimate_robot: bool,

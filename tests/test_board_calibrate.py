@@ -183,6 +183,32 @@ def test_a_stated_pixel_sigma_too_small_is_not_believed():
     assert any("outside its range for pixel_sigma 1 px (too large)" in n for n in double.notes), double.notes
 
 
+def test_a_stated_robot_sigma_too_small_is_not_believed():
+    """Reported poses off by 0.1 deg / 0.5 mm per axis, robot_sigma stated at a third of that
+    (a datasheet's repeatability): the stations' poses show it, the robot's noise is estimated
+    and the error bars are about those of the true noise, and the notes say so; stated at the
+    truth, nothing is said.  (Before, the stated noise was used: NEES 9-24, mean 16, in these
+    four scenes, and the notes blamed the pixel sigma, 0.31 px against the true 0.3.)"""
+    sig = np.r_[[np.radians(0.1)] * 3, [0.5e-3] * 3]
+    nees, nees_low = [], []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        ds, truth = simulate_board(seed=seed, n_stations=16, sigma_px=0.3)
+        st = tuple(replace(s, base_T_flange=s.base_T_flange @ exp_se3(rng.normal(0, sig))) for s in ds.stations)
+        ds = replace(ds, stations=st)
+        right = calibrate(replace(ds, robot_sigma=RobotSigma(rotation_rad=sig[0], translation_m=sig[3])))
+        low = calibrate(replace(ds, robot_sigma=RobotSigma(rotation_rad=sig[0] / 3, translation_m=sig[3] / 3)))
+        assert not any("smaller than the stations' poses show" in n for n in right.notes), right.notes
+        assert any("robot_sigma 0.0333 deg / 0.167 mm is smaller than the stations' poses show" in n
+                   for n in low.notes), low.notes
+        rot, tra = low.robot_sigma_estimated
+        assert 0.6 < np.degrees(rot) / 0.1 < 1.5 and 0.6 < tra / 0.5e-3 < 1.5, (np.degrees(rot), tra)
+        for cal, out in ((right, nees), (low, nees_low)):
+            xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+            out.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
+    assert np.mean(nees_low) < 12.0 and np.mean(nees) < 12.0, (nees_low, nees)
+
+
 #: a smooth robot error correlated over more than the workspace (the UR5 capture's kind: 0.73 m,
 #: 65 deg): much of it is a mean offset over the capture, which a constant transform takes up
 _LONG = dict(white_rot=np.radians(0.01), white_tra=0.05e-3, smooth_rot=np.radians(0.3), smooth_tra=1.5e-3,
