@@ -9,10 +9,12 @@ independent part.  The error of station ``i``, in the flange tangent (right pert
 .. math::
     \operatorname{cov}(\delta_i, \delta_j) = k_{ij}\,\operatorname{diag}(s_r^2 I_3, s_t^2 I_3)
       + [i = j]\,\operatorname{diag}(w_r^2 I_3, w_t^2 I_3), \qquad
-    k_{ij} = \exp\!\Big(-\tfrac12\Big(\frac{|t_i - t_j|^2}{\ell_t^2} + \frac{\theta_{ij}^2}{\ell_r^2}\Big)\Big)
+    k_{ij} = \exp\!\Big(-\tfrac12\Big(\frac{|t_i - t_j|^2}{\ell_t^2}
+      + \frac{2 (1 - \cos\theta_{ij})}{\ell_r^2}\Big)\Big)
 
 (``t_i`` the flange position [m], ``theta_ij`` the angle between the two flange orientations
-[rad]).  With ``s_r = s_t = 0`` this is the independent per-axis noise of ``robot_sigma``.
+[rad]; ``2 (1 - cos theta) = |R_i - R_j|_F^2 / 2`` is ``theta^2`` for small angles and keeps
+the kernel a covariance: :func:`distances`).  With ``s_r = s_t = 0`` this is the independent per-axis noise of ``robot_sigma``.
 
 The six hyperparameters are estimated by restricted maximum likelihood (REML, Patterson and
 Thompson 1971, doi:10.1093/biomet/58.3.545) from the stations' pose errors as their corners
@@ -85,12 +87,18 @@ class RobotErrorModel:
 
 
 def distances(a_T: Array, b_T: Array) -> tuple[Array, Array]:
-    """(n, m) squared distances between flange poses: positions [m^2], orientations [rad^2]."""
+    """(n, m) squared distances between flange poses: positions [m^2], and orientations as
+    ``2 (1 - cos theta) = 3 - tr(Ra^T Rb)`` [rad^2] (half the squared Frobenius distance of the
+    rotation matrices: ``theta^2`` to within ``theta^4 / 12``).  Not ``theta^2`` itself: a
+    Gaussian of the angle is no covariance on SO(3) (its matrices over a capture's orientations
+    have negative eigenvalues at long correlation lengths: -7e-3 at 75 deg over the 27 stations
+    of one simulated capture, larger than its independent part, and the smooth model's Cholesky
+    failed), while a Gaussian of the chordal distance is one (a Gaussian kernel of the matrices'
+    entries)."""
     a_T, b_T = np.asarray(a_T, float), np.asarray(b_T, float)
     dt2 = np.sum((a_T[:, None, :3, 3] - b_T[None, :, :3, 3]) ** 2, axis=2)
-    # the angle between two rotations from the trace of Ra^T Rb: cos(theta) = (tr - 1) / 2
     tr = np.einsum("aji,bji->ab", a_T[:, :3, :3], b_T[:, :3, :3])
-    th2 = np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0)) ** 2
+    th2 = np.clip(3.0 - tr, 0.0, 4.0)
     return dt2, th2
 
 

@@ -279,8 +279,17 @@ def simulate_board(*, setup: Setup | str = Setup.EYE_IN_HAND, seed: int | None =
     delta = None
     if robot_error is not None:
         S = robot_error.covariance(base_T_flange)
-        lam, U = np.linalg.eigh(S)          # not Cholesky: a long correlation length makes S near singular
-        delta = (U @ (np.sqrt(np.maximum(lam, 0.0)) * rng.normal(size=len(S)))).reshape(n, 6)
+        # Cholesky, not an eigen-decomposition: the eigenvectors of near-equal eigenvalues (a long
+        # correlation length) differ with the BLAS's threads, and the scene with them; a jitter of
+        # 1e-12 of the largest variance where S is that near singular
+        jitter = 0.0
+        while True:
+            try:
+                L = np.linalg.cholesky(S + jitter * np.eye(len(S)))
+                break
+            except np.linalg.LinAlgError:
+                jitter = max(10 * jitter, 1e-12 * float(np.max(np.diag(S))))
+        delta = (L @ rng.normal(size=len(S))).reshape(n, 6)
         stations = [replace(st, base_T_flange=st.base_T_flange @ exp_se3(-delta[i])) for i, st in enumerate(stations)]
     ds = Dataset(setup=setup, image_size=(int(w), int(h)), stations=tuple(stations),
                  pixel_sigma=sigma if write_pixel_sigma else None, target=target)

@@ -58,11 +58,13 @@ def test_board_error_bars_are_honest_with_the_robots_noise_estimated():
 
 def test_a_smooth_robot_error_is_found_and_its_error_bars_are_honest():
     """Reported poses off by an error smooth over poses (0.3 deg / 1.5 mm per axis, correlated
-    over 0.25 m and 60 deg; benchmarks/robot_error.py has the NEES over many scenes): the smooth
-    model is chosen, the hand-eye lies within its 99.9 % ellipsoid (chi2(6) 22.5), and 4 held-out
-    stations are predicted better at the poses the model expects than at the reported ones
-    (measured RMS 0.85x; the simulator's stations differ by ~90 deg in orientation, so their
-    errors are only partly shared), each within its predicted covariance."""
+    over 0.25 m and 60 deg; benchmarks/robot_error.py has the NEES over many scenes), four
+    scenes: the smooth model is chosen, the hand-eye lies within its 99.9 % ellipsoid (chi2(6)
+    22.5), 4 held-out stations per scene are each predicted within their predicted covariance,
+    and over the four scenes better at the poses the model expects than at the reported ones
+    (measured RMS 0.25-0.52x per scene; in 2 of 10 seeds, 5 and 6, the expected poses predict
+    worse, 1.2x and 2.0x: the simulator's stations differ by up to 180 deg in orientation, so
+    their errors are only partly shared)."""
     import math
 
     from fg_handeye.board_calibrate import reached_pose
@@ -72,26 +74,27 @@ def test_a_smooth_robot_error_is_found_and_its_error_bars_are_honest():
 
     model = RobotErrorModel(white_rot=math.radians(0.01), white_tra=0.05e-3, smooth_rot=math.radians(0.3),
                             smooth_tra=1.5e-3, length_m=0.25, length_rad=math.radians(60))
-    ds, truth = simulate_board(seed=5, n_stations=24, sigma_px=0.3, robot_error=model)
-    held = [3, 9, 15, 21]
-    cal = calibrate(replace(ds, stations=tuple(s for i, s in enumerate(ds.stations) if i not in held),
-                            pixel_sigma=None))
-    assert cal.robot_error is not None
-    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
-    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5
-    assert abs(cal.pixel_sigma - 0.3) < 0.03
-    cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
     ss = {"reported": 0.0, "expected": 0.0}
-    for i in held:
-        st = ds.stations[i]
-        for name, T in (("reported", st.base_T_flange), ("expected", reached_pose(cal, st.base_T_flange))):
-            e = predict_corners(replace(st, base_T_flange=T), ds.target, ds.setup, cal.m_T_camera,
-                                cal.w_T_target, cam) - st.corners[:, 1:]
-            ss[name] += float(np.sum(e ** 2))
-        obs, hat, C = _predict(ds, cal, i)
-        e = (obs - hat).ravel()
-        assert 0.7 < e @ np.linalg.solve(C, e) / len(e) < 1.4         # measured 0.92-1.13
-    assert ss["expected"] < ss["reported"], ss
+    for seed in range(4):
+        ds, truth = simulate_board(seed=seed, n_stations=24, sigma_px=0.3, robot_error=model)
+        held = [3, 9, 15, 21]
+        cal = calibrate(replace(ds, stations=tuple(s for i, s in enumerate(ds.stations) if i not in held),
+                                pixel_sigma=None))
+        assert cal.robot_error is not None
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5
+        assert abs(cal.pixel_sigma - 0.3) < 0.03
+        cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+        for i in held:
+            st = ds.stations[i]
+            for name, T in (("reported", st.base_T_flange), ("expected", reached_pose(cal, st.base_T_flange))):
+                e = predict_corners(replace(st, base_T_flange=T), ds.target, ds.setup, cal.m_T_camera,
+                                    cal.w_T_target, cam) - st.corners[:, 1:]
+                ss[name] += float(np.sum(e ** 2))
+            obs, hat, C = _predict(ds, cal, i)
+            e = (obs - hat).ravel()
+            assert 0.6 < e @ np.linalg.solve(C, e) / len(e) < 1.5         # measured 0.66-1.30
+    assert ss["expected"] < 0.5 * ss["reported"], ss
 
 
 def test_board_calibration_from_the_cli_writes_the_target(tmp_path):

@@ -85,3 +85,23 @@ def test_the_hyperparameters_are_found_and_the_smooth_part_only_where_it_is():
     _, nll_w = fit(T, d, A, smooth=False)
     _, nll_s = fit(T, d, A, smooth=True)
     assert 2 * (nll_w - nll_s) < 18.47
+
+
+@pytest.mark.parametrize("length_deg", [30, 75, 180])
+def test_the_kernel_is_a_covariance_over_any_orientations(length_deg):
+    """Orientations spread over all of SO(3) (eye-in-hand views of a board from every side differ
+    by up to 180 deg), positions close together: the kernel matrix has no negative eigenvalue
+    at any correlation length.  A Gaussian of the angle itself had -7e-3 at 75 deg over one
+    capture's 27 stations, larger than its independent part: the smooth model's Cholesky failed
+    and the calibration fell back to independent noise (hand-eye NEES 640)."""
+    from fg_handeye.geometry import exp_so3 as exp
+    from fg_handeye.robot_error import kernel
+
+    rng = np.random.default_rng(1)
+    T = np.stack([make_T(exp(rng.normal(size=3) * 2.0), rng.uniform(-0.05, 0.05, 3)) for _ in range(60)])
+    k = kernel(T, T, 1.0, math.radians(length_deg))
+    assert np.linalg.eigvalsh(k)[0] > -1e-10
+    theta = np.arccos(np.clip((np.einsum("aji,bji->ab", T[:, :3, :3], T[:, :3, :3]) - 1) / 2, -1, 1))
+    geodesic = np.exp(-0.5 * (theta / math.radians(length_deg)) ** 2)
+    if length_deg >= 75:                          # what the angle itself gives: not a covariance
+        assert np.linalg.eigvalsh(geodesic)[0] < -1e-3
