@@ -14,15 +14,27 @@ row, on the same scenes (same seed, same geometry):
 - ``robot noise stated``: the reported poses off by independent noise (0.02-0.1 deg, 0.1-0.5 mm
   per axis), ``robot_sigma`` stated at the truth;
 - ``robot noise estimated``: the same captures, ``robot_sigma`` not given;
+- ``robot stated 0.5x``: the same robot noise, ``robot_sigma`` stated at half the truth (a
+  datasheet's repeatability taken for the pose error): the error bars must cover, or the notes say
+  the noise is misstated;
+- ``robot error smooth``: the reported poses off by a smooth error over poses plus a small
+  independent one (robot_error.py's distribution: 0.1-0.4 deg / 0.5-2 mm smooth, correlation
+  0.1-0.4 m and 30-90 deg), ``robot_sigma`` not given; the hand-eye's error is taken against the
+  truth, which the result's sandwich covariance must cover;
+- ``noise per image``: half the stations (at random) with 3x the pixel noise of the others,
+  ``pixel_sigma`` not given (one sigma per station, Bartlett's test);
 - ``camera prior``: a ``camera`` section with sigmas (fx fy 1 %, cx cy 5 px, k1 k2 0.02, p1 p2
   5e-4), its mean drawn from that prior around the truth (an honest prior);
 - ``camera known``: the true camera and lens held fixed (a ``camera_info``);
+- ``lens k3 prior``: a lens with k3 (drawn in [-0.1, 0.1] beside the usual k1 k2 p1 p2; a scene of
+  its own, the lens drawn first) and a ``camera`` prior as above that estimates k3 too (sigma
+  0.02): the plumb_bob-with-k3 path of the graph;
 - ``no robust``: ``--no-robust`` (plain least squares).
 
 Printed per row: scenes solved, mean NEES of the hand-eye (6 dof: 6 expected; the band is the
 99.7 % range of a mean of that many chi-square(6) draws), the share of scenes with NEES above the
 chi-square(6) 99.9 % point (0.1 % expected), RMS rotation / translation error, and whether a
-note or warning said the stated sigma disagrees with the residuals.
+note or warning said the stated sigma (pixel or robot) disagrees with the residuals.
 
     python benchmarks/board_options.py [--scenes 40] [--seed 0] [--rows NAME,...]
 """
@@ -49,10 +61,16 @@ from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
 from fg_handeye.geometry import pose_error  # noqa: E402
 from fg_handeye.robot_error import RobotErrorModel  # noqa: E402
-from fg_handeye.simulate_board import random_board_scene  # noqa: E402
+from fg_handeye.simulate_board import random_board_scene, random_lens  # noqa: E402
 
 ROWS = ("sigma stated", "sigma estimated", "sigma stated 0.5x", "sigma stated 2x", "robot noise stated",
-        "robot noise estimated", "camera prior", "camera known", "no robust")
+        "robot noise estimated", "robot stated 0.5x", "robot error smooth", "noise per image", "camera prior",
+        "camera known", "lens k3 prior", "no robust")
+#: ``noise per image``: the noisier half's sigma over the others'
+NOISY_FACTOR = 3.0
+#: ``lens k3 prior``: the range of the true k3 and its prior's std-dev
+K3_RANGE = 0.1
+K3_PRIOR_SIGMA = 0.02
 #: chi-square(6) 99.9 % point
 CHI2_6_999 = 22.458
 #: the camera prior's std-devs: fx fy skew cx cy [px as fractions / px], and the lens' k1 k2 p1 p2 k3
@@ -61,15 +79,32 @@ PRIOR_C_PX = 5.0
 PRIOR_LENS = np.array([0.02, 0.02, 5e-4, 5e-4, 0.0])
 
 
-def _prior(truth, rng: np.random.Generator, known: bool) -> CameraPrior:  # noqa: ANN001
+def _prior(truth, rng: np.random.Generator, known: bool, k3: bool = False) -> CameraPrior:  # noqa: ANN001
     K = truth.intrinsics.vector()
     lens = np.asarray(truth.distortion, float)
     if known:
         return CameraPrior(intrinsics=Intrinsics.from_vector(K), sigma=None, lens=make_lens("plumb_bob", lens))
     sig = np.array([PRIOR_F_FRACTION * K[0], PRIOR_F_FRACTION * K[1], 0.0, PRIOR_C_PX, PRIOR_C_PX])
     mean = K + sig * rng.normal(size=5)
-    lmean = lens + PRIOR_LENS * rng.normal(size=5)
-    return CameraPrior(intrinsics=Intrinsics.from_vector(mean), sigma=sig, lens=make_lens("plumb_bob", lmean, PRIOR_LENS))
+    lsig = PRIOR_LENS.copy()
+    if k3:
+        lsig[4] = K3_PRIOR_SIGMA
+    lmean = lens + lsig * rng.normal(size=5)
+    return CameraPrior(intrinsics=Intrinsics.from_vector(mean), sigma=sig, lens=make_lens("plumb_bob", lmean, lsig))
+
+
+def _noisier_half(ds, truth, rng: np.random.Generator):  # noqa: ANN001
+    """``ds`` with a random half of its stations' corners given extra noise, so that their sigma is
+    NOISY_FACTOR times the others'."""
+    sd = truth.pixel_sigma * np.sqrt(NOISY_FACTOR ** 2 - 1.0)
+    noisy = rng.permutation(len(ds.stations))[:len(ds.stations) // 2]
+    st = list(ds.stations)
+    for i in noisy:
+        c = np.array(st[i].corners, float)
+        if len(c):
+            c[:, 1:3] += rng.normal(scale=sd, size=(len(c), 2))
+        st[i] = replace(st[i], corners=c)
+    return replace(ds, stations=tuple(st), pixel_sigma=None)
 
 
 class _Notes(logging.Handler):
@@ -84,7 +119,7 @@ class _Notes(logging.Handler):
 def _said_sigma(cal, messages: list[str]) -> bool:  # noqa: ANN001
     text = " ".join(list(cal.notes) + messages).lower()
     return any(w in text for w in ("is smaller than the residuals show", "is larger than the residuals show",
-                                   "outside its range for pixel_sigma"))
+                                   "outside its range for pixel_sigma", "is smaller than the stations' poses show"))
 
 
 def run(n_scenes: int, seed: int, rows: tuple[str, ...]) -> int:
@@ -102,7 +137,17 @@ def run(n_scenes: int, seed: int, rows: tuple[str, ...]) -> int:
                 mrng = np.random.default_rng([seed, k, 2])
                 model = RobotErrorModel(white_rot=np.radians(mrng.uniform(0.02, 0.1)),
                                         white_tra=mrng.uniform(1e-4, 5e-4))
-            ds, truth = random_board_scene(rng, robot_error=model)
+                if row == "robot error smooth":
+                    model = RobotErrorModel(white_rot=np.radians(mrng.uniform(0.005, 0.02)),
+                                            white_tra=mrng.uniform(0.02, 0.1) * 1e-3,
+                                            smooth_rot=np.radians(mrng.uniform(0.1, 0.4)),
+                                            smooth_tra=mrng.uniform(0.5, 2.0) * 1e-3, length_m=mrng.uniform(0.1, 0.4),
+                                            length_rad=np.radians(mrng.uniform(30, 90)))
+            extra = {}
+            if row == "lens k3 prior":
+                lrng = np.random.default_rng([seed, k, 3])
+                extra["lens"] = np.r_[random_lens(lrng)[:4], lrng.uniform(-K3_RANGE, K3_RANGE)]
+            ds, truth = random_board_scene(rng, robot_error=model, **extra)
             prng = np.random.default_rng([seed, k, 1])
             robust = True
             if row == "sigma estimated":
@@ -113,6 +158,13 @@ def run(n_scenes: int, seed: int, rows: tuple[str, ...]) -> int:
                 ds = replace(ds, pixel_sigma=2.0 * truth.pixel_sigma)
             elif row == "robot noise stated":
                 ds = replace(ds, robot_sigma=RobotSigma(rotation_rad=model.white_rot, translation_m=model.white_tra))
+            elif row == "robot stated 0.5x":
+                ds = replace(ds, robot_sigma=RobotSigma(rotation_rad=0.5 * model.white_rot,
+                                                        translation_m=0.5 * model.white_tra))
+            elif row == "noise per image":
+                ds = _noisier_half(ds, truth, prng)
+            elif row == "lens k3 prior":
+                ds = replace(ds, camera=_prior(truth, prng, known=False, k3=True))
             elif row == "camera prior":
                 ds = replace(ds, camera=_prior(truth, prng, known=False))
             elif row == "camera known":
@@ -153,7 +205,7 @@ def run(n_scenes: int, seed: int, rows: tuple[str, ...]) -> int:
         honest = nees.mean() <= hi and over <= 0.05
         # an overstated sigma may give wide bars (NEES below the band): honest, if said
         verdict = "honest" if honest and nees.mean() >= lo else ("conservative" if honest else "OVERCONFIDENT")
-        if row == "sigma stated 0.5x" and not honest and said == n:
+        if row in ("sigma stated 0.5x", "robot stated 0.5x") and not honest and said == n:
             verdict = "overconfident, said in every scene"
         ok_all &= honest or said == n
         print(f"{row:<24} {n:>4}/{n_scenes:<3} {nees.mean():>9.2f} {lo:>5.2f}-{hi:<5.2f} {100 * over:>8.1f}% "
