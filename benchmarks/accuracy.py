@@ -12,6 +12,8 @@ what the robot did:
   its values drawn from that prior around the truth (as real priors are off), no pixel_sigma;
 - robot: robot_sigma 0.03 deg / 0.3 mm, the reached poses really that far off, pixel_sigma given;
 - robot_no_sigma: the same without pixel_sigma;
+- robot_small_sigma: the same robot noise, robot_sigma stated at half of it, pixel_sigma given
+  (a datasheet's repeatability taken for the pose error);
 - small_sigma / large_sigma: pixel_sigma stated 4x smaller / larger than the real noise;
 - wrong_hint: the first station of the file is a rotation hinted `translation`;
 - lens_fixed (with --lens): a random plumb_bob lens with k3 (k1 in [-0.4, 0.1], k2 in [-0.1,
@@ -57,8 +59,13 @@ from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma, save_dataset
 from fg_handeye.geometry import pose_error  # noqa: E402
 from fg_handeye.simulate import random_scene  # noqa: E402
 
-CASES = ("baseline", "camera_prior", "robot", "robot_no_sigma", "small_sigma", "large_sigma", "wrong_hint")
+CASES = ("baseline", "camera_prior", "robot", "robot_no_sigma", "small_sigma", "large_sigma", "wrong_hint",
+         "robot_small_sigma")
 LENS_CASES = ("lens_fixed", "lens_estimated", "lens_auto")
+#: each case's generator is default_rng([seed, its index here]): cases added later go last, so
+#: every other case keeps its scenes
+SEED_ORDER = ("baseline", "camera_prior", "robot", "robot_no_sigma", "small_sigma", "large_sigma", "wrong_hint",
+              *LENS_CASES, "robot_small_sigma")
 #: rotation stations put the point up to this fraction of the image size from the reference pixel
 LENS_VIEW_SPREAD = 0.9
 #: what lens_estimated asks for (--distortion)
@@ -85,8 +92,8 @@ def make_case(case: str, rng: np.random.Generator):
         # the bound of the model actually estimated: its free coefficients are read from the result
         return ds, truth, dict(lens=lens.coefficients, lens_free="estimated"), options
     kw = {}
-    if case in ("robot", "robot_no_sigma"):
-        kw = dict(robot_sigma=ROBOT, write_pixel_sigma=case == "robot")
+    if case in ("robot", "robot_no_sigma", "robot_small_sigma"):
+        kw = dict(robot_sigma=ROBOT, write_pixel_sigma=case != "robot_no_sigma")
     if case in ("camera_prior",):
         kw = dict(write_pixel_sigma=False)
     if case in ("small_sigma", "large_sigma"):
@@ -102,8 +109,11 @@ def make_case(case: str, rng: np.random.Generator):
         prior = Intrinsics.from_vector(K + rng.normal(0.0, sig))
         ds = replace(ds, camera=CameraPrior(intrinsics=prior, sigma=sig))
         bound_kw = dict(camera_sigma=sig)
-    elif case in ("robot", "robot_no_sigma"):
+    elif case in ("robot", "robot_no_sigma", "robot_small_sigma"):
         bound_kw = dict(robot_sigma=(ROBOT.rotation_rad, ROBOT.translation_m))
+        if case == "robot_small_sigma":
+            ds = replace(ds, robot_sigma=RobotSigma(rotation_rad=ROBOT.rotation_rad / 2,
+                                                    translation_m=ROBOT.translation_m / 2))
     elif case == "small_sigma":
         ds = replace(ds, pixel_sigma=truth.pixel_sigma / 4)
     elif case == "large_sigma":
@@ -119,7 +129,7 @@ def make_case(case: str, rng: np.random.Generator):
 
 
 def run_case(case: str, n_scenes: int, seed: int, tmp: Path) -> dict:
-    rng = np.random.default_rng([seed, (CASES + LENS_CASES).index(case)])
+    rng = np.random.default_rng([seed, SEED_ORDER.index(case)])
     rows, failures = [], []
     t0 = time.perf_counter()
     for k in range(n_scenes):
