@@ -234,6 +234,11 @@ def covariance_at(problem: Problem, est: Estimate) -> Array:
     return _point_covariance(graph, values, problem.camera_model)
 
 
+#: a joint covariance is not positive definite where its correlation matrix has an eigenvalue at
+#: or below this (about 1000 x the rounding of an eigenvalue of 1)
+CORRELATION_EIG_MIN = 1e-13
+
+
 def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int], dims: list[int],
                transform: Array | None = None) -> Array:
     """The joint marginal covariance of ``keys`` (of sizes ``dims``, stacked in that order),
@@ -259,10 +264,19 @@ def _marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: li
     if transform is not None:
         out = transform @ out @ transform.T
     out = 0.5 * (out + out.T)
-    if not np.all(np.isfinite(out)) or np.any(np.linalg.eigvalsh(out) <= 0):
+    if not positive_definite(out):
         raise DegenerateMotionError("the capture does not determine every unknown "
                                     "(the covariance is not positive definite)")
     return out
+
+
+def positive_definite(cov: Array) -> bool:
+    """A symmetric covariance is positive definite, judged on its correlations: a joint covariance
+    mixes variances from 1e-16 (skew held by a tight prior) to 10 px^2, and the rounding of its
+    raw eigenvalues (1e-15 of the largest) made a positive one -3e-18 (at 2 BLAS threads, not
+    at 1: a smooth robot error model dropped for it)."""
+    d = np.sqrt(np.diag(cov)) if np.all(np.isfinite(cov)) else np.zeros(len(cov))
+    return bool(np.all(d > 0) and np.linalg.eigvalsh(cov / np.outer(d, d))[0] > CORRELATION_EIG_MIN)
 
 
 def _point_covariance(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, model: CameraModel) -> Array:
