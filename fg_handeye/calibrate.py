@@ -345,6 +345,12 @@ def _least_squares(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, opti
         if verdict == "too_small":
             note = (f"pixel_sigma {ds.pixel_sigma:.3g} px is smaller than the residuals show ({fin.sigma:.3g} px; "
                     f"{how}): the error bars and the outlier test use {fin.sigma:.3g} px")
+            if ds.robot_sigma is not None:
+                # one point per station: a robot pose error is one pixel error per station, as pixel
+                # noise is, so the two are not told apart (accuracy.py's robot_small_sigma)
+                note += (f"; or robot_sigma ({math.degrees(ds.robot_sigma.rotation_rad):.3g} deg / "
+                         f"{ds.robot_sigma.translation_m * 1e3:.3g} mm) is understated: with one point per station "
+                         f"the two are not told apart, and the larger pixel sigma covers either")
             return replace(fin, note=note, estimated=True)
         note = (f"pixel_sigma {ds.pixel_sigma:.3g} px is larger than the residuals show ({fin.sigma:.3g} px; "
                 f"{how}): the error bars use the stated {ds.pixel_sigma:.3g} px (the larger)")

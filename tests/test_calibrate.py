@@ -171,6 +171,25 @@ def test_a_noisy_camera_prior_keeps_the_error_bars_honest():
     assert 3.5 < np.mean(nees_k) < 7.0, np.mean(nees_k)
 
 
+def test_a_stated_robot_sigma_too_small_is_named_beside_the_pixel_sigma():
+    """The reached poses off by 0.03 deg / 0.3 mm, robot_sigma stated at half and pixel_sigma at
+    the truth: with one point per station the excess is one pixel error per station, as pixel
+    noise is, so the note names both; without robot_sigma in the file it names the pixel sigma
+    alone."""
+    import math
+
+    from fg_handeye.simulate import random_scene
+
+    truth_robot = RobotSigma(rotation_rad=math.radians(0.03), translation_m=0.3e-3)
+    ds, _ = random_scene(np.random.default_rng(3), robot_sigma=truth_robot, write_pixel_sigma=True)
+    half = RobotSigma(rotation_rad=truth_robot.rotation_rad / 2, translation_m=truth_robot.translation_m / 2)
+    note = next(n for n in calibrate(replace(ds, robot_sigma=half)).notes if "residuals show" in n)
+    assert "or robot_sigma (0.015 deg / 0.15 mm) is understated" in note, note
+    ds0, _ = make_problem(31, n_trans=12, n_rot=12, sigma_px=0.8)
+    note0 = next(n for n in calibrate(replace(ds0, pixel_sigma=0.2)).notes if "residuals show" in n)
+    assert "robot_sigma" not in note0
+
+
 def test_a_stated_noise_4x_too_small_is_named_and_not_believed(capsys):
     ds, truth = make_problem(31, n_trans=12, n_rot=12, sigma_px=0.8)
     small = replace(ds, pixel_sigma=0.2)
