@@ -61,7 +61,7 @@ from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
 from fg_handeye.geometry import pose_error  # noqa: E402
 from fg_handeye.robot_error import RobotErrorModel  # noqa: E402
-from fg_handeye.simulate_board import random_board_scene, random_lens  # noqa: E402
+from fg_handeye.simulate_board import random_board_scene, random_lens, random_smooth_robot_error  # noqa: E402
 
 ROWS = ("sigma stated", "sigma estimated", "sigma stated 0.5x", "sigma stated 2x", "robot noise stated",
         "robot noise estimated", "robot stated 0.5x", "robot error smooth", "noise per image", "camera prior",
@@ -138,11 +138,7 @@ def run(n_scenes: int, seed: int, rows: tuple[str, ...]) -> int:
                 model = RobotErrorModel(white_rot=np.radians(mrng.uniform(0.02, 0.1)),
                                         white_tra=mrng.uniform(1e-4, 5e-4))
                 if row == "robot error smooth":
-                    model = RobotErrorModel(white_rot=np.radians(mrng.uniform(0.005, 0.02)),
-                                            white_tra=mrng.uniform(0.02, 0.1) * 1e-3,
-                                            smooth_rot=np.radians(mrng.uniform(0.1, 0.4)),
-                                            smooth_tra=mrng.uniform(0.5, 2.0) * 1e-3, length_m=mrng.uniform(0.1, 0.4),
-                                            length_rad=np.radians(mrng.uniform(30, 90)))
+                    model = random_smooth_robot_error(mrng)
             extra = {}
             if row == "lens k3 prior":
                 lrng = np.random.default_rng([seed, k, 3])

@@ -34,8 +34,7 @@ import numpy as np
 from fg_handeye import board_calibrate as bc
 from fg_handeye.calibrate import calibrate
 from fg_handeye.geometry import exp_se3, pose_error
-from fg_handeye.robot_error import RobotErrorModel
-from fg_handeye.simulate_board import simulate_board
+from fg_handeye.simulate_board import random_smooth_robot_error, simulate_board
 from fg_handeye.validate import validate
 
 
@@ -46,9 +45,7 @@ def scene(kind: str, k: int):  # noqa: ANN201
     rng = np.random.default_rng(1000 + k)
     sigma = float(rng.uniform(0.2, 0.5))
     if kind == "smooth":
-        model = RobotErrorModel(white_rot=math.radians(rng.uniform(0.005, 0.02)), white_tra=rng.uniform(0.02, 0.1) * 1e-3,
-                                smooth_rot=math.radians(rng.uniform(0.1, 0.4)), smooth_tra=rng.uniform(0.5, 2.0) * 1e-3,
-                                length_m=rng.uniform(0.1, 0.4), length_rad=math.radians(rng.uniform(30, 90)))
+        model = random_smooth_robot_error(rng)
         ds, truth = simulate_board(setup=SETUP, seed=k, n_stations=20, sigma_px=sigma, robot_error=model)
     else:
         ds, truth = simulate_board(setup=SETUP, seed=k, n_stations=20, sigma_px=sigma)

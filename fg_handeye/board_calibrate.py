@@ -490,14 +490,14 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                                                timings, stations=fit_stations)
         robot_raised = False
         if not estimate_robot:
-            low = _understated_robot(b_fit, replace(ref.estimate, w_T_m=None), sigma, rot, tra, estimate_sigma,
-                                     params, timings)
+            fitted_est = replace(ref.estimate, w_T_m=None)
+            low = _understated_robot(b_fit, fitted_est, sigma, rot, tra, estimate_sigma, params, timings)
             if low is not None:     # the stated robot noise is too small: the error bars use the data's
                 notes.append(low[0])
                 rot, tra = low[1]
                 robot_raised = True
-                ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, replace(ref.estimate, w_T_m=None), sigma, rot, tra,
-                                                       estimate_sigma, False, params, timings, stations=fit_stations)
+                ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, fitted_est, sigma, rot, tra, estimate_sigma, False,
+                                                       params, timings, stations=fit_stations)
         understated = None
         if estimate_sigma:
             het = _station_sigmas(b_fit, ref, fit_stations, sigma, rot, tra, estimate_robot, params, timings)

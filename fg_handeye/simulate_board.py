@@ -120,6 +120,15 @@ def random_lens(rng: np.random.Generator) -> Array:
                      rng.uniform(-LENS_P, LENS_P), 0.0])
 
 
+def random_smooth_robot_error(rng: np.random.Generator) -> RobotErrorModel:
+    """A robot error smooth over poses plus a small independent part, in the benchmarks' ranges
+    (the kind the UR5 capture shows): smooth 0.1-0.4 deg / 0.5-2 mm per axis, correlated over
+    0.1-0.4 m and 30-90 deg, independent 0.005-0.02 deg / 0.02-0.1 mm (drawn in that order)."""
+    return RobotErrorModel(white_rot=math.radians(rng.uniform(0.005, 0.02)), white_tra=rng.uniform(0.02, 0.1) * 1e-3,
+                           smooth_rot=math.radians(rng.uniform(0.1, 0.4)), smooth_tra=rng.uniform(0.5, 2.0) * 1e-3,
+                           length_m=rng.uniform(0.1, 0.4), length_rad=math.radians(rng.uniform(30, 90)))
+
+
 def random_board(rng: np.random.Generator, kind: str) -> Target:
     """A checkerboard (5-11 x 4-9 inner corners) or a ChArUco board (5-11 x 4-8), 15-45 mm squares."""
     square = float(rng.uniform(0.015, 0.045))
@@ -368,4 +377,5 @@ def write_board_simulation(out_dir: str | os.PathLike, ds: Dataset, truth: Board
 
 
 __all__ = ["BoardTruth", "simulate_board", "random_board_scene", "write_board_simulation",
-           "project_plumb_bob", "monotonic_radius", "random_lens", "random_board", "visible"]
+           "project_plumb_bob", "monotonic_radius", "random_lens", "random_board", "random_smooth_robot_error",
+           "visible"]

@@ -16,18 +16,15 @@ import sys
 import numpy as np
 
 SCRIPT = r"""
-import math, json, logging
+import json, logging
 import numpy as np
 logging.disable(logging.WARNING)
 from dataclasses import replace
 from fg_handeye.calibrate import calibrate
-from fg_handeye.robot_error import RobotErrorModel
-from fg_handeye.simulate_board import simulate_board
+from fg_handeye.simulate_board import random_smooth_robot_error, simulate_board
 rng = np.random.default_rng(1003)            # benchmarks/robot_error.py's smooth scene 3
 sigma = float(rng.uniform(0.2, 0.5))
-model = RobotErrorModel(white_rot=math.radians(rng.uniform(0.005, 0.02)), white_tra=rng.uniform(0.02, 0.1) * 1e-3,
-                        smooth_rot=math.radians(rng.uniform(0.1, 0.4)), smooth_tra=rng.uniform(0.5, 2.0) * 1e-3,
-                        length_m=rng.uniform(0.1, 0.4), length_rad=math.radians(rng.uniform(30, 90)))
+model = random_smooth_robot_error(rng)
 ds, truth = simulate_board(setup="eye_to_hand", seed=3, n_stations=20, sigma_px=sigma, robot_error=model)
 cal = calibrate(replace(ds, pixel_sigma=None))
 print(json.dumps({"smooth": cal.robot_error is not None, "m_T_camera": cal.m_T_camera.tolist(),
