@@ -31,3 +31,29 @@ def hand_eye_errors(m_T_camera, truth):
 @pytest.fixture(params=[Setup.EYE_IN_HAND, Setup.EYE_TO_HAND], ids=lambda s: s.value)
 def setup(request):
     return request.param
+
+
+#: floats written by two machines agree to this (relative; absolute near zero): numpy and OpenBLAS
+#: pick their SIMD kernels by processor and round the last digits differently, so a file is never
+#: compared byte for byte across machines; 1e-12 is far below any figure a file carries
+FLOAT_REL = 1e-12
+FLOAT_ABS = 1e-12
+
+
+def assert_same_document(want, got, where: str = "") -> None:
+    """Two parsed YAML/JSON documents: the same structure, every key, string, bool, null and
+    integer exactly, every float to FLOAT_REL (FLOAT_ABS near zero). Names the first path that differs."""
+    assert type(got) is type(want) or (isinstance(want, float) and isinstance(got, float)), \
+        f"{where or '/'}: {type(want).__name__} {want!r} became {type(got).__name__} {got!r}"
+    if isinstance(want, dict):
+        assert list(got) == list(want), f"{where or '/'}: keys {list(want)} became {list(got)}"
+        for k in want:
+            assert_same_document(want[k], got[k], f"{where}/{k}")
+    elif isinstance(want, list):
+        assert len(got) == len(want), f"{where}: {len(want)} items became {len(got)}"
+        for i, (a, b) in enumerate(zip(want, got)):
+            assert_same_document(a, b, f"{where}/{i}")
+    elif isinstance(want, float):
+        assert abs(got - want) <= max(FLOAT_REL * abs(want), FLOAT_ABS), f"{where}: {want!r} became {got!r}"
+    else:
+        assert got == want, f"{where}: {want!r} became {got!r}"

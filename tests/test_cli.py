@@ -13,8 +13,9 @@ from fg_handeye import cli
 from fg_handeye.dataset import load_dataset, save_dataset
 from fg_handeye.geometry import quat_xyzw_to_matrix
 from fg_handeye.result import load_result
+from fg_handeye.vision.marker import read_image
 
-from conftest import make_problem
+from conftest import assert_same_document, make_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE_ARGS = ["--seed", "1", "--translations", "10", "--rotations", "12", "--sigma", "0.5"]
@@ -26,17 +27,42 @@ def run(capsys, *argv):
     return code, out, err
 
 
-@pytest.mark.parametrize("name", ["eye_in_hand", "eye_to_hand", "eye_in_hand_images"])
-def test_bundled_samples_regenerate_exactly(tmp_path, capsys, name):
+def _simulate_sample(capsys, out, name):
     setup = name.replace("_images", "")
     extra = ["--sigma", "0", "--images", "--image-size", "640x480", "--image-format", "jpg"] if "images" in name else []
-    code, _, _ = run(capsys, "simulate", "-o", tmp_path, "--setup", setup, *SAMPLE_ARGS, *extra)
-    assert code == 0
-    want = sorted(p.relative_to(ROOT / "data" / name) for p in (ROOT / "data" / name).rglob("*") if p.is_file())
-    got = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
-    assert got == want
-    for f in want:
-        assert (tmp_path / f).read_bytes() == (ROOT / "data" / name / f).read_bytes(), f
+    code, _, err = run(capsys, "simulate", "-o", out, "--setup", setup, *SAMPLE_ARGS, *extra)
+    assert code == 0, err
+    return sorted(p.relative_to(out) for p in Path(out).rglob("*") if p.is_file())
+
+
+@pytest.mark.parametrize("name", ["eye_in_hand", "eye_to_hand", "eye_in_hand_images"])
+def test_bundled_samples_regenerate(tmp_path, capsys, name):
+    """On any processor: the same files, every key, string and integer exactly, every float to
+    1e-12 (the last digits depend on the processor's SIMD kernels), the images' pixels to 2 grey
+    levels at most with a mean under 1e-3 (one rounding flipped before JPEG moves one 8x8 block)."""
+    sample = ROOT / "data" / name
+    got = _simulate_sample(capsys, tmp_path, name)
+    assert got == sorted(p.relative_to(sample) for p in sample.rglob("*") if p.is_file())
+    for f in got:
+        if f.suffix == ".yaml":
+            assert_same_document(yaml.safe_load((sample / f).read_text()), yaml.safe_load((tmp_path / f).read_text()),
+                                 str(f))
+        else:
+            a = read_image(sample / f).astype(float)
+            b = read_image(tmp_path / f).astype(float)
+            assert a.shape == b.shape, f
+            d = np.abs(a - b)
+            assert d.max() <= 2 and d.mean() <= 1e-3, (f, d.max(), d.mean())
+
+
+def test_the_samples_are_the_same_bytes_twice_on_one_machine(tmp_path, capsys):
+    """Determinism: one machine, twice, byte for byte (images and floats included)."""
+    for name in ("eye_to_hand", "eye_in_hand_images"):
+        a, b = tmp_path / f"{name}_a", tmp_path / f"{name}_b"
+        files = _simulate_sample(capsys, a, name)
+        assert _simulate_sample(capsys, b, name) == files
+        for f in files:
+            assert (a / f).read_bytes() == (b / f).read_bytes(), f
 
 
 def test_calibrate_the_bundled_sample(tmp_path, capsys):
