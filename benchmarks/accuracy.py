@@ -1,7 +1,7 @@
 """Accuracy at the physical limit under every option: errors against an independent Cramer-Rao
 bound, NEES, false alarms, exits.
 
-Random simulated scenes (fg_handeye.simulate.random_scene: random intrinsics, image sizes from
+Random simulated scenes (fg_handeye.sim.point.random_scene: random intrinsics, image sizes from
 640x480 to 1920x1080, hand-eye poses, point distances 0.3-1.5 m, 6-30 translations, 4-30
 rotations, 0.2-1 px noise, both setups; a quarter shuffled without motion hints, a quarter in
 millimetres, half without pixel_sigma), no outliers. Each case changes what the file says or
@@ -53,11 +53,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import yardstick  # noqa: E402
 
 from fg_handeye import calibrate, load_dataset  # noqa: E402
-from fg_handeye.calibrate import Options  # noqa: E402
-from fg_handeye.simulate import random_lens  # noqa: E402
-from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma, save_dataset  # noqa: E402
-from fg_handeye.geometry import pose_error  # noqa: E402
-from fg_handeye.simulate import random_scene  # noqa: E402
+from fg_handeye.solve.pipeline import Options  # noqa: E402
+from fg_handeye.sim.point import random_lens  # noqa: E402
+from fg_handeye.io.dataset import CameraPrior, Intrinsics, RobotSigma, save_dataset  # noqa: E402
+from fg_handeye.core.geometry import pose_error  # noqa: E402
+from fg_handeye.sim.point import random_scene  # noqa: E402
 
 CASES = ("baseline", "camera_prior", "robot", "robot_no_sigma", "small_sigma", "large_sigma", "wrong_hint",
          "robot_small_sigma")

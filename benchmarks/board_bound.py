@@ -27,12 +27,12 @@ import numpy as np  # noqa: E402
 
 from pathlib import Path  # noqa: E402
 
-from fg_handeye import board_calibrate as bc  # noqa: E402
-from fg_handeye.dataset import RobotSigma  # noqa: E402
+from fg_handeye.solve import board_calibrate as bc  # noqa: E402
+from fg_handeye.io.dataset import RobotSigma  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
-from fg_handeye.geometry import pose_error  # noqa: E402
-from fg_handeye.simulate_board import random_board_scene  # noqa: E402
-from fg_handeye.target import MIN_CORNERS  # noqa: E402
+from fg_handeye.core.geometry import pose_error  # noqa: E402
+from fg_handeye.sim.board import random_board_scene  # noqa: E402
+from fg_handeye.core.target import MIN_CORNERS  # noqa: E402
 from fg_handeye.vision.opencv_handeye import opencv_methods  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -55,13 +55,13 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fg_handeye.board_calibrate import calibrate_board  # noqa: E402
-from fg_handeye.camera import make_lens  # noqa: E402
-from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma  # noqa: E402
+from fg_handeye.solve.board_calibrate import calibrate_board  # noqa: E402
+from fg_handeye.core.camera import make_lens  # noqa: E402
+from fg_handeye.io.dataset import CameraPrior, Intrinsics, RobotSigma  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
-from fg_handeye.geometry import pose_error  # noqa: E402
-from fg_handeye.robot_error import RobotErrorModel  # noqa: E402
-from fg_handeye.simulate_board import random_board_scene, random_lens, random_smooth_robot_error  # noqa: E402
+from fg_handeye.core.geometry import pose_error  # noqa: E402
+from fg_handeye.core.robot_error import RobotErrorModel  # noqa: E402
+from fg_handeye.sim.board import random_board_scene, random_lens, random_smooth_robot_error  # noqa: E402
 
 ROWS = ("sigma stated", "sigma estimated", "sigma stated 0.5x", "sigma stated 2x", "robot noise stated",
         "robot noise estimated", "robot stated 0.5x", "robot error smooth", "noise per image", "camera prior",

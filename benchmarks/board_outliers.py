@@ -1,6 +1,6 @@
 """Boards with outliers: is what disagrees flagged, is what agrees kept, and do the error bars hold?
 
-Scenes: fg_handeye.simulate_board.random_board_scene (the vs_opencv.py distribution: 8-30 free
+Scenes: fg_handeye.sim.board.random_board_scene (the vs_opencv.py distribution: 8-30 free
 stations, 0.2-1 px, both setups, checkerboard and ChArUco), the pixel sigma not given, and:
 
 - ``clean``: as simulated (no robot noise): every flagged corner or station is a false alarm;
@@ -27,10 +27,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # small dense systems: thre
 
 import numpy as np  # noqa: E402
 
-from fg_handeye.board_calibrate import calibrate_board  # noqa: E402
+from fg_handeye.solve.board_calibrate import calibrate_board  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
-from fg_handeye.geometry import exp_se3, pose_error  # noqa: E402
-from fg_handeye.simulate_board import move_corners, random_board_scene  # noqa: E402
+from fg_handeye.core.geometry import exp_se3, pose_error  # noqa: E402
+from fg_handeye.sim.board import move_corners, random_board_scene  # noqa: E402
 
 
 def spoil(ds, rng: np.random.Generator, kind: str):  # noqa: ANN001, ANN201

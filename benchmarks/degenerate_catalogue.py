@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from fg_handeye import cli
-from fg_handeye.dataset import save_dataset
-from fg_handeye.simulate import simulate
+from fg_handeye.io.dataset import save_dataset
+from fg_handeye.sim.point import simulate
 
 BASE = dict(setup="eye_in_hand", seed=11, n_translations=10, n_rotations=10, sigma_px=0.5, distance_m=0.6)
 

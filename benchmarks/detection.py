@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fg_handeye.dataset import Marker
+from fg_handeye.io.dataset import Marker
 from fg_handeye.vision.marker import detect_images, detect_marker, read_image
 from fg_handeye.vision.render_marker import dot_image_centre, random_camera_T_marker, render_marker
 

@@ -1,6 +1,6 @@
 """End to end from images: rendered captures -> detection -> calibration, against ground truth.
 
-Random scenes (fg_handeye.simulate.random_scene, no pixel noise: the noise is the detector's on
+Random scenes (fg_handeye.sim.point.random_scene, no pixel noise: the noise is the detector's on
 rendered images with blur, noise and uneven lighting), each station's image rendered (ArUco,
 or dots with --marker dot), written as a dataset that gives images, and calibrated from the
 file with `calibrate` as a user would. Prints the detection error against the renderer's truth,
@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from fg_handeye import calibrate, load_dataset
-from fg_handeye.calibrate import Options, detect_dataset
-from fg_handeye.dataset import Marker
-from fg_handeye.geometry import pose_error
-from fg_handeye.simulate import ImageOptions, random_scene, write_simulation
+from fg_handeye.solve.pipeline import Options, detect_dataset
+from fg_handeye.io.dataset import Marker
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.sim.point import ImageOptions, random_scene, write_simulation
 
 
 def main() -> int:

@@ -18,13 +18,13 @@ from dataclasses import replace
 import numpy as np
 
 from fg_handeye import calibrate
-from fg_handeye.calibrate import Options
-from fg_handeye.dataset import CameraPrior
-from fg_handeye.simulate import random_lens
-from fg_handeye.closed_form import closed_form
-from fg_handeye.dataset import Setup, moving_frame
-from fg_handeye.geometry import pose_error
-from fg_handeye.simulate import random_intrinsics, simulate
+from fg_handeye.solve.pipeline import Options
+from fg_handeye.io.dataset import CameraPrior
+from fg_handeye.sim.point import random_lens
+from fg_handeye.solve.closed_form import closed_form
+from fg_handeye.io.dataset import Setup, moving_frame
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.sim.point import random_intrinsics, simulate
 
 
 def main() -> int:

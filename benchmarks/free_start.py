@@ -1,7 +1,7 @@
 """One fixed point in free motions with a known camera (issue 10): does the start converge, and
 are the refined errors at the bound and within the reported covariance?
 
-Random simulated free-motion scenes (fg_handeye.simulate with ``motion="free"``: every station
+Random simulated free-motion scenes (fg_handeye.sim.point with ``motion="free"``: every station
 views the point from its own direction, 10-40 deg from the reference's, with its own roll,
 distance and pixel; no pure translations, so the seed's closed form cannot start them): random
 intrinsics, image sizes 640x480 to 1920x1080, hand-eye poses, point distances 0.3-1.5 m, 8-30
@@ -56,12 +56,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import yardstick  # noqa: E402
 
 from fg_handeye import calibrate, load_dataset  # noqa: E402
-from fg_handeye.closed_form import classify_motions  # noqa: E402
-from fg_handeye.dataset import RobotSigma, moving_frame, save_dataset  # noqa: E402
+from fg_handeye.solve.closed_form import classify_motions  # noqa: E402
+from fg_handeye.io.dataset import RobotSigma, moving_frame, save_dataset  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
-from fg_handeye.free_start import free_motion_start  # noqa: E402
-from fg_handeye.geometry import pose_error  # noqa: E402
-from fg_handeye.simulate import IMAGE_SIZES, random_lens, simulate  # noqa: E402
+from fg_handeye.solve.free_start import free_motion_start  # noqa: E402
+from fg_handeye.core.geometry import pose_error  # noqa: E402
+from fg_handeye.sim.point import IMAGE_SIZES, random_lens, simulate  # noqa: E402
 
 CASES = ("fixed", "prior", "lens_fixed", "outliers", "robot")
 #: the robot case's pose noise, per axis (as benchmarks/accuracy.py's)

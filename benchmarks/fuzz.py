@@ -27,10 +27,10 @@ sys.path.insert(0, str(ROOT / "tests"))
 from fuzzing import dump, mutate_document, mutate_text  # noqa: E402
 
 from fg_handeye import cli  # noqa: E402
-from fg_handeye.dataset import load_dataset  # noqa: E402
+from fg_handeye.io.dataset import load_dataset  # noqa: E402
 from fg_handeye.errors import InvalidInputError  # noqa: E402
-from fg_handeye.files import read_document  # noqa: E402
-from fg_handeye.result import load_result  # noqa: E402
+from fg_handeye.io.files import read_document  # noqa: E402
+from fg_handeye.io.result import load_result  # noqa: E402
 
 
 def main() -> int:

@@ -37,8 +37,8 @@ N_VIEWS = 25
 def _child(bag: str, out: str, trace: bool) -> None:
     import tracemalloc
 
-    from fg_handeye.dataset import Marker
-    from fg_handeye.rosbag_import import ImportOptions, import_bag
+    from fg_handeye.io.dataset import Marker
+    from fg_handeye.ros.bag import ImportOptions, import_bag
 
     if trace:
         tracemalloc.start()
@@ -53,7 +53,7 @@ def _child(bag: str, out: str, trace: bool) -> None:
 
 def _write(path: Path, kind: str, n_images: int, views: list) -> float:
     from bags import BagSpec, camera_info_of, write_bag
-    from fg_handeye.simulate import simulate
+    from fg_handeye.sim.point import simulate
 
     n = -(-(n_images + 8) // PER_STATION)  # 20 n - 8 images: at least n_images
     ds, truth = simulate(seed=1, n_translations=n // 2, n_rotations=n - 1 - n // 2, sigma_px=0.0, image_size=SIZE)
@@ -79,7 +79,7 @@ def main() -> int:
         return 0
 
     from fg_handeye.vision.marker import read_image
-    from fg_handeye.simulate import ImageOptions, render_images, simulate
+    from fg_handeye.sim.point import ImageOptions, render_images, simulate
 
     with tempfile.TemporaryDirectory(prefix="fg_bench_bag_") as tmp:
         tmp = Path(tmp)

@@ -25,11 +25,11 @@ import time
 import cv2
 import numpy as np
 
-from fg_handeye.camera import MODELS, make_lens, project
-from fg_handeye.dataset import Marker
+from fg_handeye.core.camera import MODELS, make_lens, project
+from fg_handeye.io.dataset import Marker
 from fg_handeye.vision.marker import detect_marker
 from fg_handeye.vision.render_marker import make_lens_map, random_camera_T_marker, render_marker, undistort_image
-from fg_handeye.simulate import random_lens
+from fg_handeye.sim.point import random_lens
 
 
 def _points(rng, lens, n):

@@ -1,6 +1,6 @@
 """Outliers: accuracy and flagging with 0 %, 5 % and 15 % gross outliers (15-60 px off).
 
-Random scenes as in accuracy.py (fg_handeye.simulate.random_scene), a fraction of the stations'
+Random scenes as in accuracy.py (fg_handeye.sim.point.random_scene), a fraction of the stations'
 pixels replaced by a gross error of 15-60 px in a random direction. For each fraction it prints
 the RMS error / Cramer-Rao bound (the bound computed on the true inliers only, at the true
 values) for the hand-eye rotation and translation, the share of planted outliers flagged, the
@@ -19,10 +19,10 @@ import time
 import numpy as np
 
 from fg_handeye import calibrate
-from fg_handeye.calibrate import moving_frame
-from fg_handeye.geometry import pose_error
-from fg_handeye.graph import Estimate, Problem, covariance_at
-from fg_handeye.simulate import random_scene
+from fg_handeye.solve.pipeline import moving_frame
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.solve.graph import Estimate, Problem, covariance_at
+from fg_handeye.sim.point import random_scene
 
 
 def run_fraction(frac: float, n_scenes: int, seed: int) -> dict:

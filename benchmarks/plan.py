@@ -49,12 +49,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fg_handeye import plan as P  # noqa: E402
-from fg_handeye.calibrate import calibrate  # noqa: E402
-from fg_handeye.camera import make_lens  # noqa: E402
-from fg_handeye.closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS  # noqa: E402
-from fg_handeye.dataset import moving_frame  # noqa: E402
+from fg_handeye.solve.pipeline import calibrate  # noqa: E402
+from fg_handeye.core.camera import make_lens  # noqa: E402
+from fg_handeye.solve.closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS  # noqa: E402
+from fg_handeye.io.dataset import moving_frame  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
-from fg_handeye.geometry import pose_error  # noqa: E402
+from fg_handeye.core.geometry import pose_error  # noqa: E402
 from fg_handeye.plan import view as V  # noqa: E402
 
 #: the lens of the lens scenes (issue 12's check): strong barrel distortion, held fixed

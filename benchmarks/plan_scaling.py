@@ -38,7 +38,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fg_handeye import plan as P  # noqa: E402
-from fg_handeye.closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS  # noqa: E402
+from fg_handeye.solve.closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS  # noqa: E402
 from fg_handeye.plan import design as D  # noqa: E402
 
 NS = (20, 40, 80)

@@ -1,7 +1,7 @@
 """OpenCV's seven hand-eye methods on the real UR5 capture (20 stations, eye-in-hand, 11 x 9 corners).
 
 The capture (../shared/datasets/ur5_checkerboard_chjohnkim, see its SOURCE.txt) is converted
-with fg_handeye.folder_import (poses "x, y, z, qx, qy, qz, qw" in metres = base_T_flange) and its
+with fg_handeye.io.folder_import (poses "x, y, z, qx, qy, qz, qw" in metres = base_T_flange) and its
 corners found by fg_handeye.vision.board (order made consistent across stations), into a
 temporary folder: nothing is copied into the repository.
 
@@ -44,11 +44,11 @@ from typing import Callable
 
 import numpy as np
 
-from fg_handeye.board_calibrate import reached_pose
-from fg_handeye.dataset import Dataset
-from fg_handeye.folder_import import import_folder
-from fg_handeye.geometry import make_T, pose_error, quat_xyzw_to_matrix
-from fg_handeye.target import Checkerboard
+from fg_handeye.solve.board_calibrate import reached_pose
+from fg_handeye.io.dataset import Dataset
+from fg_handeye.io.folder_import import import_folder
+from fg_handeye.core.geometry import make_T, pose_error, quat_xyzw_to_matrix
+from fg_handeye.core.target import Checkerboard
 from fg_handeye.vision.board import detect_dataset_boards
 from fg_handeye.vision.opencv_handeye import (CameraModel, mean_pose, opencv_methods, pose_spread, predict_corners,
                                               target_in_world)
@@ -82,7 +82,7 @@ def solve_fg(ds: Dataset, idx: list[int], camera_prior=None) -> dict[str, Result
     """fg_handeye: the board in the factor graph (lens k1 k2 p1 p2 and the robot's noise estimated)."""
     from dataclasses import replace
 
-    from fg_handeye.calibrate import calibrate
+    from fg_handeye.solve.pipeline import calibrate
     from fg_handeye.vision.opencv_handeye import opencv_inputs
 
     sub = _subset(ds, idx)
@@ -99,8 +99,8 @@ def solve_fg(ds: Dataset, idx: list[int], camera_prior=None) -> dict[str, Result
 def matlab_prior():  # noqa: ANN201
     """The author's MATLAB camera (SOURCE.txt; 1-based principal point made OpenCV's) as a prior with
     sigma: 5 px on the focal lengths and the principal point, 0.01 on k1, k2, 1e-3 on p1, p2."""
-    from fg_handeye.camera import make_lens
-    from fg_handeye.dataset import CameraPrior, Intrinsics
+    from fg_handeye.core.camera import make_lens
+    from fg_handeye.io.dataset import CameraPrior, Intrinsics
 
     intr = Intrinsics(fx=1748.594, fy=1749.605, skew=0.0, cx=712.051 - 1, cy=494.770 - 1)
     lens = make_lens("plumb_bob", [-0.28182, 0.19421, 0.0, 0.0, 0.0], [0.01, 0.01, 1e-3, 1e-3, 0.0])
@@ -110,7 +110,7 @@ def matlab_prior():  # noqa: ANN201
 SOLVERS: list[Callable[[Dataset, list[int]], dict[str, Result]]] = [solve_fg, solve_opencv]
 
 #: OpenCV methods whose leave-one-out is also measured with the robot error model of
-#: fg_handeye/robot_error.py fitted, after the fact, to their own pose residuals: how much of
+#: fg_handeye/core/robot_error.py fitted, after the fact, to their own pose residuals: how much of
 #: fg_handeye's prediction is the error model, how much the joint estimate
 KRIGED = ("DANIILIDIS", "PARK")
 
@@ -121,8 +121,8 @@ def kriged_pose(ds: Dataset, rest: list[int], i: int, m_T_camera: np.ndarray, w_
     pose residuals the stations ``rest`` leave with a method's hand-eye and board: station j's
     flange pose as its own board pose says, ``w_T_target w_T_target_rest[j]^-1 base_T_flange[j]``
     (eye-in-hand), off the reported one."""
-    from fg_handeye import robot_error
-    from fg_handeye.geometry import adjoint, exp_se3, inv_T, log_se3
+    from fg_handeye.core import robot_error
+    from fg_handeye.core.geometry import adjoint, exp_se3, inv_T, log_se3
 
     F = np.stack([ds.stations[j].base_T_flange for j in rest])
     G = w_T_target @ inv_T(w_T_target_rest) @ F
@@ -289,7 +289,7 @@ def run(data: Path) -> int:
         print(f"fg_handeye's estimate under the error model (GLS, kept with it in memory, not reported): in sample at "
               f"the reported poses {_rms(reproj):.3f} px; vs author {np.degrees(np.linalg.norm(xi[:3])):.3f} deg, "
               f"{1e3 * np.linalg.norm(fit.m_T_camera[:3, 3] - AUTHOR[:3, 3]):.2f} mm")
-    from fg_handeye.validate import validate
+    from fg_handeye.solve.validate import validate
 
     v = validate(ds)
     print(f"fg-handeye validate (leave-one-out): consistency {v.consistency:.3f} (3-sigma range "

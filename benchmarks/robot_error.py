@@ -1,4 +1,4 @@
-"""The robot's error smooth over poses (fg_handeye/robot_error.py): honest in simulation?
+"""The robot's error smooth over poses (fg_handeye/core/robot_error.py): honest in simulation?
 
 Simulated eye-in-hand checkerboard captures (simulate_board, 20 free-motion stations, pixel
 noise 0.2-0.5 px, not stated in the file, nor the robot's noise), the reported poses off the
@@ -31,11 +31,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from fg_handeye import board_calibrate as bc
-from fg_handeye.calibrate import calibrate
-from fg_handeye.geometry import exp_se3, pose_error
-from fg_handeye.simulate_board import random_smooth_robot_error, simulate_board
-from fg_handeye.validate import validate
+from fg_handeye.solve import board_calibrate as bc
+from fg_handeye.solve.pipeline import calibrate
+from fg_handeye.core.geometry import exp_se3, pose_error
+from fg_handeye.sim.board import random_smooth_robot_error, simulate_board
+from fg_handeye.solve.validate import validate
 
 
 SETUP = "eye_in_hand"

@@ -15,7 +15,7 @@ squares, alternated):
 - ``base iso``: independent, a rotation / translation error in the base frame (a rotation at the
   base moves the flange by ``|t| x angle``);
 - ``camera iso``: independent, in the camera frame (a rotation about the camera centre);
-- ``smooth``: fg_handeye/robot_error.py, a Gaussian process over flange poses plus an
+- ``smooth``: fg_handeye/core/robot_error.py, a Gaussian process over flange poses plus an
   independent part.
 
 Per model: the restricted negative log-likelihood (lower is better; the number of
@@ -39,10 +39,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fg_handeye import robot_error
-from fg_handeye.folder_import import import_folder
-from fg_handeye.geometry import adjoint, exp_se3, inv_T, log_se3, make_T, pose_error, quat_xyzw_to_matrix
-from fg_handeye.target import Checkerboard
+from fg_handeye.core import robot_error
+from fg_handeye.io.folder_import import import_folder
+from fg_handeye.core.geometry import adjoint, exp_se3, inv_T, log_se3, make_T, pose_error, quat_xyzw_to_matrix
+from fg_handeye.core.target import Checkerboard
 from fg_handeye.vision.board import detect_dataset_boards
 from fg_handeye.vision.opencv_handeye import calibrate_camera, opencv_methods, predict_corners, solve_pnp
 

@@ -20,10 +20,10 @@ import time
 from pathlib import Path
 
 from fg_handeye import calibrate, load_dataset
-from fg_handeye.calibrate import Options
-from fg_handeye.camera import make_lens
-from fg_handeye.dataset import save_dataset
-from fg_handeye.simulate import simulate
+from fg_handeye.solve.pipeline import Options
+from fg_handeye.core.camera import make_lens
+from fg_handeye.io.dataset import save_dataset
+from fg_handeye.sim.point import simulate
 
 
 def main() -> int:

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fg_handeye.dataset import Marker
+from fg_handeye.io.dataset import Marker
 from fg_handeye.vision.marker import detect_images
 from fg_handeye.vision.render_marker import random_camera_T_marker, render_marker, write_image
-from fg_handeye.simulate import random_intrinsics
+from fg_handeye.sim.point import random_intrinsics
 
 
 def main() -> int:

@@ -1,6 +1,6 @@
 """What users run today on board captures: OpenCV's seven hand-eye methods, on simulated scenes.
 
-Scenes: fg_handeye.simulate_board.random_board_scene (random image size 640x480-1920x1080, random
+Scenes: fg_handeye.sim.board.random_board_scene (random image size 640x480-1920x1080, random
 intrinsics without skew and a plumb_bob lens with k1 in [-0.4, 0.1], k2 in [-0.1, 0.25], |p| <=
 1e-3; 8-30 free-motion stations; 0.2-1 px noise; either setup; a checkerboard, or a ChArUco board
 seen in partial views). Each scene is written to a file and read back, as a user would.
@@ -60,10 +60,10 @@ import numpy as np  # noqa: E402
 
 from dataclasses import replace
 
-from fg_handeye.dataset import Dataset, load_dataset, save_dataset
-from fg_handeye.geometry import pose_error
-from fg_handeye.simulate_board import random_board_scene, write_board_simulation
-from fg_handeye.target import MIN_CORNERS
+from fg_handeye.io.dataset import Dataset, load_dataset, save_dataset
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.sim.board import random_board_scene, write_board_simulation
+from fg_handeye.core.target import MIN_CORNERS
 from fg_handeye.vision.board import detect_dataset_boards, symmetry_pose
 from fg_handeye.vision.opencv_handeye import opencv_methods
 
@@ -86,7 +86,7 @@ LAST: dict[str, object] = {}
 
 def solve_fg(ds: Dataset) -> dict[str, tuple[Array, Array]]:
     """fg_handeye: the board in the factor graph, lens and robot noise estimated (the defaults)."""
-    from fg_handeye.calibrate import calibrate
+    from fg_handeye.solve.pipeline import calibrate
 
     cal = calibrate(ds)
     LAST["fg_handeye"] = cal
@@ -96,8 +96,8 @@ def solve_fg(ds: Dataset) -> dict[str, tuple[Array, Array]]:
 def solve_fg_exact(ds: Dataset) -> dict[str, tuple[Array, Array]]:
     """``--fg-poses-exact``: fg_handeye told the poses are exact (``robot_sigma`` 1e-9, as they are
     in these scenes) instead of estimating the robot's noise: a diagnostic of what that costs."""
-    from fg_handeye.calibrate import calibrate
-    from fg_handeye.dataset import RobotSigma
+    from fg_handeye.solve.pipeline import calibrate
+    from fg_handeye.io.dataset import RobotSigma
 
     cal = calibrate(replace(ds, robot_sigma=RobotSigma(rotation_rad=1e-9, translation_m=1e-9)))
     LAST["fg_exact"] = cal

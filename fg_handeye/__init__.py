@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import logging
 
-from .calibrate import Options, calibrate
-from .closed_form import ClosedForm, closed_form
-from .dataset import Dataset, Intrinsics, Setup, Station, load_dataset, save_dataset
+from .solve.pipeline import Options, calibrate
+from .solve.closed_form import ClosedForm, closed_form
+from .io.dataset import Dataset, Intrinsics, Setup, Station, load_dataset, save_dataset
 from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
-from .result import Calibration, load_result
-from .simulate import Truth, simulate
+from .io.result import Calibration, load_result
+from .sim.point import Truth, simulate
 
 __version__ = "0.1.0"
 

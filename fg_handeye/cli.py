@@ -34,8 +34,8 @@ def _check_output(path: str | None) -> None:
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
-    from .calibrate import Options, calibrate
-    from .dataset import load_dataset
+    from .solve.pipeline import Options, calibrate
+    from .io.dataset import load_dataset
 
     path = Path(args.dataset) if args.dataset else sample_path()
     if not args.dataset:
@@ -45,7 +45,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     _check_output(args.report)
     ds = load_dataset(path)
     if args.camera_info:
-        from .dataset import with_camera_info
+        from .io.dataset import with_camera_info
 
         ds = with_camera_info(ds, args.camera_info)
     if args.translation_tol_deg is not None and not args.translation_tol_deg > 0:
@@ -63,13 +63,13 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if args.output:
         print(f"result written to {args.output}")
     if args.rerun or args.spawn or args.connect:
-        from .viz import record
+        from .inspect.rerun import record
 
         record(ds, cal, save=args.rerun, spawn=args.spawn, connect=args.connect)
         if args.rerun:
             print(f"recording written to {args.rerun}")
     if args.report:
-        from .report import write_report
+        from .inspect.report import write_report
 
         print(f"report written to {write_report(cal, args.report, ds)}")
     return 0
@@ -83,8 +83,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     import os
     from dataclasses import replace
 
-    from .calibrate import detect_dataset
-    from .dataset import load_dataset, save_dataset
+    from .solve.pipeline import detect_dataset
+    from .io.dataset import load_dataset, save_dataset
 
     _check_output(args.output)
     ds = load_dataset(args.dataset)
@@ -107,9 +107,9 @@ def _cmd_detect(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from .calibrate import Options
-    from .dataset import load_dataset
-    from .validate import validate
+    from .solve.pipeline import Options
+    from .io.dataset import load_dataset
+    from .solve.validate import validate
 
     if args.folds is not None and args.folds < 2:
         raise InvalidInputError(f"--folds: expected at least 2, got {args.folds}")
@@ -123,9 +123,9 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .dataset import load_dataset
-    from .report import write_report
-    from .result import load_result
+    from .io.dataset import load_dataset
+    from .inspect.report import write_report
+    from .io.result import load_result
 
     _check_output(args.output)
     cal = load_result(args.result)
@@ -135,7 +135,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from .simulate import simulate, write_simulation
+    from .sim.point import simulate, write_simulation
 
     try:
         w, h = (int(v) for v in args.image_size.lower().split("x"))
@@ -161,8 +161,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     name = "dataset.json" if args.json else "dataset.yaml"
     images = None
     if args.images:
-        from .dataset import Marker
-        from .simulate import ImageOptions
+        from .io.dataset import Marker
+        from .sim.point import ImageOptions
 
         marker = (Marker(type="aruco", dictionary="DICT_4X4_50", id=0) if args.marker == "aruco"
                   else Marker(type="dot", polarity="dark"))
@@ -175,7 +175,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 def _distortion_arg(text: str | None):
     """``--distortion MODEL:c1,c2,...`` (e.g. ``plumb_bob:-0.28,0.19,0,0,0``) as a Lens."""
-    from .camera import make_lens
+    from .core.camera import make_lens
 
     if text is None:
         return None
@@ -191,8 +191,8 @@ def _distortion_arg(text: str | None):
 
 
 def _cmd_import_bag(args: argparse.Namespace) -> int:
-    from .dataset import Marker, Setup
-    from .rosbag_import import ImportOptions, import_bag
+    from .io.dataset import Marker, Setup
+    from .ros.bag import ImportOptions, import_bag
 
     marker = None
     if args.marker == "aruco":
@@ -225,9 +225,9 @@ def _cmd_import_bag(args: argparse.Namespace) -> int:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
-    from .export import export
-    from .files import write_text_atomic
-    from .result import load_result
+    from .io.export import export
+    from .io.files import write_text_atomic
+    from .io.result import load_result
 
     _check_output(args.output)
     out = export(load_result(args.result), args.fmt, parent_frame=args.parent_frame, child_frame=args.child_frame)
@@ -252,8 +252,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         _check_output(out)
     request = load_request(args.request) if args.request is not None else None
     if args.add is not None:
-        from .dataset import load_dataset
-        from .result import load_result
+        from .io.dataset import load_dataset
+        from .io.result import load_result
 
         p = plan_additions(load_dataset(args.source), load_result(args.result), args.add, request=request,
                            seed=args.seed, criterion=args.criterion)
@@ -274,7 +274,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 
 def _cmd_predict(args: argparse.Namespace) -> int:
-    from .files import write_document
+    from .io.files import write_document
     from .plan import predict_file
 
     _check_output(args.output)
@@ -318,7 +318,7 @@ def _save_with_images(ds, source: Path, output: str) -> None:
     import os
     from dataclasses import replace
 
-    from .dataset import save_dataset
+    from .io.dataset import save_dataset
 
     src, dst = source.resolve().parent, Path(output).resolve().parent
     stations = tuple(replace(s, image=os.path.relpath(src / s.image, dst)) if s.image else s for s in ds.stations)
@@ -344,7 +344,7 @@ def _detect_board(args: argparse.Namespace, ds) -> int:
 
 
 def _board_target(args: argparse.Namespace, where: str):
-    from .target import parse_target
+    from .core.target import parse_target
 
     section = {"type": args.target, "cols": args.cols, "rows": args.rows, "square": args.square}
     if args.target == "charuco":
@@ -353,7 +353,7 @@ def _board_target(args: argparse.Namespace, where: str):
 
 
 def _cmd_import_folder(args: argparse.Namespace) -> int:
-    from .folder_import import import_folder
+    from .io.folder_import import import_folder
 
     _check_output(args.output)
     target = _board_target(args, "import-folder")
@@ -377,9 +377,9 @@ def _cmd_import_folder(args: argparse.Namespace) -> int:
 
 
 def _cmd_opencv(args: argparse.Namespace) -> int:
-    from . import files
-    from .dataset import load_dataset
-    from .geometry import matrix_to_quat_xyzw
+    from .io import files
+    from .io.dataset import load_dataset
+    from .core.geometry import matrix_to_quat_xyzw
     from .vision.opencv_handeye import opencv_methods, pose_spread, target_in_world
 
     _check_output(args.output)
@@ -420,7 +420,7 @@ def _cmd_opencv(args: argparse.Namespace) -> int:
 
 
 def _cmd_simulate_board(args: argparse.Namespace) -> int:
-    from .simulate_board import simulate_board, write_board_simulation
+    from .sim.board import simulate_board, write_board_simulation
 
     if args.stations is not None and args.stations < 3:
         raise InvalidInputError("--stations: expected at least 3")

@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from fg_handeye.geometry import exp_se3, exp_so3, inv_T, log_se3, make_T, matrix_to_quat_xyzw
+from fg_handeye.core.geometry import exp_se3, exp_so3, inv_T, log_se3, make_T, matrix_to_quat_xyzw
 
 BASE_T_LINK1 = make_T(exp_so3([0.0, 0.0, 0.4]), [0.05, -0.02, 0.3])
 

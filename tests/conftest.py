@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fg_handeye.dataset import Setup
-from fg_handeye.geometry import pose_error
-from fg_handeye.simulate import simulate
+from fg_handeye.io.dataset import Setup
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.sim.point import simulate
 
 
 def make_problem(seed: int, n_trans: int = 8, n_rot: int = 8, sigma_px: float = 0.0,

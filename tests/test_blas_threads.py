@@ -20,8 +20,8 @@ import json, logging
 import numpy as np
 logging.disable(logging.WARNING)
 from dataclasses import replace
-from fg_handeye.calibrate import calibrate
-from fg_handeye.simulate_board import random_smooth_robot_error, simulate_board
+from fg_handeye.solve.pipeline import calibrate
+from fg_handeye.sim.board import random_smooth_robot_error, simulate_board
 rng = np.random.default_rng(1003)            # benchmarks/robot_error.py's smooth scene 3
 sigma = float(rng.uniform(0.2, 0.5))
 model = random_smooth_robot_error(rng)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from fg_handeye import cli
-from fg_handeye.dataset import Setup, load_dataset
+from fg_handeye.io.dataset import Setup, load_dataset
 from fg_handeye.errors import DegenerateMotionError
-from fg_handeye.geometry import pose_error
-from fg_handeye.simulate_board import simulate_board, write_board_simulation
-from fg_handeye.target import Checkerboard
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.sim.board import simulate_board, write_board_simulation
+from fg_handeye.core.target import Checkerboard
 from fg_handeye.vision.board import consistent_order, detect_board, detect_boards, detect_dataset_boards
 from fg_handeye.vision.opencv_handeye import opencv_methods
 from fg_handeye.vision.render_board import render_board

@@ -10,13 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fg_handeye import board_calibrate as bc, cli
-from fg_handeye.calibrate import calibrate
-from fg_handeye.dataset import RobotSigma, load_dataset, save_dataset
+from fg_handeye.solve import board_calibrate as bc
+from fg_handeye import cli
+from fg_handeye.solve.pipeline import calibrate
+from fg_handeye.io.dataset import RobotSigma, load_dataset, save_dataset
 from fg_handeye.errors import DegenerateMotionError
-from fg_handeye.geometry import exp_se3, pose_error
-from fg_handeye.result import load_result
-from fg_handeye.simulate_board import simulate_board
+from fg_handeye.core.geometry import exp_se3, pose_error
+from fg_handeye.io.result import load_result
+from fg_handeye.sim.board import simulate_board
 
 ROOT = Path(__file__).resolve().parents[1]
 UR5 = ROOT / ".." / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
@@ -67,9 +68,9 @@ def test_a_smooth_robot_error_is_found_and_its_error_bars_are_honest():
     their errors are only partly shared)."""
     import math
 
-    from fg_handeye.board_calibrate import reached_pose
-    from fg_handeye.robot_error import RobotErrorModel
-    from fg_handeye.validate import _predict
+    from fg_handeye.solve.board_calibrate import reached_pose
+    from fg_handeye.core.robot_error import RobotErrorModel
+    from fg_handeye.solve.validate import _predict
     from fg_handeye.vision.opencv_handeye import CameraModel, predict_corners
 
     model = RobotErrorModel(white_rot=math.radians(0.01), white_tra=0.05e-3, smooth_rot=math.radians(0.3),
@@ -153,10 +154,10 @@ def test_the_custom_board_factor_agrees_with_the_native_one():
     """The per-corner custom factor (any lens) and GTSAM's C++ path (Cal3DS2 corners tied to the
     board by ReferenceFrameFactor) give the same bound at the truth: measured 1e-4 relative, the
     native path's 1 um rigidity."""
-    from fg_handeye import board_calibrate as bc
-    from fg_handeye import graph
-    from fg_handeye.camera import MODELS, make_lens
-    from fg_handeye.projection import CameraModel
+    from fg_handeye.solve import board_calibrate as bc
+    from fg_handeye.solve import graph
+    from fg_handeye.core.camera import MODELS, make_lens
+    from fg_handeye.core.projection import CameraModel
 
     ds, truth = simulate_board(seed=1, n_stations=10, sigma_px=0.5)
     b = bc._board(ds)
@@ -234,7 +235,7 @@ def test_the_reported_hand_eye_predicts_at_the_bare_poses_better_than_the_gls_on
     (measured 5.15 / 9.05 / 5.12 px against 5.27 / 9.62 / 5.72 px).  (At 4 held-out stations it
     is a wash in simulation, 2 of 4 scenes better; on the UR5 capture's leave-one-out 5.8 px
     against 10.9: benchmarks/real_ur5.py.)"""
-    from fg_handeye.robot_error import RobotErrorModel
+    from fg_handeye.core.robot_error import RobotErrorModel
     from fg_handeye.vision.opencv_handeye import CameraModel
 
     held = [3, 9, 15, 21]
@@ -256,9 +257,9 @@ def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses
     Jacobians) on the corners: the hand-eye, the board and each station's pose as unknowns, the
     pose held to the reported one by the robot error model's per-station covariance (its
     correlation between stations dropped), the camera at the calibration's.  They agree to 1 % of the hand-eye's 1 sigma."""
-    from fg_handeye.camera import project
-    from fg_handeye.geometry import inv_T
-    from fg_handeye.robot_error import RobotErrorModel
+    from fg_handeye.core.camera import project
+    from fg_handeye.core.geometry import inv_T
+    from fg_handeye.core.robot_error import RobotErrorModel
 
     ds, _ = simulate_board(seed=5, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
     cal = calibrate(replace(ds, pixel_sigma=None))
@@ -304,7 +305,7 @@ def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses
 def test_the_two_stage_covariance_is_the_graphs_where_the_pose_priors_are_the_truth():
     """The sandwich of board_calibrate._two_stage_covariance, with the working pose priors the true
     ones and the camera held at the joint answer, is the graph's own joint covariance."""
-    from fg_handeye import board_calibrate as bc
+    from fg_handeye.solve import board_calibrate as bc
 
     ds, _ = simulate_board(seed=2, n_stations=10, sigma_px=0.3)
     b = bc._board(ds)
@@ -330,8 +331,8 @@ def test_reached_pose_with_the_reported_hand_eye_is_the_joint_estimates_predicti
     constant transform the calibration reports; reached_pose turns its prediction into a pose to
     use with the reported hand-eye and board: the corners land where the joint estimate puts
     them at the kriged pose (to 1e-8 px)."""
-    from fg_handeye.board_calibrate import reached_pose
-    from fg_handeye.robot_error import RobotErrorModel
+    from fg_handeye.solve.board_calibrate import reached_pose
+    from fg_handeye.core.robot_error import RobotErrorModel
     from fg_handeye.vision.opencv_handeye import CameraModel, predict_corners
 
     ds, _ = simulate_board(setup=setup, seed=seed, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))

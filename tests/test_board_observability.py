@@ -8,11 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fg_handeye import cli, files
-from fg_handeye.dataset import dataset_to_document, save_dataset
-from fg_handeye.geometry import exp_so3, make_T
-from fg_handeye.simulate_board import simulate_board
-from fg_handeye.target import Checkerboard
+from fg_handeye import cli
+from fg_handeye.io import files
+from fg_handeye.io.dataset import dataset_to_document, save_dataset
+from fg_handeye.core.geometry import exp_so3, make_T
+from fg_handeye.sim.board import simulate_board
+from fg_handeye.core.target import Checkerboard
 
 
 def _single_axis(n=12, jitter_deg=0.0, setup="eye_in_hand"):
@@ -59,10 +60,10 @@ def test_a_singular_graph_names_what_is_missing(monkeypatch):
     """Past the check on the poses (here switched off) and a start (here the truth), the graph of
     rotations about one axis is singular: the message names the hand-eye translation and what to
     add, not GTSAM's 'Indeterminate linear system'."""
-    from fg_handeye import board_calibrate as bc
-    from fg_handeye.camera import make_lens
+    from fg_handeye.solve import board_calibrate as bc
+    from fg_handeye.core.camera import make_lens
     from fg_handeye.errors import DegenerateMotionError
-    from fg_handeye.graph import BoardEstimate
+    from fg_handeye.solve.graph import BoardEstimate
 
     ds, truth = _single_axis()
     monkeypatch.setattr(bc, "_check_board_motions", lambda b: None)

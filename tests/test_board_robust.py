@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from fg_handeye import cli
-from fg_handeye.calibrate import calibrate
-from fg_handeye.dataset import save_dataset
-from fg_handeye.geometry import exp_se3, pose_error
-from fg_handeye.result import load_result
-from fg_handeye.simulate_board import move_corners, simulate_board
+from fg_handeye.solve.pipeline import calibrate
+from fg_handeye.io.dataset import save_dataset
+from fg_handeye.core.geometry import exp_se3, pose_error
+from fg_handeye.io.result import load_result
+from fg_handeye.sim.board import move_corners, simulate_board
 
 #: chi-square with 6 dof, 99.9 %: a capture's hand-eye NEES beyond it is a failure of the error bars
 CHI2_6_999 = 22.46
@@ -96,8 +96,8 @@ def test_exact_poses_under_tiny_pixel_noise_pass_the_pose_test(seed):
     4 (seed 4, all 4 rejected) of 16 good stations failed the test, and 4-12 in every seed 0-7.)"""
     import math
 
-    from fg_handeye import board_calibrate as bc
-    from fg_handeye.graph import Params
+    from fg_handeye.solve import board_calibrate as bc
+    from fg_handeye.solve.graph import Params
 
     ds, _ = simulate_board(seed=seed, setup="eye_to_hand", sigma_px=0.02, write_pixel_sigma=False, n_stations=16)
     b = bc._board(ds)
@@ -116,8 +116,8 @@ def test_an_outlier_corner_does_not_pass_for_a_noisy_image(seed):
     40 dirty scenes of board_outliers.py, design 1e-4 per corner, against 3 without outliers.)"""
     import math
 
-    from fg_handeye import board_calibrate as bc
-    from fg_handeye.graph import Params, refine_board
+    from fg_handeye.solve import board_calibrate as bc
+    from fg_handeye.solve.graph import Params, refine_board
 
     ds, _ = simulate_board(seed=seed, sigma_px=0.3, n_stations=12, write_pixel_sigma=False)
     st = list(ds.stations)
@@ -134,7 +134,7 @@ def test_a_few_four_corner_views_do_not_spoil_the_start(seed):
     stations cv2.calibrateCamera's closed-form start lands at a focal length a tenth of the truth
     or less (rms 9-51 px), and the graph, started there, called the capture singular. The start's
     camera now comes from the stations with 8 or more corners: the calibration holds its bounds."""
-    from fg_handeye.target import board_stations
+    from fg_handeye.core.target import board_stations
     from fg_handeye.vision import opencv_handeye as ocv
 
     ds, truth = simulate_board(seed=seed, board="charuco", n_stations=12, sigma_px=0.2)

@@ -14,10 +14,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import board_yardstick as by  # noqa: E402
 
-from fg_handeye import graph
-from fg_handeye.board_calibrate import bound_at
-from fg_handeye.simulate_board import simulate_board
-from fg_handeye.target import Checkerboard
+from fg_handeye.solve import graph
+from fg_handeye.solve.board_calibrate import bound_at
+from fg_handeye.sim.board import simulate_board
+from fg_handeye.core.target import Checkerboard
 
 #: bound_at's layout [hand-eye 6, fx fy skew cx cy k1 k2 p1 p2, board 6] inside the yardstick's 22
 _GRAPH_IN_YARDSTICK = np.r_[0:15, 16:22]

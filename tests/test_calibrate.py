@@ -5,11 +5,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fg_handeye.calibrate import calibrate
-from fg_handeye.dataset import CameraPrior, Intrinsics, RobotSigma, Setup, moving_frame
-from fg_handeye.graph import Estimate, Problem, covariance_at
+from fg_handeye.solve.pipeline import calibrate
+from fg_handeye.io.dataset import CameraPrior, Intrinsics, RobotSigma, Setup, moving_frame
+from fg_handeye.solve.graph import Estimate, Problem, covariance_at
 from fg_handeye.errors import DegenerateMotionError
-from fg_handeye.geometry import exp_se3, inv_T, pose_error
+from fg_handeye.core.geometry import exp_se3, inv_T, pose_error
 
 from conftest import hand_eye_errors, make_problem
 
@@ -53,7 +53,7 @@ def test_refinement_beats_the_closed_form():
     for seed in range(10):
         ds, truth = make_problem(200 + seed, n_trans=10, n_rot=10, sigma_px=1.0)
         cal = calibrate(ds)
-        from fg_handeye.result import InitialEstimate  # noqa: F401
+        from fg_handeye.io.result import InitialEstimate  # noqa: F401
         r0, _ = hand_eye_errors(cal.initial.m_T_camera, truth)
         r1, _ = hand_eye_errors(cal.m_T_camera, truth)
         gains.append(r0 > r1)
@@ -178,7 +178,7 @@ def test_a_stated_robot_sigma_too_small_is_named_beside_the_pixel_sigma():
     alone."""
     import math
 
-    from fg_handeye.simulate import random_scene
+    from fg_handeye.sim.point import random_scene
 
     truth_robot = RobotSigma(rotation_rad=math.radians(0.03), translation_m=0.3e-3)
     ds, _ = random_scene(np.random.default_rng(3), robot_sigma=truth_robot, write_pixel_sigma=True)
@@ -206,8 +206,8 @@ def test_a_stated_noise_4x_too_small_is_named_and_not_believed(capsys):
 
 
 def test_an_iteration_cap_is_reported():
-    from fg_handeye.calibrate import Options
-    from fg_handeye.graph import Params
+    from fg_handeye.solve.pipeline import Options
+    from fg_handeye.solve.graph import Params
 
     ds, _ = make_problem(32, n_trans=12, n_rot=12, sigma_px=0.5)
     cal = calibrate(ds, Options(lm=Params(max_iterations=1), robust=False))
@@ -235,7 +235,7 @@ def test_a_wrong_first_hint_never_decides():
 def test_translations_recognised_within_the_robots_noise():
     """Reported poses of a pure translation never share one orientation exactly: with robot_sigma
     0.03 deg the translation stations jitter by about 0.07 deg, above the 0.05 deg default."""
-    from fg_handeye.calibrate import Options
+    from fg_handeye.solve.pipeline import Options
     from fg_handeye.errors import HandEyeError
 
     rs = RobotSigma(rotation_rad=np.radians(0.03), translation_m=0.3e-3)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fg_handeye.camera import (INTRINSICS_NAMES, MODELS, Equidistant, Intrinsics, Lens, PlumbBob,
+from fg_handeye.core.camera import (INTRINSICS_NAMES, MODELS, Equidistant, Intrinsics, Lens, PlumbBob,
                                RationalPolynomial, make_lens, project, project_jacobians,
                                undistort_pixels)
 

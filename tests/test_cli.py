@@ -10,9 +10,9 @@ import pytest
 import yaml
 
 from fg_handeye import cli
-from fg_handeye.dataset import load_dataset, save_dataset
-from fg_handeye.geometry import quat_xyzw_to_matrix
-from fg_handeye.result import load_result
+from fg_handeye.io.dataset import load_dataset, save_dataset
+from fg_handeye.core.geometry import quat_xyzw_to_matrix
+from fg_handeye.io.result import load_result
 from fg_handeye.vision.marker import read_image
 
 from conftest import assert_same_document, make_problem
@@ -157,7 +157,7 @@ def _make_planar(doc):
 
 def _one_axis(doc):
     # every rotation station turned into a rotation about the reference's z axis
-    from fg_handeye.geometry import exp_so3, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+    from fg_handeye.core.geometry import exp_so3, matrix_to_quat_xyzw, quat_xyzw_to_matrix
     R0 = quat_xyzw_to_matrix(doc["stations"][0]["base_T_flange"]["quaternion_xyzw"])
     for k, st in enumerate(doc["stations"][9:]):
         R = R0 @ exp_so3([0, 0, np.radians(10 + 3 * k)])

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from fg_handeye.calibrate import moving_frame
-from fg_handeye.closed_form import MIN_TRANSLATIONS, classify_motions, closed_form
+from fg_handeye.solve.pipeline import moving_frame
+from fg_handeye.solve.closed_form import MIN_TRANSLATIONS, classify_motions, closed_form
 from fg_handeye.errors import DegenerateMotionError
-from fg_handeye.geometry import exp_so3, inv_T, make_T
-from fg_handeye.simulate import simulate
+from fg_handeye.core.geometry import exp_so3, inv_T, make_T
+from fg_handeye.sim.point import simulate
 
 import sys
 from pathlib import Path
@@ -13,7 +13,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import yardstick  # noqa: E402
 
-from fg_handeye.geometry import pose_error  # noqa: E402
+from fg_handeye.core.geometry import pose_error  # noqa: E402
 
 from conftest import hand_eye_errors, make_problem  # noqa: E402
 

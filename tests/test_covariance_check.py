@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fg_handeye.graph import positive_definite
+from fg_handeye.solve.graph import positive_definite
 
 
 def _mixed(rng: np.random.Generator, n: int = 40) -> np.ndarray:

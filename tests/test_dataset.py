@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from fg_handeye.dataset import Setup, load_dataset, save_dataset
+from fg_handeye.io.dataset import Setup, load_dataset, save_dataset
 from fg_handeye.errors import InvalidInputError
 
 from conftest import make_problem

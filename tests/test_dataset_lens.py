@@ -9,9 +9,9 @@ import pytest
 import yaml
 
 from fg_handeye import cli
-from fg_handeye.camera import Intrinsics, make_lens
-from fg_handeye.camera_info import read_camera_info, write_camera_info
-from fg_handeye.dataset import CameraPrior, load_dataset, save_dataset
+from fg_handeye.core.camera import Intrinsics, make_lens
+from fg_handeye.io.camera_info import read_camera_info, write_camera_info
+from fg_handeye.io.dataset import CameraPrior, load_dataset, save_dataset
 from fg_handeye.errors import InvalidInputError
 
 from conftest import make_problem
@@ -262,7 +262,7 @@ def test_bad_lens_input_is_one_line_naming_the_field(tmp_path, case, capsys):
 
 
 def test_with_camera_info_is_the_command_line_variant(tmp_path):
-    from fg_handeye.dataset import with_camera_info
+    from fg_handeye.io.dataset import with_camera_info
 
     ds, _ = make_problem(1)
     (tmp_path / "ci.yaml").write_text(OST_ROS2)

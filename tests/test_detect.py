@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fg_handeye.dataset import Marker
+from fg_handeye.io.dataset import Marker
 from fg_handeye.vision.marker import Detection, detect_images, detect_marker, read_image
 from fg_handeye.errors import InvalidInputError
 from fg_handeye.vision.render_marker import BACKGROUND, dot_image_centre, random_camera_T_marker, render_marker
@@ -263,7 +263,7 @@ def test_detect_images_survives_a_script_without_main_guard(files, tmp_path):
     script = tmp_path / "unguarded.py"
     script.write_text(
         "import logging\n"
-        "from fg_handeye.dataset import Marker\n"
+        "from fg_handeye.io.dataset import Marker\n"
         "from fg_handeye.vision.marker import detect_images\n"
         "logging.basicConfig()\n"
         f"out = detect_images([{str(d / 'grey.png')!r}] * 4 + [{str(d / 'empty.png')!r}],\n"

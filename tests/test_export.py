@@ -15,12 +15,12 @@ import yaml
 
 from conftest import make_problem
 from fg_handeye import cli
-from fg_handeye.calibrate import calibrate
-from fg_handeye.dataset import Setup
+from fg_handeye.solve.pipeline import calibrate
+from fg_handeye.io.dataset import Setup
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.export import FORMATS, export, urdf_rpy
-from fg_handeye.geometry import exp_so3, make_T, quat_xyzw_to_matrix
-from fg_handeye.simulate import random_rotation
+from fg_handeye.io.export import FORMATS, export, urdf_rpy
+from fg_handeye.core.geometry import exp_so3, make_T, quat_xyzw_to_matrix
+from fg_handeye.sim.point import random_rotation
 
 
 def _T(t, quat_xyzw) -> np.ndarray:

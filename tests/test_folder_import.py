@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from fg_handeye import cli
-from fg_handeye.dataset import load_dataset
+from fg_handeye.io.dataset import load_dataset
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.folder_import import image_size, import_folder, natural_key, read_pose
-from fg_handeye.geometry import exp_so3, make_T, matrix_to_quat_xyzw
-from fg_handeye.target import Checkerboard
+from fg_handeye.io.folder_import import image_size, import_folder, natural_key, read_pose
+from fg_handeye.core.geometry import exp_so3, make_T, matrix_to_quat_xyzw
+from fg_handeye.core.target import Checkerboard
 
 ROOT = Path(__file__).resolve().parents[1]
 UR5 = ROOT / ".." / "shared" / "datasets" / "ur5_checkerboard_chjohnkim"
@@ -143,8 +143,8 @@ def test_real_ur5_capture_converts_and_detects(tmp_path, capsys):
     ds = load_dataset(out)
     assert [s.id for s in ds.stations] == [str(i) for i in range(20)]
     assert all(len(s.corners) == 99 for s in ds.stations) and ds.image_size == (1440, 1080)
-    from fg_handeye.geometry import pose_error
-    from fg_handeye.geometry import quat_xyzw_to_matrix
+    from fg_handeye.core.geometry import pose_error
+    from fg_handeye.core.geometry import quat_xyzw_to_matrix
     from fg_handeye.vision.opencv_handeye import opencv_methods, pose_spread, target_in_world
 
     run = opencv_methods(ds)

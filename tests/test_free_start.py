@@ -10,15 +10,15 @@ import pytest
 import yaml
 
 from fg_handeye import calibrate, cli
-from fg_handeye.calibrate import Options
-from fg_handeye.camera import undistort_pixels
-from fg_handeye.closed_form import classify_motions
-from fg_handeye.dataset import CameraPrior, Setup, load_dataset, moving_frame, save_dataset
+from fg_handeye.solve.pipeline import Options
+from fg_handeye.core.camera import undistort_pixels
+from fg_handeye.solve.closed_form import classify_motions
+from fg_handeye.io.dataset import CameraPrior, Setup, load_dataset, moving_frame, save_dataset
 from fg_handeye.errors import DegenerateMotionError
-from fg_handeye.free_start import (bearing_rays, free_motion_start, linear_point_translation, so3_samples)
-from fg_handeye.geometry import exp_so3, inv_T, pose_error
-from fg_handeye.result import load_result
-from fg_handeye.simulate import random_lens, simulate
+from fg_handeye.solve.free_start import bearing_rays, free_motion_start, linear_point_translation, so3_samples
+from fg_handeye.core.geometry import exp_so3, inv_T, pose_error
+from fg_handeye.io.result import load_result
+from fg_handeye.sim.point import random_lens, simulate
 
 #: chi-square quantiles: 6 dof at 1 - 1e-4 (one scene), and the 3-sigma band of the mean of 6 dof
 #: over 16 scenes (std sqrt(12 / 16) = 0.87)
@@ -270,7 +270,7 @@ def test_a_free_dataset_round_trips_through_the_file(tmp_path):
 def test_a_camera_info_file_is_a_known_camera(tmp_path, capsys, where):
     """The camera and lens from a ROS camera_info YAML (held fixed), named in the dataset or on the
     command line: the free-motion start runs and the refined hand-eye covers the truth."""
-    from fg_handeye.camera_info import write_camera_info
+    from fg_handeye.io.camera_info import write_camera_info
 
     ds, truth = free_scene(12, Setup.EYE_TO_HAND, n=14, lens=True, camera="none")
     assert ds.camera is None

@@ -10,10 +10,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fg_handeye import cli
-from fg_handeye.dataset import load_dataset
+from fg_handeye.io.dataset import load_dataset
 from fg_handeye.errors import HandEyeError, InvalidInputError
-from fg_handeye.files import read_document
-from fg_handeye.result import load_result
+from fg_handeye.io.files import read_document
+from fg_handeye.io.result import load_result
 
 from fuzzing import dump, mutate_document, mutate_text
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from fg_handeye import geometry as g
-from fg_handeye.simulate import random_rotation
+from fg_handeye.core import geometry as g
+from fg_handeye.sim.point import random_rotation
 
 
 @pytest.mark.parametrize("seed", range(20))

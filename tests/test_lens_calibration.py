@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 
 from fg_handeye import cli
-from fg_handeye.calibrate import Options, calibrate
-from fg_handeye.camera import make_lens
-from fg_handeye.camera_info import write_camera_info
-from fg_handeye.dataset import save_dataset
+from fg_handeye.solve.pipeline import Options, calibrate
+from fg_handeye.core.camera import make_lens
+from fg_handeye.io.camera_info import write_camera_info
+from fg_handeye.io.dataset import save_dataset
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.geometry import pose_error
-from fg_handeye.result import load_result
-from fg_handeye.simulate import random_lens, simulate
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.io.result import load_result
+from fg_handeye.sim.point import random_lens, simulate
 
 STRONG = make_lens("plumb_bob", [-0.28, 0.19, 5e-4, -3e-4, 0.0])
 

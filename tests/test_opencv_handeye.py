@@ -7,10 +7,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fg_handeye.dataset import Setup
+from fg_handeye.io.dataset import Setup
 from fg_handeye.errors import DegenerateMotionError, InvalidInputError
-from fg_handeye.geometry import inv_T, pose_error
-from fg_handeye.simulate_board import simulate_board
+from fg_handeye.core.geometry import inv_T, pose_error
+from fg_handeye.sim.board import simulate_board
 from fg_handeye.vision.opencv_handeye import (METHODS, CameraModel, dataset_from_opencv, mean_pose,
                                               opencv_inputs, opencv_methods, poses_from_opencv, poses_to_opencv,
                                               pose_spread, predict_corners, robot_from_opencv, robot_to_opencv,
@@ -94,7 +94,7 @@ def test_calibrate_camera_and_methods_on_noisy_data():
 
 def test_mean_pose_and_spread():
     rng = np.random.default_rng(0)
-    from fg_handeye.geometry import exp_se3
+    from fg_handeye.core.geometry import exp_se3
 
     T0 = exp_se3([0.3, -0.2, 0.1, 0.5, 0.1, -0.3])
     Ts = np.stack([T0 @ exp_se3(np.r_[rng.normal(scale=1e-3, size=3), rng.normal(scale=1e-3, size=3)])
@@ -119,9 +119,10 @@ def test_too_few_stations_and_unknown_method():
 
 
 def test_cli_opencv_writes_every_method(tmp_path, capsys):
-    from fg_handeye import cli, files
-    from fg_handeye.dataset import save_dataset
-    from fg_handeye.geometry import make_T, quat_xyzw_to_matrix
+    from fg_handeye import cli
+    from fg_handeye.io import files
+    from fg_handeye.io.dataset import save_dataset
+    from fg_handeye.core.geometry import make_T, quat_xyzw_to_matrix
 
     ds, truth = simulate_board(seed=8, setup="eye_to_hand", board="charuco", n_stations=20, sigma_px=0.3)
     save_dataset(ds, tmp_path / "d.yaml")

@@ -10,10 +10,10 @@ import pytest
 import yaml
 
 from fg_handeye import cli
-from fg_handeye.calibrate import Options, calibrate, detect_dataset
-from fg_handeye.dataset import load_dataset
-from fg_handeye.geometry import pose_error
-from fg_handeye.simulate import ImageOptions, simulate, write_simulation
+from fg_handeye.solve.pipeline import Options, calibrate, detect_dataset
+from fg_handeye.io.dataset import load_dataset
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.sim.point import ImageOptions, simulate, write_simulation
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -94,7 +94,7 @@ def test_detect_command_writes_pixels_and_status(tmp_path, capsys):
 
 
 def test_dot_marker_end_to_end(tmp_path):
-    from fg_handeye.dataset import Marker
+    from fg_handeye.io.dataset import Marker
     ds, truth = _capture(tmp_path, 8, marker=Marker(type="dot", polarity="dark"), marker_px=30)
     cal = calibrate(ds, Options(workers=1))
     rot, _ = np.linalg.norm(pose_error(cal.m_T_camera, truth.m_T_camera)[:3]), 0

@@ -15,15 +15,15 @@ import yaml
 
 from fg_handeye import cli
 from fg_handeye import plan as P
-from fg_handeye.calibrate import Options, calibrate, robot_covariance
-from fg_handeye.camera import make_lens
-from fg_handeye.camera import project as project_lens
-from fg_handeye.closed_form import check_motions, classify_motions
-from fg_handeye.dataset import RobotSigma, Setup, load_dataset, moving_frame
-from fg_handeye.files import read_document, write_document
-from fg_handeye.geometry import inv_T, pose_error, project_point, quat_xyzw_to_matrix
-from fg_handeye.graph import Estimate, Problem, covariance_at
-from fg_handeye.simulate import observe, simulate
+from fg_handeye.solve.pipeline import Options, calibrate, robot_covariance
+from fg_handeye.core.camera import make_lens
+from fg_handeye.core.camera import project as project_lens
+from fg_handeye.solve.closed_form import check_motions, classify_motions
+from fg_handeye.io.dataset import RobotSigma, Setup, load_dataset, moving_frame
+from fg_handeye.io.files import read_document, write_document
+from fg_handeye.core.geometry import inv_T, pose_error, project_point, quat_xyzw_to_matrix
+from fg_handeye.solve.graph import Estimate, Problem, covariance_at
+from fg_handeye.sim.point import observe, simulate
 
 from conftest import make_problem
 
@@ -62,7 +62,7 @@ def _check_static(req: P.PlanRequest, plan: P.Plan) -> None:
     pos = b_T_f[:, :3, 3]
     assert np.all(pos >= req.workspace.box_min - 1e-9) and np.all(pos <= req.workspace.box_max + 1e-9)
     # tilt from the quaternions: angle = 2 acos |q0 . qi|
-    from fg_handeye.geometry import matrix_to_quat_xyzw
+    from fg_handeye.core.geometry import matrix_to_quat_xyzw
 
     q = np.stack([matrix_to_quat_xyzw(T[:3, :3]) for T in b_T_f])
     tilt = 2 * np.arccos(np.clip(np.abs(q @ q[0]), 0, 1))
@@ -224,7 +224,7 @@ def test_predict_on_a_simulated_dataset_is_covariance_at_the_truth(setup):
 def test_predict_cli_with_a_result_and_with_a_hand_eye_guess(tmp_path, capsys):
     ds, truth = make_problem(2, 10, 10, 0.5)
     src = tmp_path / "d.yaml"
-    from fg_handeye.dataset import save_dataset
+    from fg_handeye.io.dataset import save_dataset
 
     save_dataset(ds, src)
     assert run(capsys, "calibrate", src, "-o", tmp_path / "r.yaml")[0] == 0
@@ -234,17 +234,17 @@ def test_predict_cli_with_a_result_and_with_a_hand_eye_guess(tmp_path, capsys):
     for key in ("fg_handeye_prediction", "setup", "stations", "hand_eye", "intrinsics", "point"):
         assert key in doc
     assert doc["hand_eye"]["frame"] == "flange_T_camera" and len(doc["hand_eye"]["std"]["rotation_deg"]) == 3
-    from fg_handeye.result import load_result
+    from fg_handeye.io.result import load_result
 
     cal = load_result(tmp_path / "r.yaml")
     want = covariance_at(Problem(w_T_m=ds.base_T_flange(), uv_px=ds.uv_px(), pixel_sigma=0.5),
                          Estimate(m_T_c=cal.m_T_camera, K=cal.intrinsics.vector(), w_p=cal.w_p_point))
     np.testing.assert_allclose(np.array(doc["hand_eye"]["covariance"]), want[:6, :6], rtol=1e-6)
     # a hand-eye guess: the intrinsics from the dataset's camera (held fixed), the point triangulated
-    ds_cam = replace(ds, camera=__import__("fg_handeye.dataset", fromlist=["CameraPrior"]).CameraPrior(
+    ds_cam = replace(ds, camera=__import__("fg_handeye.io.dataset", fromlist=["CameraPrior"]).CameraPrior(
         intrinsics=truth.intrinsics))
     save_dataset(ds_cam, tmp_path / "dc.yaml")
-    from fg_handeye.geometry import matrix_to_quat_xyzw
+    from fg_handeye.core.geometry import matrix_to_quat_xyzw
 
     write_document({"translation": truth.m_T_camera[:3, 3].tolist(),
                     "quaternion_xyzw": matrix_to_quat_xyzw(truth.m_T_camera[:3, :3]).tolist()}, tmp_path / "g.yaml")
@@ -279,7 +279,7 @@ def test_plan_cli_writes_plan_prediction_and_csv(tmp_path, capsys):
     assert all("pixel" not in s for s in raw["stations"])
     # expected_pixel is where the guess puts the point; plan.point_guess is the start pixel back-projected
     g = raw["plan"]
-    from fg_handeye.geometry import make_T
+    from fg_handeye.core.geometry import make_T
 
     m_T_c = make_T(quat_xyzw_to_matrix(np.array(g["hand_eye_guess"]["quaternion_xyzw"])), g["hand_eye_guess"]["translation"])
     K = [g["intrinsics_guess"][k] for k in ("fx", "fy", "skew", "cx", "cy")]
@@ -439,11 +439,11 @@ def test_add_stations_to_a_weak_capture(tmp_path, capsys):
     # a capture whose rotations are small: the hand-eye translation is weak
     ds, truth = simulate(seed=5, n_translations=8, n_rotations=6, sigma_px=0.5, rotation_deg=(4.0, 8.0),
                          distance_m=0.6, image_size=(1280, 720))
-    from fg_handeye.dataset import save_dataset
+    from fg_handeye.io.dataset import save_dataset
 
     save_dataset(ds, tmp_path / "d.yaml")
     assert run(capsys, "calibrate", tmp_path / "d.yaml", "-o", tmp_path / "r.yaml")[0] == 0
-    from fg_handeye.result import load_result
+    from fg_handeye.io.result import load_result
 
     cal = load_result(tmp_path / "r.yaml")
     before = P.predict_capture(ds, P.Guess(m_T_camera=cal.m_T_camera, intrinsics=cal.intrinsics, w_p_point=cal.w_p_point))
@@ -488,8 +488,8 @@ def test_order_is_a_short_path_from_the_start():
 
 
 def test_add_counts_only_used_stations_and_takes_the_workspace_from_a_request(tmp_path, capsys):
-    from fg_handeye.dataset import save_dataset
-    from fg_handeye.result import load_result
+    from fg_handeye.io.dataset import save_dataset
+    from fg_handeye.io.result import load_result
 
     ds, truth = simulate(seed=6, n_translations=8, n_rotations=8, sigma_px=0.5, distance_m=0.6)
     ds = replace(ds, stations=ds.stations[:-1] + (replace(ds.stations[-1], uv_px=None),))   # one skipped
@@ -691,7 +691,7 @@ def test_the_plans_translations_determine_the_closed_form(seed):
 
 def _calibrates_camera(ds, calibration=None):
     """calibrate's own camera model and prior for a dataset (its private helpers)."""
-    from fg_handeye.calibrate import _Capture, _requested_model
+    from fg_handeye.solve.pipeline import _Capture, _requested_model
 
     if calibration is None:
         model, estimate, _ = _requested_model(ds, Options())
@@ -706,7 +706,7 @@ def _calibrates_camera(ds, calibration=None):
 def test_camera_setup_is_calibrates_model(case):
     from types import SimpleNamespace
 
-    from fg_handeye.dataset import CameraPrior
+    from fg_handeye.io.dataset import CameraPrior
 
     ds, truth = make_problem(5, 8, 8, 0.5)
     intr = truth.intrinsics
@@ -739,8 +739,8 @@ def test_camera_setup_is_calibrates_model(case):
 def test_the_prediction_at_the_estimate_is_calibrates_covariance(case):
     """Linearised at calibrate's estimate (exact pixels, stated sigma), the prediction is
     calibrate's covariance: the plan's model is calibrate's, lens and priors included."""
-    from fg_handeye.dataset import CameraPrior
-    from fg_handeye.simulate import simulate
+    from fg_handeye.io.dataset import CameraPrior
+    from fg_handeye.sim.point import simulate
 
     lens = make_lens("plumb_bob", [-0.25, 0.08, 0.0, 0.0, 0.0])
     kw = {"free": {}, "prior": {}, "lens_fixed": {"lens": lens, "lens_in_file": "fixed"},

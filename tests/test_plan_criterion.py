@@ -14,7 +14,7 @@ import pytest
 
 from fg_handeye import cli
 from fg_handeye import plan as P
-from fg_handeye.closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS
+from fg_handeye.solve.closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS
 from fg_handeye.errors import InvalidInputError
 
 from test_plan import _check_static, _independent_check, _write_request, request, run
@@ -108,7 +108,7 @@ def test_minimax_adds_stations_to_a_capture():
     truth = P.perturbed_truth(req, np.random.default_rng(1), P.Roughness(rotation_rad=0.01, translation_m=0.002,
                                                                           focal=0.01))
     ds = P.observe_plan(base.dataset, truth, np.random.default_rng(2), pixel_sigma=req.pixel_sigma)
-    from fg_handeye.calibrate import calibrate
+    from fg_handeye.solve.pipeline import calibrate
 
     cal = calibrate(ds)
     more = P.plan_additions(ds, cal, 6, request=req, criterion="minimax")
@@ -141,7 +141,7 @@ def test_plan_cli_with_the_minimax_criterion(tmp_path, capsys):
     src = _write_request(tmp_path, P.request_to_document(req))
     code, out, err = run(capsys, "plan", src, "-o", tmp_path / "p.yaml", "--criterion", "minimax")
     assert code == 0, err
-    from fg_handeye.dataset import load_dataset
+    from fg_handeye.io.dataset import load_dataset
 
     np.testing.assert_allclose(load_dataset(tmp_path / "p.yaml").base_T_flange(),
                                P.plan(req, criterion="minimax").dataset.base_T_flange(), atol=1e-9)

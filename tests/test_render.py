@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fg_handeye.dataset import Marker
+from fg_handeye.io.dataset import Marker
 from fg_handeye.errors import InvalidInputError
 from fg_handeye.vision.render_marker import (BACKGROUND, BLACK, WHITE, dot_image_centre, marker_extent,
                                random_camera_T_marker, render_marker)

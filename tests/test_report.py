@@ -16,11 +16,10 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from fg_handeye import calibrate, load_result, simulate  # noqa: E402
-from fg_handeye.dataset import CameraPrior, Setup, Station  # noqa: E402
+from fg_handeye.io.dataset import CameraPrior, Setup, Station  # noqa: E402
 from fg_handeye.errors import InvalidInputError  # noqa: E402
-from fg_handeye.geometry import inv_T, project_point  # noqa: E402
-from fg_handeye.report import (capture_diagnostics, median_depth, weak_directions,  # noqa: E402
-                               write_report)
+from fg_handeye.core.geometry import inv_T, project_point  # noqa: E402
+from fg_handeye.inspect.report import capture_diagnostics, median_depth, weak_directions, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 CHECKER = ROOT / "scripts" / "check_report_browser.py"
@@ -216,8 +215,8 @@ LENS_TRUE = [-0.28, 0.19, 5e-4, -3e-4, 0.0]
 @pytest.fixture(scope="module")
 def lens_scene():
     """A capture through a plumb_bob lens, calibrated with k1 k2 estimated; one station flagged."""
-    from fg_handeye.calibrate import Options
-    from fg_handeye.camera import make_lens
+    from fg_handeye.solve.pipeline import Options
+    from fg_handeye.core.camera import make_lens
 
     ds, _ = simulate(seed=3, n_translations=15, n_rotations=15, sigma_px=0.5,
                      lens=make_lens("plumb_bob", LENS_TRUE), lens_in_file="none")
@@ -263,8 +262,8 @@ def test_lens_section_lists_the_coefficients(lens_report, lens_scene):
 
 
 def test_lens_displacement_is_the_projection_with_minus_without(lens_scene, tmp_path):
-    from fg_handeye.camera import project
-    from fg_handeye.report import lens_diagonal, lens_displacement
+    from fg_handeye.core.camera import project
+    from fg_handeye.inspect.lens import lens_diagonal, lens_displacement
 
     ds, cal = lens_scene
     rng = np.random.default_rng(0)
@@ -335,7 +334,7 @@ def test_lens_report_from_a_result_file(lens_scene, tmp_path):
 
 
 def _saved(ds, folder: Path) -> Path:
-    from fg_handeye.dataset import save_dataset
+    from fg_handeye.io.dataset import save_dataset
 
     p = folder / "dataset.yaml"
     save_dataset(ds, p)
@@ -349,8 +348,8 @@ def test_closed_form_note_only_for_a_lens_found_by_the_calibration(lens_report, 
 
 @pytest.fixture(scope="module")
 def board_report(tmp_path_factory):
-    from fg_handeye.board_calibrate import calibrate_board
-    from fg_handeye.simulate_board import simulate_board
+    from fg_handeye.solve.board_calibrate import calibrate_board
+    from fg_handeye.sim.board import simulate_board
 
     ds, truth = simulate_board(setup=Setup.EYE_IN_HAND, seed=4, n_stations=9, sigma_px=0.4)
     cal = calibrate_board(ds)

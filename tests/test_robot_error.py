@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from fg_handeye.dataset import Setup
-from fg_handeye.geometry import exp_so3, make_T
-from fg_handeye.noise import pose_covariance
-from fg_handeye.robot_error import RobotErrorFit, RobotErrorModel, fit, reml
+from fg_handeye.io.dataset import Setup
+from fg_handeye.core.geometry import exp_so3, make_T
+from fg_handeye.core.noise import pose_covariance
+from fg_handeye.core.robot_error import RobotErrorFit, RobotErrorModel, fit, reml
 
 MODEL = RobotErrorModel(white_rot=math.radians(0.01), white_tra=0.1e-3, smooth_rot=math.radians(0.3),
                         smooth_tra=1.5e-3, length_m=0.25, length_rad=math.radians(60))
@@ -94,8 +94,8 @@ def test_the_kernel_is_a_covariance_over_any_orientations(length_deg):
     at any correlation length.  A Gaussian of the angle itself had -7e-3 at 75 deg over one
     capture's 27 stations, larger than its independent part: the smooth model's Cholesky failed
     and the calibration fell back to independent noise (hand-eye NEES 640)."""
-    from fg_handeye.geometry import exp_so3 as exp
-    from fg_handeye.robot_error import kernel
+    from fg_handeye.core.geometry import exp_so3 as exp
+    from fg_handeye.core.robot_error import kernel
 
     rng = np.random.default_rng(1)
     T = np.stack([make_T(exp(rng.normal(size=3) * 2.0), rng.uniform(-0.05, 0.05, 3)) for _ in range(60)])

@@ -10,10 +10,10 @@ import pytest
 import yaml
 
 from fg_handeye import cli
-from fg_handeye.calibrate import Options, calibrate
-from fg_handeye.dataset import save_dataset
-from fg_handeye.geometry import pose_error
-from fg_handeye.robust import CHI2_2DOF_BOUND, deleted_residual_inliers, f2_bound
+from fg_handeye.solve.pipeline import Options, calibrate
+from fg_handeye.io.dataset import save_dataset
+from fg_handeye.core.geometry import pose_error
+from fg_handeye.solve.robust import CHI2_2DOF_BOUND, deleted_residual_inliers, f2_bound
 
 from conftest import hand_eye_errors, make_problem
 
@@ -171,7 +171,7 @@ def test_mirrored_pixels_are_named(tmp_path, capsys, axis):
 def _masking_scenes():
     """The two scenes (of 440 small ones tried) where two gross outliers hid each other: scene 179
     of ``benchmarks/outliers.py`` (15 %, seed 0) and a 7 + 7 station scene of seed 1030."""
-    from fg_handeye.simulate import random_scene
+    from fg_handeye.sim.point import random_scene
     rng = np.random.default_rng(0)
     for _ in range(180):
         ds, truth = random_scene(rng, outlier_fraction=0.15)
@@ -195,7 +195,7 @@ def test_outliers_that_hide_each_other_are_found_without_a_stated_sigma():
 
 
 def test_f_tail_matches_sampling():
-    from fg_handeye.noise import f_sf
+    from fg_handeye.core.noise import f_sf
     rng = np.random.default_rng(3)
     for d1, m, x in [(2, 5, 4.0), (4, 10, 3.0), (6, 7, 2.5), (8, 20, 1.5)]:
         F = (rng.chisquare(d1, 400_000) / d1) / (rng.chisquare(m, 400_000) / m)
@@ -209,7 +209,7 @@ def test_a_too_small_stated_sigma_does_not_reject_a_good_station():
     (s008) is an outlier and the other 10 then pass the test of fit (chi-square 6.3 on 6 dof), so
     it used to be rejected and no warning given. All 11 fit together at the residuals' sigma, and
     none is an outlier there: all are kept, and pixel_sigma is named as too small."""
-    from fg_handeye.simulate import random_scene
+    from fg_handeye.sim.point import random_scene
     rng = np.random.default_rng([0, 4])      # benchmarks/accuracy.py's small_sigma, scene 6
     for _ in range(7):
         ds, truth = random_scene(rng, write_pixel_sigma=True)

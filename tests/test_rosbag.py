@@ -10,15 +10,16 @@ import numpy as np
 import pytest
 
 from bags import BagSpec, camera_info_of, write_bag
-from fg_handeye import cli, files
-from fg_handeye.calibrate import calibrate
-from fg_handeye.dataset import Marker, Setup, load_dataset
+from fg_handeye import cli
+from fg_handeye.io import files
+from fg_handeye.solve.pipeline import calibrate
+from fg_handeye.io.dataset import Marker, Setup, load_dataset
 from fg_handeye.vision.marker import read_image
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.geometry import exp_se3, make_T, pose_error
-from fg_handeye.rosbag_import import ImportOptions, import_bag, still_runs
+from fg_handeye.core.geometry import exp_se3, make_T, pose_error
+from fg_handeye.ros.bag import ImportOptions, import_bag, still_runs
 from fg_handeye.vision.render_marker import write_image
-from fg_handeye.simulate import ImageOptions, render_images, simulate
+from fg_handeye.sim.point import ImageOptions, render_images, simulate
 
 ARUCO = Marker(type="aruco", dictionary="DICT_4X4_50", id=0)
 SIZE = (640, 480)

@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 
 from fg_handeye import cli
-from fg_handeye.dataset import Setup, load_dataset, moving_frame
-from fg_handeye.geometry import log_so3
-from fg_handeye.simulate_board import (LENS_K1, LENS_K2, LENS_P, monotonic_radius, project_plumb_bob,
-                                       simulate_board)
-from fg_handeye.simulate import load_truth
-from fg_handeye.target import Charuco, Checkerboard
+from fg_handeye.io.dataset import Setup, load_dataset, moving_frame
+from fg_handeye.core.geometry import log_so3
+from fg_handeye.sim.board import LENS_K1, LENS_K2, LENS_P, monotonic_radius, project_plumb_bob, simulate_board
+from fg_handeye.sim.point import load_truth
+from fg_handeye.core.target import Charuco, Checkerboard
 
 cv2 = pytest.importorskip("cv2")
 

@@ -7,13 +7,13 @@ import pytest
 import yaml
 
 from fg_handeye import cli
-from fg_handeye.camera import make_lens, project
-from fg_handeye.dataset import Marker, load_dataset, moving_frame
+from fg_handeye.core.camera import make_lens, project
+from fg_handeye.io.dataset import Marker, load_dataset, moving_frame
 from fg_handeye.vision.marker import detect_marker, read_image
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.geometry import inv_T
+from fg_handeye.core.geometry import inv_T
 from fg_handeye.vision.render_marker import make_lens_map, random_camera_T_marker, render_marker, undistort_image
-from fg_handeye.simulate import ImageOptions, random_lens, random_scene, simulate, write_simulation
+from fg_handeye.sim.point import ImageOptions, random_lens, random_scene, simulate, write_simulation
 
 BARREL = make_lens("plumb_bob", [-0.28, 0.19, 5e-4, -5e-4, 0.0])
 
@@ -193,7 +193,7 @@ def test_simulated_images_go_through_the_lens(tmp_path):
 def test_a_marker_in_the_corner_of_a_barrel_image_is_found_on_the_ideal_canvas(barrel_map):
     # the image's corner sees ideal pixels beyond the ideal image of the same size: on the
     # canvas of the lens map the marker is whole, and its centre maps back to the observed pixel
-    from fg_handeye.camera import undistort_pixels
+    from fg_handeye.core.camera import undistort_pixels
 
     T = np.eye(4)
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from fg_handeye import cli
-from fg_handeye.dataset import dataset_to_document, load_dataset, parse_dataset, save_dataset
+from fg_handeye.io.dataset import dataset_to_document, load_dataset, parse_dataset, save_dataset
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.simulate_board import simulate_board
-from fg_handeye.target import (Charuco, Checkerboard, FixedPoint, PointsTarget, board_stations, parse_target)
+from fg_handeye.sim.board import simulate_board
+from fg_handeye.core.target import (Charuco, Checkerboard, FixedPoint, PointsTarget, board_stations, parse_target)
 
 
 def test_grid_points_follow_the_spec():
@@ -119,7 +119,7 @@ def test_corners_without_a_target_section(tmp_path):
 def test_bad_target_size_from_the_cli_exits_2(tmp_path, capsys):
     doc = _board_doc(tmp_path)
     doc["target"]["square"] = 0
-    from fg_handeye import files
+    from fg_handeye.io import files
 
     files.write_document(doc, tmp_path / "d.yaml")
     code = cli.main(["opencv", str(tmp_path / "d.yaml")])
@@ -134,7 +134,7 @@ def test_station_with_three_corners_is_skipped_and_named(tmp_path, capsys):
     used, reasons = board_stations(ds.stations, ds.target)
     assert 2 not in used and len(used) == 5
     assert reasons == {"s002": "3 corners, fewer than the 4 a board pose needs"}
-    from fg_handeye import files
+    from fg_handeye.io import files
 
     files.write_document(doc, tmp_path / "d.yaml")
     code = cli.main(["opencv", str(tmp_path / "d.yaml")])

@@ -7,10 +7,10 @@ from dataclasses import replace
 import numpy as np
 
 from fg_handeye import cli
-from fg_handeye.dataset import save_dataset
-from fg_handeye.simulate import simulate
-from fg_handeye.simulate_board import simulate_board
-from fg_handeye.validate import validate
+from fg_handeye.io.dataset import save_dataset
+from fg_handeye.sim.point import simulate
+from fg_handeye.sim.board import simulate_board
+from fg_handeye.solve.validate import validate
 
 
 def test_honest_error_bars_give_a_consistency_near_one():

@@ -17,10 +17,11 @@ import pytest
 rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
-from fg_handeye import calibrate, simulate, viz  # noqa: E402
-from fg_handeye.dataset import Setup  # noqa: E402
+from fg_handeye import calibrate, simulate
+from fg_handeye.inspect import rerun as viz  # noqa: E402
+from fg_handeye.io.dataset import Setup  # noqa: E402
 from fg_handeye.errors import InvalidInputError  # noqa: E402
-from fg_handeye.geometry import quat_xyzw_to_matrix  # noqa: E402
+from fg_handeye.core.geometry import quat_xyzw_to_matrix  # noqa: E402
 
 rr.set_strict_mode(True)  # a malformed archetype raises instead of warning
 
@@ -304,8 +305,8 @@ LENS_TRUE = [-0.28, 0.19, 5e-4, -3e-4, 0.0]
 
 @pytest.fixture(scope="module")
 def lens_logged(tmp_path_factory):
-    from fg_handeye.calibrate import Options
-    from fg_handeye.camera import make_lens
+    from fg_handeye.solve.pipeline import Options
+    from fg_handeye.core.camera import make_lens
 
     tmp = tmp_path_factory.mktemp("lens")
     ds, _ = simulate(seed=3, n_translations=15, n_rotations=15, sigma_px=0.5,
@@ -325,8 +326,8 @@ def _static(cols, entity: str, column: str):
 
 
 def test_lens_arrows_are_the_projection_with_minus_without(lens_logged):
-    from fg_handeye.camera import project
-    from fg_handeye.report import lens_displacement
+    from fg_handeye.core.camera import project
+    from fg_handeye.inspect.lens import lens_displacement
 
     ds, cal, store, cols = lens_logged
     P = viz.entity_paths(ds.setup)
@@ -355,8 +356,8 @@ def test_lens_arrows_are_the_projection_with_minus_without(lens_logged):
 
 
 def test_lens_coefficients_and_reprojections(lens_logged):
-    from fg_handeye.dataset import moving_frame
-    from fg_handeye.geometry import project_point
+    from fg_handeye.io.dataset import moving_frame
+    from fg_handeye.core.geometry import project_point
 
     ds, cal, store, cols = lens_logged
     P = viz.entity_paths(ds.setup)
@@ -399,8 +400,8 @@ def test_pinhole_recording_says_so(logged):
 def test_weak_lens_gets_magnified_arrows(tmp_path):
     """A lens of a few px at the corners: its true-size arrows would be invisible; a magnified
     copy ends at the same image pixels, its factor named."""
-    from fg_handeye.calibrate import Options
-    from fg_handeye.camera import make_lens
+    from fg_handeye.solve.pipeline import Options
+    from fg_handeye.core.camera import make_lens
 
     ds, _ = simulate(seed=4, n_translations=10, n_rotations=10, sigma_px=0.5,
                      lens=make_lens("plumb_bob", [-0.01, 0, 0, 0, 0]), lens_in_file="none")
@@ -428,8 +429,8 @@ def test_strong_lens_has_no_magnified_copy(lens_logged):
 
 @pytest.fixture(scope="module", params=[Setup.EYE_IN_HAND, Setup.EYE_TO_HAND], ids=lambda s: s.value)
 def board_logged(request, tmp_path_factory):
-    from fg_handeye.board_calibrate import calibrate_board
-    from fg_handeye.simulate_board import simulate_board
+    from fg_handeye.solve.board_calibrate import calibrate_board
+    from fg_handeye.sim.board import simulate_board
 
     tmp = tmp_path_factory.mktemp("board_" + request.param.value)
     ds, truth = simulate_board(setup=request.param, seed=2, n_stations=8, sigma_px=0.3)

@@ -14,10 +14,10 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import yardstick  # noqa: E402
 
-from fg_handeye.calibrate import robot_covariance
-from fg_handeye.dataset import RobotSigma, moving_frame
-from fg_handeye.graph import Estimate, Problem, covariance_at
-from fg_handeye.simulate import random_scene
+from fg_handeye.solve.pipeline import robot_covariance
+from fg_handeye.io.dataset import RobotSigma, moving_frame
+from fg_handeye.solve.graph import Estimate, Problem, covariance_at
+from fg_handeye.sim.point import random_scene
 
 
 def _relative_difference(A, B, free):
@@ -79,9 +79,9 @@ def test_the_yardstick_sees_a_wrong_model():
 def test_the_yardstick_agrees_with_the_graph_through_a_lens(case):
     """Through a lens: Cal3DS2 with k1 k2 p1 p2 estimated, and the custom factor (plumb_bob with
     k3, held fixed, intrinsics from a prior): the yardstick's own plumb_bob against the graph."""
-    from fg_handeye.camera import make_lens
-    from fg_handeye.projection import camera_model
-    from fg_handeye.simulate import random_lens
+    from fg_handeye.core.camera import make_lens
+    from fg_handeye.core.projection import camera_model
+    from fg_handeye.sim.point import random_lens
 
     rng = np.random.default_rng(11 if case == "lens_estimated" else 12)
     worst = 0.0

@@ -24,12 +24,12 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ..calibrate import robot_covariance
-from ..dataset import Dataset, Setup, moving_frame
-from ..geometry import exp_so3_many, log_so3
-from ..noise import pose_noise_in_pixels, station_covariance
-from ..projection import PINHOLE, CameraModel, jacobians
-from ..unknowns import Layout
+from ..solve.pipeline import robot_covariance
+from ..io.dataset import Dataset, Setup, moving_frame
+from ..core.geometry import exp_so3_many, log_so3
+from ..core.noise import pose_noise_in_pixels, station_covariance
+from ..core.projection import PINHOLE, CameraModel, jacobians
+from ..core.unknowns import Layout
 from .model import CameraSetup, Guess, pixels
 from .pool import feasible, look, tilt_rad
 from .request import MIN_PLAN_ROTATIONS, MIN_PLAN_TRANSLATIONS, Workspace

@@ -17,12 +17,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..camera import Intrinsics, Lens
-from ..camera import project as project_camera
-from ..dataset import Dataset, Setup, moving_frame
-from ..noise import prior_information
-from ..projection import PINHOLE, CameraModel, camera_model, camera_points, camera_prior
-from ..unknowns import Layout
+from ..core.camera import Intrinsics, Lens
+from ..core.camera import project as project_camera
+from ..io.dataset import Dataset, Setup, moving_frame
+from ..core.noise import prior_information
+from ..core.projection import PINHOLE, CameraModel, camera_model, camera_points, camera_prior
+from ..core.unknowns import Layout
 
 Array = NDArray[np.float64]
 

@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import files
-from ..dataset import Dataset, dataset_to_document
-from ..geometry import matrix_to_quat_xyzw
+from ..io import files
+from ..io.dataset import Dataset, dataset_to_document
+from ..core.geometry import matrix_to_quat_xyzw
 from .model import Guess
 from .prediction import Prediction
 

@@ -19,9 +19,9 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ..calibrate import robot_covariance
-from ..closed_form import check_motions, classify_motions
-from ..dataset import CameraPrior, Dataset, RobotSigma, Setup, Station, moving_frame
+from ..solve.pipeline import robot_covariance
+from ..solve.closed_form import check_motions, classify_motions
+from ..io.dataset import CameraPrior, Dataset, RobotSigma, Setup, Station, moving_frame
 from ..errors import DegenerateMotionError, InvalidInputError
 from .design import (balanced_weights, closed_form_design, criterion_weights, refine_stations, regulariser, select,
                      station_information)

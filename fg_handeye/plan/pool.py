@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ..closed_form import MIN_ROTATION_RAD
-from ..dataset import Setup, moving_frame
-from ..geometry import exp_so3_many
+from ..solve.closed_form import MIN_ROTATION_RAD
+from ..io.dataset import Setup, moving_frame
+from ..core.geometry import exp_so3_many
 from .model import Guess, ray_directions
 from .request import Workspace
 from .view import Roughness, check_view, perturbed_scenes

@@ -12,13 +12,13 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import files
-from ..calibrate import robot_covariance
-from ..camera import Intrinsics, Lens
-from ..dataset import Dataset, Setup, moving_frame, parse_dataset
+from ..io import files
+from ..solve.pipeline import robot_covariance
+from ..core.camera import Intrinsics, Lens
+from ..io.dataset import Dataset, Setup, moving_frame, parse_dataset
 from ..errors import InvalidInputError
-from ..fields import Ctx, choice, mapping, number, vector
-from ..projection import PINHOLE, CameraModel
+from ..io.fields import Ctx, choice, mapping, number, vector
+from ..core.projection import PINHOLE, CameraModel
 from .model import CameraSetup, Guess, camera_setup, guess_lens, pixels, ray_directions
 from .request import read_pose
 
@@ -163,7 +163,7 @@ def predict_capture(dataset: Dataset, guess: Guess, *, notes: tuple[str, ...] = 
     DegenerateMotionError
         The capture does not determine every unknown.
     """
-    from ..graph import Estimate, Problem, covariance_at
+    from ..solve.graph import Estimate, Problem, covariance_at
 
     if dataset.pixel_sigma is None:
         raise InvalidInputError(f"{dataset.name}: field pixel_sigma: missing; the prediction needs the expected "
@@ -251,7 +251,7 @@ def predict_file(path: str | os.PathLike, *, hand_eye_guess: str | os.PathLike |
                  result: str | os.PathLike | None = None) -> Prediction:
     """``fg-handeye predict``: the prediction for the capture or plan in ``path`` (with a result,
     in the camera model the result was fitted with)."""
-    from ..result import load_result
+    from ..io.result import load_result
 
     doc = files.read_document(path, "dataset file")
     ds = parse_dataset(doc, path)

@@ -23,12 +23,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import files
-from ..camera import Intrinsics, Lens
-from ..closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS
-from ..dataset import MAX_REACH_M, RobotSigma, Setup, parse_dataset
-from ..fields import Ctx, choice, format_version, mapping, number, vector
-from ..geometry import QUAT_NORM_TOL, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from ..io import files
+from ..core.camera import Intrinsics, Lens
+from ..solve.closed_form import MIN_ROTATIONS, MIN_TRANSLATIONS
+from ..io.dataset import MAX_REACH_M, RobotSigma, Setup, parse_dataset
+from ..io.fields import Ctx, choice, format_version, mapping, number, vector
+from ..core.geometry import QUAT_NORM_TOL, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from .model import ray_directions
 
 Array = NDArray[np.float64]

@@ -7,11 +7,11 @@ import math
 
 import numpy as np
 
-from ..camera import Intrinsics, Lens
-from ..camera import project as project_camera
-from ..dataset import Dataset, RobotSigma, Setup, Station, moving_frame
-from ..geometry import exp_se3, exp_so3, inv_T, make_T
-from ..projection import camera_points
+from ..core.camera import Intrinsics, Lens
+from ..core.camera import project as project_camera
+from ..io.dataset import Dataset, RobotSigma, Setup, Station, moving_frame
+from ..core.geometry import exp_se3, exp_so3, inv_T, make_T
+from ..core.projection import camera_points
 from .model import Guess, guess_point, radius_limit, ray_directions
 from .request import PlanRequest, Workspace
 from .view import Roughness
@@ -24,7 +24,7 @@ def random_request(rng: np.random.Generator, *, setup: Setup | str | None = None
     (simulate.random_intrinsics), hand-eye guess and point; the start camera 0.4-1.0 m from the point,
     seeing it within 10 % of the image centre (through ``lens``, held fixed); a box 0.25-0.5 times
     that distance around the start flange, 25-40 deg of tilt, a 20-50 px margin, 0.3-1 px noise."""
-    from ..simulate import IMAGE_SIZES, random_intrinsics, random_rotation
+    from ..sim.point import IMAGE_SIZES, random_intrinsics, random_rotation
 
     setup = Setup(setup) if setup is not None else (Setup.EYE_IN_HAND if rng.random() < 0.5 else Setup.EYE_TO_HAND)
     image_size = image_size or IMAGE_SIZES[int(rng.integers(len(IMAGE_SIZES)))]
@@ -85,7 +85,7 @@ def observe_plan(dataset: Dataset, truth: Guess, rng: np.random.Generator, *, pi
     commanded poses, ids, hints and ``camera``.  Without a lens this is ``simulate.observe``."""
     cmd = dataset.base_T_flange()
     if truth.lens is None:
-        from ..simulate import observe
+        from ..sim.point import observe
 
         ds, _ = observe(setup=dataset.setup, base_T_flange=cmd, m_T_camera=truth.m_T_camera,
                         intrinsics=truth.intrinsics, w_p_point=truth.w_p_point, image_size=dataset.image_size,

@@ -32,9 +32,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from ..camera import Intrinsics, Lens
-from ..dataset import Setup, moving_frame
-from ..geometry import exp_se3, exp_so3_many, skew
+from ..core.camera import Intrinsics, Lens
+from ..io.dataset import Setup, moving_frame
+from ..core.geometry import exp_se3, exp_so3_many, skew
 from .model import Guess, guess_point, pixels, radius_limit
 
 Array = NDArray[np.float64]

@@ -41,10 +41,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..dataset import Dataset
+from ..io.dataset import Dataset
 from ..errors import DegenerateMotionError, InvalidInputError
-from ..geometry import inv_T, log_so3, make_T, project_to_so3
-from ..target import Charuco, Checkerboard, Target, board_stations
+from ..core.geometry import inv_T, log_so3, make_T, project_to_so3
+from ..core.target import Charuco, Checkerboard, Target, board_stations
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)

@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..dataset import Marker
+from ..io.dataset import Marker
 from ..errors import InvalidInputError
-from ..files import read_bytes
+from ..io.files import read_bytes
 
 _log = logging.getLogger(__name__)
 
@@ -168,7 +168,7 @@ def detect_marker(image: NDArray[np.uint8], marker: Marker, *, lens: Any = None,
 def _detect_through_lens(image: NDArray[np.uint8], marker: Marker, K5: NDArray[np.float64],
                          lens: Any) -> Detection:
     """:func:`detect_marker` through a known lens (see there)."""
-    from ..camera import Intrinsics, project, undistort_pixels
+    from ..core.camera import Intrinsics, project, undistort_pixels
     from .render_marker import undistort_image
 
     first = detect_marker(image, marker)   # where it is: near enough, straight edges or not
@@ -278,7 +278,7 @@ def _mp_context():
 
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["cv2", "numpy", "fg_handeye.detect"])
+        ctx.set_forkserver_preload(["cv2", "numpy", "fg_handeye.vision.marker"])
         return ctx
     return mp.get_context("spawn")
 

@@ -41,10 +41,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..dataset import Dataset, Intrinsics, Setup, Station, moving_frame
+from ..io.dataset import Dataset, Intrinsics, Setup, Station, moving_frame
 from ..errors import DegenerateMotionError, InvalidInputError
-from ..geometry import inv_T, log_so3, make_T, project_to_so3
-from ..target import Target, board_stations
+from ..core.geometry import inv_T, log_so3, make_T, project_to_so3
+from ..core.target import Target, board_stations
 
 Array = NDArray[np.float64]
 log = logging.getLogger(__name__)
@@ -178,7 +178,7 @@ def dataset_from_opencv(R_gripper2base: list[Any], t_gripper2base: list[Any], *,
         raise InvalidInputError(f"OpenCV inputs: {n} robot poses but {len(image_points)} image point sets"
                                 + ("" if ids is None else f" and {len(ids)} id sets"))
     names = station_ids or [f"s{i:03d}" for i in range(n)]
-    from ..target import check_corners
+    from ..core.target import check_corners
 
     stations = []
     for i in range(n):

@@ -22,9 +22,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..dataset import Intrinsics
+from ..io.dataset import Intrinsics
 from .render_marker import BACKGROUND, BLACK, WHITE
-from ..target import Charuco, Checkerboard, Target
+from ..core.target import Charuco, Checkerboard, Target
 
 Array = NDArray[np.float64]
 

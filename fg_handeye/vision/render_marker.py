@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ..camera import Intrinsics, Lens, project, undistort_pixels
-from ..dataset import Marker
+from ..core.camera import Intrinsics, Lens, project, undistort_pixels
+from ..io.dataset import Marker
 from ..errors import InvalidInputError
 
 # Grey levels of the rendered scene; they keep clear of 0 and 255 so that noise and

@@ -27,8 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .closed_form import ClosedForm, Motions, solve
-from .errors import DegenerateMotionError, HandEyeError
-from .geometry import project_point
+from ..errors import DegenerateMotionError, HandEyeError
+from ..core.geometry import project_point
 
 log = logging.getLogger(__name__)
 

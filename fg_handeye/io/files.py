@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from .errors import InvalidInputError
+from ..errors import InvalidInputError
 
 try:  # libyaml parses ~10x faster than pure Python; PyYAML wheels ship it
     _BaseLoader: type = yaml.CSafeLoader

@@ -19,17 +19,17 @@ from numpy.typing import NDArray
 
 from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_motions, classify_motions, solve,
                           translation_tolerance)
-from .dataset import Dataset, Intrinsics, moving_frame
+from ..io.dataset import Dataset, Intrinsics, moving_frame
 from .consistency import explain_misfit
 from .free_start import start_without_translations
-from .errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
-from .projection import PINHOLE, CameraModel, camera_model, camera_prior, jacobians, project
-from .camera import undistort_pixels
+from ..errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
+from ..core.projection import PINHOLE, CameraModel, camera_model, camera_prior, jacobians, project
+from ..core.camera import undistort_pixels
 from .graph import Estimate, Params, Problem, Refinement, refine
-from .noise import (FIT_TEST_ALPHA, chi2_quantile, f_quantile, f_sf, prior_information, fit_test, mixture_log_likelihood, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
+from ..core.noise import (FIT_TEST_ALPHA, chi2_quantile, f_quantile, f_sf, prior_information, fit_test, mixture_log_likelihood, pose_covariance, pixel_redundancy, pose_noise_in_pixels, rejection_sigma, robust_scale,
                     station_covariance, whiten)
 from .observability import information, least_determined, weak_blocks
-from .result import Calibration, InitialEstimate, StationResult
+from ..io.result import Calibration, InitialEstimate, StationResult
 from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start,
                      deleted_residual_inliers, deleted_residual_statistics)
 
@@ -85,7 +85,7 @@ def detect_dataset(ds: Dataset, *, workers: int = 2, progress: bool = False) -> 
     need = [i for i, s in enumerate(ds.stations) if s.uv_px is None and s.image is not None]
     if not need or ds.marker is None:   # no marker: board images, which calibrate() names
         return ds, {}
-    from .vision.marker import detect_images  # OpenCV lives there
+    from ..vision.marker import detect_images  # OpenCV lives there
 
     folder = ds.path.parent if ds.path is not None else Path(".")
     # through a known lens the marker is found on an undistorted window (vision/marker.py): its straight
@@ -668,7 +668,7 @@ def _calibrate_board(ds: Dataset, options: Options) -> Calibration:
     need = [s for s in ds.stations if s.corners is None and s.image is not None]
     notes: list[str] = []
     if need:
-        from .vision.board import detect_dataset_boards   # OpenCV lives there
+        from ..vision.board import detect_dataset_boards   # OpenCV lives there
 
         ds, reasons, report = detect_dataset_boards(ds, workers=options.workers, progress=options.progress)
         for sid, why in reasons.items():

@@ -13,9 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .closed_form import check_motions, classify_motions
-from .dataset import Dataset, Setup, moving_frame
-from .errors import HandEyeError
-from .geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from ..io.dataset import Dataset, Setup, moving_frame
+from ..errors import HandEyeError
+from ..core.geometry import matrix_to_quat_xyzw, quat_xyzw_to_matrix
 from .robust import consensus_start
 
 Array = NDArray[np.float64]

@@ -43,15 +43,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .dataset import Dataset, Setup, moving_frame
-from .errors import InvalidInputError
-from .geometry import inv_T, matrix_to_quat_xyzw, project_point
+from ..io.dataset import Dataset, Setup, moving_frame
+from ..errors import InvalidInputError
+from ..core.geometry import inv_T, matrix_to_quat_xyzw, project_point
 
 if TYPE_CHECKING:  # pragma: no cover
     import rerun as rr
     import rerun.blueprint as rrb
 
-    from .result import Calibration
+    from ..io.result import Calibration
 
 log = logging.getLogger(__name__)
 
@@ -197,8 +197,8 @@ def _board_corners(dataset: Dataset, cal: Calibration, i: int) -> dict[str, Any]
     st = dataset.stations[i]
     if cal.w_T_target is None or dataset.target is None or st.corners is None or not len(st.corners):
         return None
-    from .board_calibrate import reached_pose
-    from .camera import project
+    from ..solve.board_calibrate import reached_pose
+    from ..core.camera import project
 
     ids = st.corners[:, 0].astype(int)
     w_T_m = moving_frame(dataset.setup, reached_pose(cal, st.base_T_flange)[None])[0]
@@ -275,7 +275,7 @@ def log_static_scene(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration
                                                    [-0.5, -0.5]]], colors=[C_SKIPPED], radii=[-1.0],
                                                  draw_order=1.0), static=True)
     if cal.w_T_target is not None:        # every corner found, as the report's coverage shows them
-        from .report import observed_pixels
+        from .figures import observed_pixels
 
         uv_all = observed_pixels(cal, dataset)[0]
     else:
@@ -354,7 +354,7 @@ def lens_grid(image_size: tuple[int, int], columns: int = LENS_GRID_COLUMNS) -> 
 
 
 def _lens_markdown(cal: Calibration, image_size: tuple[int, int]) -> str:
-    from .report import format_coefficient, lens_choice_text, lens_diagonal, lens_rows
+    from .lens import format_coefficient, lens_choice_text, lens_diagonal, lens_rows
 
     if cal.lens is None:
         return ("# Lens\n\nThe ideal pinhole was used (no lens distortion); how it was chosen: "
@@ -383,7 +383,8 @@ def log_lens(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration) -> Non
     all static.  A pinhole calibration logs only the text, saying so."""
     import rerun as rr
 
-    from .report import arrow_magnification, lens_displacement, lens_rows
+    from .figures import arrow_magnification
+    from .lens import lens_displacement, lens_rows
 
     P = entity_paths(dataset.setup)
     rec.log(P.lens, rr.TextDocument(_lens_markdown(cal, dataset.image_size), media_type=rr.MediaType.MARKDOWN),
@@ -532,7 +533,7 @@ def log_calibration(rec: rr.RecordingStream, dataset: Dataset, cal: Calibration)
     dataset : Dataset
         The dataset that was calibrated (poses, pixels, image paths relative to ``dataset.path``).
     cal : Calibration
-        The result of :func:`fg_handeye.calibrate` on it, or one read back with ``load_result``.
+        The result of :func:`fg_handeye.solve.pipeline` on it, or one read back with ``load_result``.
     """
     if Setup(cal.setup) is not Setup(dataset.setup):
         raise InvalidInputError(f"{dataset.name}: the dataset is {dataset.setup.value} but the calibration "

@@ -20,15 +20,15 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from .calibrate import Options, calibrate
-from .camera import Intrinsics, project
-from .dataset import Dataset, Setup, moving_frame
-from .errors import DegenerateMotionError, HandEyeError
-from .geometry import adjoint, exp_se3
-from .noise import pose_covariance
-from .projection import CameraModel, board_jacobians, camera_points, jacobians
-from .result import Calibration
-from .unknowns import kind_of
+from .pipeline import Options, calibrate
+from ..core.camera import Intrinsics, project
+from ..io.dataset import Dataset, Setup, moving_frame
+from ..errors import DegenerateMotionError, HandEyeError
+from ..core.geometry import adjoint, exp_se3
+from ..core.noise import pose_covariance
+from ..core.projection import CameraModel, board_jacobians, camera_points, jacobians
+from ..io.result import Calibration
+from ..core.unknowns import kind_of
 
 Array = NDArray[np.float64]
 

@@ -16,10 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
-from .camera import Lens, make_lens
+from ..core.camera import Lens, make_lens
 from .dataset import Intrinsics, Setup
 from .fields import Ctx as _Ctx, format_version as _format_version, mapping as _mapping, number as _number, vector as _vector
-from .geometry import QUAT_NORM_TOL, axis_angle_deg, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from ..core.geometry import QUAT_NORM_TOL, axis_angle_deg, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 Array = NDArray[np.float64]
 
@@ -198,8 +198,8 @@ class Calibration:
     def project(self, w_T_m: Array) -> tuple[Array, Array]:
         """Pixels (n, 2) of the point at the stations ``w_T_m`` through the estimated camera (its
         lens included), and the depths (n,) [m]."""
-        from .camera import project
-        from .projection import camera_points
+        from ..core.camera import project
+        from ..core.projection import camera_points
 
         c_p = camera_points(w_T_m, self.m_T_camera, self.w_p_point)
         return project(c_p, self.intrinsics.vector(), self.lens), c_p[:, 2]

@@ -28,7 +28,7 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import InvalidInputError
+from ..errors import InvalidInputError
 
 Array = NDArray[np.float64]
 #: a station needs this many corners for its own board pose (PnP of a plane); fewer: skipped

@@ -49,11 +49,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .camera import Intrinsics
+from ..core.camera import Intrinsics
 from .closed_form import MIN_AXIS_SPREAD, MIN_ROTATION_RAD, ClosedForm, Motions, axis_spread
-from .errors import DegenerateMotionError
-from .geometry import exp_se3, make_T, quat_xyzw_to_matrix
-from .projection import PINHOLE, camera_points, jacobians, project
+from ..errors import DegenerateMotionError
+from ..core.geometry import exp_se3, make_T, quat_xyzw_to_matrix
+from ..core.projection import PINHOLE, camera_points, jacobians, project
 from .robust import Consensus
 
 log = logging.getLogger(__name__)

@@ -32,13 +32,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import files
-from .camera import MODELS, Lens, make_lens
-from .camera import project as project_lens
-from .dataset import (CameraPrior, Dataset, Intrinsics, Marker, RobotSigma, Setup, Station, moving_frame,
+from ..io import files
+from ..core.camera import MODELS, Lens, make_lens
+from ..core.camera import project as project_lens
+from ..io.dataset import (CameraPrior, Dataset, Intrinsics, Marker, RobotSigma, Setup, Station, moving_frame,
                       save_dataset)
-from .errors import InvalidInputError
-from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
+from ..errors import InvalidInputError
+from ..core.geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
 
 Array = NDArray[np.float64]
 
@@ -475,7 +475,7 @@ def render_images(ds: Dataset, truth: Truth, out_dir: str | os.PathLike, options
     """Render every station's image into ``out_dir/images`` (perspective-correct marker, blur,
     noise, uneven lighting, through the truth's lens; ``vision/render_marker.py``) and return the dataset with ``image`` set, ``pixel``
     null and the ``marker`` section, as a capture script would write it."""
-    from .vision.render_marker import make_lens_map, render_marker, write_image  # OpenCV lives there
+    from ..vision.render_marker import make_lens_map, render_marker, write_image  # OpenCV lives there
 
     folder = Path(out_dir) / "images"
     folder.mkdir(parents=True, exist_ok=True)

@@ -39,10 +39,10 @@ from typing import Any, Iterator
 import numpy as np
 from numpy.typing import NDArray
 
-from . import files
-from .dataset import Dataset, Marker, Setup, Station, dataset_to_document, CameraPrior, Intrinsics
-from .errors import InvalidInputError
-from .geometry import inv_T
+from ..io import files
+from ..io.dataset import Dataset, Marker, Setup, Station, dataset_to_document, CameraPrior, Intrinsics
+from ..errors import InvalidInputError
+from ..core.geometry import inv_T
 
 log = logging.getLogger(__name__)
 
@@ -276,7 +276,7 @@ def _slerp(q0: Array, q1: Array, a: Array) -> Array:
 
 
 def _poses(xyz: Array, quat_xyzw: Array) -> Array:
-    from .geometry import quat_xyzw_to_matrix
+    from ..core.geometry import quat_xyzw_to_matrix
 
     T = np.zeros((len(xyz), 4, 4))
     T[:, :3, :3] = quat_xyzw_to_matrix(quat_xyzw)
@@ -503,7 +503,7 @@ def _write_image(bag: _Bag, topic: str, conn_type: str, stamp: int, msg: Any, fo
     """Write one image into ``folder/images``; returns its relative path and (width, height)."""
     where = f"{bag.path}: topic {topic}: image at {(stamp - bag.start_ns) * 1e-9:.3f} s"
     if conn_type == IMAGE_TYPES[0]:
-        from .vision.render_marker import write_image  # PNG encoding is OpenCV's (vision/render_marker.py)
+        from ..vision.render_marker import write_image  # PNG encoding is OpenCV's (vision/render_marker.py)
 
         img = _decode_raw(bag, topic, stamp, msg)
         name = f"images/{sid}.png"
@@ -761,7 +761,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
                          for idx, T in zip(idxs.tolist(), T_st))
         prior = (None if camera is None else
                  CameraPrior(intrinsics=Intrinsics(**{n: camera[n] for n in Intrinsics.NAMES})))
-        from .target import parse_target
+        from ..core.target import parse_target
 
         ds = Dataset(setup=Setup(opt.setup), image_size=size, stations=stations, camera=prior,
                      marker=opt.marker, target=None if opt.target is None else parse_target(opt.target))

@@ -30,10 +30,10 @@ import gtsam_unstable
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import DegenerateMotionError, OptimizationError
-from . import camera as camera_models
-from .geometry import adjoint, skew
-from .projection import PINHOLE, CameraModel, camera_points, jacobians, project
+from ..errors import DegenerateMotionError, OptimizationError
+from ..core import camera as camera_models
+from ..core.geometry import adjoint, skew
+from ..core.projection import PINHOLE, CameraModel, camera_points, jacobians, project
 
 log = logging.getLogger(__name__)
 

@@ -27,18 +27,18 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from . import robot_error
-from .camera import Intrinsics, make_lens, project
-from .dataset import Dataset, Setup, moving_frame
-from .errors import DegenerateMotionError
-from .geometry import adjoint, exp_se3, inv_T, log_se3
+from ..core import robot_error
+from ..core.camera import Intrinsics, make_lens, project
+from ..io.dataset import Dataset, Setup, moving_frame
+from ..errors import DegenerateMotionError
+from ..core.geometry import adjoint, exp_se3, inv_T, log_se3
 from .graph import BoardEstimate, BoardProblem, BoardRefinement, Params, board_reproject, refine_board
-from .noise import FIT_TEST_ALPHA, bartlett, chi2_quantile, chi2_sf, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
-from .projection import CameraModel, board_jacobians, camera_model
-from .result import Calibration, InitialEstimate, StationResult
+from ..core.noise import FIT_TEST_ALPHA, bartlett, chi2_quantile, chi2_sf, f_quantile, fit_test, pose_covariance, prior_information, rejection_sigma
+from ..core.projection import CameraModel, board_jacobians, camera_model
+from ..io.result import Calibration, InitialEstimate, StationResult
 from .robust import CAUCHY_K
-from .target import board_stations
-from .unknowns import joint_layout
+from ..core.target import board_stations
+from ..core.unknowns import joint_layout
 
 log = logging.getLogger(__name__)
 
@@ -149,7 +149,7 @@ def _camera_stations(b: _Board) -> list[int]:
 
 def _start(b: _Board) -> BoardEstimate:
     """Camera from calibrateCamera (or the dataset), PnP per station, Park's AX = XB."""
-    from .vision import opencv_handeye as ocv   # OpenCV lives there
+    from ..vision import opencv_handeye as ocv   # OpenCV lives there
 
     cam = b.ds.camera
     if cam is None:
@@ -176,7 +176,7 @@ def _pnp_stations(b: _Board, camera) -> list[int]:  # noqa: ANN001
     """The stations the start can use: those whose board pose PnP finds (a partial view of a few
     nearly collinear corners may have none; the station still enters the graph, whose pose for it
     is the robot's)."""
-    from .vision import opencv_handeye as ocv
+    from ..vision import opencv_handeye as ocv
 
     good = []
     for i in b.idx:
@@ -1270,7 +1270,7 @@ def _check_board_motions(b: _Board) -> None:
         Naming the missing motion (and the common axis where there is one).
     """
     from .closed_form import MIN_AXIS_SPREAD, MIN_ROTATION_RAD, axis_spread
-    from .geometry import log_so3
+    from ..core.geometry import log_so3
 
     R = b.w_T_m[:, :3, :3]
     frame = "flange" if b.ds.setup is Setup.EYE_IN_HAND else "base"
@@ -1327,7 +1327,7 @@ SINGULAR_RATIO = 1e-15
 def _check_information(b: _Board, est: BoardEstimate, sigma: float) -> None:
     """At the start, before any fit: a singular information matrix (the poses as commanded) is
     named at once (LM on a singular graph runs to its cap, in every round)."""
-    from .unknowns import user_units
+    from ..core.unknowns import user_units
 
     names, H = _information(b, est, sigma)
     D = np.diag(user_units(names))
@@ -1345,7 +1345,7 @@ def _named_degeneracy(b: _Board, est: BoardEstimate, sigma: float, rot: float, t
     from types import SimpleNamespace
 
     from .observability import UNDETERMINED, _pretty, explain, least_determined
-    from .unknowns import user_units
+    from ..core.unknowns import user_units
 
     names, H = _information(b, est, sigma, rot, tra)
     cov = np.linalg.pinv(H, rcond=1e-15)

@@ -34,8 +34,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
-from .camera import MODELS, Intrinsics, Lens, make_lens
-from .errors import InvalidInputError
+from ..core.camera import MODELS, Intrinsics, Lens, make_lens
+from ..errors import InvalidInputError
 
 #: what camera_calibration_parsers assumes where a file has no distortion_model
 DEFAULT_MODEL = "plumb_bob"

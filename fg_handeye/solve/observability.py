@@ -15,11 +15,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .dataset import Dataset, Setup, moving_frame
-from .errors import InvalidInputError
-from .projection import PINHOLE, CameraModel, camera_points, jacobians
-from .result import Calibration
-from .unknowns import Layout, block_indices, kind_of, user_units
+from ..io.dataset import Dataset, Setup, moving_frame
+from ..errors import InvalidInputError
+from ..core.projection import PINHOLE, CameraModel, camera_points, jacobians
+from ..io.result import Calibration
+from ..core.unknowns import Layout, block_indices, kind_of, user_units
 
 Array = NDArray[np.float64]
 
@@ -165,7 +165,7 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
 
 def _corner_sensitivity(cal: Calibration, image_size: tuple[int, int]) -> Array:
     """(m,) how far the image corner moves per unit of each lens coefficient [px]."""
-    from .camera import project_jacobians, undistort_pixels
+    from ..core.camera import project_jacobians, undistort_pixels
 
     w, h = image_size
     K5 = cal.intrinsics.vector()
@@ -205,7 +205,7 @@ def information(w_T_m: Array, m_T_c: Array, K: Array, w_p: Array, sigma_px: floa
 
 def least_determined(H: Array, layout: Layout | None = None) -> str:
     """Words for the least-determined direction of an information matrix, in user units."""
-    from .unknowns import PINHOLE as _PINHOLE_LAYOUT
+    from ..core.unknowns import PINHOLE as _PINHOLE_LAYOUT
 
     names = (layout or _PINHOLE_LAYOUT).names
     D = np.diag(user_units(names))

@@ -31,9 +31,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .dataset import Dataset, Setup, Station
-from .errors import InvalidInputError
+from ..errors import InvalidInputError
 from .files import read_bytes
-from .geometry import QUAT_NORM_TOL, exp_so3, make_T, project_to_so3, quat_xyzw_to_matrix
+from ..core.geometry import QUAT_NORM_TOL, exp_so3, make_T, project_to_so3, quat_xyzw_to_matrix
 
 Array = NDArray[np.float64]
 
@@ -148,7 +148,7 @@ def import_folder(folder: str | os.PathLike, *, setup: Setup | str, target, outp
     folder : path
         The capture folder.
     setup : eye_in_hand or eye_to_hand
-    target : fg_handeye.target.Checkerboard or Charuco
+    target : fg_handeye.core.target.Checkerboard or Charuco
         The board in the images.
     output : path
         Where the dataset will be written: the images are referenced relative to its folder.

@@ -27,8 +27,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .dataset import Setup
-from .errors import InvalidInputError
-from .geometry import matrix_to_quat_xyzw
+from ..errors import InvalidInputError
+from ..core.geometry import matrix_to_quat_xyzw
 from .result import Calibration
 
 Array = NDArray[np.float64]

@@ -32,12 +32,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from . import files
-from .dataset import Dataset, Intrinsics, Setup, Station, moving_frame, save_dataset
-from .geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
-from .robot_error import RobotErrorModel
-from .simulate import IMAGE_SIZES, random_intrinsics, random_rotation
-from .target import Charuco, Checkerboard, Target
+from ..io import files
+from ..io.dataset import Dataset, Intrinsics, Setup, Station, moving_frame, save_dataset
+from ..core.geometry import exp_se3, exp_so3, inv_T, make_T, matrix_to_quat_xyzw
+from ..core.robot_error import RobotErrorModel
+from .point import IMAGE_SIZES, random_intrinsics, random_rotation
+from ..core.target import Charuco, Checkerboard, Target
 
 Array = NDArray[np.float64]
 
@@ -358,7 +358,7 @@ def write_board_simulation(out_dir: str | os.PathLike, ds: Dataset, truth: Board
     out.mkdir(parents=True, exist_ok=True)
     ds_path, truth_path = out / "dataset.yaml", out / "truth.yaml"
     if images:
-        from .vision.render_board import render_board, write_image  # OpenCV lives there
+        from ..vision.render_board import render_board, write_image  # OpenCV lives there
 
         rng = rng if rng is not None else np.random.default_rng(truth.seed)
         (out / "images").mkdir(exist_ok=True)

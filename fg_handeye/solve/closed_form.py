@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from .dataset import Intrinsics
-from .errors import DegenerateMotionError, InvalidInputError
-from .geometry import make_T, project_to_so3
+from ..io.dataset import Intrinsics
+from ..errors import DegenerateMotionError, InvalidInputError
+from ..core.geometry import make_T, project_to_so3
 
 log = logging.getLogger(__name__)
 

@@ -26,10 +26,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import files
-from .camera import Intrinsics, Lens, make_lens  # Intrinsics lived here: old imports keep working
-from .errors import InvalidInputError
+from ..core.camera import Intrinsics, Lens, make_lens  # Intrinsics lived here: old imports keep working
+from ..errors import InvalidInputError
 from .fields import Ctx, choice, format_version, mapping, number, show, vector
-from .geometry import QUAT_NORM_TOL, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from ..core.geometry import QUAT_NORM_TOL, matrix_to_quat_xyzw, quat_xyzw_to_matrix
 
 FORMAT_VERSION = 1
 MOTIONS = ("translation", "rotation", "free")
@@ -112,7 +112,7 @@ class Dataset:
     marker: Marker | None = None
     length_unit: str = "m"                      # the file's unit (values here are in metres)
     path: Path | None = None                    # where it was read from
-    target: Any = None                          # the parsed target section (fg_handeye.target), or None
+    target: Any = None                          # the parsed target section (fg_handeye.core.target), or None
 
     @property
     def name(self) -> str:
@@ -139,7 +139,7 @@ class Dataset:
 
 def moving_frame(setup: Setup, base_T_flange: NDArray[np.float64]) -> NDArray[np.float64]:
     """``w_T_m[i]`` of METHOD.md: ``base_T_flange`` (eye-in-hand) or ``flange_T_base`` (eye-to-hand)."""
-    from .geometry import inv_T
+    from ..core.geometry import inv_T
 
     return base_T_flange if Setup(setup) is Setup.EYE_IN_HAND else inv_T(base_T_flange)
 
@@ -276,8 +276,8 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
             marker = Marker(type=mtype, polarity=pol)
 
     target = doc.get("target")
-    if target is not None:  # the parsed target object (fg_handeye.target)
-        from .target import parse_target
+    if target is not None:  # the parsed target object (fg_handeye.core.target)
+        from ..core.target import parse_target
 
         target = parse_target(_mapping(ctx, target, "target"), scale, ctx.fail)
 
@@ -337,7 +337,7 @@ def parse_dataset(doc: Any, path: str | os.PathLike | None = None) -> Dataset:
             corners = np.stack([_vector(ctx, row, 3, f"corners[{j}]", sid) for j, row in enumerate(c)])
             if target is None:
                 raise ctx.fail("field corners: given, but the dataset has no target section", sid)
-            from .target import check_corners
+            from ..core.target import check_corners
 
             corners = check_corners(target, corners, sid, ctx.fail, image_size)
         fields.append((sid, motion, uv, image, corners))

@@ -1,0 +1,5 @@
+"""Simulated captures with their truth: one fixed point (``point``) and boards (``board``),
+with images rendered through ``vision``.
+
+Import rights: ``fg_handeye.errors``, ``core``, ``io``, ``vision`` and this folder.
+"""
