@@ -17,7 +17,8 @@ from fg_handeye.io.dataset import Marker, Setup, load_dataset
 from fg_handeye.vision.marker import read_image
 from fg_handeye.errors import InvalidInputError
 from fg_handeye.core.geometry import exp_se3, make_T, pose_error
-from fg_handeye.ros.bag import ImportOptions, import_bag, still_runs
+from fg_handeye.ros.bag import ImportOptions, import_bag
+from fg_handeye.ros.frames import still_runs
 from fg_handeye.vision.render_marker import write_image
 from fg_handeye.sim.point import ImageOptions, render_images, simulate
 

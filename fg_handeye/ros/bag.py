@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from ..io import files
 from ..io.dataset import Dataset, Marker, Setup, Station, dataset_to_document, CameraPrior, Intrinsics
 from ..errors import InvalidInputError
-from ..core.geometry import inv_T
+from .frames import Track, tf_chain, compose_chain, _poses, still_runs
 
 log = logging.getLogger(__name__)
 
@@ -149,7 +149,7 @@ def _stamp(header: Any) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-class _Bag:
+class BagReader:
     """An open bag: its connections by topic, and messages that name their topic when unreadable."""
 
     def __init__(self, path: Path) -> None:
@@ -216,76 +216,7 @@ class _Bag:
             yield conn, t, msg
 
 
-class _Track:
-    """The samples of one moving link ``parent_T_child`` (stamps sorted, rotations as quaternions)."""
-
-    def __init__(self) -> None:
-        self._t = array("q")
-        self._v = array("d")  # x y z qx qy qz qw per sample
-
-    def add(self, t_ns: int, xyz: tuple[float, float, float], quat_xyzw: tuple[float, float, float, float]) -> None:
-        self._t.append(t_ns)
-        self._v.extend(xyz)
-        self._v.extend(quat_xyzw)
-
-    def __len__(self) -> int:
-        return len(self._t)
-
-    def freeze(self) -> None:
-        t = np.frombuffer(self._t, dtype=np.int64)
-        v = np.frombuffer(self._v, dtype=np.float64).reshape(-1, 7)
-        order = np.argsort(t, kind="stable")
-        self.t, v = t[order], v[order]
-        self.xyz = v[:, :3]
-        q = v[:, 3:] / np.linalg.norm(v[:, 3:], axis=1, keepdims=True)
-        # one hemisphere along the track so that neighbours interpolate the short way
-        flip = np.r_[1.0, np.sign(np.einsum("ij,ij->i", q[1:], q[:-1]) + 1e-300)]
-        self.q = q * np.cumprod(flip)[:, None]
-
-    def at(self, t_ns: NDArray[np.int64]) -> tuple[Array, NDArray[np.bool_]]:
-        """(n, 4, 4) interpolated poses and which of them lie within the samples."""
-        t_ns = np.asarray(t_ns, dtype=np.int64)
-        inside = (t_ns >= self.t[0]) & (t_ns <= self.t[-1])
-        j = np.clip(np.searchsorted(self.t, t_ns, side="right"), 1, max(len(self.t) - 1, 1))
-        i = j - 1
-        if len(self.t) == 1:
-            i = j = np.zeros_like(t_ns)
-        span = (self.t[j] - self.t[i]).astype(np.float64)
-        a = np.where(span > 0, (t_ns - self.t[i]) / np.where(span > 0, span, 1.0), 0.0)
-        a = np.clip(a, 0.0, 1.0)[:, None]
-        xyz = (1 - a) * self.xyz[i] + a * self.xyz[j]
-        return _poses(xyz, _slerp(self.q[i], self.q[j], a)), inside
-
-    def gap_ms(self, t_ns: NDArray[np.int64]) -> Array:
-        """Time from each stamp to this link's nearest sample [ms]."""
-        j = np.clip(np.searchsorted(self.t, t_ns), 0, len(self.t) - 1)
-        i = np.clip(j - 1, 0, len(self.t) - 1)
-        return np.minimum(np.abs(self.t[j] - t_ns), np.abs(self.t[i] - t_ns)) * 1e-6
-
-
-def _slerp(q0: Array, q1: Array, a: Array) -> Array:
-    dot = np.clip(np.einsum("ij,ij->i", q0, q1), -1.0, 1.0)
-    q1 = np.where(dot[:, None] < 0, -q1, q1)
-    theta = np.arccos(np.abs(dot))[:, None]
-    s = np.sin(theta)
-    small = s < 1e-9
-    w0 = np.where(small, 1 - a, np.sin((1 - a) * theta) / np.where(small, 1.0, s))
-    w1 = np.where(small, a, np.sin(a * theta) / np.where(small, 1.0, s))
-    q = w0 * q0 + w1 * q1
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-def _poses(xyz: Array, quat_xyzw: Array) -> Array:
-    from ..core.geometry import quat_xyzw_to_matrix
-
-    T = np.zeros((len(xyz), 4, 4))
-    T[:, :3, :3] = quat_xyzw_to_matrix(quat_xyzw)
-    T[:, :3, 3] = xyz
-    T[:, 3, 3] = 1.0
-    return T
-
-
-def _check_quat(bag: _Bag, topic: str, what: str, t_ns: int, q: tuple[float, ...]) -> None:
+def _check_quat(bag: BagReader, topic: str, what: str, t_ns: int, q: tuple[float, ...]) -> None:
     norm = math.sqrt(sum(v * v for v in q))
     if not math.isfinite(norm) or abs(norm - 1.0) > QUAT_TOL:
         raise InvalidInputError(f"{bag.path}: topic {topic}: {what} at {(t_ns - bag.start_ns) * 1e-9:.3f} s: "
@@ -293,10 +224,10 @@ def _check_quat(bag: _Bag, topic: str, what: str, t_ns: int, q: tuple[float, ...
 
 
 @dataclass
-class _Pass1:
+class FirstPass:
     """What the first pass keeps: poses, image stamps, the first camera_info."""
 
-    tracks: dict[tuple[str, str], _Track] = field(default_factory=dict)  # (parent, child) -> samples
+    tracks: dict[tuple[str, str], Track] = field(default_factory=dict)  # (parent, child) -> samples
     static: dict[tuple[str, str], Array] = field(default_factory=dict)   # (parent, child) -> parent_T_child
     image_stamps: array = field(default_factory=lambda: array("q"))
     image_times: array = field(default_factory=lambda: array("q"))       # bag times, for pass 2
@@ -306,9 +237,9 @@ class _Pass1:
     pose_frame: str | None = None
 
 
-def _read_poses_and_stamps(bag: _Bag, opt: ImportOptions, image_conns: list[Any], info_conns: list[Any],
-                           pose_conns: list[Any], tf_conns: list[Any], static_conns: list[Any]) -> _Pass1:
-    p = _Pass1()
+def _read_poses_and_stamps(bag: BagReader, opt: ImportOptions, image_conns: list[Any], info_conns: list[Any],
+                           pose_conns: list[Any], tf_conns: list[Any], static_conns: list[Any]) -> FirstPass:
+    p = FirstPass()
     image_ids = {id(c) for c in image_conns}
     info_ids = {id(c) for c in info_conns}
     pose_ids = {id(c) for c in pose_conns}
@@ -339,7 +270,7 @@ def _read_poses_and_stamps(bag: _Bag, opt: ImportOptions, image_conns: list[Any]
             elif frame != p.pose_frame:
                 raise InvalidInputError(f"{bag.path}: topic {conn.topic}: header.frame_id changes from "
                                         f"{p.pose_frame!r} to {frame!r}")
-            p.tracks.setdefault(("", ""), _Track()).add(stamp, (pos.x, pos.y, pos.z), q)
+            p.tracks.setdefault(("", ""), Track()).add(stamp, (pos.x, pos.y, pos.z), q)
         else:
             is_static = cid in static_ids
             for tf in msg.transforms:
@@ -351,13 +282,13 @@ def _read_poses_and_stamps(bag: _Bag, opt: ImportOptions, image_conns: list[Any]
                 if is_static:
                     p.static[(parent, child)] = _poses(np.array([[tr.x, tr.y, tr.z]]), np.array([q]))[0]
                 else:
-                    p.tracks.setdefault((parent, child), _Track()).add(stamp, (tr.x, tr.y, tr.z), q)
+                    p.tracks.setdefault((parent, child), Track()).add(stamp, (tr.x, tr.y, tr.z), q)
     for track in p.tracks.values():
         track.freeze()
     return p
 
 
-def _check_raw(bag: _Bag, topic: str, stamp: int, msg: Any) -> None:
+def _check_raw(bag: BagReader, topic: str, stamp: int, msg: Any) -> None:
     need = int(msg.step) * int(msg.height)
     if msg.height <= 0 or msg.width <= 0 or len(msg.data) < need:
         raise InvalidInputError(f"{bag.path}: topic {topic}: unreadable image at {(stamp - bag.start_ns) * 1e-9:.3f} s: "
@@ -371,85 +302,13 @@ def _k(info: Any) -> Array:
 # --------------------------------------------------------------------------- the tf chain
 
 
-def _chain(bag: _Bag, p: _Pass1, base: str, flange: str) -> list[tuple[tuple[str, str], bool]]:
-    """The edges from base to flange: ((parent, child), inverted) in order of composition."""
-    parent_of: dict[str, str] = {}
-    for parent, child in list(p.static) + list(p.tracks):
-        if parent_of.get(child, parent) != parent:
-            raise InvalidInputError(f"{bag.path}: frame {child} has two parents on /tf and /tf_static: "
-                                    f"{parent_of[child]} and {parent}")
-        parent_of[child] = parent
-    frames = set(parent_of) | set(parent_of.values())
-    for name, option in ((base, "--base-frame"), (flange, "--flange-frame")):
-        if name not in frames:
-            raise InvalidInputError(f"{bag.path}: frame {name} ({option}) never appears on /tf or /tf_static "
-                                    f"(frames: {', '.join(sorted(frames)[:12]) or 'none'})")
-
-    def up(frame: str) -> list[str]:
-        out = [frame]
-        while out[-1] in parent_of and len(out) <= len(parent_of):
-            out.append(parent_of[out[-1]])
-        return out
-
-    ub, uf = up(base), up(flange)
-    common = next((f for f in uf if f in ub), None)
-    if common is None:
-        raise InvalidInputError(f"{bag.path}: frames {base} and {flange} never connect on /tf and /tf_static "
-                                f"({base} -> {' -> '.join(ub[1:]) or 'no parent'}; "
-                                f"{flange} -> {' -> '.join(uf[1:]) or 'no parent'})")
-    edges = [((ub[k + 1], ub[k]), True) for k in range(ub.index(common))]       # base up to the ancestor
-    down = [((uf[k + 1], uf[k]), False) for k in range(uf.index(common))]       # ancestor down to flange
-    return edges + down[::-1]
-
-
-def _compose(p: _Pass1, chain: list[tuple[tuple[str, str], bool]],
-             t_ns: NDArray[np.int64]) -> tuple[Array, NDArray[np.bool_]]:
-    """``base_T_flange`` at the stamps, and where every moving link has samples around them."""
-    T = np.broadcast_to(np.eye(4), (len(t_ns), 4, 4)).copy()
-    ok = np.ones(len(t_ns), dtype=bool)
-    for edge, inverted in chain:
-        if edge in p.tracks:
-            E, inside = p.tracks[edge].at(t_ns)
-            ok &= inside
-        else:
-            E = np.broadcast_to(p.static[edge], (len(t_ns), 4, 4))
-        T = T @ (inv_T(E) if inverted else E)
-    return T, ok
-
-
 # --------------------------------------------------------------------------- still stretches
-
-
-def still_runs(base_T_flange: Array, still_m: float, still_rad: float) -> list[tuple[int, int]]:
-    """Maximal runs ``[k, j)`` of poses within ``still_m`` and ``still_rad`` of the run's first pose.
-
-    Each run starts where the previous one broke.  ``|R_k - R_j|_F = 2 sqrt(2) sin(theta / 2)``
-    gives the angle without an arccos (accurate for the small angles compared here).
-    """
-    n = len(base_T_flange)
-    runs = []
-    k = 0
-    lim_F = 2.0 * math.sqrt(2.0) * math.sin(min(still_rad, math.pi) / 2.0)
-    while k < n:
-        j, width = k + 1, 8
-        while j < n:
-            hi = min(n, j + width)
-            dt = np.linalg.norm(base_T_flange[j:hi, :3, 3] - base_T_flange[k, :3, 3], axis=1)
-            dR = np.linalg.norm(base_T_flange[j:hi, :3, :3] - base_T_flange[k, :3, :3], axis=(1, 2))
-            bad = np.flatnonzero((dt > still_m) | (dR > lim_F))
-            if bad.size:
-                j += int(bad[0])
-                break
-            j, width = hi, width * 2
-        runs.append((k, j))
-        k = j
-    return runs
 
 
 # --------------------------------------------------------------------------- images
 
 
-def _decode_raw(bag: _Bag, topic: str, stamp: int, msg: Any) -> NDArray[np.uint8]:
+def _decode_raw(bag: BagReader, topic: str, stamp: int, msg: Any) -> NDArray[np.uint8]:
     """A raw ``sensor_msgs/Image`` as a uint8 (h, w) grey or (h, w, 3) BGR array."""
     enc = msg.encoding.lower()
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
@@ -498,7 +357,7 @@ def _compressed_size(data: bytes, kind: str) -> tuple[int, int] | None:
     return None
 
 
-def _write_image(bag: _Bag, topic: str, conn_type: str, stamp: int, msg: Any, folder: Path,
+def _write_image(bag: BagReader, topic: str, conn_type: str, stamp: int, msg: Any, folder: Path,
                  sid: str) -> tuple[str, tuple[int, int]]:
     """Write one image into ``folder/images``; returns its relative path and (width, height)."""
     where = f"{bag.path}: topic {topic}: image at {(stamp - bag.start_ns) * 1e-9:.3f} s"
@@ -522,7 +381,7 @@ def _write_image(bag: _Bag, topic: str, conn_type: str, stamp: int, msg: Any, fo
 # --------------------------------------------------------------------------- camera_info
 
 
-def _camera(bag: _Bag, topic: str, info: Any) -> tuple[dict[str, Any] | None, str]:
+def _camera(bag: BagReader, topic: str, info: Any) -> tuple[dict[str, Any] | None, str]:
     """The dataset's ``camera`` section from a CameraInfo (None where it is uncalibrated)."""
     K = _k(info)
     D = np.asarray(info.D if hasattr(info, "D") else info.d, dtype=np.float64)
@@ -557,7 +416,7 @@ def _camera(bag: _Bag, topic: str, info: Any) -> tuple[dict[str, Any] | None, st
 # --------------------------------------------------------------------------- the import
 
 
-def _resolve_topics(bag: _Bag, opt: ImportOptions) -> tuple[str, str | None]:
+def _resolve_topics(bag: BagReader, opt: ImportOptions) -> tuple[str, str | None]:
     image_topic = opt.image_topic
     if image_topic is None:
         cands = bag.topics_of(IMAGE_TYPES)
@@ -615,14 +474,14 @@ def import_bag(bag_path: str | os.PathLike, out_dir: str | os.PathLike,
     _prepare_output(out, opt.force)
     if opt.marker is None and opt.target is None:
         raise InvalidInputError("import-bag: give --marker or --target (what the images show)")
-    bag = _Bag(Path(bag_path))
+    bag = BagReader(Path(bag_path))
     try:
         return _import(bag, out, opt)
     finally:
         bag.close()
 
 
-def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
+def _import(bag: BagReader, out: Path, opt: ImportOptions) -> BagImport:
     image_topic, info_topic = _resolve_topics(bag, opt)
     image_conns = bag.require(image_topic, IMAGE_TYPES, "--image-topic")
     if len({c.msgtype for c in image_conns}) > 1:
@@ -661,7 +520,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
         pose_source = f"{opt.pose_topic}, frame {p1.pose_frame or '(empty)'} -> {opt.flange_frame}"
     else:
         base = opt.base_frame or "base_link"
-        chain = _chain(bag, p1, base, opt.flange_frame)
+        chain = tf_chain(bag, p1, base, opt.flange_frame)
         what = f"frames {base} -> {opt.flange_frame}"
         moving = [e for e, _ in chain if e in p1.tracks]
         if not moving:
@@ -671,7 +530,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
                        f"{len(chain)} links, {len(moving)} moving")
     tracks = [p1.tracks[e] for e, _ in chain if e in p1.tracks]
     grid = np.unique(np.concatenate([tr.t for tr in tracks]))
-    T_grid, ok = _compose(p1, chain, grid)
+    T_grid, ok = compose_chain(p1, chain, grid)
     grid, T_grid = grid[ok], T_grid[ok]
     if not len(grid):
         raise InvalidInputError(f"{bag.path}: {what}: the moving links' samples never overlap in time")
@@ -717,7 +576,7 @@ def _import(bag: _Bag, out: Path, opt: ImportOptions) -> BagImport:
                                 f"usable image ({skipped[-1].reason})")
 
     idxs = np.array([c[0] for c in chosen])
-    T_st, _ = _compose(p1, chain, stamps[idxs])
+    T_st, _ = compose_chain(p1, chain, stamps[idxs])
     sid = {idx: f"s{n:03d}" for n, idx in enumerate(idxs.tolist())}
     used = len(chosen)
     n_motion = int(np.count_nonzero(~np.isin(np.arange(len(stamps)), idxs)))
