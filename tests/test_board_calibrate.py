@@ -70,7 +70,7 @@ def test_a_smooth_robot_error_is_found_and_its_error_bars_are_honest():
 
     from fg_handeye.solve.board_calibrate import reached_pose
     from fg_handeye.core.robot_error import RobotErrorModel
-    from fg_handeye.solve.validate import _predict
+    from fg_handeye.solve.validate import predict_station
     from fg_handeye.vision.opencv_handeye import CameraModel, predict_corners
 
     model = RobotErrorModel(white_rot=math.radians(0.01), white_tra=0.05e-3, smooth_rot=math.radians(0.3),
@@ -92,7 +92,7 @@ def test_a_smooth_robot_error_is_found_and_its_error_bars_are_honest():
                 e = predict_corners(replace(st, base_T_flange=T), ds.target, ds.setup, cal.m_T_camera,
                                     cal.w_T_target, cam) - st.corners[:, 1:]
                 ss[name] += float(np.sum(e ** 2))
-            obs, hat, C = _predict(ds, cal, i)
+            obs, hat, C = predict_station(ds, cal, i)
             e = (obs - hat).ravel()
             assert 0.6 < e @ np.linalg.solve(C, e) / len(e) < 1.5         # measured 0.66-1.30
     assert ss["expected"] < 0.5 * ss["reported"], ss

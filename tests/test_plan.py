@@ -691,14 +691,14 @@ def test_the_plans_translations_determine_the_closed_form(seed):
 
 def _calibrates_camera(ds, calibration=None):
     """calibrate's own camera model and prior for a dataset (its private helpers)."""
-    from fg_handeye.solve.pipeline import _Capture, _requested_model
+    from fg_handeye.solve.pipeline import Capture, requested_model
 
     if calibration is None:
-        model, estimate, _ = _requested_model(ds, Options())
+        model, estimate, _ = requested_model(ds, Options())
     else:   # the lens a calibration chose (auto's k1 k2): as --distortion k1k2 does
-        model, estimate, _ = _requested_model(ds, Options(distortion="k1k2"))
+        model, estimate, _ = requested_model(ds, Options(distortion="k1k2"))
     used = np.ones(len(ds.stations), dtype=bool)
-    return model, _Capture(ds, used, {}, model, estimate).camera_prior()
+    return model, Capture(ds, used, {}, model, estimate).camera_prior()
 
 
 @pytest.mark.parametrize("case", ["none", "fixed", "prior", "lens_fixed", "lens_prior_k3", "zero_lens", "fisheye",

@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 from ..io import files
 from ..io.dataset import Dataset, Marker, Setup, Station, dataset_to_document, CameraPrior, Intrinsics
 from ..errors import InvalidInputError
-from .frames import Track, tf_chain, compose_chain, _poses, still_runs
+from .frames import Track, tf_chain, compose_chain, poses_from_xyz_quat, still_runs
 
 log = logging.getLogger(__name__)
 
@@ -280,7 +280,7 @@ def _read_poses_and_stamps(bag: BagReader, opt: ImportOptions, image_conns: list
                 stamp = _stamp(tf.header)
                 _check_quat(bag, conn.topic, f"transform {parent} -> {child}", stamp, q)
                 if is_static:
-                    p.static[(parent, child)] = _poses(np.array([[tr.x, tr.y, tr.z]]), np.array([q]))[0]
+                    p.static[(parent, child)] = poses_from_xyz_quat(np.array([[tr.x, tr.y, tr.z]]), np.array([q]))[0]
                 else:
                     p.tracks.setdefault((parent, child), Track()).add(stamp, (tr.x, tr.y, tr.z), q)
     for track in p.tracks.values():

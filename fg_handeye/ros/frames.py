@@ -60,7 +60,7 @@ class Track:
         a = np.where(span > 0, (t_ns - self.t[i]) / np.where(span > 0, span, 1.0), 0.0)
         a = np.clip(a, 0.0, 1.0)[:, None]
         xyz = (1 - a) * self.xyz[i] + a * self.xyz[j]
-        return _poses(xyz, _slerp(self.q[i], self.q[j], a)), inside
+        return poses_from_xyz_quat(xyz, _slerp(self.q[i], self.q[j], a)), inside
 
     def gap_ms(self, t_ns: NDArray[np.int64]) -> Array:
         """Time from each stamp to this link's nearest sample [ms]."""
@@ -81,7 +81,7 @@ def _slerp(q0: Array, q1: Array, a: Array) -> Array:
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
-def _poses(xyz: Array, quat_xyzw: Array) -> Array:
+def poses_from_xyz_quat(xyz: Array, quat_xyzw: Array) -> Array:
     from ..core.geometry import quat_xyzw_to_matrix
 
     T = np.zeros((len(xyz), 4, 4))

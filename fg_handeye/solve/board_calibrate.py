@@ -1344,7 +1344,7 @@ def _named_degeneracy(b: _Board, est: BoardEstimate, sigma: float, rot: float, t
     direction in user units (deg, mm, px)."""
     from types import SimpleNamespace
 
-    from .observability import UNDETERMINED, _pretty, explain, least_determined
+    from .observability import UNDETERMINED, pretty_name, explain, least_determined
     from ..core.unknowns import user_units
 
     names, H = _information(b, est, sigma, rot, tra)
@@ -1357,7 +1357,7 @@ def _named_degeneracy(b: _Board, est: BoardEstimate, sigma: float, rot: float, t
         if np.sqrt(max(w[-1], 0.0)) * scale > limit or w[-1] <= 0:
             v = V[:, -1]
             dom = [(names[sl][k], float(v[k])) for k in np.argsort(-np.abs(v)) if abs(v[k]) > 0.45]
-            what = " + ".join(_pretty(nm) for nm, _ in dom)
+            what = " + ".join(pretty_name(nm) for nm, _ in dom)
             break
     if not what:
         what = least_determined(H, SimpleNamespace(names=names))  # type: ignore[arg-type]

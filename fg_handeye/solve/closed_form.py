@@ -123,10 +123,10 @@ def classify_motions(w_R_m: Array, hints: list[str | None] | None = None,
     wrong_t = [ids[i] for i in range(n) if hints[i] == "translation" and not is_t[i]]
     wrong_r = [ids[i] for i in range(n) if hints[i] in ("rotation",) and is_t[i]]
     if wrong_t:
-        notes.append(f"motion hint 'translation' disagrees with the poses at {_list(wrong_t)}: "
+        notes.append(f"motion hint 'translation' disagrees with the poses at {name_list(wrong_t)}: "
                      f"their orientation differs from the reference {ids[ref]}; treated as rotations")
     if wrong_r:
-        notes.append(f"motion hint 'rotation' disagrees with the poses at {_list(wrong_r)}: "
+        notes.append(f"motion hint 'rotation' disagrees with the poses at {name_list(wrong_r)}: "
                      f"same orientation as the reference {ids[ref]}; treated as translations")
     return Motions(reference=int(ref), is_translation=is_t, is_rotation=is_r, angle_rad=ang,
                    notes=tuple(notes))
@@ -144,7 +144,7 @@ def translation_tolerance(robot_rotation_sigma_rad: float | None = None, tol_rad
     return float(max(TRANSLATION_TOL_RAD, robot))
 
 
-def _list(names: list[str], k: int = 5) -> str:
+def name_list(names: list[str], k: int = 5) -> str:
     head = ", ".join(names[:k])
     return head + (f" and {len(names) - k} more" if len(names) > k else "")
 
@@ -346,7 +346,7 @@ def solve(w_T_m: Array, uv_px: Array, motions: Motions, ids: list[str] | None = 
     behind = np.flatnonzero(z <= 0)
     if len(behind):
         raise DegenerateMotionError(
-            f"the closed form puts the point behind the camera at {_list([ids[i] for i in behind])} "
+            f"the closed form puts the point behind the camera at {name_list([ids[i] for i in behind])} "
             f"(depth {z[behind[0]]:.3g} m): the data are inconsistent with the setup or too noisy")
     return ClosedForm(m_T_camera=make_T(m_R_c, m_t_c), intrinsics=Intrinsics.from_K(M), w_p_point=w_p,
                       depths_m=z, motions=motions, translation_span=span, axis_spread=spread,

@@ -44,7 +44,7 @@ _PRETTY = {"rx": "hand-eye rotation about camera x", "ry": "hand-eye rotation ab
            "tty": "the board's position along its y axis", "ttz": "the board's position along its normal (z)"}
 
 
-def _pretty(name: str) -> str:
+def pretty_name(name: str) -> str:
     return _PRETTY.get(name, f"lens coefficient {name}")
 
 
@@ -65,7 +65,7 @@ class Direction:
     def message(self) -> str:
         coupled = ""
         if self.coupled:
-            coupled = "; coupled with " + ", ".join(f"{_pretty(p)} (correlation {c:+.2f})" for p, c in self.coupled)
+            coupled = "; coupled with " + ", ".join(f"{pretty_name(p)} (correlation {c:+.2f})" for p, c in self.coupled)
         return f"weak direction: {self.description}, 1 sigma {self.sigma:.3g} {self.unit}{coupled}. {self.advice}"
 
 
@@ -121,7 +121,7 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
         if block == "point":
             desc = f"the point along {cal.setup.point_frame} {axis}"
         else:
-            desc = " + ".join(_pretty(order[idx[_AXES.index(a)]]) for a in axis.split(" + "))
+            desc = " + ".join(pretty_name(order[idx[_AXES.index(a)]]) for a in axis.split(" + "))
         vec = np.zeros(L)
         vec[idx] = v
         coupled = _couplings(corr, idx, v, set(idx), order)
@@ -212,8 +212,8 @@ def least_determined(H: Array, layout: Layout | None = None) -> str:
     w, V = np.linalg.eigh(D @ H @ D)
     v = V[:, 0]
     order = np.argsort(-np.abs(v))
-    parts = [_pretty(names[j]) for j in order[:3] if abs(v[j]) > 0.3]
-    return " coupled with ".join(parts) if parts else _pretty(names[order[0]])
+    parts = [pretty_name(names[j]) for j in order[:3] if abs(v[j]) > 0.3]
+    return " coupled with ".join(parts) if parts else pretty_name(names[order[0]])
 
 
 # ---------------------------------------------------------------------- joint analysis (the report)

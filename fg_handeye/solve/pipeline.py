@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, _list, check_motions, classify_motions, solve,
+from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, name_list, check_motions, classify_motions, solve,
                           translation_tolerance)
 from ..io.dataset import Dataset, Intrinsics, moving_frame
 from .consistency import explain_misfit
@@ -30,7 +30,7 @@ from ..core.noise import (FIT_TEST_ALPHA, chi2_quantile, f_quantile, f_sf, prior
                     station_covariance, whiten)
 from .observability import information, least_determined, weak_blocks
 from ..io.result import Calibration, InitialEstimate, StationResult
-from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, _fit, consensus_start,
+from .robust import (CAUCHY_K, CHI2_2DOF_BOUND, REJECT_PROBABILITY, fit_subset, consensus_start,
                      deleted_residual_inliers, deleted_residual_statistics)
 
 log = logging.getLogger(__name__)
@@ -118,7 +118,7 @@ def robot_covariance(ds: Dataset, base_T_flange: Array) -> Array | None:
     return pose_covariance(ds.setup, base_T_flange, ds.robot_sigma.rotation_rad, ds.robot_sigma.translation_m)
 
 
-class _Capture:
+class Capture:
     """The used stations of a dataset, in the moving-frame formulation."""
 
     def __init__(self, ds: Dataset, used: NDArray[np.bool_], reasons: dict[str, str],
@@ -143,9 +143,9 @@ class _Capture:
             ideal, _ = undistort_pixels(self.uv, cam.intrinsics.vector(), cam.lens)
             self.uv_start = np.where(np.isfinite(ideal), ideal, self.uv)
 
-    def with_model(self, model: CameraModel, estimate_lens: tuple[str, ...]) -> "_Capture":
+    def with_model(self, model: CameraModel, estimate_lens: tuple[str, ...]) -> "Capture":
         """The same stations, fitted with another camera model."""
-        out = object.__new__(_Capture)
+        out = object.__new__(Capture)
         out.__dict__.update(self.__dict__)
         out.model, out.layout, out.estimate_lens = model, model.layout, estimate_lens
         return out
@@ -309,7 +309,7 @@ def _timed(timings: dict[str, float], ref: Refinement) -> Refinement:
     return ref
 
 
-def _least_squares(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, options: Options,
+def _least_squares(cap: Capture, mask: NDArray[np.bool_], start: Estimate, options: Options,
                    timings: dict[str, float]) -> _Final:
     """Plain least squares on the stations ``mask``, with an honest covariance.
 
@@ -366,7 +366,7 @@ SIGMA_TOL = 1e-3
 MAX_SIGMA_ROUNDS = 8
 
 
-def _estimate_sigma(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, sigma0: float, options: Options,
+def _estimate_sigma(cap: Capture, mask: NDArray[np.bool_], start: Estimate, sigma0: float, options: Options,
                     timings: dict[str, float]) -> _Final:
     r"""The pixel sigma estimated jointly with the calibration (a variance component).
 
@@ -393,7 +393,7 @@ def _estimate_sigma(cap: _Capture, mask: NDArray[np.bool_], start: Estimate, sig
     return _Final(ref=ref, cov=cov * (nu / (nu - 2)), sigma=sigma, estimated=True, note=None, dof=nu)
 
 
-def _polisher(cap: _Capture, options: Options):  # noqa: ANN202
+def _polisher(cap: Capture, options: Options):  # noqa: ANN202
     """Least squares on a hypothesis' own stations (the consensus start's polish step)."""
     sigma = cap.ds.pixel_sigma or 1.0
 
@@ -414,7 +414,7 @@ def _polisher(cap: _Capture, options: Options):  # noqa: ANN202
     return polish
 
 
-def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, options: Options,
+def _robust_candidate(cap: Capture, cand: ClosedForm, threshold_px: float, options: Options,
                       timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final, ClosedForm]:
     """One consensus hypothesis through the robust refinement; returns (inliers, final, start)."""
     ds = cap.ds
@@ -461,7 +461,7 @@ def _robust_candidate(cap: _Capture, cand: ClosedForm, threshold_px: float, opti
     return mask, fin, cand
 
 
-def _rounds(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, front: NDArray[np.bool_], options: Options,
+def _rounds(cap: Capture, mask: NDArray[np.bool_], est: Estimate, front: NDArray[np.bool_], options: Options,
             timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final]:
     """Least squares on ``mask`` and the deleted-residual test of every station, until the inliers
     are stable (or cycle: the last fit is kept)."""
@@ -486,7 +486,7 @@ def _rounds(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, front: NDArra
 MAX_MASKED_OUTLIERS = 8
 
 
-def _masked_outliers(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
+def _masked_outliers(cap: Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
                      timings: dict[str, float]) -> NDArray[np.bool_] | None:
     r"""Outliers that hide each other where the pixel sigma is estimated (masking): each inflates
     the sigma, and the deleted residual, that the test of the others uses, so one at a time none
@@ -529,7 +529,7 @@ def _masked_outliers(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, option
     return best
 
 
-def _understated(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
+def _understated(cap: Capture, mask: NDArray[np.bool_], fin: _Final, options: Options,
                  timings: dict[str, float]) -> tuple[NDArray[np.bool_], _Final]:
     """Stations rejected at a stated pixel_sigma that may be too small: the stated sigma can fit the
     stations it kept (their chi-square passes) only because it rejected the others.  The
@@ -575,12 +575,12 @@ def _understated(cap: _Capture, mask: NDArray[np.bool_], fin: _Final, options: O
     if _masked_outliers(cap, front, alt, options, timings) is not None:
         return mask, fin
     kept = [cap.ids[i] for i in np.flatnonzero(~mask)]
-    note = (f"{alt.note}; at the stated pixel_sigma {_list(kept)} would be outlier(s), at "
+    note = (f"{alt.note}; at the stated pixel_sigma {name_list(kept)} would be outlier(s), at "
             f"{alt.sigma:.3g} px none is: kept")
     return front, replace(alt, note=note)
 
 
-def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):  # noqa: ANN001, ANN202
+def _explained(cap: Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):  # noqa: ANN001, ANN202
     """Run ``solve_it``; where the information matrix is singular, name the missing direction."""
     try:
         return solve_it()
@@ -592,12 +592,12 @@ def _explained(cap: _Capture, mask: NDArray[np.bool_], est: Estimate, solve_it):
             f"conditioned); add motions that change it") from e
 
 
-def _check_enough(cap: _Capture, mask: NDArray[np.bool_]) -> None:
+def _check_enough(cap: Capture, mask: NDArray[np.bool_]) -> None:
     """After rejection the inliers must still over-determine the 14 unknowns."""
     if cap.residual_dof(mask) < 1:
         out = [cap.ids[i] for i in np.flatnonzero(~mask)]
         raise DegenerateMotionError(
-            f"after rejecting {len(out)} outlier(s) ({_list(out)}) only {int(mask.sum())} stations "
+            f"after rejecting {len(out)} outlier(s) ({name_list(out)}) only {int(mask.sum())} stations "
             f"remain, too few to determine the calibration")
 
 
@@ -625,13 +625,13 @@ def calibrate(dataset: Dataset, options: Options = Options()) -> Calibration:
     used = np.all(np.isfinite(uv_all), axis=1)
     skipped = [s.id for s, u in zip(ds.stations, used) if not u and s.id not in reasons]
     if skipped:
-        log.warning("skipped %d station(s) without a pixel: %s", len(skipped), _list(skipped, 10))
+        log.warning("skipped %d station(s) without a pixel: %s", len(skipped), name_list(skipped, 10))
     if not used.any():
         why = next(iter(reasons.values()), "no station has a pixel")
         raise DegenerateMotionError(f"{ds.name}: no station has a pixel to calibrate from "
                                     f"({len(ds.stations)} skipped; e.g. {ds.stations[0].id}: {why})")
-    model, estimate, how = _requested_model(ds, options)
-    cap = _Capture(ds, used, reasons, model, estimate)
+    model, estimate, how = requested_model(ds, options)
+    cap = Capture(ds, used, reasons, model, estimate)
     st = _start(cap, options)
     if how != "auto":
         cal = _solve(cap, st, options)
@@ -691,7 +691,7 @@ DISTORTION_MODES = {"none": (), "k1": ("k1",), "k1k2": ("k1", "k2"), "plumb_bob"
 LENS_TEST_ALPHA = 1e-3
 
 
-def _requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[str, ...], str]:
+def requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[str, ...], str]:
     """The camera model to fit, the lens coefficients to estimate without a prior, and how it was
     chosen (``"auto"``: decided after a pinhole fit)."""
     mode = options.distortion
@@ -727,7 +727,7 @@ class _Start:
     timings: dict[str, float]
 
 
-def _start(cap: _Capture, options: Options) -> _Start:
+def _start(cap: Capture, options: Options) -> _Start:
     ds = cap.ds
     notes: list[str] = []
     timings: dict[str, float] = {"closed_form": 0.0, "lm": 0.0, "covariance": 0.0}
@@ -768,7 +768,7 @@ def _start(cap: _Capture, options: Options) -> _Start:
                   timings=timings)
 
 
-def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
+def _solve(cap: Capture, st: _Start, options: Options) -> Calibration:
     """The refinement of one camera model from the start: least squares, or the robust rounds."""
     ds = cap.ds
     motions, cf, cons, share, threshold = st.motions, st.cf, st.cons, st.share, st.threshold
@@ -821,7 +821,7 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
         refs = [i for i in np.flatnonzero(mask & motions.is_translation)]
         if refs:
             ref = motions.reference if mask[motions.reference] else refs[0]
-            cf = _fit(cap.w_T_m, cap.uv_start, motions, np.flatnonzero(mask), ref) or cf
+            cf = fit_subset(cap.w_T_m, cap.uv_start, motions, np.flatnonzero(mask), ref) or cf
         rejected = [cap.ids[i] for i in np.flatnonzero(~mask)]
         noisier = ds.pixel_sigma is not None and fin.sigma > SUSPICIOUS_SIGMA_RATIO * ds.pixel_sigma
         if len(rejected) > SUSPICIOUS_REJECTED * n or noisier:
@@ -836,7 +836,7 @@ def _solve(cap: _Capture, st: _Start, options: Options) -> Calibration:
         if rejected:
             notes.append(f"rejected {len(rejected)} outlier station(s) by the leave-one-out chi-square test "
                          f"(false alarms {REJECT_PROBABILITY:g} per station; pixel sigma {fin.sigma:.3g} px): "
-                         f"{_list(rejected, 10)}")
+                         f"{name_list(rejected, 10)}")
     if fin.note:
         notes.append(fin.note)
     if not fin.ref.converged:
@@ -855,7 +855,7 @@ AUTO_LENS = ("k1", "k2", "p1", "p2")
 AUTO_LENS_TESTS = (("k1", "k2"), AUTO_LENS)
 
 
-def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration, str]:
+def _auto_lens(cap: Capture, st: _Start, options: Options) -> tuple[Calibration, str]:
     """``--distortion auto`` where the dataset gives no lens: fit the pinhole, and fit the lens
     :data:`AUTO_LENS` where its residuals show one: a score test at the pinhole fit of the radial
     terms (2 dof) or of all four (4 dof) is significant (each at half of
@@ -885,7 +885,7 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
             if len(back) >= max(2, (len(rejected) + 1) // 2):
                 return _solve(lens_cap, st, options), (
                     f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit rejected "
-                    f"{len(rejected)} station(s), and a lens fitted on the others predicts {_list(back)} within "
+                    f"{len(rejected)} station(s), and a lens fitted on the others predicts {name_list(back)} within "
                     f"their error (a strong lens: the image's border looks like outliers to a pinhole); the "
                     f"pinhole's score tests at {LENS_TEST_ALPHA:g}: {said})")
             return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
@@ -894,7 +894,7 @@ def _auto_lens(cap: _Capture, st: _Start, options: Options) -> tuple[Calibration
     return _solve(lens_cap, st, options), f"lens model: plumb_bob, estimating {names} (--distortion auto: {why})"
 
 
-def _predicted_by_a_lens(lens_cap: _Capture, pinhole: Calibration, options: Options) -> list[str]:
+def _predicted_by_a_lens(lens_cap: Capture, pinhole: Calibration, options: Options) -> list[str]:
     """The stations the pinhole rejected that a lens fitted on the pinhole's inliers predicts
     (the deleted-residual test of a station outside the fit: its residual against the prediction's
     covariance).  A lens that never saw them cannot bend towards a gross outlier, so an outlier is
@@ -929,7 +929,7 @@ def _more_than_false_alarms(r: int, n: int, alpha: float = LENS_TEST_ALPHA) -> b
     return 1.0 - below < alpha
 
 
-def _lens_tests(cap: _Capture, pinhole: Calibration) -> tuple[bool, str]:
+def _lens_tests(cap: Capture, pinhole: Calibration) -> tuple[bool, str]:
     """The score tests of :data:`AUTO_LENS_TESTS` at a pinhole fit: (any significant, what they said)."""
     tests = []
     for group in AUTO_LENS_TESTS:
@@ -939,7 +939,7 @@ def _lens_tests(cap: _Capture, pinhole: Calibration) -> tuple[bool, str]:
     return any(sc > b for _, sc, b in tests), said
 
 
-def _lens_score(cap: _Capture, fit: Calibration, group: tuple[str, ...], alpha: float = LENS_TEST_ALPHA
+def _lens_score(cap: Capture, fit: Calibration, group: tuple[str, ...], alpha: float = LENS_TEST_ALPHA
                 ) -> tuple[float, float]:
     """Score (Lagrange multiplier) statistic of adding the lens terms ``group`` at ``fit`` (a
     pinhole fit of ``cap``), and its bound at ``alpha``.
@@ -987,7 +987,7 @@ def _motion_notes(motions: Motions, ids: list[str]) -> list[str]:
     tiny = np.flatnonzero(~motions.is_translation & ~motions.is_rotation)
     if len(tiny):
         notes.append(f"{len(tiny)} station(s) rotate less than {np.degrees(MIN_ROTATION_RAD):g} deg from the "
-                     f"reference ({_list([ids[i] for i in tiny])}): they count neither as translations nor as "
+                     f"reference ({name_list([ids[i] for i in tiny])}): they count neither as translations nor as "
                      f"rotations for the closed form")
     rot = motions.angle_rad[motions.is_rotation]
     if len(rot) and np.max(rot) < SMALL_ROTATION_RAD:
@@ -1015,7 +1015,7 @@ def _judge(cal: Calibration, ds: Dataset) -> Calibration:
     return replace(cal, notes=tuple(notes))
 
 
-def _assemble(cap: _Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_], notes: list[str],
+def _assemble(cap: Capture, cf: ClosedForm, fin: _Final, mask: NDArray[np.bool_], notes: list[str],
               timings: dict[str, float]) -> Calibration:
     ds, est, cov = cap.ds, fin.ref.estimate, fin.cov
     r_all = cap.residuals(est, mask)

@@ -141,7 +141,7 @@ def _subset_motions(motions: Motions, idx: NDArray[np.intp], ref_pos: int) -> Mo
                    is_rotation=motions.is_rotation[idx], angle_rad=motions.angle_rad[idx])
 
 
-def _fit(w_T_m: Array, uv: Array, motions: Motions, idx: NDArray[np.intp], ref: int) -> ClosedForm | None:
+def fit_subset(w_T_m: Array, uv: Array, motions: Motions, idx: NDArray[np.intp], ref: int) -> ClosedForm | None:
     """Closed form on the stations ``idx`` (``ref`` among them) with the reference ``ref``."""
     idx = np.asarray(idx)
     pos = int(np.flatnonzero(idx == ref)[0])
@@ -196,7 +196,7 @@ def consensus_start(w_T_m: Array, uv: Array, motions: Motions, *, threshold_px: 
     # hypothesis 0: every station (the plain closed form); it wins where there are no outliers
     ref0 = motions.reference
     candidates = []
-    full = _fit(w_T_m, uv, motions, np.arange(n), ref0)
+    full = fit_subset(w_T_m, uv, motions, np.arange(n), ref0)
     if full is not None:
         candidates.append(full)
     while tried < needed:
@@ -208,7 +208,7 @@ def consensus_start(w_T_m: Array, uv: Array, motions: Motions, *, threshold_px: 
             pick_t = rng.choice(trans[trans != ref], size=k_t, replace=False)
             pick_r = rng.choice(rots, size=k_r, replace=False)
             idx = np.concatenate([[ref], pick_t, pick_r])
-            cf = _fit(w_T_m, uv, motions, idx, ref)
+            cf = fit_subset(w_T_m, uv, motions, idx, ref)
             if cf is not None and polish is not None:
                 cf = polish(idx, cf)
             if cf is None:
@@ -223,7 +223,7 @@ def consensus_start(w_T_m: Array, uv: Array, motions: Motions, *, threshold_px: 
             ref_in = [i for i in trans if inl[i]]
             if ref_in and inl[trans].sum() > k_t and inl[rots].sum() >= 2:
                 ref = ref0 if inl[ref0] else ref_in[0]
-                lo = _fit(w_T_m, uv, motions, np.flatnonzero(inl), ref)
+                lo = fit_subset(w_T_m, uv, motions, np.flatnonzero(inl), ref)
                 if lo is not None and polish is not None:
                     lo = polish(np.flatnonzero(inl), lo)
                 if lo is not None:

@@ -89,7 +89,7 @@ def _camera_vector(cal: Calibration, model: CameraModel) -> Array:
     return model.vector(cal.intrinsics.vector(), cal.lens)
 
 
-def _predict(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array] | None:
+def predict_station(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array] | None:
     """(observed (k, 2), predicted (k, 2), covariance of the difference (2k, 2k)) of station i."""
     st = ds.stations[i]
     robot_fit = cal.robot_error
@@ -185,7 +185,7 @@ def validate(ds: Dataset, options: Options = Options(), folds: int | None = None
             skipped.extend(f"{ds.stations[i].id} (the others do not calibrate: {e})" for i in g)
             continue
         for i in g:
-            got = _predict(ds_pred, cal, i)
+            got = predict_station(ds_pred, cal, i)
             if got is None:
                 skipped.append(f"{ds.stations[i].id} (no data in view)")
                 continue
