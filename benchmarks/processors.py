@@ -19,8 +19,9 @@ and corners rejected, the robot-noise model, the notes with their numbers remove
 estimate kept; the variants are compared with the native run.
 
 Printed: per variant, the scenes whose decisions differ (with what differs), and the largest
-difference of the hand-eye between the runs in units of its own 1-sigma (rounding alone gives
-1e-9 or less; a flipped decision gives a difference of order one).
+difference of the hand-eye between the runs in units of its own 1-sigma, with its scene (the
+optimiser stops at its tolerance, so rounding moves the answer by up to about 1e-3 sigma; a
+flipped decision moves it by a sizeable fraction of one).
 
     python benchmarks/processors.py [--points 60] [--boards 20] [--seed 0]
 """
@@ -142,16 +143,17 @@ def main(argv=None) -> int:
     flips = 0
     for name, extra in VARIANTS.items():
         other, t = _child(extra, args)
-        worst, differ = 0.0, []
+        worst, where, differ = 0.0, None, []
         for a, b in zip(native, other):
             keys, d = _compare(a, b)
-            worst = max(worst, d)
+            if d >= worst:
+                worst, where = d, a["scene"]
             if keys:
                 differ.append((a["scene"], "board" if a["board"] else "point", keys))
         flips += len(differ)
         print(f"{name:28s} ({' '.join(f'{k}={v}' for k, v in extra.items())}): {t:.0f} s; "
               f"decisions differ in {len(differ)} of {len(native)} scenes; largest hand-eye difference "
-              f"{worst:.1e} sigma")
+              f"{worst:.1e} sigma (scene {where})")
         for scene, kind, keys in differ:
             print(f"    scene {scene} ({kind}): {', '.join(keys)}")
     print("verdict:", "no decision depends on the processor" if not flips else f"{flips} flipped decision(s)")
