@@ -47,20 +47,26 @@ from .design import (MAX_EXCHANGE_PASSES, REFINE_PASSES, REFINE_SHRINK, REFINE_S
 from .model import (LENS_RADIUS_FRACTION, CameraSetup, Guess, camera_setup, guess_lens, guess_point, pixels,
                     radius_limit, ray_directions)
 from .output import Plan, csv_text, prediction_path, write_plan
-from .planner import CRITERIA, FREE_SIGMA_PX, plan, plan_additions, plan_camera, plan_model, request_guess, request_pool
+from .planner import (CRITERIA, FREE_SIGMA_PX, guess_roughness, plan, plan_additions, plan_camera, plan_model,
+                      request_guess, request_pool, request_roughness, result_roughness)
 from .pool import (DISTANCE_RANGE, MAX_DRAWS_FACTOR, MIN_TILT_RAD, POOL_ROTATIONS, POOL_TRANSLATIONS, Pool,
                    candidate_pool, feasible, look, tilt_rad)
 from .prediction import (PREDICTION_VERSION, PlanLayout, Prediction, guess_for, layout, predict_capture, predict_file,
                          read_hand_eye_guess, triangulate_point)
-from .request import (MIN_PLAN_ROTATIONS, MIN_PLAN_STATIONS, MIN_PLAN_TRANSLATIONS, REQUEST_VERSION, PlanRequest,
+from .request import (DEFAULT_GUESS_SIGMA_FOCAL_PERCENT, DEFAULT_GUESS_SIGMA_ROTATION_DEG,
+                      DEFAULT_GUESS_SIGMA_TRANSLATION_MM, MAX_GUESS_SIGMA, GuessSigma, MIN_PLAN_ROTATIONS, MIN_PLAN_STATIONS, MIN_PLAN_TRANSLATIONS, REQUEST_VERSION, PlanRequest,
                       Workspace, load_request, parse_request, read_pose, request_to_document)
 from .route import PATH_M_PER_RAD, order_path, path_length, pose_distance
-from .scenes import observe_plan, perturbed_truth, random_request
-from .view import (FAR_SIDE, MIN_DEPTH_FRACTION, ROUGH_DISTANCE, ROUGH_FOCAL, ROUGH_ROTATION_RAD, ROUGH_TRANSLATION_M,
+from .scenes import (HIDDEN_BOX_M, HIDDEN_GUESS_SIGMA, HIDDEN_MARGIN_PX, HIDDEN_TILT_DEG, drawn_truth,
+                     hidden_like_request, observe_plan, perturbed_truth, random_request)
+from .view import (GUESS_SIGMA_DISTANCE, VIEW_Z, FAR_SIDE, MIN_DEPTH_FRACTION, ROUGH_DISTANCE, ROUGH_FOCAL, ROUGH_ROTATION_RAD, ROUGH_TRANSLATION_M,
                    SIDES, WORST_CASE_ITERATIONS, WORST_CASE_PAD, Roughness, check_view, first_order, perturbed_scenes,
                    worst_case)
 
-__all__ = ["balanced_weights", "camera_setup", "CameraSetup", "candidate_pool", "check_view", "CRITERIA",
+__all__ = ["DEFAULT_GUESS_SIGMA_FOCAL_PERCENT", "DEFAULT_GUESS_SIGMA_ROTATION_DEG", "DEFAULT_GUESS_SIGMA_TRANSLATION_MM",
+           "GUESS_SIGMA_DISTANCE", "guess_roughness", "GuessSigma", "MAX_GUESS_SIGMA", "request_roughness",
+           "result_roughness", "VIEW_Z", "HIDDEN_BOX_M", "HIDDEN_GUESS_SIGMA", "HIDDEN_MARGIN_PX", "HIDDEN_TILT_DEG",
+           "drawn_truth", "hidden_like_request", "balanced_weights", "camera_setup", "CameraSetup", "candidate_pool", "check_view", "CRITERIA",
            "criterion_weights", "csv_text",
            "DISTANCE_RANGE", "FAR_SIDE", "feasible", "first_order", "FREE_SIGMA_PX", "gains", "Guess", "guess_for",
            "guess_lens", "guess_point", "layout", "LENS_RADIUS_FRACTION", "load_request", "look", "MAX_DRAWS_FACTOR",

@@ -29,9 +29,9 @@ from .model import CameraSetup, Guess, camera_setup, guess_lens, guess_point, pi
 from .output import Plan
 from .pool import MIN_TILT_RAD, Pool, candidate_pool, tilt_rad
 from .prediction import predict_capture
-from .request import MIN_PLAN_ROTATIONS, MIN_PLAN_TRANSLATIONS, PlanRequest, Workspace
+from .request import MIN_PLAN_ROTATIONS, MIN_PLAN_TRANSLATIONS, GuessSigma, PlanRequest, Workspace
 from .route import order_path
-from .view import ROUGH_FOCAL, ROUGH_ROTATION_RAD, ROUGH_TRANSLATION_M, Roughness
+from .view import GUESS_SIGMA_DISTANCE, VIEW_Z, Roughness
 
 Array = NDArray[np.float64]
 
@@ -50,9 +50,10 @@ def _too_small(what: str, request_name: str, pool: Pool, need: str) -> Degenerat
 
 def _plan_dataset(setup: Setup, image_size: tuple[int, int], base_T_flange: Array, motions: list[str],
                   pixel_sigma: float, robot_sigma: RobotSigma | None, camera: CameraPrior | None,
-                  length_unit: str, prefix: str = "p") -> Dataset:
-    stations = tuple(Station(id=f"{prefix}{k:03d}", base_T_flange=T, motion=m)
-                     for k, (T, m) in enumerate(zip(base_T_flange, motions)))
+                  length_unit: str, prefix: str = "p", taken: frozenset[str] = frozenset()) -> Dataset:
+    ids = (f"{prefix}{k:03d}" for k in range(len(base_T_flange) + len(taken)))
+    ids = [i for i in ids if i not in taken][:len(base_T_flange)]
+    stations = tuple(Station(id=i, base_T_flange=T, motion=m) for i, T, m in zip(ids, base_T_flange, motions))
     return Dataset(setup=setup, image_size=image_size, stations=stations, pixel_sigma=pixel_sigma,
                    robot_sigma=robot_sigma, camera=camera, length_unit=length_unit)
 
@@ -197,12 +198,41 @@ def request_guess(request: PlanRequest) -> Guess:
     return Guess(m_T_camera=r.m_T_camera_guess, intrinsics=r.intrinsics, w_p_point=w_p, lens=r.lens)
 
 
-def request_pool(request: PlanRequest, seed: int = 0) -> tuple[Guess, Pool]:
-    """The guess and the candidate pool of a request."""
+def guess_roughness(sigma: GuessSigma, z: float | None = None) -> Roughness:
+    """The robust view's set for a guess error of 1-sigma ``sigma``: the ellipsoid of ``z``
+    (:data:`view.VIEW_Z` by default) sigmas, the start distance's sigma
+    :data:`view.GUESS_SIGMA_DISTANCE`."""
+    var = np.r_[[sigma.rotation_rad**2] * 3, [sigma.translation_m**2] * 3, sigma.focal**2, GUESS_SIGMA_DISTANCE**2]
+    return Roughness.gaussian(np.diag(var), VIEW_Z if z is None else z)
+
+
+def request_roughness(request: PlanRequest, z: float | None = None) -> Roughness:
+    """The set a request's plan keeps the point in view over: the worst case of the rough set
+    (:class:`view.Roughness`'s defaults) without ``guess_sigma``, else :func:`guess_roughness`."""
+    return Roughness() if request.guess_sigma is None else guess_roughness(request.guess_sigma, z)
+
+
+def result_roughness(calibration, d0: float, ray: Array, z: float | None = None) -> Roughness:  # noqa: ANN001
+    """The robust view's set after a calibration: the ellipsoid of ``z`` sigmas of its own error
+    bars: the hand-eye's covariance (6 x 6, its correlations kept), the focal length's relative
+    variance and the point's along the reference ray ``ray`` (unit, in the point's frame) at the
+    distance ``d0`` (the blocks taken as uncorrelated)."""
+    C = np.zeros((8, 8))
+    C[:6, :6] = calibration.cov_m_T_camera
+    f = float(np.mean(calibration.intrinsics.vector()[:2]))
+    C[6, 6] = float(np.max(np.diag(calibration.cov_intrinsics)[:2])) / f**2
+    C[7, 7] = float(ray @ calibration.cov_w_p_point @ ray) / d0**2
+    return Roughness.gaussian(C, VIEW_Z if z is None else z)
+
+
+def request_pool(request: PlanRequest, seed: int = 0, rough: Roughness | None = None) -> tuple[Guess, Pool]:
+    """The guess and the candidate pool of a request (kept in view over ``rough``, by default
+    :func:`request_roughness`)."""
     r = request
     guess = request_guess(r)
     pool = candidate_pool(r.setup, guess, r.image_size, r.workspace, r.margin_px, r.base_T_flange_start,
-                          r.point_pixel, r.point_distance_m, np.random.default_rng(seed))
+                          r.point_pixel, r.point_distance_m, np.random.default_rng(seed),
+                          rough=request_roughness(r) if rough is None else rough)
     return guess, pool
 
 
@@ -228,13 +258,15 @@ def plan_model(request: PlanRequest, base_T_flange: Array | None = None) -> Data
 
 
 def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion: str = "minimax",
-         rotation_weight: float = 1.0) -> Plan:
+         rotation_weight: float = 1.0, view_z: float | None = None) -> Plan:
     """Plan ``request.stations`` stations (the start first) and predict their covariance.
 
     The stations are chosen from the candidate pool (``design.select``), then, with ``refine``,
     moved in the continuous workspace (``design.refine_stations``), both minimising ``criterion``
     (:data:`CRITERIA`; "balanced" weighs its rotation block by ``rotation_weight``,
-    ``design.balanced_weights``; "minimax" chooses that weight).
+    ``design.balanced_weights``; "minimax" chooses that weight).  The point is kept in view over
+    :func:`request_roughness` (``view_z``: the ellipsoid's radius where the request states
+    ``guess_sigma``; :data:`view.VIEW_Z` by default).
 
     Raises
     ------
@@ -245,7 +277,8 @@ def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion:
     t_start = time.perf_counter()
     _check_criterion(criterion, rotation_weight)
     r = request
-    guess, pool = request_pool(r, seed)
+    rough = request_roughness(r, view_z)
+    guess, pool = request_pool(r, seed, rough)
     t_pool = time.perf_counter()
     model = plan_model(r)
     cs = camera_setup(model)
@@ -258,7 +291,7 @@ def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion:
         T, uv = refine_stations(r.setup, T, is_t, guess, r.image_size, r.workspace, r.margin_px, T0=r.base_T_flange_start,
                                 uv0=r.point_pixel, d0=r.point_distance_m, rng=np.random.default_rng([seed, 1]),
                                 pixel_sigma=r.pixel_sigma, model=model, camera=cs,
-                                weights=weights, fixed=n_fixed, reweight=reweight)
+                                weights=weights, fixed=n_fixed, reweight=reweight, rough=rough)
     t_ref = time.perf_counter()
     return _finish(r.setup, r.image_size, pool, T, is_t, uv, guess, model, r.name, cs,
                    timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
@@ -267,7 +300,8 @@ def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion:
 
 def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_t: NDArray[np.bool_], uv: Array,
             guess: Guess, model: Dataset, name: str, camera: CameraSetup, *, timings: dict[str, float],
-            t_start: float, existing: Dataset | None = None, prefix: str = "p") -> Plan:
+            t_start: float, existing: Dataset | None = None, prefix: str = "p",
+            taken: frozenset[str] = frozenset()) -> Plan:
     if existing is None:
         order = order_path(T)
     else:   # start from the existing capture's last station
@@ -275,7 +309,7 @@ def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_
     T, is_t, uv = T[order], is_t[order], uv[order]
     motions = ["translation" if t else "rotation" for t in is_t]
     ds = _plan_dataset(setup, image_size, T, motions, model.pixel_sigma, model.robot_sigma, model.camera,
-                       model.length_unit, prefix)
+                       model.length_unit, prefix, taken)
     whole = ds if existing is None else replace(existing, stations=existing.stations + ds.stations)
     w_T_m = moving_frame(setup, whole.base_T_flange())
     hints = [s.motion for s in whole.stations]
@@ -293,12 +327,14 @@ def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_
 
 
 def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanRequest | None = None,  # noqa: ANN001
-                   seed: int = 0, refine: bool = True, criterion: str = "minimax") -> Plan:
+                   seed: int = 0, refine: bool = True, criterion: str = "minimax", view_z: float | None = None,
+                   rough: Roughness | None = None) -> Plan:
     """The ``n`` stations that most reduce the predicted hand-eye covariance of an existing capture.
 
     The guess is the calibration (its lens included), and so is the camera model (the dataset's
-    camera, else the lens the calibration chose); the robustness margin uses its 3-sigma (capped
-    at the rough guess' sizes).  The capture counts with the stations the calibration used
+    camera, else the lens the calibration chose); the point is kept in view over the ellipsoid
+    of ``view_z`` sigmas of the calibration's own error bars (:func:`result_roughness`; or over
+    ``rough`` if given): the margin shrinks with the result's error bars.  The capture counts with the stations the calibration used
     (skipped and rejected ones left out).  The workspace comes from ``request`` if given, else
     from the capture: the box of its flange positions, its largest tilt from the reference
     orientation, its smallest observed margin (at least 10 px).  The plan holds only the new
@@ -316,6 +352,7 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
                                 f"{calibration.setup.value}")
     if dataset.pixel_sigma is None:
         dataset = replace(dataset, pixel_sigma=float(calibration.pixel_sigma))
+    taken = frozenset(s.id for s in dataset.stations)
     used = {s.id for s in calibration.stations if s.used}
     if used and any(s.id in used for s in dataset.stations):
         # the information already captured is that of the stations the calibration used
@@ -341,11 +378,9 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
         obs = obs[np.all(np.isfinite(obs), axis=1)]
         obs = obs if len(obs) else uv0_all
         margin = float(max(10.0, np.min(np.minimum.reduce([obs[:, 0], obs[:, 1], w - 1 - obs[:, 0], h - 1 - obs[:, 1]]))))
-    sd = np.sqrt(np.clip(np.diag(calibration.cov_m_T_camera), 0, None))
-    f_rel = float(np.sqrt(np.max(np.diag(calibration.cov_intrinsics)[:2])) / np.mean(guess.intrinsics.vector()[:2]))
-    rough = Roughness(rotation_rad=min(ROUGH_ROTATION_RAD, 3 * float(np.linalg.norm(sd[:3]))),
-                      translation_m=min(ROUGH_TRANSLATION_M, 3 * float(np.linalg.norm(sd[3:]))),
-                      focal=min(ROUGH_FOCAL, 3 * f_rel), distance=0.0)
+    if rough is None:
+        c_ref = (w_T_m[ref] @ guess.m_T_camera)[:3, 3]
+        rough = result_roughness(calibration, d0, (guess.w_p_point - c_ref) / d0, view_z)
     before = predict_capture(dataset, guess, camera=cs)
     rng = np.random.default_rng(seed)
     pool = candidate_pool(dataset.setup, guess, dataset.image_size, workspace, margin, T0, uv0, d0, rng, rough=rough)
@@ -373,8 +408,9 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
                 timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
                 t_start=t_start,
                 existing=replace(dataset, stations=tuple(replace(s, uv_px=None) for s in dataset.stations)),
-                prefix="a")
+                prefix="a", taken=taken)
     return replace(p, before=before)
 
 
-__all__ = ["CRITERIA", "FREE_SIGMA_PX", "plan", "plan_additions", "plan_camera", "plan_model", "request_guess", "request_pool"]
+__all__ = ["CRITERIA", "FREE_SIGMA_PX", "guess_roughness", "plan", "plan_additions", "plan_camera", "plan_model",
+           "request_guess", "request_pool", "request_roughness", "result_roughness"]

@@ -39,6 +39,25 @@ REQUEST_VERSION = 1
 MIN_PLAN_TRANSLATIONS = MIN_TRANSLATIONS + 1   # besides the reference (the start)
 MIN_PLAN_ROTATIONS = MIN_ROTATIONS + 1
 MIN_PLAN_STATIONS = 1 + MIN_PLAN_TRANSLATIONS + MIN_PLAN_ROTATIONS
+#: ``guess_sigma``'s defaults (1 sigma, per axis for the hand-eye's rotation and translation):
+#: those of the spec's example
+DEFAULT_GUESS_SIGMA_ROTATION_DEG = 5.0
+DEFAULT_GUESS_SIGMA_TRANSLATION_MM = 10.0
+DEFAULT_GUESS_SIGMA_FOCAL_PERCENT = 5.0
+#: the largest ``guess_sigma`` the request accepts: beyond, the first-order view of a plan
+#: (and a hand-eye guess at all) means nothing
+MAX_GUESS_SIGMA = {"rotation_deg": 30.0, "translation_mm": 200.0, "focal_percent": 30.0}
+
+
+@dataclass(frozen=True, kw_only=True)
+class GuessSigma:
+    """How far the request's guesses may be off, 1 sigma (``guess_sigma``; SI): the hand-eye
+    rotation [rad] and translation [m] per axis (isotropic Gaussian tangents, right perturbation
+    of the hand-eye guess), the focal length relative (fx and fy together)."""
+
+    rotation_rad: float = math.radians(DEFAULT_GUESS_SIGMA_ROTATION_DEG)
+    translation_m: float = DEFAULT_GUESS_SIGMA_TRANSLATION_MM * 1e-3
+    focal: float = DEFAULT_GUESS_SIGMA_FOCAL_PERCENT * 1e-2
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -68,6 +87,7 @@ class PlanRequest:
     stations: int
     length_unit: str = "m"
     path: Path | None = None
+    guess_sigma: GuessSigma | None = None    # None: the view kept in the worst case of the rough set (view.Roughness)
 
     @property
     def name(self) -> str:
@@ -177,11 +197,33 @@ def parse_request(doc: Any, path: str | os.PathLike | None = None) -> PlanReques
     if isinstance(n, bool) or not isinstance(n, int) or n < MIN_PLAN_STATIONS:
         raise ctx.fail(f"field stations: expected an integer of at least {MIN_PLAN_STATIONS} (the start, "
                        f"{MIN_PLAN_TRANSLATIONS} translations and {MIN_PLAN_ROTATIONS} rotations), got {n!r}")
+    gs = _guess_sigma(ctx, doc["guess_sigma"]) if doc.get("guess_sigma") is not None else None
     return PlanRequest(setup=setup, image_size=image_size, intrinsics=intr, camera_sigma=sigma, lens=lens,
                        m_T_camera_guess=m_T_c, base_T_flange_start=T0, point_pixel=uv0, point_distance_m=dist,
                        workspace=Workspace(box_min=lo, box_max=hi, max_tilt_rad=math.radians(tilt)),
                        margin_px=margin, pixel_sigma=common.pixel_sigma, robot_sigma=common.robot_sigma,
-                       stations=int(n), length_unit=unit, path=Path(path) if path is not None else None)
+                       stations=int(n), length_unit=unit, path=Path(path) if path is not None else None,
+                       guess_sigma=gs)
+
+
+def _guess_sigma(ctx: Ctx, value: Any) -> GuessSigma:
+    """``guess_sigma``: a mapping of ``rotation_deg``, ``translation_mm`` (millimetres whatever
+    ``length_unit`` says: the key names its unit) and ``focal_percent``, each optional (the
+    defaults above), positive and at most :data:`MAX_GUESS_SIGMA`."""
+    d = mapping(ctx, value, "guess_sigma")
+    unknown = sorted(set(d) - set(MAX_GUESS_SIGMA))
+    if unknown:
+        raise ctx.fail(f"field guess_sigma.{unknown[0]}: unknown key (expected {', '.join(MAX_GUESS_SIGMA)})")
+    got = {"rotation_deg": DEFAULT_GUESS_SIGMA_ROTATION_DEG, "translation_mm": DEFAULT_GUESS_SIGMA_TRANSLATION_MM,
+           "focal_percent": DEFAULT_GUESS_SIGMA_FOCAL_PERCENT}
+    for key, top in MAX_GUESS_SIGMA.items():
+        if key in d:
+            got[key] = number(ctx, d[key], f"guess_sigma.{key}", positive=True)
+            if got[key] > top:
+                raise ctx.fail(f"field guess_sigma.{key}: {got[key]:g} is beyond the {top:g} a plan can keep the "
+                               f"point in view for; measure the guess better")
+    return GuessSigma(rotation_rad=math.radians(got["rotation_deg"]), translation_m=got["translation_mm"] * 1e-3,
+                      focal=got["focal_percent"] * 1e-2)
 
 
 def load_request(path: str | os.PathLike) -> PlanRequest:
@@ -209,11 +251,16 @@ def request_to_document(r: PlanRequest) -> dict[str, Any]:
                       "box_max": [float(v) for v in r.workspace.box_max],
                       "max_tilt_deg": math.degrees(r.workspace.max_tilt_rad)},
         "margin_px": float(r.margin_px), "pixel_sigma": float(r.pixel_sigma), "stations": int(r.stations)}
+    if r.guess_sigma is not None:
+        doc["guess_sigma"] = {"rotation_deg": math.degrees(r.guess_sigma.rotation_rad),
+                              "translation_mm": r.guess_sigma.translation_m * 1e3,
+                              "focal_percent": r.guess_sigma.focal * 1e2}
     if r.robot_sigma is not None:
         doc["robot_sigma"] = {"rotation_deg": math.degrees(r.robot_sigma.rotation_rad),
                               "translation_mm": r.robot_sigma.translation_m * 1e3}
     return doc
 
 
-__all__ = ["MIN_PLAN_ROTATIONS", "MIN_PLAN_STATIONS", "MIN_PLAN_TRANSLATIONS", "PlanRequest", "REQUEST_VERSION",
+__all__ = ["DEFAULT_GUESS_SIGMA_FOCAL_PERCENT", "DEFAULT_GUESS_SIGMA_ROTATION_DEG",
+           "DEFAULT_GUESS_SIGMA_TRANSLATION_MM", "GuessSigma", "MAX_GUESS_SIGMA", "MIN_PLAN_ROTATIONS", "MIN_PLAN_STATIONS", "MIN_PLAN_TRANSLATIONS", "PlanRequest", "REQUEST_VERSION",
            "Workspace", "load_request", "parse_request", "read_pose", "request_to_document"]

@@ -13,8 +13,17 @@ from ..dataset import Dataset, RobotSigma, Setup, Station, moving_frame
 from ..geometry import exp_se3, exp_so3, inv_T, make_T
 from ..projection import camera_points
 from .model import Guess, guess_point, radius_limit, ray_directions
-from .request import PlanRequest, Workspace
-from .view import Roughness
+from .request import GuessSigma, PlanRequest, Workspace
+from .view import GUESS_SIGMA_DISTANCE, Roughness
+
+#: issue 22's hidden-like scenes: eye-in-hand, a 0.6 x 0.6 x 0.45 m box about the start, 35 deg
+#: of tilt, a 40 px margin, the guess off by about 10 deg, 2 cm and 8 % of the focal length
+#: (RMS: drawn, per axis 1/sqrt(3) of the rotation's and translation's, stated as guess_sigma)
+HIDDEN_BOX_M = (0.6, 0.6, 0.45)
+HIDDEN_TILT_DEG = 35.0
+HIDDEN_MARGIN_PX = 40.0
+HIDDEN_GUESS_SIGMA = GuessSigma(rotation_rad=math.radians(10.0) / math.sqrt(3), translation_m=0.02 / math.sqrt(3),
+                                focal=0.08)
 
 
 def random_request(rng: np.random.Generator, *, setup: Setup | str | None = None, stations: int = 30,
@@ -76,6 +85,40 @@ def perturbed_truth(request: PlanRequest, rng: np.random.Generator, rough: Rough
     return Guess(m_T_camera=m_T_c, intrinsics=intr, w_p_point=w_p, lens=request.lens)
 
 
+def hidden_like_request(rng: np.random.Generator, stations: int, *,
+                        guess_sigma: GuessSigma | None = HIDDEN_GUESS_SIGMA) -> PlanRequest:
+    """A request like issue 22's hidden scenes: :func:`random_request`'s eye-in-hand scenes with
+    the box :data:`HIDDEN_BOX_M` about the start flange (the start anywhere in its middle half),
+    :data:`HIDDEN_TILT_DEG` of tilt, :data:`HIDDEN_MARGIN_PX` of margin and ``guess_sigma``."""
+    from dataclasses import replace
+
+    r = random_request(rng, setup=Setup.EYE_IN_HAND, stations=stations)
+    size = np.array(HIDDEN_BOX_M)
+    centre = r.base_T_flange_start[:3, 3] + rng.uniform(-0.25, 0.25, 3) * size
+    ws = Workspace(box_min=centre - size / 2, box_max=centre + size / 2, max_tilt_rad=math.radians(HIDDEN_TILT_DEG))
+    return replace(r, workspace=ws, margin_px=HIDDEN_MARGIN_PX, guess_sigma=guess_sigma)
+
+
+def drawn_truth(request: PlanRequest, rng: np.random.Generator, sigma: GuessSigma | None = None, *,
+                distance_sigma: float = GUESS_SIGMA_DISTANCE) -> Guess:
+    """A truth drawn about the request's guess, as ``guess_sigma`` states the guess' error (by
+    default the request's): the hand-eye ``guess @ Exp([dr, dt])`` with ``dr``, ``dt`` Gaussian
+    per axis, both focal lengths scaled by ``1 + N(0, focal^2)``, the start distance by
+    ``1 + N(0, distance_sigma^2)``, the request's lens, and the point where the start
+    observation then puts it."""
+    sg = sigma if sigma is not None else request.guess_sigma
+    if sg is None:
+        raise ValueError("drawn_truth: the request states no guess_sigma; give sigma")
+    xi = np.r_[rng.normal(scale=sg.rotation_rad, size=3), rng.normal(scale=sg.translation_m, size=3)]
+    m_T_c = request.m_T_camera_guess @ exp_se3(xi)
+    K = request.intrinsics.vector()
+    K[:2] *= 1.0 + sg.focal * rng.normal()
+    intr = Intrinsics.from_vector(K)
+    d = request.point_distance_m * (1.0 + distance_sigma * rng.normal())
+    w_p = guess_point(request.setup, request.base_T_flange_start, m_T_c, intr, request.point_pixel, d, request.lens)
+    return Guess(m_T_camera=m_T_c, intrinsics=intr, w_p_point=w_p, lens=request.lens)
+
+
 def observe_plan(dataset: Dataset, truth: Guess, rng: np.random.Generator, *, pixel_sigma: float,
                  robot_sigma: RobotSigma | None = None) -> Dataset:
     """A simulated capture of a plan's stations at ``truth``, through its lens: the robot reaches
@@ -112,4 +155,5 @@ def observe_plan(dataset: Dataset, truth: Guess, rng: np.random.Generator, *, pi
                    robot_sigma=robot_sigma, camera=dataset.camera, length_unit=dataset.length_unit)
 
 
-__all__ = ["observe_plan", "perturbed_truth", "random_request"]
+__all__ = ["HIDDEN_BOX_M", "HIDDEN_GUESS_SIGMA", "HIDDEN_MARGIN_PX", "HIDDEN_TILT_DEG", "drawn_truth",
+           "hidden_like_request", "observe_plan", "perturbed_truth", "random_request"]

@@ -46,6 +46,12 @@ ROUGH_ROTATION_RAD = math.radians(10.0)
 ROUGH_TRANSLATION_M = 0.02
 ROUGH_FOCAL = 0.10
 ROUGH_DISTANCE = 0.10
+#: the guess' start distance, 1 sigma (relative), where the request states ``guess_sigma`` (which
+#: has no key for it)
+GUESS_SIGMA_DISTANCE = 0.05
+#: the robust view from ``guess_sigma``: the ellipsoid's radius in sigmas (each side of the view
+#: kept with probability 1 - Q(z) at first order; benchmarks/plan.py measures the trade)
+VIEW_Z = 2.5
 #: the worst-case search: the first-order maximiser, then this many - 1 conditional-gradient
 #: steps.  Measured against 8 steps on the 18,000 (pose, side) pairs above: after 3 the search
 #: falls short of it by at most 5.5 % of the first-order excursion (pinhole; 12 % through the
@@ -65,17 +71,48 @@ SIDES = ((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0), (2, -1.0), (3, 1.0))
 _STEPS = np.r_[[1e-5] * 3, [1e-6] * 3, 1e-6, 1e-6]   # finite-difference steps of theta
 
 
-@dataclass(frozen=True, kw_only=True)
+@dataclass(frozen=True, kw_only=True, eq=False)
 class Roughness:
-    """How far the truth may be from the guess (1 worst case, not a sigma)."""
+    """How far the truth may be from the guess: the set the view is kept over.
+
+    By default (``covariance`` None) the worst case over a product of balls: the hand-eye
+    rotation within ``rotation_rad``, its translation within ``translation_m``, the focal length
+    within ``focal`` (relative) and the start distance within ``distance`` (relative), all at
+    once.  With ``covariance`` (8, 8), the 1-sigma covariance of ``theta = [dr (3), dt (3),
+    dfocal, ddistance]``: the ellipsoid ``theta^T covariance^-1 theta <= z^2`` (:meth:`gaussian`),
+    whose worst excursion of a linear function is ``z`` of its standard deviations: a side of
+    the view the point keeps over it, it keeps with probability ``1 - Q(z)`` (first order, one
+    side; ``Q`` the normal tail) under a Gaussian guess error of that covariance.
+    """
 
     rotation_rad: float = ROUGH_ROTATION_RAD
     translation_m: float = ROUGH_TRANSLATION_M
     focal: float = ROUGH_FOCAL           # relative
     distance: float = ROUGH_DISTANCE     # relative, of the start distance
+    covariance: Array | None = None      # (8, 8) of theta, 1 sigma: the ellipsoid instead of the balls
+    z: float = 1.0                       # the ellipsoid's radius in sigmas
+
+    @classmethod
+    def gaussian(cls, covariance: Array, z: float) -> Roughness:
+        """The ellipsoid of ``z`` sigmas of ``covariance`` (8, 8; positive semi-definite)."""
+        C = 0.5 * (np.asarray(covariance, dtype=np.float64) + np.asarray(covariance, dtype=np.float64).T)
+        if C.shape != (8, 8) or not np.all(np.isfinite(C)) or np.linalg.eigvalsh(C).min() < -1e-12 * max(C.max(), 1e-300):
+            raise ValueError("Roughness.gaussian: expected a finite positive semi-definite 8x8 covariance")
+        if not (np.isfinite(z) and z > 0):
+            raise ValueError(f"Roughness.gaussian: expected a positive z, got {z!r}")
+        return cls(covariance=C, z=float(z))
+
+    @property
+    def ellipsoid(self) -> bool:
+        return self.covariance is not None
 
     def sizes(self) -> Array:
-        """(8,) the radius of each component of ``theta`` (the balls' for their three)."""
+        """(8,) the radius of each component of ``theta`` (the balls' for their three; the
+        ellipsoid's extent along each axis)."""
+        if self.covariance is not None:
+            # theta = a e_j lies in the ellipsoid for |a| <= z / sqrt((C^+)_jj)
+            d = np.diag(np.linalg.pinv(self.covariance, hermitian=True))
+            return np.where(d > 0, self.z / np.sqrt(np.where(d > 0, d, 1.0)), 0.0)
         return np.r_[[self.rotation_rad] * 3, [self.translation_m] * 3, self.focal, self.distance]
 
 
@@ -180,7 +217,9 @@ def jacobian(w_T_m: Array, guess: Guess, scenes: list[tuple[Array, Array, Array]
 def first_order(J: Array, rough: Roughness) -> Array:
     """(n, 4) the first-order worst excursion of each of ``[u, v, z, r]`` over the rough set:
     ``sum_g rho_g |J_g|`` (a ball's radius times the gradient's norm; an interval's times its
-    absolute value) -- the same towards either side."""
+    absolute value), or over the ellipsoid ``z sqrt(J C J^T)`` -- the same towards either side."""
+    if rough.covariance is not None:
+        return rough.z * np.sqrt(np.clip(np.einsum("nck,kl,ncl->nc", J, rough.covariance, J), 0.0, None))
     return (rough.rotation_rad * np.linalg.norm(J[:, :, 0:3], axis=2)
             + rough.translation_m * np.linalg.norm(J[:, :, 3:6], axis=2)
             + rough.focal * np.abs(J[:, :, 6]) + rough.distance * np.abs(J[:, :, 7]))
@@ -188,7 +227,12 @@ def first_order(J: Array, rough: Roughness) -> Array:
 
 def _maximiser(G: Array, rough: Roughness) -> Array:
     """The perturbations (m, 8) of the rough set that maximise the linear functions ``G (m, 8)``:
-    the balls' points along their gradients, the intervals' ends."""
+    the balls' points along their gradients, the intervals' ends; on the ellipsoid,
+    ``z C g / sqrt(g^T C g)``."""
+    if rough.covariance is not None:
+        CG = G @ rough.covariance                                  # C symmetric
+        s = np.sqrt(np.clip(np.einsum("nk,nk->n", G, CG), 0.0, None))[:, None]
+        return rough.z * np.divide(CG, s, out=np.zeros_like(CG), where=s > 0)
     out = np.zeros_like(G)
     for sl, rho in ((slice(0, 3), rough.rotation_rad), (slice(3, 6), rough.translation_m)):
         g = G[:, sl]
@@ -310,6 +354,6 @@ def _inside(uv: Array, z: Array, r: Array, w: int, h: int, margin: float, d0: fl
     return ok
 
 
-__all__ = ["FAR_SIDE", "MIN_DEPTH_FRACTION", "ROUGH_DISTANCE", "ROUGH_FOCAL", "ROUGH_ROTATION_RAD",
+__all__ = ["GUESS_SIGMA_DISTANCE", "VIEW_Z", "FAR_SIDE", "MIN_DEPTH_FRACTION", "ROUGH_DISTANCE", "ROUGH_FOCAL", "ROUGH_ROTATION_RAD",
            "ROUGH_TRANSLATION_M", "Roughness", "SIDES", "WORST_CASE_ITERATIONS", "WORST_CASE_PAD", "check_view",
            "first_order", "jacobian", "perturbed_scenes", "worst_case"]
