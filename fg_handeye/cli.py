@@ -268,6 +268,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print(f"the capture now ({b.stations} stations): hand-eye 1 sigma {b.sigma_rotation_deg():.3f} deg, "
               f"{b.sigma_translation_mm():.2f} mm; with the new stations: {a.sigma_rotation_deg():.3f} deg, "
               f"{a.sigma_translation_mm():.2f} mm (sqrt of the trace of each block)")
+        print(f"phase gain: rotation 1 sigma x {b.sigma_rotation_deg() / a.sigma_rotation_deg():.2f} smaller, "
+              f"translation x {b.sigma_translation_mm() / a.sigma_translation_mm():.2f} smaller; calibrate the "
+              f"whole capture after it, then plan --add again while a phase still gains much")
     print(p.prediction.summary())
     print("wrote " + ", ".join(str(w) for w in written))
     return 0

@@ -27,7 +27,7 @@ from .design import (balanced_weights, closed_form_design, criterion_weights, re
                      station_information)
 from .model import CameraSetup, Guess, camera_setup, guess_lens, guess_point, pixels
 from .output import Plan
-from .pool import MIN_TILT_RAD, Pool, candidate_pool, tilt_rad
+from .pool import MIN_TILT_RAD, Pool, candidate_pool, scattered_stations, tilt_rad
 from .prediction import predict_capture
 from .request import MIN_PLAN_ROTATIONS, MIN_PLAN_TRANSLATIONS, GuessSigma, PlanRequest, Workspace
 from .route import order_path
@@ -71,6 +71,27 @@ MINIMAX_STEPS = 4
 MINIMAX_TOLERANCE = 0.03
 MINIMAX_SLOPE = 0.3
 MINIMAX_LOG_RANGE = 3.0
+#: plan --add's candidate pool: after a calibration the view barely binds, and a pool of 2.5x
+#: the candidates at 0.4-1.6 x the distance (rather than 0.6-1.4) made the 2-phase capture's
+#: translation 1-sigma 0.82x (median; the rotation's unchanged) on 4 hidden-like scenes at N = 20
+#: (benchmarks/plan_operator.py's scenes, a one-off run)
+ADD_POOL_TRANSLATIONS = 2000
+ADD_POOL_ROTATIONS = 8000
+ADD_DISTANCE_RANGE = (0.4, 1.6)
+#: the typical capture the balanced criteria (and the minimax) measure a plan against: "pool", the
+#: candidate pool's (the default), or "scattered", stations scattered through the box keeping
+#: the point in view (an operator's, ``pool.scattered_stations``; on 4 hidden-like scenes of
+#: benchmarks/plan_operator.py it moved the ratios to the operator by -11 % to +8 %, no gain)
+TYPICAL = ("pool", "scattered")
+
+
+def _reference(typical: str, setup: Setup, guess: Guess, image_size: tuple[int, int], workspace: Workspace,
+               margin: float, T0: Array, seed: int) -> Array | None:
+    if typical not in TYPICAL:
+        raise InvalidInputError(f"typical: expected one of {', '.join(TYPICAL)}, got {typical!r}")
+    if typical == "pool":
+        return None
+    return scattered_stations(setup, guess, image_size, workspace, margin, T0, np.random.default_rng([seed, 2]))
 
 
 def _weights(A: Array, n: int, prior: Array, d0: float, existing: Array | None, criterion: str,
@@ -91,11 +112,14 @@ def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int],
             ds_model: Dataset, name: str, camera: CameraSetup, *, existing: Array | None = None,
             fixed: tuple[int, ...] = (0,), min_t: int = MIN_PLAN_TRANSLATIONS,
             min_r: int = MIN_PLAN_ROTATIONS, criterion: str = "distance",
-            rotation_weight: float = 1.0) -> tuple[NDArray[np.intp], int, Array, Callable[[Array], Array] | None]:
+            rotation_weight: float = 1.0,
+            reference: Array | None = None) -> tuple[NDArray[np.intp], int, Array, Callable[[Array], Array] | None]:
     """Select ``n`` pool entries for the model of ``ds_model`` (noise, robot) and ``camera``; returns
     them, how many of them (the first) are fixed (``fixed``, or, for a plan from a request, the
     start and the closed form's translations: :func:`design.closed_form_design`), the
-    criterion's weights and, for the minimax, how the refinement updates them."""
+    criterion's weights and, for the minimax, how the refinement updates them.  ``reference``
+    (m, 4, 4): the stations whose mean information makes the balanced criteria's typical capture
+    (:func:`pool.scattered_stations`), instead of the pool's."""
     n_t = int(pool.is_translation.sum()) - len(fixed)
     n_r = int((~pool.is_translation).sum())
     if n_t < min_t:
@@ -112,6 +136,11 @@ def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int],
     cov = robot_covariance(ds_model, pool.base_T_flange)
     A = station_information(setup, pool.base_T_flange, guess, ds_model.pixel_sigma, cov, camera.model)[:, :, free]
     prior, reg = camera.prior_info(), regulariser(guess, image_size, d0, camera.layout, free)
+    A_ref = A
+    if reference is not None and len(reference) >= 2 * A.shape[2]:
+        A_ref = np.concatenate([A[:1], station_information(setup, reference, guess, ds_model.pixel_sigma,
+                                                           robot_covariance(ds_model, reference),
+                                                           camera.model)[:, :, free]])
     if fixed == (0,) and min_t > 0:
         # the closed form's translations first: the start and min_t translations that determine its
         # step 1 best (a camera resection needs them spread in 3-D; the factor graph's criterion
@@ -128,9 +157,9 @@ def _choose(setup: Setup, pool: Pool, guess: Guess, image_size: tuple[int, int],
                       min_translations=min_t, min_rotations=min_r, existing=existing)
 
     if criterion != "minimax":
-        weights = _weights(A, n, prior, d0, existing, criterion, rotation_weight)
+        weights = _weights(A_ref, n, prior, d0, existing, criterion, rotation_weight)
         return run(weights), len(fixed), weights, None
-    mm = _Minimax(A, n, prior, existing)
+    mm = _Minimax(A_ref, n, prior, existing)
     chosen = mm.select(A, prior + (existing if existing is not None else 0.0), run)
     return chosen, len(fixed), mm.weights(), mm.reweight
 
@@ -258,7 +287,7 @@ def plan_model(request: PlanRequest, base_T_flange: Array | None = None) -> Data
 
 
 def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion: str = "minimax",
-         rotation_weight: float = 1.0, view_z: float | None = None) -> Plan:
+         rotation_weight: float = 1.0, view_z: float | None = None, typical: str = TYPICAL[0]) -> Plan:
     """Plan ``request.stations`` stations (the start first) and predict their covariance.
 
     The stations are chosen from the candidate pool (``design.select``), then, with ``refine``,
@@ -282,9 +311,10 @@ def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion:
     t_pool = time.perf_counter()
     model = plan_model(r)
     cs = camera_setup(model)
+    ref = _reference(typical, r.setup, guess, r.image_size, r.workspace, r.margin_px, r.base_T_flange_start, seed)
     chosen, n_fixed, weights, reweight = _choose(r.setup, pool, guess, r.image_size, r.stations, r.point_distance_m,
                                                  model, r.name, cs, criterion=criterion,
-                                                 rotation_weight=rotation_weight)
+                                                 rotation_weight=rotation_weight, reference=ref)
     T, is_t, uv = pool.base_T_flange[chosen], pool.is_translation[chosen], pool.uv_px[chosen]
     t_sel = time.perf_counter()
     if refine:
@@ -328,7 +358,7 @@ def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_
 
 def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanRequest | None = None,  # noqa: ANN001
                    seed: int = 0, refine: bool = True, criterion: str = "minimax", view_z: float | None = None,
-                   rough: Roughness | None = None) -> Plan:
+                   rough: Roughness | None = None, typical: str = TYPICAL[0]) -> Plan:
     """The ``n`` stations that most reduce the predicted hand-eye covariance of an existing capture.
 
     The guess is the calibration (its lens included), and so is the camera model (the dataset's
@@ -383,7 +413,9 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
         rough = result_roughness(calibration, d0, (guess.w_p_point - c_ref) / d0, view_z)
     before = predict_capture(dataset, guess, camera=cs)
     rng = np.random.default_rng(seed)
-    pool = candidate_pool(dataset.setup, guess, dataset.image_size, workspace, margin, T0, uv0, d0, rng, rough=rough)
+    pool = candidate_pool(dataset.setup, guess, dataset.image_size, workspace, margin, T0, uv0, d0, rng, rough=rough,
+                          n_translations=ADD_POOL_TRANSLATIONS, n_rotations=ADD_POOL_ROTATIONS,
+                          distance_range=ADD_DISTANCE_RANGE)
     t_pool = time.perf_counter()
     # the existing capture's information (its stations at the guess), then choose n new ones
     cov = robot_covariance(dataset, b_T_f)
@@ -394,8 +426,10 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
     if len(sub.base_T_flange) < n:
         raise _too_small(f"only {len(sub.base_T_flange)} feasible poses for {n} stations", name, pool,
                          "enlarge the box and max_tilt_deg (give a plan request), or add fewer stations")
+    ref = _reference(typical, dataset.setup, guess, dataset.image_size, workspace, margin, T0, seed)
     chosen, _, weights, reweight = _choose(dataset.setup, sub, guess, dataset.image_size, n, d0, dataset, name, cs,
-                                           existing=existing, fixed=(), min_t=0, min_r=0, criterion=criterion)
+                                           existing=existing, fixed=(), min_t=0, min_r=0, criterion=criterion,
+                                           reference=ref)
     T, is_t, uv = sub.base_T_flange[chosen], sub.is_translation[chosen], sub.uv_px[chosen]
     t_sel = time.perf_counter()
     if refine:
@@ -412,5 +446,5 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
     return replace(p, before=before)
 
 
-__all__ = ["CRITERIA", "FREE_SIGMA_PX", "guess_roughness", "plan", "plan_additions", "plan_camera", "plan_model",
+__all__ = ["CRITERIA", "TYPICAL", "FREE_SIGMA_PX", "guess_roughness", "plan", "plan_additions", "plan_camera", "plan_model",
            "request_guess", "request_pool", "request_roughness", "result_roughness"]

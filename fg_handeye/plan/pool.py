@@ -86,12 +86,50 @@ def feasible(setup: Setup, T: Array, guess: Guess, image_size: tuple[int, int], 
     return in_box, ok, uv
 
 
+#: :func:`scattered_stations`: poses drawn per batch, and the most batches
+SCATTER_DRAWS = 4000
+SCATTER_BATCHES = 8
+
+
+def scattered_stations(setup: Setup, guess: Guess, image_size: tuple[int, int], workspace: Workspace,
+                       margin_px: float, T0: Array, rng: np.random.Generator, n: int = 1000) -> Array:
+    """Up to ``n`` poses (m, 4, 4) of an operator who keeps the point in view: the flange uniform
+    in the box, half at the start orientation (pure translations), half tilted about a random
+    axis by :data:`MIN_TILT_RAD` to the largest tilt, kept where the guessed point is inside the
+    image by the margin (at the guess alone, not robustly).  The design's reference capture."""
+    from .model import pixels
+
+    w, h = image_size
+    out: dict[bool, list[Array]] = {False: [], True: []}
+    for _ in range(SCATTER_BATCHES):
+        for tilted in (False, True):
+            if sum(len(t) for t in out[tilted]) >= n // 2:
+                continue
+            T = np.tile(T0, (SCATTER_DRAWS, 1, 1))
+            T[:, :3, 3] = rng.uniform(workspace.box_min, workspace.box_max, size=(SCATTER_DRAWS, 3))
+            if tilted:
+                axis = rng.normal(size=(SCATTER_DRAWS, 3))
+                axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+                ang = rng.uniform(min(MIN_TILT_RAD, workspace.max_tilt_rad), workspace.max_tilt_rad, SCATTER_DRAWS)
+                T[:, :3, :3] = np.einsum("ij,njk->nik", T0[:3, :3], exp_so3_many(axis * ang[:, None]))
+            uv, z, _ = pixels(moving_frame(setup, T), guess.m_T_camera, guess.intrinsics.vector(), guess.w_p_point,
+                              guess.lens)
+            with np.errstate(invalid="ignore"):
+                ok = ((z > 0) & (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - 1 - margin_px) & (uv[:, 1] >= margin_px)
+                      & (uv[:, 1] <= h - 1 - margin_px))
+            out[tilted].append(T[ok])
+    parts = [np.concatenate(out[t])[:n // 2] if out[t] else np.zeros((0, 4, 4)) for t in (False, True)]
+    return np.concatenate(parts)
+
+
 def candidate_pool(setup: Setup, guess: Guess, image_size: tuple[int, int], workspace: Workspace, margin_px: float,
                    T0: Array, uv0: Array, d0: float, rng: np.random.Generator, *, rough: Roughness = Roughness(),
-                   n_translations: int | None = None, n_rotations: int | None = None) -> Pool:
+                   n_translations: int | None = None, n_rotations: int | None = None,
+                   distance_range: tuple[float, float] | None = None) -> Pool:
     """Feasible candidates: translations at the start orientation and rotations within the tilt.
 
-    Each draw picks a pixel inside the margin, a distance in :data:`DISTANCE_RANGE` times ``d0``
+    Each draw picks a pixel inside the margin, a distance in ``distance_range``
+    (:data:`DISTANCE_RANGE` by default) times ``d0``
     and (rotations) a flange rotation of :data:`MIN_TILT_RAD` to ``max_tilt`` about a random axis,
     and places the flange so that the guessed point appears there; it is kept where the flange is
     in the box, within the tilt, and :func:`check_view` holds.
@@ -112,7 +150,7 @@ def candidate_pool(setup: Setup, guess: Guess, image_size: tuple[int, int], work
                 break
             uv_t = np.column_stack([rng.uniform(margin_px, w - 1 - margin_px, batch),
                                     rng.uniform(margin_px, h - 1 - margin_px, batch)])
-            dist = d0 * rng.uniform(*DISTANCE_RANGE, batch)
+            dist = d0 * rng.uniform(*(DISTANCE_RANGE if distance_range is None else distance_range), batch)
             if is_t:
                 w_R_m = np.broadcast_to(w_R_m0, (batch, 3, 3))
             else:
@@ -135,5 +173,5 @@ def candidate_pool(setup: Setup, guess: Guess, image_size: tuple[int, int], work
                 uv_px=np.concatenate(kept_uv), drawn=drawn, rejected=rejected)
 
 
-__all__ = ["DISTANCE_RANGE", "MAX_DRAWS_FACTOR", "MIN_TILT_RAD", "POOL_ROTATIONS", "POOL_TRANSLATIONS", "Pool",
+__all__ = ["SCATTER_BATCHES", "SCATTER_DRAWS", "scattered_stations", "DISTANCE_RANGE", "MAX_DRAWS_FACTOR", "MIN_TILT_RAD", "POOL_ROTATIONS", "POOL_TRANSLATIONS", "Pool",
            "candidate_pool", "feasible", "look", "tilt_rad"]
