@@ -33,7 +33,12 @@ held fixed: the request's ``camera.distortion``):
    1-sigma, predicted at the guess: a capture whose closed form is this poorly determined may
    not calibrate from noisy pixels).
 
-Usage: ``python benchmarks/plan.py [--scenes 24] [--lens-scenes 8] [--draws 3] [--seed 0]
+6. issue 22 (``--hidden N``, first): N scenes drawn like the issue's hidden ones, the plans against
+   an operator who keeps the point in view under the true camera, the one-shot plan (the robust
+   view from ``guess_sigma``), the worst case, a naive greedy, the 2- and 3-phase captures
+   (``benchmarks/plan_operator.py``, whose docstring says how each is made and measured).
+
+Usage: ``python benchmarks/plan.py [--hidden 12] [--scenes 24] [--lens-scenes 8] [--draws 3] [--seed 0]
 [--criterion minimax|distance|balanced]`` (the plans' criterion, ``plan.plan``'s default)
 """
 
@@ -264,10 +269,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--truths", type=int, default=40, help="perturbed truths per plan for the robustness check")
     ap.add_argument("--criterion", choices=P.CRITERIA, default="minimax", help="the plans' design criterion")
+    ap.add_argument("--hidden", type=int, default=12, help="issue 22's hidden-like scenes against the operator "
+                    "(0: none; benchmarks/plan_operator.py)")
+    ap.add_argument("--hidden-draws", type=int, default=2, help="noisy captures per plan there")
     args = ap.parse_args(argv)
     t_all = time.perf_counter()
     print(f"fg_handeye planning benchmark (criterion: {args.criterion})")
-    met = run("pinhole", args.scenes, args) if args.scenes else True
+    met = True
+    if args.hidden:
+        from plan_operator import run_hidden
+
+        met &= run_hidden(args.hidden, args.seed, args.hidden_draws, None, [])
+    met &= run("pinhole", args.scenes, args) if args.scenes else True
     if args.lens_scenes:
         met &= run("lens plumb_bob k1 -0.3 (held fixed)", args.lens_scenes, args, STRONG_LENS)
     print(f"total {time.perf_counter() - t_all:.1f} s; " + ("targets met" if met else "targets NOT met"))

@@ -283,9 +283,9 @@ def z_sweep(scenes: int, seed: int, zs: list[float], truths: int, n: int = 20) -
     truth) pairs whose point leaves the margin / the image."""
     print(f"\nthe robust view's trade, N = {n}, {scenes} hidden-like scenes, {truths} drawn truths per plan:")
     print(f"{'z':>5} {'ratio rot':>9} {'tra':>5} {'worst':>11} {'out of margin':>14} {'out of image':>13} "
-          f"{'time s':>6}")
+          f"{'expected (first order)':>22} {'time s':>6}")
     for z in zs:
-        r, lost_m, lost_i, pairs, times = [], 0, 0, 0, []
+        r, lost_m, lost_i, pairs, times, risk = [], 0, 0, 0, [], np.zeros(2)
         for s in range(scenes):
             rng = np.random.default_rng([seed, 22, s])
             req = replace(P.hidden_like_request(rng, 20), stations=n)
@@ -297,6 +297,8 @@ def z_sweep(scenes: int, seed: int, zs: list[float], truths: int, n: int = 20) -
             pl = P.plan(req, seed=s, view_z=z) if np.isfinite(z) else P.plan(replace(req, guess_sigma=None), seed=s)
             times.append(time.perf_counter() - t0)
             T = pl.dataset.base_T_flange()
+            if pl.risk is not None:
+                risk += np.array(pl.risk) * truths
             seen, _ = view_at(req, T, truth)
             r.append(op / np.array(bound(req, T[seen], truth)))
             rng_t = np.random.default_rng([seed, 22, s, 7])
@@ -308,7 +310,8 @@ def z_sweep(scenes: int, seed: int, zs: list[float], truths: int, n: int = 20) -
         a = np.array(r)
         name = f"{z:g}" if np.isfinite(z) else "worst"
         print(f"{name:>5} {np.median(a[:, 0]):>9.2f} {np.median(a[:, 1]):>5.2f} {a[:, 0].min():>5.2f}/{a[:, 1].min():<5.2f} "
-              f"{lost_m / pairs:>14.4f} {lost_i / pairs:>13.4f} {np.median(times):>6.2f}", flush=True)
+              f"{lost_m / pairs:>14.4f} {lost_i / pairs:>13.4f} {risk[0] / pairs:>11.4f} {risk[1] / pairs:>10.4f} "
+              f"{np.median(times):>6.2f}", flush=True)
 
 
 def extra_counts(extra: list[int], n: int) -> list[int]:

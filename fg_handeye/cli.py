@@ -271,6 +271,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print(f"phase gain: rotation 1 sigma x {b.sigma_rotation_deg() / a.sigma_rotation_deg():.2f} smaller, "
               f"translation x {b.sigma_translation_mm() / a.sigma_translation_mm():.2f} smaller; calibrate the "
               f"whole capture after it, then plan --add again while a phase still gains much")
+    if p.risk is not None:
+        print(f"the point kept in view with high probability under the guess' error bars: expected "
+              f"stations out of the margin {p.risk[0]:.3f}, out of the image {p.risk[1]:.4f} (first order)")
     print(p.prediction.summary())
     print("wrote " + ", ".join(str(w) for w in written))
     return 0

@@ -32,6 +32,9 @@ class Plan:
     timings_s: dict[str, float] = field(default_factory=dict)
     request: str | None = None
     before: Prediction | None = None       # plan --add: the capture's prediction without the new stations
+    #: the robust view's risk (an ellipsoid's: guess_sigma, or plan --add's): the expected number
+    #: of stations whose point leaves the margin, and the image (first order); None: the worst case
+    risk: tuple[float, float] | None = None
 
     def to_document(self) -> dict[str, Any]:
         """The plan: a dataset v1 without pixels, plus the spec-allowed extras ``plan`` (the guess)

@@ -31,7 +31,7 @@ from .pool import MIN_TILT_RAD, Pool, candidate_pool, scattered_stations, tilt_r
 from .prediction import predict_capture
 from .request import MIN_PLAN_ROTATIONS, MIN_PLAN_TRANSLATIONS, GuessSigma, PlanRequest, Workspace
 from .route import order_path
-from .view import GUESS_SIGMA_DISTANCE, VIEW_Z, Roughness
+from .view import GUESS_SIGMA_DISTANCE, VIEW_Z, Roughness, loss_probability
 
 Array = NDArray[np.float64]
 
@@ -323,9 +323,21 @@ def plan(request: PlanRequest, *, seed: int = 0, refine: bool = True, criterion:
                                 pixel_sigma=r.pixel_sigma, model=model, camera=cs,
                                 weights=weights, fixed=n_fixed, reweight=reweight, rough=rough)
     t_ref = time.perf_counter()
-    return _finish(r.setup, r.image_size, pool, T, is_t, uv, guess, model, r.name, cs,
-                   timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
-                   t_start=t_start)
+    p = _finish(r.setup, r.image_size, pool, T, is_t, uv, guess, model, r.name, cs,
+                timings={"pool": t_pool - t_start, "select": t_sel - t_pool, "refine": t_ref - t_sel},
+                t_start=t_start)
+    return replace(p, risk=_risk(p, r.image_size, r.margin_px, r.base_T_flange_start, r.point_pixel,
+                                 r.point_distance_m, rough))
+
+
+def _risk(p: Plan, image_size: tuple[int, int], margin: float, T0: Array, uv0: Array, d0: float,
+          rough: Roughness) -> tuple[float, float] | None:
+    if not rough.ellipsoid:
+        return None
+    setup = p.dataset.setup
+    pm, pi = loss_probability(moving_frame(setup, p.dataset.base_T_flange()), p.guess, image_size, margin, T0, uv0,
+                              d0, rough, setup)
+    return float(pm.sum()), float(pi.sum())
 
 
 def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_t: NDArray[np.bool_], uv: Array,
@@ -358,7 +370,7 @@ def _finish(setup: Setup, image_size: tuple[int, int], pool: Pool, T: Array, is_
 
 def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanRequest | None = None,  # noqa: ANN001
                    seed: int = 0, refine: bool = True, criterion: str = "minimax", view_z: float | None = None,
-                   rough: Roughness | None = None, typical: str = TYPICAL[0]) -> Plan:
+                   rough: Roughness | None = None, typical: str = TYPICAL[0], rotation_weight: float = 1.0) -> Plan:
     """The ``n`` stations that most reduce the predicted hand-eye covariance of an existing capture.
 
     The guess is the calibration (its lens included), and so is the camera model (the dataset's
@@ -373,7 +385,7 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
     and "minimax" is the existing one plus ``n`` typical pool stations).
     """
     t_start = time.perf_counter()
-    _check_criterion(criterion, 1.0)
+    _check_criterion(criterion, rotation_weight)
     name = dataset.name
     if n < 1:
         raise InvalidInputError(f"--add: expected a positive number of stations, got {n}")
@@ -429,7 +441,7 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
     ref = _reference(typical, dataset.setup, guess, dataset.image_size, workspace, margin, T0, seed)
     chosen, _, weights, reweight = _choose(dataset.setup, sub, guess, dataset.image_size, n, d0, dataset, name, cs,
                                            existing=existing, fixed=(), min_t=0, min_r=0, criterion=criterion,
-                                           reference=ref)
+                                           rotation_weight=rotation_weight, reference=ref)
     T, is_t, uv = sub.base_T_flange[chosen], sub.is_translation[chosen], sub.uv_px[chosen]
     t_sel = time.perf_counter()
     if refine:
@@ -443,7 +455,7 @@ def plan_additions(dataset: Dataset, calibration, n: int, *, request: PlanReques
                 t_start=t_start,
                 existing=replace(dataset, stations=tuple(replace(s, uv_px=None) for s in dataset.stations)),
                 prefix="a", taken=taken)
-    return replace(p, before=before)
+    return replace(p, before=before, risk=_risk(p, dataset.image_size, margin, T0, uv0, d0, rough))
 
 
 __all__ = ["CRITERIA", "TYPICAL", "FREE_SIGMA_PX", "guess_roughness", "plan", "plan_additions", "plan_camera", "plan_model",

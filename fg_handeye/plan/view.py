@@ -51,7 +51,7 @@ ROUGH_DISTANCE = 0.10
 GUESS_SIGMA_DISTANCE = 0.05
 #: the robust view from ``guess_sigma``: the ellipsoid's radius in sigmas (each side of the view
 #: kept with probability 1 - Q(z) at first order; benchmarks/plan.py measures the trade)
-VIEW_Z = 2.5
+VIEW_Z = 2.25
 #: the worst-case search: the first-order maximiser, then this many - 1 conditional-gradient
 #: steps.  Measured against 8 steps on the 18,000 (pose, side) pairs above: after 3 the search
 #: falls short of it by at most 5.5 % of the first-order excursion (pinhole; 12 % through the
@@ -345,6 +345,32 @@ def check_view(setup: Setup, w_T_m: Array, guess: Guess, image_size: tuple[int, 
     return _Check(ok=ok, uv=uv, depth=z, bound_px=excursion)
 
 
+def loss_probability(w_T_m: Array, guess: Guess, image_size: tuple[int, int], margin_px: float, T0: Array,
+                     uv0: Array, d0: float, rough: Roughness, setup: Setup) -> tuple[Array, Array]:
+    """(n,) the first-order probability that each station's point leaves the margin, and (n,)
+    that it leaves the image, under a Gaussian guess error of ``rough.covariance`` (the
+    ellipsoid's; the sides' probabilities added: an upper bound).  Zeros for the worst case
+    (``rough`` without a covariance: nothing in that set loses the margin)."""
+    n = len(w_T_m)
+    if rough.covariance is None:
+        return np.zeros(n), np.zeros(n)
+    from math import erfc, sqrt
+
+    w, h = image_size
+    uv, _, _ = pixels(w_T_m, guess.m_T_camera, guess.intrinsics.vector(), guess.w_p_point, guess.lens)
+    J = jacobian(w_T_m, guess, perturbed_scenes(setup, T0, guess, uv0, d0, rough))
+    sd = np.sqrt(np.clip(np.einsum("nck,kl,ncl->nc", J[:, :2], rough.covariance, J[:, :2]), 0.0, None))
+    tail = np.vectorize(lambda x: 0.5 * erfc(x / sqrt(2.0)))
+    out = []
+    for m in (margin_px, 0.0):
+        slack = np.stack([uv[:, 0] - m, w - 1 - m - uv[:, 0], uv[:, 1] - m, h - 1 - m - uv[:, 1]], axis=1)
+        s = np.repeat(sd, 2, axis=1)       # [u, u, v, v]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = np.where(s > 0, slack / s, np.inf)
+        out.append(np.minimum(1.0, tail(x).sum(axis=1)))
+    return out[0], out[1]
+
+
 def _inside(uv: Array, z: Array, r: Array, w: int, h: int, margin: float, d0: float, r_max: float) -> NDArray[np.bool_]:
     with np.errstate(invalid="ignore"):
         ok = ((z > MIN_DEPTH_FRACTION * d0) & (uv[:, 0] >= margin) & (uv[:, 0] <= w - 1 - margin)
@@ -354,6 +380,6 @@ def _inside(uv: Array, z: Array, r: Array, w: int, h: int, margin: float, d0: fl
     return ok
 
 
-__all__ = ["GUESS_SIGMA_DISTANCE", "VIEW_Z", "FAR_SIDE", "MIN_DEPTH_FRACTION", "ROUGH_DISTANCE", "ROUGH_FOCAL", "ROUGH_ROTATION_RAD",
+__all__ = ["loss_probability", "GUESS_SIGMA_DISTANCE", "VIEW_Z", "FAR_SIDE", "MIN_DEPTH_FRACTION", "ROUGH_DISTANCE", "ROUGH_FOCAL", "ROUGH_ROTATION_RAD",
            "ROUGH_TRANSLATION_M", "Roughness", "SIDES", "WORST_CASE_ITERATIONS", "WORST_CASE_PAD", "check_view",
            "first_order", "jacobian", "perturbed_scenes", "worst_case"]
