@@ -15,7 +15,8 @@ accuracy.  One module per job, dependencies pointing down:
 ``prediction``  the covariance of a capture at the guess (:func:`predict_capture`, ``predict``)
 ``route``       the order of the stations (:func:`order_path`)
 ``output``      the plan, its prediction and its CSV, written (:class:`Plan`, :func:`write_plan`)
-``planner``     :func:`plan` and :func:`plan_additions` (``plan --add``)
+``planner``     :func:`plan` and :func:`plan_additions` (``plan --add``: the second phase of the
+                two-phase capture, its view from the first result's error bars)
 ``scenes``      simulated requests and truths for the tests and the benchmark
 
 The steps of :func:`plan`:
@@ -26,7 +27,9 @@ The steps of :func:`plan`:
    kept where the flange is in the box and the point is in front, inside the image by the margin
    (and within the lens' monotonic radius) *robustly*: for every truth with the hand-eye off by
    :data:`ROUGH_ROTATION_RAD` / :data:`ROUGH_TRANSLATION_M`, a focal length off by
-   :data:`ROUGH_FOCAL` and a start distance off by :data:`ROUGH_DISTANCE`;
+   :data:`ROUGH_FOCAL` and a start distance off by :data:`ROUGH_DISTANCE`, or, where the request
+   states ``guess_sigma``, with high probability under that error (the ellipsoid of
+   :data:`VIEW_Z` sigmas: :func:`request_roughness`);
 3. selection: the per-station information of the factor graph ``calibrate`` builds for the
    plan's dataset (its camera model, the lens held fixed or estimated from its prior; pixel
    noise, robot noise marginalised into it, the camera's prior), linearised at the guess;

@@ -21,6 +21,12 @@ side) pairs, pinhole and through a k1 = -0.3 lens) the worst excursion is 0.68-1
 first-order one (median 1.02-1.04, 99 % below 1.27): the earlier rule, first order times 1.4,
 was too wide for most poses and too narrow for a few (below 1 % of the pool's poses, by up to
 21 %).
+
+With a stated error (the request's ``guess_sigma``, issue 22; or after a calibration, its own
+covariance: ``plan --add``) the set is instead the ellipsoid of :data:`VIEW_Z` sigmas of a
+Gaussian error (:meth:`Roughness.gaussian`), searched the same way: a side the point keeps
+over it, it keeps with probability ``1 - Q(z)`` at first order (:func:`loss_probability` gives
+each station's).
 """
 
 from __future__ import annotations
