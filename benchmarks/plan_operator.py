@@ -315,9 +315,9 @@ def z_sweep(scenes: int, seed: int, zs: list[float], truths: int, n: int = 20) -
 
 
 def extra_counts(extra: list[int], n: int) -> list[int]:
-    """The station counts after the first phase: ``extra`` (those below n; by default n / 2),
-    then n."""
-    return [c for c in (extra or [n // 2]) if FIRST_PHASE < c < n] + [n]
+    """The station counts after the first phase: ``extra`` (those below n; by default the larger
+    of 15 and n / 2), then n."""
+    return [c for c in (extra or [max(15, n // 2)]) if FIRST_PHASE < c < n] + [n]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -327,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--draws", type=int, default=2, help="noisy captures per plan for the prediction check")
     ap.add_argument("--view-z", type=float, default=None, help="the robust view's z (default view.VIEW_Z)")
     ap.add_argument("--phases", default="", help="the multi-phase capture's intermediate station counts (comma; "
-                    "default N / 2)")
+                    "default the larger of 15 and N / 2)")
     ap.add_argument("--z-sweep", default="", help="measure the robust view's trade at these z (comma; 'inf': "
                     "the worst case without guess_sigma) instead of the comparison")
     ap.add_argument("--truths", type=int, default=50, help="with --z-sweep: drawn truths per plan")

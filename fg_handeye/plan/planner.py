@@ -71,13 +71,14 @@ MINIMAX_STEPS = 4
 MINIMAX_TOLERANCE = 0.03
 MINIMAX_SLOPE = 0.3
 MINIMAX_LOG_RANGE = 3.0
-#: plan --add's candidate pool: after a calibration the view barely binds, and a pool of 2.5x
-#: the candidates at 0.4-1.6 x the distance (rather than 0.6-1.4) made the 2-phase capture's
-#: translation 1-sigma 0.82x (median; the rotation's unchanged) on 4 hidden-like scenes at N = 20
-#: (benchmarks/plan_operator.py's scenes, a one-off run)
+#: plan --add's candidate pool: after a calibration the view barely binds, and richer candidates
+#: pay: 2.5x the candidates at 0.4-1.6 x the distance (rather than 0.6-1.4) made the 2-phase
+#: capture's translation 1-sigma 0.82x (median; the rotation's unchanged) on 4 hidden-like scenes
+#: at N = 20; 0.25-2.0 x the distance, 0.90x that again (6 scenes; the rotation's again unchanged,
+#: as with 20 deg tilts at least, or 2x the refinement's passes and tries: benchmarks/RESULTS.md)
 ADD_POOL_TRANSLATIONS = 2000
 ADD_POOL_ROTATIONS = 8000
-ADD_DISTANCE_RANGE = (0.4, 1.6)
+ADD_DISTANCE_RANGE = (0.25, 2.0)
 #: the typical capture the balanced criteria (and the minimax) measure a plan against: "pool", the
 #: candidate pool's (the default), or "scattered", stations scattered through the box keeping
 #: the point in view (an operator's, ``pool.scattered_stations``; on 4 hidden-like scenes of
