@@ -16,7 +16,7 @@ from scipy.stats import binom, norm
 from fg_handeye import cli
 from fg_handeye import plan as P
 from fg_handeye.dataset import load_dataset, moving_frame, save_dataset
-from fg_handeye.files import read_document, write_document
+from fg_handeye.files import write_document
 
 
 def run(capsys, *argv):
@@ -151,6 +151,9 @@ def test_a_plan_under_guess_sigma_keeps_the_point_in_view_at_the_stated_probabil
     pairs = len(truths) * (len(plans[z].dataset.stations) - 1)
     assert binom.sf(lost[z] - 1, pairs, stated) > 1e-3, (lost, pairs, stated)
     assert lost[0.5] > pairs * stated * 3, (lost, pairs, stated)
+    # the plan's own first-order estimate of the stations out of the margin (Plan.risk) is the rate
+    expected = plans[0.5].risk[0] * len(truths)
+    assert 0.5 * expected < lost[0.5] < 2.0 * expected, (lost[0.5], expected)
 
 
 def test_the_view_after_a_calibration_is_its_error_bars():
@@ -191,7 +194,6 @@ def test_the_two_phase_capture_through_the_cli(tmp_path, capsys):
                          tmp_path / "r1.yaml", src, "-o", tmp_path / "p2.yaml")
     assert code == 0, err
     assert "phase gain" in out
-    before = read_document(tmp_path / "c1.yaml")
     pred1 = P.predict_capture(cap, truth)
     add = load_dataset(tmp_path / "p2.yaml")
     assert len(add.stations) == 8 and {s.id for s in add.stations}.isdisjoint({s.id for s in cap.stations})
@@ -210,4 +212,4 @@ def test_the_two_phase_capture_through_the_cli(tmp_path, capsys):
     assert code == 0, err
     third = load_dataset(tmp_path / "p3.yaml")
     assert {s.id for s in third.stations}.isdisjoint({s.id for s in both.stations})
-    assert before["stations"]
+    assert "phase gain" in out and len(third.stations) == 4

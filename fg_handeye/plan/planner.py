@@ -336,8 +336,8 @@ def _risk(p: Plan, image_size: tuple[int, int], margin: float, T0: Array, uv0: A
     if not rough.ellipsoid:
         return None
     setup = p.dataset.setup
-    pm, pi = loss_probability(moving_frame(setup, p.dataset.base_T_flange()), p.guess, image_size, margin, T0, uv0,
-                              d0, rough, setup)
+    pm, pi = loss_probability(setup, moving_frame(setup, p.dataset.base_T_flange()), p.guess, image_size, margin, T0,
+                              uv0, d0, rough)
     return float(pm.sum()), float(pi.sum())
 
 

@@ -351,8 +351,8 @@ def check_view(setup: Setup, w_T_m: Array, guess: Guess, image_size: tuple[int, 
     return _Check(ok=ok, uv=uv, depth=z, bound_px=excursion)
 
 
-def loss_probability(w_T_m: Array, guess: Guess, image_size: tuple[int, int], margin_px: float, T0: Array,
-                     uv0: Array, d0: float, rough: Roughness, setup: Setup) -> tuple[Array, Array]:
+def loss_probability(setup: Setup, w_T_m: Array, guess: Guess, image_size: tuple[int, int], margin_px: float,
+                     T0: Array, uv0: Array, d0: float, rough: Roughness) -> tuple[Array, Array]:
     """(n,) the first-order probability that each station's point leaves the margin, and (n,)
     that it leaves the image, under a Gaussian guess error of ``rough.covariance`` (the
     ellipsoid's; the sides' probabilities added: an upper bound).  Zeros for the worst case
@@ -360,13 +360,11 @@ def loss_probability(w_T_m: Array, guess: Guess, image_size: tuple[int, int], ma
     n = len(w_T_m)
     if rough.covariance is None:
         return np.zeros(n), np.zeros(n)
-    from math import erfc, sqrt
-
     w, h = image_size
     uv, _, _ = pixels(w_T_m, guess.m_T_camera, guess.intrinsics.vector(), guess.w_p_point, guess.lens)
     J = jacobian(w_T_m, guess, perturbed_scenes(setup, T0, guess, uv0, d0, rough))
     sd = np.sqrt(np.clip(np.einsum("nck,kl,ncl->nc", J[:, :2], rough.covariance, J[:, :2]), 0.0, None))
-    tail = np.vectorize(lambda x: 0.5 * erfc(x / sqrt(2.0)))
+    tail = np.vectorize(lambda x: 0.5 * math.erfc(x / math.sqrt(2.0)))
     out = []
     for m in (margin_px, 0.0):
         slack = np.stack([uv[:, 0] - m, w - 1 - m - uv[:, 0], uv[:, 1] - m, h - 1 - m - uv[:, 1]], axis=1)
