@@ -314,6 +314,42 @@ def z_sweep(scenes: int, seed: int, zs: list[float], truths: int, n: int = 20) -
               f"{np.median(times):>6.2f}", flush=True)
 
 
+def coupling(scenes: int, seed: int, n: int = 20) -> None:
+    """What holds the 2-phase rotation: its 1-sigma at the truth with every unknown free, and
+    with the principal point, the focal lengths or the hand-eye translation known (the
+    conditional covariance), for the 2-phase capture and the operator's median."""
+    print(f"\nthe hand-eye rotation 1-sigma [deg] at the truth, N = {n}: free / cx, cy known / fx, fy known / "
+          f"translation known / all else known")
+    L = P.layout()
+    he_r = list(range(L.rotation.start, L.rotation.stop))
+    rest = [i for i in range(L.size) if i not in he_r]
+    groups = {"cx cy": [L.intrinsics.start + 3, L.intrinsics.start + 4],
+              "fx fy": [L.intrinsics.start, L.intrinsics.start + 1],
+              "translation": list(range(L.translation.start, L.translation.stop)), "all else": rest}
+
+    def sigmas(T: np.ndarray, truth: P.Guess, req: P.PlanRequest) -> np.ndarray:
+        C = P.predict_capture(P.plan_model(req, T), truth).covariance
+        H = np.linalg.inv(C)
+        out = [np.trace(C[:3, :3])]
+        for known in groups.values():
+            keep = [i for i in range(L.size) if i not in known]
+            out.append(np.trace(np.linalg.inv(H[np.ix_(keep, keep)])[:3, :3]))
+        return np.degrees(np.sqrt(out))
+
+    for s in range(scenes):
+        rng = np.random.default_rng([seed, 22, s])
+        req = replace(P.hidden_like_request(rng, 20), stations=n)
+        truth = P.drawn_truth(req, rng)
+        rng_n = np.random.default_rng([seed, 22, s, n])
+        ops = operator(req, truth, n, rng_n)
+        two = phased(req, truth, [n], s, rng_n, None)["dataset"]
+        T = two.base_T_flange()[[st.uv_px is not None for st in two.stations]]
+        a = sigmas(T, truth, req)
+        o = np.median(np.array([sigmas(Tx, truth, req) for Tx in ops]), axis=0)
+        print(f"  scene {s}: 2-phase " + " / ".join(f"{v:.4f}" for v in a) + "; operator "
+              + " / ".join(f"{v:.4f}" for v in o) + "; ratio " + " / ".join(f"{v:.2f}" for v in o / a), flush=True)
+
+
 def extra_counts(extra: list[int], n: int) -> list[int]:
     """The station counts after the first phase: ``extra`` (those below n; by default the larger
     of 15 and n / 2), then n."""
@@ -331,10 +367,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--z-sweep", default="", help="measure the robust view's trade at these z (comma; 'inf': "
                     "the worst case without guess_sigma) instead of the comparison")
     ap.add_argument("--truths", type=int, default=50, help="with --z-sweep: drawn truths per plan")
+    ap.add_argument("--coupling", type=int, default=0, help="instead: what holds the 2-phase rotation, on this "
+                    "many scenes")
     ap.add_argument("--no-compare", action="store_true", help="skip the worst-case and naive greedy plans")
     args = ap.parse_args(argv)
     t = time.perf_counter()
     extra = [int(c) for c in args.phases.split(",") if c.strip()]
+    if args.coupling:
+        coupling(args.coupling, args.seed)
+        print(f"total {time.perf_counter() - t:.1f} s")
+        return 0
     if args.z_sweep:
         z_sweep(args.scenes, args.seed, [float(z) for z in args.z_sweep.split(",")], args.truths)
         print(f"total {time.perf_counter() - t:.1f} s")
