@@ -16,6 +16,7 @@ from scipy.stats import binom, norm
 from fg_handeye import cli
 from fg_handeye import plan as P
 from fg_handeye.dataset import load_dataset, moving_frame, save_dataset
+from fg_handeye.errors import InvalidInputError
 from fg_handeye.files import write_document
 
 
@@ -213,3 +214,26 @@ def test_the_two_phase_capture_through_the_cli(tmp_path, capsys):
     third = load_dataset(tmp_path / "p3.yaml")
     assert {s.id for s in third.stations}.isdisjoint({s.id for s in both.stations})
     assert "phase gain" in out and len(third.stations) == 4
+
+
+def test_plan_cli_with_guess_sigma_prints_the_expected_losses(tmp_path, capsys):
+    req = hidden(7, stations=P.MIN_PLAN_STATIONS)
+    src = write_request(tmp_path, P.request_to_document(req))
+    code, out, err = run(capsys, "plan", src, "-o", tmp_path / "p.yaml")
+    assert code == 0, err
+    line = next(ln for ln in out.splitlines() if "expected stations out of the margin" in ln)
+    got = [float(w) for w in line.replace(",", " ").split() if w.replace(".", "", 1).isdigit()]
+    p = P.plan(req, seed=0)
+    assert got == pytest.approx([round(p.risk[0], 3), round(p.risk[1], 4)], abs=1e-9)
+    # without guess_sigma: the worst case, nothing to expect
+    doc = P.request_to_document(replace(req, guess_sigma=None))
+    code, out, err = run(capsys, "plan", write_request(tmp_path, doc, "r2.yaml"), "-o", tmp_path / "p2.yaml")
+    assert code == 0 and "expected stations" not in out
+
+
+def test_typical_and_view_z_errors():
+    req = hidden(8, stations=P.MIN_PLAN_STATIONS)
+    with pytest.raises(InvalidInputError, match="typical: expected one of pool, scattered"):
+        P.plan(req, typical="operator")
+    with pytest.raises(ValueError, match="positive z"):
+        P.plan(req, view_z=-1.0)
