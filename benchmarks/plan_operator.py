@@ -47,10 +47,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fg_handeye import plan as P  # noqa: E402
-from fg_handeye.calibrate import calibrate  # noqa: E402
-from fg_handeye.dataset import Dataset, moving_frame  # noqa: E402
+from fg_handeye.solve.pipeline import calibrate  # noqa: E402
+from fg_handeye.io.dataset import Dataset, moving_frame  # noqa: E402
 from fg_handeye.errors import HandEyeError  # noqa: E402
-from fg_handeye.geometry import exp_so3_many, pose_error  # noqa: E402
+from fg_handeye.core.geometry import exp_so3_many, pose_error  # noqa: E402
 
 OPERATOR_CAPTURES = 20
 FIRST_PHASE = P.MIN_PLAN_STATIONS

@@ -15,9 +15,9 @@ from scipy.stats import binom, norm
 
 from fg_handeye import cli
 from fg_handeye import plan as P
-from fg_handeye.dataset import load_dataset, moving_frame, save_dataset
+from fg_handeye.io.dataset import load_dataset, moving_frame, save_dataset
 from fg_handeye.errors import InvalidInputError
-from fg_handeye.files import write_document
+from fg_handeye.io.files import write_document
 
 
 def run(capsys, *argv):
@@ -159,7 +159,7 @@ def test_a_plan_under_guess_sigma_keeps_the_point_in_view_at_the_stated_probabil
 
 def test_the_view_after_a_calibration_is_its_error_bars():
     """plan --add's view: the ellipsoid of the calibration's own covariance (correlations kept)."""
-    from fg_handeye.calibrate import calibrate
+    from fg_handeye.solve.pipeline import calibrate
 
     req = hidden(4, stations=10)
     truth = P.drawn_truth(req, np.random.default_rng(4))
