@@ -318,11 +318,22 @@ def _save_with_images(ds, source: Path, output: str) -> None:
     import os
     from dataclasses import replace
 
-    from .dataset import save_dataset
+    from .dataset import dataset_to_document, save_dataset
+    from .files import write_document
 
     src, dst = source.resolve().parent, Path(output).resolve().parent
     stations = tuple(replace(s, image=os.path.relpath(src / s.image, dst)) if s.image else s for s in ds.stations)
-    save_dataset(replace(ds, stations=stations, path=Path(output)), output)
+    out = replace(ds, stations=stations, path=Path(output))
+    if ds.target is None:
+        save_dataset(out, output)
+        return
+    # a board station has no fixed point's pixel: the key is left out, not written null (a null pixel
+    # means "skip this station" in dataset-v1.md)
+    doc = dataset_to_document(out)
+    for st in doc["stations"]:
+        if st.get("pixel", 0) is None:
+            del st["pixel"]
+    write_document(doc, output)
 
 
 def _detect_board(args: argparse.Namespace, ds) -> int:
@@ -357,9 +368,12 @@ def _cmd_import_folder(args: argparse.Namespace) -> int:
 
     _check_output(args.output)
     target = _board_target(args, "import-folder")
-    res = import_folder(args.folder, setup=args.setup, target=target, output=args.output,
+    pose_columns = None if args.pose_columns is None else [c.strip() for c in args.pose_columns.split(",")]
+    res = import_folder(args.folder, setup=args.setup, target=target, output=args.output, layout=args.layout,
                         image_glob=args.image_glob, pose_suffix=args.pose_suffix,
-                        pose_layout=args.pose_layout, pose_unit=args.pose_unit)
+                        pose_layout=args.pose_layout, pose_unit=args.pose_unit, order=args.order,
+                        poses=args.poses, image_column=args.image_column, pose_columns=pose_columns,
+                        pose_file=args.pose_file, pose_key=args.pose_key)
     ds = res.dataset
     for sid, why in res.skipped.items():
         print(f"  skipped {sid}: {why}")
@@ -433,16 +447,32 @@ def _cmd_simulate_board(args: argparse.Namespace) -> int:
 
 
 def _add_board_commands(sub) -> None:  # noqa: ANN001
-    f = sub.add_parser("import-folder", help="a folder of images + robot pose files -> a board dataset")
-    f.add_argument("folder", help="the capture folder (one image and one pose file per station)")
+    from .folder_import import LAYOUTS, ORDERS, POSE_LAYOUTS
+
+    f = sub.add_parser("import-folder", help="a capture folder (images + robot poses) -> a board dataset")
+    f.add_argument("folder", help="the capture folder")
     f.add_argument("-o", "--output", required=True, help="the dataset v1 to write")
     f.add_argument("--setup", required=True, choices=["eye_in_hand", "eye_to_hand"])
+    f.add_argument("--layout", default="per-image", choices=LAYOUTS,
+                   help="per-image: a pose file beside each image (default); pose-list: one file, a pose a line "
+                        "in the images' name order (--poses); csv: a table with an image column (--poses); "
+                        "station-folders: a sub-folder per station with an image and a JSON file (--pose-key)")
     f.add_argument("--image-glob", default="*.jpg", help="which files are the images (default *.jpg)")
     f.add_argument("--pose-suffix", default="_robot_pose.txt",
-                   help="pose file = image stem + this (default _robot_pose.txt)")
-    f.add_argument("--pose-layout", default="xyz_qxyzw",
-                   choices=["xyz_qxyzw", "xyz_qwxyz", "xyz_rpy", "xyz_rotvec", "matrix16"],
-                   help="the numbers in a pose file, base_T_flange (default xyz_qxyzw)")
+                   help="per-image: pose file = image stem + this (default _robot_pose.txt)")
+    f.add_argument("--poses", metavar="FILE", help="pose-list, csv: the pose file (relative to the folder, "
+                   "unless it exists as given)")
+    f.add_argument("--image-column", default="image", help="csv: the column naming the image (default image)")
+    f.add_argument("--pose-columns", metavar="A,B,...",
+                   help="csv: the pose's columns in --pose-layout's order (default: every other column)")
+    f.add_argument("--pose-file", default="*.json", help="station-folders: the JSON file's name or glob (default *.json)")
+    f.add_argument("--pose-key", help="station-folders: the JSON key holding the pose (dotted for nested keys)")
+    f.add_argument("--order", default="natural", choices=ORDERS,
+                   help="station order (and pose-list's line-to-image pairing): natural (im_2 before im_10, "
+                        "default), lexical (plain string order), file (csv: the rows' order)")
+    f.add_argument("--pose-layout", default="xyz_qxyzw", choices=list(POSE_LAYOUTS),
+                   help="the numbers of one pose, base_T_flange (default xyz_qxyzw); matrix16 is a 4 x 4 "
+                        "row-major, matrix16_colmajor column-major")
     f.add_argument("--pose-unit", default="m", choices=["m", "mm"], help="unit of the pose translations")
     f.add_argument("--target", required=True, choices=["checkerboard", "charuco"])
     f.add_argument("--cols", type=int, required=True, help="inner corners along the board's x axis")

@@ -57,7 +57,9 @@ def test_every_layout_reads_the_same_pose(tmp_path, layout, unit):
     ("1, 2, 3, 0, 0, 0", "xyz_qxyzw", "expected 7 finite numbers"),
     ("1, 2, 3, 0, 0, 0, 2", "xyz_qxyzw", "quaternion norm 2"),
     ("1, 2, x, 0, 0, 0, 1", "xyz_qxyzw", "'x' is not a number"),
-    (" ".join(["1"] * 16), "matrix16", "not a rigid transform"),
+    (" ".join(["1"] * 16), "matrix16", "last row is \\[1, 1, 1, 1\\], expected 0 0 0 1 \\(is it column-major"),
+    (" ".join(["2", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1", "0", "0", "0", "0", "1"]), "matrix16",
+     "not a rigid transform"),
     ("1 2 3 0 0 0 1", "xyz_euler", "--pose-layout: expected one of"),
 ])
 def test_bad_pose_files_name_the_file(tmp_path, text, layout, match):
