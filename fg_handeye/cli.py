@@ -336,6 +336,16 @@ def _save_with_images(ds, source: Path, output: str) -> None:
     write_document(doc, output)
 
 
+def _found_by(ds) -> str:  # noqa: ANN001
+    """`` (by findChessboardCornersSB 27, findChessboardCornersSB on the negative 1)``: which
+    detector found the board, from the stations' detection status (``"ok: <detector>"``)."""
+    from collections import Counter
+
+    by = Counter(s.detection["status"][4:] for s in ds.stations
+                 if s.detection and str(s.detection.get("status", "")).startswith("ok: "))
+    return f" (by {', '.join(f'{k} {v}' for k, v in by.items())})" if by else ""
+
+
 def _detect_board(args: argparse.Namespace, ds) -> int:
     from dataclasses import replace
 
@@ -347,7 +357,7 @@ def _detect_board(args: argparse.Namespace, ds) -> int:
     todo = sum(1 for s in ds.stations if s.image is not None and s.corners is None)
     out, reasons, order = detect_dataset_boards(ds, workers=args.workers, progress=_progress(args))
     _save_with_images(out, Path(args.dataset), args.output)
-    print(f"found the {ds.target.type} in {todo - len(reasons)} of {todo} images; wrote {args.output}")
+    print(f"found the {ds.target.type} in {todo - len(reasons)} of {todo} images{_found_by(out)}; wrote {args.output}")
     for sid, why in reasons.items():
         print(f"  skipped {sid}: {why}")
     print(order.summary())
@@ -383,7 +393,8 @@ def _cmd_import_folder(args: argparse.Namespace) -> int:
         ds, reasons, order = detect_dataset_boards(ds, workers=args.workers, progress=_progress(args))
         for sid, why in reasons.items():
             print(f"  skipped {sid}: {why}")
-        print(f"found the {target.type} in {len(ds.stations) - len(reasons)} of {len(ds.stations)} images")
+        print(f"found the {target.type} in {len(ds.stations) - len(reasons)} of {len(ds.stations)} images"
+              f"{_found_by(ds)}")
         print(order.summary())
     _save_with_images(ds, Path(args.output), args.output)
     print(f"wrote {args.output} ({len(ds.stations)} stations)")

@@ -1,8 +1,11 @@
 """Finding a board's corners in images, and one corner order across all stations.
 
 Detection
-    Checkerboard: ``cv2.findChessboardCornersSB`` (the sector-based detector, sub-pixel by
-    itself); where it fails, ``cv2.findChessboardCorners`` + ``cv2.cornerSubPix``.  ChArUco:
+    Checkerboard: ``cv2.findChessboardCornersSB`` (the sector-based detector) on the image,
+    then on its negative (a board printed with a black border, which its authors invert the
+    images for), then ``cv2.findChessboardCorners`` on the image and on the negative
+    (:data:`CHECKERBOARD_DETECTORS`); whichever finds it, ``cv2.cornerSubPix`` refines the
+    corners on the image, and the detection's status names the detector.  ChArUco:
     OpenCV's ``aruco.CharucoDetector`` (partial views allowed: any corner whose neighbouring
     markers are found).  Rows are ``[id, u, v]``: a checkerboard's id ``k = x + cols * y`` in
     the order OpenCV returns them (``cols`` per row), a ChArUco corner's id is OpenCV's.
@@ -67,10 +70,12 @@ PAIR_CAP_DEG = 10.0
 class BoardDetection:
     """The result of looking for the board in one image.
 
-    ``corners``: (k, 3) rows ``[id, u, v]`` [px], None when not found.  ``status``: ``"ok"`` or
-    why not (``"board not found"``, ``"unreadable image: ..."``, ``"wrong image size ..."``).
-    ``quality``: ``n_corners``, ``square_px`` (median distance between neighbouring corners),
-    ``detector`` (1 findChessboardCornersSB, 2 findChessboardCorners + cornerSubPix, 3 ChArUco).
+    ``corners``: (k, 3) rows ``[id, u, v]`` [px], None when not found.  ``status``: why not
+    (``"board not found ..."``, ``"unreadable image: ..."``, ``"wrong image size ..."``), or
+    ``"ok: <detector>"``, naming the one that found it (``"ok: findChessboardCornersSB on the
+    negative"``).  ``quality``: ``n_corners``, ``square_px`` (median distance between
+    neighbouring corners), ``detector`` (1-4 the :data:`CHECKERBOARD_DETECTORS` in order:
+    findChessboardCornersSB, on the negative, findChessboardCorners, on the negative; 5 ChArUco).
     """
 
     corners: Array | None
@@ -121,31 +126,28 @@ def detect_board(image: NDArray[np.uint8], target: Target) -> BoardDetection:
 
     grey = _grey(image)
     if isinstance(target, Checkerboard):
-        size = (target.cols, target.rows)
-        detector = 1.0
-        # the fast pass first (0.2 s on a 1440x1080 image; CALIB_CB_ACCURACY would take 0.8 s and
-        # cornerSubPix below does as well), then the exhaustive one, then the classic detector
-        found, uv = cv2.findChessboardCornersSB(grey, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
-        if not found:
-            found, uv = cv2.findChessboardCornersSB(grey, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE
-                                                    | cv2.CALIB_CB_EXHAUSTIVE)
-        if not found:
-            detector = 2.0
-            found, uv = cv2.findChessboardCorners(grey, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH
-                                                  | cv2.CALIB_CB_NORMALIZE_IMAGE)
-        if not found:
-            return BoardDetection(corners=None, status="board not found")
+        found = find_checkerboard(grey, (target.cols, target.rows))
+        if found is None:
+            return BoardDetection(corners=None, status="board not found (by any of: "
+                                  + ", ".join(n for n, _, _ in CHECKERBOARD_DETECTORS) + ")")
+        detector, uv = found
         # cornerSubPix also after the SB detector: on rendered boards through a lens it halves
-        # the error (0.07-0.11 px RMS -> 0.03-0.05 px); the window stays within a square
+        # the error (0.07-0.11 px RMS -> 0.03-0.05 px); the window stays within a square.  Its
+        # gradients do not depend on the polarity: the image itself is refined, whichever found it
         half = int(max(2, min(SUBPIX_HALF_WINDOW_MAX, round(SUBPIX_WINDOW_SHARE * _square_px(uv.reshape(-1, 2))))))
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
         uv = cv2.cornerSubPix(grey, uv.astype(np.float32).reshape(-1, 1, 2), (half, half), (-1, -1), crit)
         uv = uv.reshape(-1, 2).astype(np.float64)
-        if uv[-1].sum() < uv[0].sum():  # canonical order: corner 0 nearer the image's top-left
+        # canonical order: corner 0 nearer the image's top-left.  OpenCV orders a board with one
+        # order by its colours, which the negative swaps (a 180 deg turn of the labels): the rule
+        # gives the normal and the inverted detection one order
+        if uv[-1].sum() < uv[0].sum():
             uv = uv[::-1].copy()
         ids = np.arange(len(uv), dtype=np.float64)
+        name = detector
+        detector_code = float(1 + [n for n, _, _ in CHECKERBOARD_DETECTORS].index(detector))
     elif isinstance(target, Charuco):
-        detector = 3.0
+        name, detector_code = "aruco.CharucoDetector", float(len(CHECKERBOARD_DETECTORS) + 1)
         params = cv2.aruco.CharucoParameters()
         params.tryRefineMarkers = True
         det = cv2.aruco.CharucoDetector(charuco_board(target), params)
@@ -161,9 +163,53 @@ def detect_board(image: NDArray[np.uint8], target: Target) -> BoardDetection:
         raise InvalidInputError(f"target.type: cannot detect a {target.type} target in images "
                                 f"(checkerboard or charuco)")
     corners = np.column_stack([ids, uv])
-    return BoardDetection(corners=corners, status="ok",
+    return BoardDetection(corners=corners, status=f"ok: {name}",
                           quality={"n_corners": float(len(corners)), "square_px": _square_px(uv),
-                                   "detector": detector})
+                                   "detector": detector_code})
+
+
+def _sb(grey: NDArray[np.uint8], size: tuple[int, int], exhaustive: bool) -> Any:
+    import cv2
+
+    flags = cv2.CALIB_CB_NORMALIZE_IMAGE | (cv2.CALIB_CB_EXHAUSTIVE if exhaustive else 0)
+    return cv2.findChessboardCornersSB(grey, size, flags=flags)
+
+
+def _classic(grey: NDArray[np.uint8], size: tuple[int, int], exhaustive: bool) -> Any:
+    import cv2
+
+    return cv2.findChessboardCorners(grey, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+
+
+#: the checkerboard detectors, tried in this order: (name, function, on the negative).  A board
+#: printed with a black border (its authors invert the images) is found on the negative.
+CHECKERBOARD_DETECTORS = (
+    ("findChessboardCornersSB", _sb, False),
+    ("findChessboardCornersSB on the negative", _sb, True),
+    ("findChessboardCorners", _classic, False),
+    ("findChessboardCorners on the negative", _classic, True),
+)
+
+
+def find_checkerboard(grey: NDArray[np.uint8], size: tuple[int, int]) -> tuple[str, Array] | None:
+    """``(detector name, corners (k, 2) in OpenCV's order)`` of the first of
+    :data:`CHECKERBOARD_DETECTORS` that finds the board, or None.
+
+    ``findChessboardCornersSB`` runs its fast pass (0.2 s on a 1440x1080 image; CALIB_CB_ACCURACY
+    would take 0.8 s, and cornerSubPix afterwards does as well) on the image and on its negative
+    before its exhaustive pass on either; the classic detector comes last.
+    """
+    negative = None
+    for exhaustive in (False, True):
+        for name, fn, neg in CHECKERBOARD_DETECTORS:
+            if fn is _classic and exhaustive is False:
+                continue   # the classic detector after both SB passes
+            if neg and negative is None:
+                negative = np.ascontiguousarray(255 - grey)
+            found, uv = fn(negative if neg else grey, size, exhaustive)
+            if found:
+                return name, np.asarray(uv, np.float64).reshape(-1, 2)
+    return None
 
 
 def _refine_charuco(grey: NDArray[np.uint8], uv: Array, marker_corners: Any) -> Array:
@@ -419,5 +465,5 @@ def detect_dataset_boards(ds: Dataset, *, workers: int = 2, progress: bool = Fal
     return out, reasons, report
 
 
-__all__ = ["BoardDetection", "OrderReport", "detect_board", "detect_boards", "consistent_order",
+__all__ = ["BoardDetection", "OrderReport", "CHECKERBOARD_DETECTORS", "find_checkerboard", "detect_board", "detect_boards", "consistent_order",
            "detect_dataset_boards"]
