@@ -1,0 +1,60 @@
+"""Each shared real capture imports through ``fg-handeye import-folder`` and ``detect`` (the recipes of
+benchmarks/real_captures.py) and calibrates once: the board stays put in the base, the corners fit."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fg_handeye.calibrate import calibrate
+from fg_handeye.geometry import inv_T, log_so3
+from fg_handeye.vision.opencv_handeye import CameraModel, solve_pnp
+
+pytest.importorskip("cv2")
+ROOT = Path(__file__).resolve().parents[1]
+DATASETS = ROOT / ".." / "shared" / "datasets"
+_spec = importlib.util.spec_from_file_location("real_captures", ROOT / "benchmarks" / "real_captures.py")
+real_captures = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(real_captures)
+
+#: per capture: its images, and bounds set from the measured values (in brackets) with a margin a
+#: wrong corner order, a transposed pose or a mis-read unit would blow through (degrees, metres)
+EXPECT = {
+    # board in base about the calibrated one: RMS rotation deg, translation mm; residual RMS px;
+    # the hand-eye translation [mm] the capture's SOURCE.txt reports for OpenCV's Tsai
+    "ur5_checkerboard_chjohnkim": dict(images=20, spread_deg=0.5, spread_mm=6.0, rms_px=0.3,   # (0.32, 4.0, 0.12)
+                                       tsai_mm=None),
+    "kuka_checkerboard_rwhe": dict(images=28, spread_deg=0.15, spread_mm=1.5, rms_px=0.3,      # (?, ?, 0.10)
+                                   tsai_mm=(14.5, -108.0, -82.0)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(real_captures.RECIPES))
+def test_shared_capture_imports_and_calibrates(name, tmp_path):
+    if not (DATASETS / name).is_dir():
+        pytest.skip(f"the shared capture {name} is not at {DATASETS / name} (../shared/datasets from the repository)")
+    ds, lines = real_captures.import_capture(name, tmp_path, DATASETS)
+    exp = EXPECT[name]
+    assert f"found the checkerboard in {exp['images']} of {exp['images']} images" in " ".join(lines), lines
+    cal = calibrate(ds)
+    # the corners fit (with the robot's pose error estimated): a wrong order at one station, or a
+    # pose read column-major, leaves tens of pixels
+    assert cal.rms_px < exp["rms_px"], cal.rms_px
+    # the board stays put in the base: each station's own board pose (PnP through the calibrated
+    # camera, carried to the base through its reported pose and the hand-eye) about the calibrated one
+    cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float)[:5])
+    rot, tra = [], []
+    for st in ds.stations:
+        w_T_t = st.base_T_flange @ cal.m_T_camera @ solve_pnp(st.corners, ds.target, cam, st.id)
+        d = inv_T(cal.w_T_target) @ w_T_t
+        rot.append(np.linalg.norm(log_so3(d[:3, :3])))
+        tra.append(np.linalg.norm(d[:3, 3]))
+    rot_deg = math.degrees(float(np.sqrt(np.mean(np.square(rot)))))
+    tra_mm = 1e3 * float(np.sqrt(np.mean(np.square(tra))))
+    assert rot_deg < exp["spread_deg"] and tra_mm < exp["spread_mm"], (rot_deg, tra_mm)
+    if exp["tsai_mm"] is not None:   # SOURCE.txt's OpenCV run: fg_handeye within a few mm of it
+        assert np.linalg.norm(cal.m_T_camera[:3, 3] * 1e3 - exp["tsai_mm"]) < 3.0, cal.m_T_camera[:3, 3]
