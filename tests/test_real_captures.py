@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DATASETS = ROOT / ".." / "shared" / "datasets"
 _spec = importlib.util.spec_from_file_location("real_captures", ROOT / "benchmarks" / "real_captures.py")
 real_captures = importlib.util.module_from_spec(_spec)
+sys.modules["real_captures"] = real_captures   # its dataclasses look their module up
 _spec.loader.exec_module(real_captures)
 
 #: per capture: its images, and bounds set from the measured values (in brackets) with a margin a
@@ -26,10 +28,10 @@ _spec.loader.exec_module(real_captures)
 EXPECT = {
     # board in base about the calibrated one: RMS rotation deg, translation mm; residual RMS px;
     # the hand-eye translation [mm] the capture's SOURCE.txt reports for OpenCV's Tsai
-    "ur5_checkerboard_chjohnkim": dict(images=20, spread_deg=0.5, spread_mm=6.0, rms_px=0.3,   # (0.32, 4.0, 0.12)
+    "ur5_checkerboard_chjohnkim": dict(images=20, spread_deg=0.5, spread_mm=6.0, rms_px=0.2,   # (0.33, 4.04, 0.120)
                                        tsai_mm=None),
-    "kuka_checkerboard_rwhe": dict(images=28, spread_deg=0.15, spread_mm=1.5, rms_px=0.3,      # (?, ?, 0.10)
-                                   tsai_mm=(14.5, -108.0, -82.0)),
+    "kuka_checkerboard_rwhe": dict(images=28, spread_deg=0.1, spread_mm=1.0, rms_px=0.2,       # (0.050, 0.65, 0.103)
+                                   tsai_mm=(14.5, -108.0, -82.0)),                              # (0.4 mm away)
 }
 
 
@@ -57,4 +59,4 @@ def test_shared_capture_imports_and_calibrates(name, tmp_path):
     tra_mm = 1e3 * float(np.sqrt(np.mean(np.square(tra))))
     assert rot_deg < exp["spread_deg"] and tra_mm < exp["spread_mm"], (rot_deg, tra_mm)
     if exp["tsai_mm"] is not None:   # SOURCE.txt's OpenCV run: fg_handeye within a few mm of it
-        assert np.linalg.norm(cal.m_T_camera[:3, 3] * 1e3 - exp["tsai_mm"]) < 3.0, cal.m_T_camera[:3, 3]
+        assert np.linalg.norm(cal.m_T_camera[:3, 3] * 1e3 - exp["tsai_mm"]) < 2.0, cal.m_T_camera[:3, 3]
