@@ -205,7 +205,7 @@ def held_camera_dataset(ds: Dataset, cam: CameraModel) -> Dataset:
 
 
 def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_folds: int | None,
-                lines: list[str]) -> None:
+                lines: list[str], run_validate: bool = True) -> None:
     from fg_handeye.validate import validate
 
     n = len(ds.stations)
@@ -253,7 +253,8 @@ def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_fo
           f"{rms(np.concatenate(loo['fg_handeye, camera held'])) / best_cv[0]:.3f}x; / the plain joint fit "
           f"(same camera): free {rms(np.concatenate(loo['fg_handeye, camera free'])) / rms(np.concatenate(loo['plain joint fit, camera free'])):.3f}x, "
           f"held {rms(np.concatenate(loo['fg_handeye, camera held'])) / rms(np.concatenate(loo['plain joint fit, camera held'])):.3f}x")
-    for label, d in (("camera free", ds), ("camera held (calibrateCamera on all stations)", held_camera_dataset(ds, cam_all))):
+    for label, d in (("camera free", ds), ("camera held (calibrateCamera on all stations)", held_camera_dataset(ds, cam_all))
+                     ) if run_validate else ():
         t0 = time.perf_counter()
         v = validate(d, folds=validate_folds)
         print(f"  validate, {label}: consistency {v.consistency:.3f} (3-sigma range {v.expected_range[0]:.3f}-"
@@ -266,6 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--captures", nargs="+", metavar="NAME", help="only these captures (folder names)")
     p.add_argument("--fast", action="store_true", help="4 folds per capture, validate on 4 folds")
     p.add_argument("--folds", type=int, help="this many leave-one-out folds per capture (stations spread over it)")
+    p.add_argument("--no-validate", action="store_true", help="leave validate out (it refits the capture 2 x its folds)")
     p.add_argument("--validate-folds", type=int, help="validate's folds (default its own: leave-one-out up to 20 "
                    "stations; --fast: 4)")
     args = p.parse_args(argv)
@@ -291,7 +293,8 @@ def main(argv: list[str] | None = None) -> int:
             n = len(ds.stations)
             k = args.folds or (4 if args.fast else n)
             folds = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(k, n))})
-            run_capture(name, ds, folds, Path(tmp), args.validate_folds or (4 if args.fast else None), lines)
+            run_capture(name, ds, folds, Path(tmp), args.validate_folds or (4 if args.fast else None), lines,
+                        not args.no_validate)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0
 
