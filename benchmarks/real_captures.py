@@ -28,8 +28,9 @@ the camera free and held.
 
     python benchmarks/real_captures.py [--captures ur5_checkerboard_chjohnkim ...] [--fast] [--folds N]
 
-``--fast``: 4 folds per capture (stations spread over the capture) and validate on 4 folds: a
-few minutes.  Without it every station is held out once and validate runs its default folds.
+``--fast``: 3 folds per capture (stations spread over the capture) and validate, camera free
+only, on 3 folds: 12 fg_handeye fits per capture (one took 28-37 s on the UR5 and 86-109 s on
+the KUKA on the loaded 2-core machine of RESULTS.md).  Without it every station is held out once and validate runs its default folds.
 """
 
 from __future__ import annotations
@@ -204,7 +205,7 @@ def held_camera_dataset(ds: Dataset, cam: CameraModel) -> Dataset:
 
 
 def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_folds: int | None,
-                lines: list[str], run_validate: bool = True) -> None:
+                lines: list[str], run_validate: bool = True, validate_held: bool = True) -> None:
     from fg_handeye.validate import validate
 
     n = len(ds.stations)
@@ -252,8 +253,9 @@ def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_fo
           f"{rms(np.concatenate(loo['fg_handeye, camera held'])) / best_cv[0]:.3f}x; / the plain joint fit "
           f"(same camera): free {rms(np.concatenate(loo['fg_handeye, camera free'])) / rms(np.concatenate(loo['plain joint fit, camera free'])):.3f}x, "
           f"held {rms(np.concatenate(loo['fg_handeye, camera held'])) / rms(np.concatenate(loo['plain joint fit, camera held'])):.3f}x")
-    for label, d in (("camera free", ds), ("camera held (calibrateCamera on all stations)", held_camera_dataset(ds, cam_all))
-                     ) if run_validate else ():
+    todo = [("camera free", ds)] + ([("camera held (calibrateCamera on all stations)", held_camera_dataset(ds, cam_all))]
+                                    if validate_held else [])
+    for label, d in todo if run_validate else ():
         t0 = time.perf_counter()
         v = validate(d, folds=validate_folds)
         print(f"  validate, {label}: consistency {v.consistency:.3f} (3-sigma range {v.expected_range[0]:.3f}-"
@@ -264,11 +266,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", type=Path, default=DATASETS, help="the folder of captures (default ../shared/datasets)")
     p.add_argument("--captures", nargs="+", metavar="NAME", help="only these captures (folder names)")
-    p.add_argument("--fast", action="store_true", help="4 folds per capture, validate on 4 folds")
+    p.add_argument("--fast", action="store_true", help="3 folds per capture, validate (camera free) on 3 folds")
     p.add_argument("--folds", type=int, help="this many leave-one-out folds per capture (stations spread over it)")
     p.add_argument("--no-validate", action="store_true", help="leave validate out (it refits the capture 2 x its folds)")
     p.add_argument("--validate-folds", type=int, help="validate's folds (default its own: leave-one-out up to 20 "
-                   "stations; --fast: 4)")
+                   "stations; --fast: 3)")
     args = p.parse_args(argv)
     names, skipped = captures(args.data)
     if args.captures:
@@ -290,10 +292,10 @@ def main(argv: list[str] | None = None) -> int:
             ds, lines = import_capture(name, Path(tmp), args.data)
             lines.append(f"imported and detected in {time.perf_counter() - t1:.0f} s")
             n = len(ds.stations)
-            k = args.folds or (4 if args.fast else n)
+            k = args.folds or (3 if args.fast else n)
             folds = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(k, n))})
-            run_capture(name, ds, folds, Path(tmp), args.validate_folds or (4 if args.fast else None), lines,
-                        not args.no_validate)
+            run_capture(name, ds, folds, Path(tmp), args.validate_folds or (3 if args.fast else None), lines,
+                        not args.no_validate, validate_held=not args.fast)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0
 
