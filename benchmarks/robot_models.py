@@ -38,6 +38,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import minimize
 
 from fg_handeye import robot_error
 from fg_handeye.folder_import import import_folder
@@ -122,8 +123,11 @@ def fit_model(p: Problem, name: str, X: np.ndarray, B: np.ndarray, idx: list[int
         else:
             frame, kind = name.split()
             h0 = np.log([np.radians(0.2), 1e-3]) if kind == "iso" else np.log([np.radians(0.2)] * 3 + [1e-3] * 3)
-            h, nll = robot_error._nelder_mead(lambda hh: reml_dense(independent_cov(F, hh, frame, X), d, A),
-                                              h0 if h is None else h)
+            x0 = h0 if h is None else h
+            res = minimize(lambda hh: reml_dense(independent_cov(F, hh, frame, X), d, A), x0, method="Nelder-Mead",
+                           options={"initial_simplex": np.vstack([x0, x0 + 0.7 * np.eye(len(x0))]),
+                                    "xatol": 1e-3, "fatol": 1e-6, "maxiter": 400})
+            h, nll = res.x, float(res.fun)
             S = independent_cov(F, h, frame, X)
         X, B = p.gls(S, X, B, idx)
     d, A = p.residuals(X, B, idx)

@@ -1,5 +1,5 @@
 r"""The observation noise: each station's pixel covariance, the pixel-noise variance component,
-and the test of fit of a stated ``pixel_sigma`` (numpy only).
+and the test of fit of a stated ``pixel_sigma`` (numpy; the distributions from ``scipy.special``).
 
 A station's pixel is ``uv_i = pi(w_T_m[i] Exp(delta_i), theta) + eps_i`` with pixel noise
 ``eps_i ~ N(0, sigma^2 I)`` and, where the dataset gives ``robot_sigma``, the reached pose off the
@@ -126,56 +126,20 @@ def pixel_redundancy(J: Array, C: Array, sigma_px: float, mask: NDArray[np.bool_
 
 
 def chi2_sf(x: float, nu: float) -> float:
-    """``P(chi2_nu > x)``: the regularised upper incomplete gamma ``Q(nu / 2, x / 2)`` (series
-    below ``a + 1``, Lentz's continued fraction above; relative accuracy ~1e-14)."""
-    a, y = 0.5 * nu, 0.5 * x
-    if y <= 0:
+    """``P(chi2_nu > x)``: the regularised upper incomplete gamma ``Q(nu / 2, x / 2)``
+    (``scipy.special.gammaincc``)."""
+    from scipy.special import gammaincc
+
+    if x <= 0:
         return 1.0
-    log_pre = a * math.log(y) - y - math.lgamma(a)
-    if y < a + 1.0:
-        term = total = 1.0 / a
-        k = a
-        while abs(term) > 1e-16 * abs(total):
-            k += 1.0
-            term *= y / k
-            total += term
-        return max(0.0, 1.0 - math.exp(log_pre) * total)
-    tiny = 1e-300
-    b = y + 1.0 - a
-    c, d = 1.0 / tiny, 1.0 / b
-    h = d
-    for i in range(1, 10000):
-        an = -i * (i - a)
-        b += 2.0
-        d = an * d + b
-        d = tiny if abs(d) < tiny else d
-        c = b + an / c
-        c = tiny if abs(c) < tiny else c
-        d = 1.0 / d
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-15:
-            break
-    return math.exp(log_pre) * h
-
-
-def _upper_quantile(sf, p: float, lo: float, hi: float) -> float:  # noqa: ANN001
-    """The ``x`` in ``[lo, hi]`` with ``sf(x) = p`` for a decreasing survival function (bisection)."""
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if sf(mid) > p:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-12 * hi:
-            break
-    return 0.5 * (lo + hi)
+    return float(gammaincc(0.5 * nu, 0.5 * x))
 
 
 def chi2_quantile(p: float, nu: float) -> float:
-    """The ``x`` with ``P(chi2_nu > x) = p`` (bisection on :func:`chi2_sf`)."""
-    lo, hi = 0.0, nu + 40.0 * math.sqrt(2.0 * nu) + 100.0
-    return _upper_quantile(lambda x: chi2_sf(x, nu), p, lo, hi)
+    """The ``x`` with ``P(chi2_nu > x) = p`` (``scipy.special.chdtri``)."""
+    from scipy.special import chdtri
+
+    return float(chdtri(nu, p))
 
 
 def bartlett(variances: Array, dof: Array) -> tuple[float, float]:
@@ -239,55 +203,24 @@ def rejection_sigma(stated: float, robust: float, n: int) -> float:
     return stated
 
 
-def _beta_cf(a: float, b: float, x: float) -> float:
-    """Continued fraction of the incomplete beta function (modified Lentz; Numerical Recipes 6.4)."""
-    tiny = 1e-300
-    qab, qap, qam = a + b, a + 1.0, a - 1.0
-    c, d = 1.0, 1.0 - qab * x / qap
-    d = 1.0 / (tiny if abs(d) < tiny else d)
-    h = d
-    for m in range(1, 10000):
-        m2 = 2 * m
-        aa = m * (b - m) * x / ((qam + m2) * (a + m2))
-        d = 1.0 + aa * d
-        d = 1.0 / (tiny if abs(d) < tiny else d)
-        c = 1.0 + aa / c
-        c = tiny if abs(c) < tiny else c
-        h *= d * c
-        aa = -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))
-        d = 1.0 + aa * d
-        d = 1.0 / (tiny if abs(d) < tiny else d)
-        c = 1.0 + aa / c
-        c = tiny if abs(c) < tiny else c
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-15:
-            break
-    return h
-
-
 def beta_inc(a: float, b: float, x: float) -> float:
-    """The regularised incomplete beta function ``I_x(a, b)`` (relative accuracy ~1e-14)."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    front = math.exp(math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x))
-    if x < (a + 1.0) / (a + b + 2.0):
-        return front * _beta_cf(a, b, x) / a
-    return 1.0 - front * _beta_cf(b, a, 1.0 - x) / b
+    """The regularised incomplete beta function ``I_x(a, b)`` (``scipy.special.betainc``)."""
+    from scipy.special import betainc
+
+    return float(betainc(a, b, min(max(x, 0.0), 1.0)))
 
 
 def f_sf(f: float, d1: float, d2: float) -> float:
-    """``P(F(d1, d2) > f)``."""
+    """``P(F(d1, d2) > f)``: ``I_{d2 / (d2 + d1 f)}(d2 / 2, d1 / 2)``."""
     if f <= 0:
         return 1.0
     return beta_inc(0.5 * d2, 0.5 * d1, d2 / (d2 + d1 * f))
 
 
 def f_quantile(p: float, d1: float, d2: float) -> float:
-    """The ``f`` with ``P(F(d1, d2) > f) = p`` (bisection on :func:`f_sf`)."""
-    lo, hi = 0.0, 1.0
-    while f_sf(hi, d1, d2) > p:
-        hi *= 2.0
-    return _upper_quantile(lambda x: f_sf(x, d1, d2), p, lo, hi)
+    """The ``f`` with ``P(F(d1, d2) > f) = p``: the inverse of :func:`f_sf` through
+    ``scipy.special.betaincinv`` (exact in the far tail, where ``1 - p`` would round)."""
+    from scipy.special import betaincinv
+
+    x = float(betaincinv(0.5 * d2, 0.5 * d1, p))
+    return d2 * (1.0 - x) / (d1 * x)

@@ -1,4 +1,5 @@
-r"""The robot's pose error as a smooth function of the pose, plus an independent part (numpy only).
+r"""The robot's pose error as a smooth function of the pose, plus an independent part (numpy;
+the hyperparameters' search from ``scipy.optimize``).
 
 A real arm's reported flange pose is off the reached one mostly by its kinematic model's errors
 (joint offsets, link lengths, gear and mount compliance): deterministic, and smooth in the arm's
@@ -192,41 +193,77 @@ def reml(model: RobotErrorModel, base_T_flange: Array, d: Array, A: Array,
     return 0.5 * (quad + float(np.sum(np.log(var))) + logdet_N + (6 * n - p) * math.log(2 * math.pi))
 
 
-def _nelder_mead(f, x0: Array, step: float = 0.7, iters: int = 400, tol: float = 1e-6) -> tuple[Array, float]:  # noqa: ANN001
-    """Downhill simplex (Nelder and Mead 1965, doi:10.1093/comjnl/7.4.308) on a few log-parameters."""
-    k = len(x0)
-    pts = [np.asarray(x0, float)] + [np.asarray(x0, float) + step * np.eye(k)[j] for j in range(k)]
-    vals = [f(p) for p in pts]
-    for _ in range(iters):
-        o = np.argsort(vals)
-        pts, vals = [pts[j] for j in o], [vals[j] for j in o]
-        if abs(vals[-1] - vals[0]) < tol and max(np.abs(p - pts[0]).max() for p in pts) < 1e-3:
-            break
-        c = np.mean(pts[:-1], axis=0)
-        xr = c + (c - pts[-1])
-        fr = f(xr)
-        if fr < vals[0]:
-            xe = c + 2.0 * (c - pts[-1])
-            fe = f(xe)
-            pts[-1], vals[-1] = (xe, fe) if fe < fr else (xr, fr)
-        elif fr < vals[-2]:
-            pts[-1], vals[-1] = xr, fr
-        else:
-            xc = c + 0.5 * (pts[-1] - c)
-            fc = f(xc)
-            if fc < vals[-1]:
-                pts[-1], vals[-1] = xc, fc
-            else:
-                pts = [pts[0]] + [pts[0] + 0.5 * (p - pts[0]) for p in pts[1:]]
-                vals = [vals[0]] + [f(p) for p in pts[1:]]
-    j = int(np.argmin(vals))
-    return pts[j], float(vals[j])
+def reml_gradient(h: Array, smooth: bool, base_T_flange: Array, d: Array, A: Array,
+                  dist: tuple[Array, Array] | None = None, noise: Array | None = None) -> tuple[float, Array]:
+    r""":func:`reml` at the log-hyperparameters ``h`` (``log`` of white rot, white tra[, smooth rot,
+    smooth tra, length m, length rad]: :class:`RobotErrorModel`'s order, the floor of
+    :data:`WHITE_MIN_RATIO` applied) and its gradient by ``h``, from the dense covariance ``V``:
+    ``d nll = 1/2 (tr(P dV) - y^T P dV P y)``, ``P = V^-1 - V^-1 A (A^T V^-1 A)^-1 A^T V^-1``.
+    Every ``dV`` is ``kron(M, D)`` (``M`` the kernel, its derivative by a length, or ``I``;
+    ``D`` diagonal per tangent axis), so each term is a sum over ``M``'s entries.  ``inf`` (and a
+    zero gradient) where ``V`` or ``A^T V^-1 A`` is not positive definite."""
+    m = _model(np.asarray(h, float), smooth)
+    dt2, th2 = dist if dist is not None else distances(base_T_flange, base_T_flange)
+    n, p = len(dt2), A.shape[1]
+    k = np.exp(-0.5 * (dt2 / m.length_m ** 2 + th2 / m.length_rad ** 2))
+    ds = np.array([m.smooth_rot ** 2] * 3 + [m.smooth_tra ** 2] * 3)
+    dw = np.array([m.white_rot ** 2] * 3 + [m.white_tra ** 2] * 3)
+    V = np.kron(k, np.diag(ds)) + np.kron(np.eye(n), np.diag(dw))
+    if noise is not None:
+        for i in range(n):
+            V[6 * i:6 * i + 6, 6 * i:6 * i + 6] += noise[i]
+    grad = np.zeros(len(h))
+    try:
+        L = np.linalg.cholesky(V)
+    except np.linalg.LinAlgError:
+        return math.inf, grad
+    Linv = _block_forward(L, np.eye(6 * n))
+    y = np.asarray(d, float).ravel()
+    Aw, yw = Linv @ A, Linv @ y
+    N = Aw.T @ Aw
+    try:
+        Lc = np.linalg.cholesky(N)
+    except np.linalg.LinAlgError:
+        return math.inf, grad
+    z = np.linalg.solve(Lc, Aw.T @ yw)
+    nll = 0.5 * (float(yw @ yw - z @ z) + 2.0 * float(np.sum(np.log(np.diag(L))))
+                 + 2.0 * float(np.sum(np.log(np.diag(Lc)))) + (6 * n - p) * math.log(2 * math.pi))
+    Vinv = Linv.T @ Linv
+    VA = Linv.T @ Aw                                            # V^-1 A
+    P = Vinv - VA @ np.linalg.solve(N, VA.T)
+    u = (P @ y).reshape(n, 6)
+    P4 = P.reshape(n, 6, n, 6)
+    Q = np.einsum("iaja->ija", P4) - u[:, None, :] * u[None, :, :]    # (n, n, 6)
+    g_rot, g_tra = Q[:, :, :3].sum(axis=2), Q[:, :, 3:].sum(axis=2)
+    e = np.exp(np.asarray(h, float))
+    tr_rot, tr_tra = float(np.trace(g_rot)), float(np.trace(g_tra))
+    # the white parts: d(w^2) / dh = 2 w^2 where w is its own, else (held at WHITE_MIN_RATIO x the
+    # smooth part) it moves with the smooth part's h
+    own_r = not smooth or e[0] >= WHITE_MIN_RATIO * e[2]
+    own_t = not smooth or e[1] >= WHITE_MIN_RATIO * e[3]
+    grad[0] = m.white_rot ** 2 * tr_rot if own_r else 0.0
+    grad[1] = m.white_tra ** 2 * tr_tra if own_t else 0.0
+    if smooth:
+        grad[2] = m.smooth_rot ** 2 * float(np.sum(k * g_rot)) + (0.0 if own_r else m.white_rot ** 2 * tr_rot)
+        grad[3] = m.smooth_tra ** 2 * float(np.sum(k * g_tra)) + (0.0 if own_t else m.white_tra ** 2 * tr_tra)
+        g_s = m.smooth_rot ** 2 * g_rot + m.smooth_tra ** 2 * g_tra
+        grad[4] = 0.5 * float(np.sum(k * dt2 * g_s)) / m.length_m ** 2
+        grad[5] = 0.5 * float(np.sum(k * th2 * g_s)) / m.length_rad ** 2
+    return nll, grad
+
+
+#: the lengths' upper bound in the search [m, rad]: beyond it the kernel is constant over any capture
+MAX_LENGTH = 1e3
 
 
 def fit(base_T_flange: Array, d: Array, A: Array, *, smooth: bool, start: RobotErrorModel | None = None,
         noise: Array | None = None) -> tuple[RobotErrorModel, float]:
     """REML estimate of the hyperparameters (``smooth=False``: the independent part only) and its
-    restricted negative log-likelihood (``noise``: as in :func:`reml`)."""
+    restricted negative log-likelihood (``noise``: as in :func:`reml`): a bounded quasi-Newton
+    search (``scipy.optimize``'s L-BFGS-B) on the log-hyperparameters with the analytic gradient
+    (:func:`reml_gradient`)."""
+    from scipy.optimize import minimize
+
     d = np.asarray(d, float)
     if start is None:
         rot = max(float(np.sqrt(np.mean(d[:, :3] ** 2))), FLOOR[0])
@@ -237,16 +274,19 @@ def fit(base_T_flange: Array, d: Array, A: Array, *, smooth: bool, start: RobotE
     h0 = _vector(start)
     h0 = h0 if smooth else h0[:2]
     lo = np.log(FLOOR * 3)[:len(h0)]
+    hi = [None] * 4 + [math.log(MAX_LENGTH)] * 2
+    bounds = list(zip(lo, hi[:len(h0)]))
+    h0 = np.clip(h0, lo, [math.inf if b is None else b for b in hi[:len(h0)]])
     dist = distances(base_T_flange, base_T_flange)
 
-    def f(h: Array) -> float:
-        if np.any(h < lo - 1e-9) or (smooth and np.any(h[4:] > math.log(1e3))):
-            return math.inf
-        return reml(_model(h, smooth), base_T_flange, d, A, dist, noise)
+    def f(h: Array) -> tuple[float, Array]:
+        v, g = reml_gradient(h, smooth, base_T_flange, d, A, dist, noise)
+        return (v, g) if math.isfinite(v) else (1e300, g)
 
-    h, v = _nelder_mead(f, h0)
-    h, v = _nelder_mead(f, h)               # a restart: the simplex can stall on a ridge
-    return _model(h, smooth), v
+    res = minimize(f, h0, jac=True, method="L-BFGS-B", bounds=bounds,
+                   options={"maxiter": 500, "ftol": 1e-13, "gtol": 1e-7})
+    h = np.asarray(res.x, float)
+    return _model(h, smooth), float(f(h)[0])
 
 
 @dataclass(frozen=True)
@@ -278,4 +318,4 @@ class RobotErrorFit:
         return mean, G, 0.5 * (cond + cond.T)
 
 
-__all__ = ["RobotErrorModel", "RobotErrorFit", "fit", "reml", "kernel", "distances"]
+__all__ = ["RobotErrorModel", "RobotErrorFit", "fit", "reml", "reml_gradient", "kernel", "distances"]

@@ -11,7 +11,7 @@ import pytest
 from fg_handeye.dataset import Setup
 from fg_handeye.geometry import exp_so3, make_T
 from fg_handeye.noise import pose_covariance
-from fg_handeye.robot_error import RobotErrorFit, RobotErrorModel, fit, reml
+from fg_handeye.robot_error import WHITE_MIN_RATIO, RobotErrorFit, RobotErrorModel, fit, reml, reml_gradient
 
 MODEL = RobotErrorModel(white_rot=math.radians(0.01), white_tra=0.1e-3, smooth_rot=math.radians(0.3),
                         smooth_tra=1.5e-3, length_m=0.25, length_rad=math.radians(60))
@@ -38,6 +38,38 @@ def test_reml_is_the_dense_restricted_likelihood():
     r = d.ravel() - A @ np.linalg.solve(N, A.T @ Si @ d.ravel())
     dense = 0.5 * (r @ Si @ r + np.linalg.slogdet(S)[1] + np.linalg.slogdet(N)[1] + 42 * math.log(2 * math.pi))
     assert reml(MODEL, T, d, A) == pytest.approx(dense, rel=1e-10)
+
+
+@pytest.mark.parametrize("smooth, with_noise, white_floor", [(True, True, False), (True, False, False),
+                                                              (False, True, False), (True, True, True)])
+def test_the_reml_gradient_is_the_likelihood_s(smooth, with_noise, white_floor):
+    """reml_gradient's value is :func:`reml`'s and its gradient the central differences' (to 1e-6
+    of its largest entry), with the measurement noise and without, the smooth part and without,
+    and where the white rotation sits on its floor (WHITE_MIN_RATIO x the smooth one)."""
+    rng = np.random.default_rng(4)
+    T = _poses(rng, 10)
+    d = _draw(rng, MODEL, T)
+    A = rng.normal(size=(60, 12)) * 1e-2
+    noise = np.stack([np.diag(rng.uniform(0.5, 2.0, 6)) * 1e-8 for _ in range(10)]) if with_noise else None
+    h = np.log([MODEL.white_rot, MODEL.white_tra, MODEL.smooth_rot, MODEL.smooth_tra, MODEL.length_m,
+                MODEL.length_rad]) + rng.normal(size=6) * 0.2
+    if white_floor:
+        h[0] = h[2] + math.log(1e-3)
+    h = h if smooth else h[:2]
+    e = np.exp(h)
+    if smooth:
+        e[:2] = np.maximum(e[:2], WHITE_MIN_RATIO * e[2:4])
+        model = RobotErrorModel(*e)
+    else:
+        model = RobotErrorModel(white_rot=e[0], white_tra=e[1])
+    v, g = reml_gradient(h, smooth, T, d, A, noise=noise)
+    assert v == pytest.approx(reml(model, T, d, A, noise=noise), rel=1e-10)
+    eps = 1e-6
+    fd = np.array([(reml_gradient(h + eps * e, smooth, T, d, A, noise=noise)[0]
+                    - reml_gradient(h - eps * e, smooth, T, d, A, noise=noise)[0]) / (2 * eps) for e in np.eye(len(h))])
+    np.testing.assert_allclose(g, fd, atol=1e-6 * np.abs(fd).max())
+    if white_floor:
+        assert g[0] == 0.0
 
 
 def test_without_the_smooth_part_it_is_robot_sigma():
