@@ -321,6 +321,22 @@ def _constant_transform(b: _Board, ref_gls: BoardRefinement, sigma: float, model
     return ref, _two_stage_covariance(b, ref_gls.estimate, ref.estimate, sigma, _robot_cov_smooth(b, model), W)
 
 
+def _station_jacobians(b: _Board, est: BoardEstimate) -> tuple[list[Array], list[Array]]:
+    """Per station, its corners' Jacobian at ``est`` (its station poses, or the reported ones) by
+    its own pose's tangent ``(2 k_i, 6)`` and by the free unknowns of the board layout
+    ``(2 k_i, q)``, rows in units of the capture's pixel sigma (``b.rel``): the blocks of
+    :func:`_pixel_jacobian`'s sparse matrices."""
+    free = b.free()
+    poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
+    B_st, X_st = [], []
+    for i in range(len(b.idx)):
+        Jb, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
+        w = 1.0 / b.rel[i] if b.rel is not None else 1.0     # per-station sigma: rows in units of the capture's
+        X_st.append(w * Jb[:, :, free].reshape(-1, int(free.sum())))
+        B_st.append(w * Bp.reshape(-1, 6))
+    return B_st, X_st
+
+
 def _pixel_jacobian(b: _Board, est: BoardEstimate) -> tuple[Array, Array]:
     """The corners' dense Jacobian at ``est`` (its station poses, or the reported ones): by the
     station poses' tangents ``(m, 6n)`` and by the free unknowns of the board layout ``(m, q)``."""
@@ -407,28 +423,38 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     est = ref.estimate
     n = len(b.idx)
     poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
-    Jp, Jx = _pixel_jacobian(b, est)
-    N_obs, p = Jx.shape
-    A = np.zeros((N_obs + 6 * n, 6 * n + p))
-    A[:N_obs, :6 * n] = Jp
-    A[:N_obs, 6 * n:] = Jx
-    A[N_obs:, :6 * n] = np.eye(6 * n)
-    # whiten: pixels by 1/sigma, pose rows by S^-1/2 (per station, or jointly)
-    Aw = A.copy()
-    Aw[:N_obs] *= 1.0 / sigma
+    # the system is sparse: station i's corner rows touch its own pose's 6 columns and the p free
+    # unknowns only, the pose rows the poses only; N and each row's leverage are built by blocks
+    B_st, X_st = _station_jacobians(b, est)
+    p = X_st[0].shape[1]
+    N_obs = sum(len(x) for x in X_st)
+    q = 6 * n + p
     if S_joint is not None:
-        Aw[N_obs:] = np.linalg.solve(np.linalg.cholesky(S_joint), A[N_obs:])
+        W = np.linalg.solve(np.linalg.cholesky(S_joint), np.eye(6 * n))     # pose rows whitened: L^-1
     else:
         S = _robot_cov(b, rot, tra)
+        W = np.zeros((6 * n, 6 * n))
         for i in range(n):
-            Linv = np.linalg.inv(np.linalg.cholesky(S[i]))
-            Aw[N_obs + 6 * i:N_obs + 6 * i + 6] = Linv @ A[N_obs + 6 * i:N_obs + 6 * i + 6]
-    N = Aw.T @ Aw
+            W[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(np.linalg.cholesky(S[i]))
+    N = np.zeros((q, q))
+    N[:6 * n, :6 * n] = W.T @ W
+    for i in range(n):
+        Bw, Xw = B_st[i] / sigma, X_st[i] / sigma
+        N[6 * i:6 * i + 6, 6 * i:6 * i + 6] += Bw.T @ Bw
+        N[6 * i:6 * i + 6, 6 * n:] += Bw.T @ Xw
+        N[6 * n:, 6 * n:] += Xw.T @ Xw
+    N[6 * n:, :6 * n] = N[:6 * n, 6 * n:].T
     pi = b.prior_info()
     if pi is not None:
         N[6 * n:, 6 * n:] += pi
     Ninv = np.linalg.inv(N)
-    h = np.sum((Aw @ Ninv) * Aw, axis=1)          # diag(Aw Ninv Aw^T), through BLAS
+    # diag(Aw Ninv Aw^T): a corner row [B_i | X_i] / sigma against Ninv's (pose i, free) sub-block
+    h_pix = []
+    for i in range(n):
+        cols = np.r_[6 * i:6 * i + 6, 6 * n:q]
+        c = np.hstack([B_st[i], X_st[i]]) / sigma
+        h_pix.append(np.sum((c @ Ninv[np.ix_(cols, cols)]) * c, axis=1))
+    h = np.concatenate(h_pix + [np.sum((W @ Ninv[:6 * n, :6 * n]) * W, axis=1)])
     r_pix = N_obs - h[:N_obs].sum()
     rel = b.rel if b.rel is not None else np.ones(n)
     v_pix = np.concatenate([r.ravel() / rel[i] for i, r in enumerate(ref.residuals_px)])
@@ -774,21 +800,21 @@ def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDAr
     Linv = np.linalg.inv(L)
     rows, res = [], []
     s_k = b_all.station_sigma(sigma)          # per station where the images' noise differs
+    # the system is sparse: a corner's row touches its station's pose (6 columns) and the p free
+    # unknowns only: each station's rows (k, 2, 6 + p) on those columns, N built by blocks
     for j, k in enumerate(pos):
         Jb, Bp = board_jacobians(poses[j], est.m_T_c, est.K, est.w_T_t, b_all.pts[k], b_all.model)
-        A = np.zeros((len(Jb), 2, q))
-        A[:, :, 6 * j:6 * j + 6] = Bp / s_k[k]
-        A[:, :, 6 * n:] = Jb[:, :, free] / s_k[k]
-        rows.append(A)
+        rows.append(np.concatenate([Bp, Jb[:, :, free]], axis=2) / s_k[k])
     every = _subset(b_all, keep_st, tuple(np.ones(len(u), dtype=bool) for u in b_all.uv))
     uv_hat = board_reproject(every.problem(sigma, None), replace(est, w_T_m=poses))
     for j, k in enumerate(pos):
         res.append((b_all.uv[k] - uv_hat[j]) / s_k[k])
-    P = np.zeros((n, 6, q))
-    for j in range(n):
-        P[j, :, 6 * j:6 * j + 6] = Linv[j]
-    A_in = np.concatenate([r[keep_c[k]].reshape(-1, q) for r, k in zip(rows, pos)] + [P.reshape(-1, q)])
-    N = A_in.T @ A_in
+    N = np.zeros((q, q))
+    for j, k in enumerate(pos):
+        c = rows[j][keep_c[k]].reshape(-1, 6 + p)
+        cols = np.r_[6 * j:6 * j + 6, 6 * n:q]
+        N[np.ix_(cols, cols)] += c.T @ c
+        N[6 * j:6 * j + 6, 6 * j:6 * j + 6] += Linv[j].T @ Linv[j]     # the pose prior's rows
     pi = b_all.prior_info()
     if pi is not None:
         N[6 * n:, 6 * n:] += pi
@@ -796,7 +822,8 @@ def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDAr
     eye2 = np.eye(2)
     corner, inside, z2_pix = [], [], []
     for j, k in enumerate(pos):
-        H = np.einsum("kaq,kbq->kab", rows[j] @ Ninv, rows[j])
+        cols = np.r_[6 * j:6 * j + 6, 6 * n:q]
+        H = np.einsum("kaq,kbq->kab", rows[j] @ Ninv[np.ix_(cols, cols)], rows[j])
         inn = keep_c[k]
         G = eye2[None] + np.where(inn, -1.0, 1.0)[:, None, None] * H
         r = res[j]
