@@ -325,7 +325,7 @@ def _station_jacobians(b: _Board, est: BoardEstimate) -> tuple[list[Array], list
     """Per station, its corners' Jacobian at ``est`` (its station poses, or the reported ones) by
     its own pose's tangent ``(2 k_i, 6)`` and by the free unknowns of the board layout
     ``(2 k_i, q)``, rows in units of the capture's pixel sigma (``b.rel``): the blocks of
-    :func:`_pixel_jacobian`'s sparse matrices."""
+    the corners' sparse Jacobian."""
     free = b.free()
     poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
     B_st, X_st = [], []
@@ -335,23 +335,6 @@ def _station_jacobians(b: _Board, est: BoardEstimate) -> tuple[list[Array], list
         X_st.append(w * Jb[:, :, free].reshape(-1, int(free.sum())))
         B_st.append(w * Bp.reshape(-1, 6))
     return B_st, X_st
-
-
-def _pixel_jacobian(b: _Board, est: BoardEstimate) -> tuple[Array, Array]:
-    """The corners' dense Jacobian at ``est`` (its station poses, or the reported ones): by the
-    station poses' tangents ``(m, 6n)`` and by the free unknowns of the board layout ``(m, q)``."""
-    n = len(b.idx)
-    free = b.free()
-    poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
-    rows_x, rows_p = [], []
-    for i in range(n):
-        Jb, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
-        w = 1.0 / b.rel[i] if b.rel is not None else 1.0     # per-station sigma: rows in units of the capture's
-        rows_x.append(w * Jb[:, :, free].reshape(-1, int(free.sum())))
-        Bf = np.zeros((2 * len(b.pts[i]), 6 * n))
-        Bf[:, 6 * i:6 * i + 6] = w * Bp.reshape(-1, 6)
-        rows_p.append(Bf)
-    return np.vstack(rows_p), np.vstack(rows_x)
 
 
 def _two_stage_covariance(b: _Board, est_gls: BoardEstimate, est_c: BoardEstimate, sigma: float, S: Array,
@@ -376,32 +359,50 @@ def _two_stage_covariance(b: _Board, est_gls: BoardEstimate, est_c: BoardEstimat
     pi = b.prior_info()
     pi = np.zeros((q, q)) if pi is None else pi
     S_inv = np.linalg.inv(S)
+
+    def normal(Bs: list[Array], Xs: list[Array]) -> Array:
+        """``J^T J / sigma^2`` over [the poses, the columns of ``Xs``], by blocks (station i's
+        rows touch its own pose only)."""
+        r = Xs[0].shape[1]
+        N = np.zeros((6 * n + r, 6 * n + r))
+        for i in range(n):
+            c = np.hstack([Bs[i], Xs[i]]) / sigma
+            cols = np.r_[6 * i:6 * i + 6, 6 * n:6 * n + r]
+            N[np.ix_(cols, cols)] += c.T @ c
+        return N
+
+    def times_rows(G: Array, Bs: list[Array], Xs: list[Array]) -> Array:
+        """``G J^T`` (G's columns over [the poses, the columns of ``Xs``]), by blocks."""
+        r = Xs[0].shape[1]
+        return np.hstack([G[:, np.r_[6 * i:6 * i + 6, 6 * n:6 * n + r]] @ np.hstack([Bs[i], Xs[i]]).T
+                          for i in range(n)])
+
     # stage 1: everything free, the smooth pose priors
-    Jp, Jx = _pixel_jacobian(b, est_gls)
-    J = np.hstack([Jp, Jx])
-    N_g = J.T @ J / sigma ** 2
+    B1, X1 = _station_jacobians(b, est_gls)
+    N_g = normal(B1, X1)
     N_g[:6 * n, :6 * n] += S_inv
     N_g[6 * n:, 6 * n:] += pi
     G = np.linalg.inv(N_g)
     c_rows = 6 * n + np.flatnonzero(cam)
-    g_pix = G[c_rows] @ J.T / sigma ** 2                       # camera error by source
+    g_pix = times_rows(G[c_rows], B1, X1) / sigma ** 2       # camera error by source
     g_pose = G[c_rows, :6 * n] @ S_inv
     g_pr = G[c_rows, 6 * n:]
     # stage 2: the camera held, independent pose priors
-    Jp, Jx = _pixel_jacobian(b, est_c)
-    H = np.hstack([Jp, Jx[:, ~cam]])
+    B2, X2 = _station_jacobians(b, est_c)
+    H2 = [x[:, ~cam] for x in X2]
     W_inv = np.zeros((6 * n, 6 * n))
     for i in range(n):
         W_inv[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(W[i])
-    N_w = H.T @ H / sigma ** 2
+    N_w = normal(B2, H2)
     N_w[:6 * n, :6 * n] += W_inv
     Gw = np.linalg.inv(N_w)[6 * n:]                            # the hand-eye and board rows
-    D = Gw @ H.T @ Jx[:, cam] / sigma ** 2                     # how the held camera's error moves them
-    t_pix = np.zeros((q, J.shape[0]))
+    GwHt = times_rows(Gw, B2, H2) / sigma ** 2
+    D = GwHt @ np.vstack([x[:, cam] for x in X2])              # how the held camera's error moves them
+    t_pix = np.zeros((q, g_pix.shape[1]))
     t_pose = np.zeros((q, 6 * n))
     t_pr = np.zeros((q, q))
     t_pix[cam], t_pose[cam], t_pr[cam] = g_pix, g_pose, g_pr
-    t_pix[~cam] = Gw @ H.T / sigma ** 2 - D @ g_pix
+    t_pix[~cam] = GwHt - D @ g_pix
     t_pose[~cam] = Gw[:, :6 * n] @ W_inv - D @ g_pose
     t_pr[~cam] = -D @ g_pr
     cov_free = sigma ** 2 * t_pix @ t_pix.T + t_pose @ S @ t_pose.T + t_pr @ pi @ t_pr.T
