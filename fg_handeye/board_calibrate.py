@@ -139,12 +139,22 @@ def _board(ds: Dataset) -> _Board:
 #: Every station still enters the graph.
 START_CAMERA_MIN_CORNERS = 8
 START_CAMERA_MIN_STATIONS = 3
+#: the start's cv2.calibrateCamera uses at most this many stations, spread evenly over the capture
+#: (it is a start: the graph then fits every corner).  On 30 views of 476 corners it took 2.2 s of
+#: a 26.6 s calibration; 12 such views give a start well inside LM's basin
+START_CAMERA_MAX_STATIONS = 12
 
 
 def _camera_stations(b: _Board) -> list[int]:
-    """The stations the start's camera calibration uses (:data:`START_CAMERA_MIN_CORNERS`)."""
+    """The stations the start's camera calibration uses (:data:`START_CAMERA_MIN_CORNERS`, at
+    most :data:`START_CAMERA_MAX_STATIONS` of them, evenly spread)."""
     many = [i for i in b.idx if len(b.ds.stations[i].corners) >= START_CAMERA_MIN_CORNERS]
-    return many if len(many) >= START_CAMERA_MIN_STATIONS else list(b.idx)
+    if len(many) < START_CAMERA_MIN_STATIONS:
+        return list(b.idx)
+    if len(many) > START_CAMERA_MAX_STATIONS:
+        pick = np.unique(np.round(np.linspace(0, len(many) - 1, START_CAMERA_MAX_STATIONS)).astype(int))
+        many = [many[k] for k in pick]
+    return many
 
 
 def _start(b: _Board) -> BoardEstimate:
@@ -219,7 +229,8 @@ def _pixel_poses(b: _Board, est: BoardEstimate, sigma: float, iterations: int = 
     at ``est``): Gauss-Newton on the pose only, from the refined (or reported) pose; (n, 6, 6)
     its covariance from the corners' pixel noise ``sigma`` (tangent of ``w_T_m``); and (n, 6, p)
     how it moves with the free unknowns (hand-eye, camera, board): ``-(B^T B)^-1 B^T J``."""
-    poses = np.array(est.w_T_m if est.w_T_m is not None else b.w_T_m, dtype=np.float64)
+    warm = est.w_T_m is not None and len(est.w_T_m) == len(b.idx)
+    poses = np.array(est.w_T_m if warm else b.w_T_m, dtype=np.float64)
     cov = np.empty((len(poses), 6, 6))
     free = b.free()
     moves = np.empty((len(poses), 6, int(free.sum())))
@@ -273,12 +284,15 @@ def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: b
     if not model.smooth or lr <= chi2_quantile(SMOOTH_TEST_ALPHA, 4):
         return None
     r_pix = float(b.n_obs)
+    # the joint prior's first fit from the reported poses (LM took 12 iterations from the
+    # independent fit's poses, 4 from these), its later rounds from the previous round's
+    est = replace(est, w_T_m=None)
     for _ in range(MAX_VCE_ROUNDS):
         S = _robot_cov_smooth(b, model)
         ref = refine_board(b.problem(sigma, S), est, params, covariance=False)
         for k, v in ref.timings_s.items():
             timings[k] = timings.get(k, 0.0) + v
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate
         s_new, _, _, r_pix = _components(b, ref, sigma, 0.0, 0.0, S)
         s_new = s_new if estimate_sigma else sigma
         d, A, P = _pose_errors(b, ref.estimate, s_new)
@@ -317,7 +331,7 @@ def _constant_transform(b: _Board, ref_gls: BoardRefinement, sigma: float, model
     W = _robot_cov(b, *model.total)
     K = np.asarray(ref_gls.estimate.K, float)
     prob = replace(b.problem(sigma, W), camera_prior=K, camera_prior_sigma=np.zeros(len(K)))
-    ref = refine_board(prob, replace(ref_gls.estimate, w_T_m=None), params, covariance=False)
+    ref = refine_board(prob, replace(ref_gls.estimate, w_T_m=None), params, covariance=False)   # 3 iterations, 9 warm
     return ref, _two_stage_covariance(b, ref_gls.estimate, ref.estimate, sigma, _robot_cov_smooth(b, model), W)
 
 
@@ -517,7 +531,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                                                timings, stations=fit_stations)
         robot_raised = False
         if not estimate_robot:
-            fitted_est = replace(ref.estimate, w_T_m=None)
+            fitted_est = ref.estimate
             low = _understated_robot(b_fit, fitted_est, sigma, rot, tra, estimate_sigma, params, timings)
             if low is not None:     # the stated robot noise is too small: the error bars use the data's
                 notes.append(low[0])
@@ -538,12 +552,12 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                 ref, sigma, rot, tra, r_pix = fit
                 estimate_sigma = True
                 notes.append(understated)
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate
         unseen = _robot_unseen(b_fit, est, sigma) if estimate_robot else None
         if unseen is not None:        # the poses agree with their corners: no robot noise to estimate
             ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, *ROBOT_FLOOR, estimate_sigma, False, params,
                                                    timings)
-            est = replace(ref.estimate, w_T_m=None)
+            est = ref.estimate
         smooth = None
         if estimate_robot and unseen is None and len(b_fit.idx) >= MIN_SMOOTH_STATIONS:
             try:
@@ -933,7 +947,7 @@ def _vce_fit(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float
         ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params, covariance=False)
         for k, v in ref.timings_s.items():
             timings[k] = timings.get(k, 0.0) + v
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate
         if stations is not None:
             stations.clear()
         s_new, rot_new, tra_new, r_pix = _components(b, ref, sigma, rot, tra, stations=stations)
@@ -987,17 +1001,17 @@ def _station_sigmas(b: _Board, ref: BoardRefinement, fit_stations: list[tuple[fl
         if b.rel is None:
             return None
         bb = replace(b, rel=None)      # the robust rounds' scales differed; the fit's do not
-        return bb, _vce_fit(bb, replace(ref.estimate, w_T_m=None), sigma, rot, tra, True, estimate_robot, params,
+        return bb, _vce_fit(bb, ref.estimate, sigma, rot, tra, True, estimate_robot, params,
                             timings), ""
     bb, fit = b, (ref, sigma, rot, tra, 0.0)
-    est = replace(ref.estimate, w_T_m=None)
+    est = ref.estimate
     st: list[tuple[float, float]] = []
     for _ in range(MAX_STATION_SIGMA_ROUNDS):
         rel = _shrunk_rel(ss / r, r, float(ss.sum() / r.sum()))
         done = bb.rel is not None and np.max(np.abs(rel / bb.rel - 1.0)) < 1e-2
         bb = replace(b, rel=rel)
         fit = _vce_fit(bb, est, fit[1], fit[2], fit[3], True, estimate_robot, params, timings, stations=st)
-        est = replace(fit[0].estimate, w_T_m=None)
+        est = fit[0].estimate
         if done:
             break
         ss, r = per_station(st)
@@ -1120,7 +1134,7 @@ def _understated_sigma(b: _Board, ref: BoardRefinement, rot: float, tra: float, 
     chi2 = 2.0 * ref.error
     if fit_test(chi2, dof) != "too_small":
         return None, None
-    est = replace(ref.estimate, w_T_m=None)
+    est = ref.estimate
     fit = _vce_fit(b, est, stated, rot, tra, True, estimate_robot, params, timings)
     if fit[1] <= stated:           # the pixels agree with it: the robot's (stated) noise is what is off
         return None, None
@@ -1165,7 +1179,7 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
             timings[k] = timings.get(k, 0.0) + v
         t = _deleted_tests(b, keep_st, keep_c, ref.estimate, s, r, u)
         new = _robust_levels(t, s, r, u)
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate        # the next round (new levels) from this one's poses: a warm start
         done = all(abs(a - c) < ROUND_TOL * c for a, c in zip(new, robust))
         robust = new
         # the fits' levels: the stated ones where the dataset gives them (as calibrate.py's Cauchy
@@ -1199,7 +1213,7 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
         b_in = _subset(b, keep_st, keep_c)
         ref, s_ls, r_ls, u_ls, _ = _vce_fit(b_in, est, s_ls, r_ls, u_ls, ds.pixel_sigma is None,
                                             ds.robot_sigma is None, params, timings, tol=ROUND_TOL)
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate
         t = _deleted_tests(b, keep_st, keep_c, ref.estimate, s_ls, r_ls, u_ls)
         robust = _robust_levels(t, s_ls, r_ls, u_ls)
         tl = _test_levels(b, robust, int(sum(c.sum() for c in keep_c)), int(keep_st.sum()))

@@ -467,7 +467,10 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
     pixs = {float(v): _pixel_noise(float(v), problem.robust_k) for v in np.unique(sig_st)}
     fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
     rigid = gtsam.noiseModel.Isotropic.Sigma(3, BOARD_RIGID_SIGMA)
-    start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
+    # the start's station poses: a previous fit's (a warm start) where it has one per station, else
+    # the commanded ones
+    warm = est.w_T_m is not None and len(est.w_T_m) == len(problem.w_T_m)
+    start_poses = est.w_T_m if warm else problem.w_T_m
     factor, prior_factor, _ = _CALIBRATIONS[model.graph_class]
     seen: set[int] = set()
     for i, (uv, pt) in enumerate(zip(problem.corners_uv, problem.corners_target)):
