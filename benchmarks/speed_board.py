@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -80,11 +81,20 @@ def write_capture(out: Path, stations: int, cols: int, rows: int, seed: int) -> 
     return ds_path, npz, sum(len(s.corners) for s in ds.stations)
 
 
+#: the CPU time [s] (user + system) of the processes run so far, by :func:`timed`
+CPU: list[float] = []
+
+
 def timed(cmd: list[str], env: dict[str, str]) -> tuple[float, str]:
-    """Wall time of one whole process [s] and its last output line; a failure stops the benchmark."""
+    """Wall time of one whole process [s] and its last output line (its CPU time, user + system,
+    appended to :data:`CPU`: on a loaded machine the steadier figure); a failure stops the
+    benchmark."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     run = subprocess.run(cmd, env=env, capture_output=True, text=True)
     dt = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    CPU.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
     if run.returncode != 0:
         sys.exit(f"speed_board: {' '.join(cmd[:4])} ... failed ({run.returncode}):\n{run.stderr[-2000:]}")
     lines = [x for x in (run.stdout + run.stderr).splitlines() if x.strip()]
@@ -116,11 +126,14 @@ def main() -> int:
         print(f"OpenCV again: {cv_b:.2f} s; mean {cv:.2f} s")
         ratio = fg / cv
         print(f"fg-handeye / OpenCV = {ratio:.1f} (target <= 10)")
+        print(f"CPU time (user + system): fg-handeye {CPU[1]:.2f} s, OpenCV {CPU[0]:.2f} / {CPU[2]:.2f} s: "
+              f"ratio {CPU[1] / (0.5 * (CPU[0] + CPU[2])):.1f}")
         ok = ratio <= 10
         if not a.no_validate:
             val, line = timed([py, "-m", "fg_handeye.cli", "validate", str(ds_path)], env)
             print(f"fg-handeye validate (whole process): {val:.2f} s  [{line}]")
-            print(f"validate / calibrate = {val / fg:.1f} (target <= 10)")
+            print(f"validate / calibrate = {val / fg:.1f} (target <= 10); CPU time {CPU[3]:.2f} s, "
+                  f"{CPU[3] / CPU[1]:.1f} x calibrate's")
             ok &= val / fg <= 10
     print("targets met" if ok else "TARGETS MISSED")
     return 0 if ok else 1
