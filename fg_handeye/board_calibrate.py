@@ -1179,7 +1179,7 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
             timings[k] = timings.get(k, 0.0) + v
         t = _deleted_tests(b, keep_st, keep_c, ref.estimate, s, r, u)
         new = _robust_levels(t, s, r, u)
-        est = ref.estimate        # the next round (new levels) from this one's poses: a warm start
+        est = replace(ref.estimate, w_T_m=None)
         done = all(abs(a - c) < ROUND_TOL * c for a, c in zip(new, robust))
         robust = new
         # the fits' levels: the stated ones where the dataset gives them (as calibrate.py's Cauchy
