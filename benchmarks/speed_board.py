@@ -14,7 +14,9 @@ temporary folder as a dataset; then, in one run:
   the two (the machine's load drifts);
 - ``fg-handeye validate DATASET`` (leave-one-out by 20 folds), a fresh process.
 
-Printed: each wall time, fg-handeye / OpenCV (target <= 10) and validate / calibrate (target <= 10).
+Printed: each wall time, fg-handeye / OpenCV (target <= 10) and validate / calibrate (target <= 10),
+and the same as CPU time (user + system of each process): on a loaded machine OpenCV's wall time
+is mostly waiting (0.7 s of CPU in 5-19 s here), so the CPU ratio is the steadier figure.
 
     python benchmarks/speed_board.py [--stations 30] [--cols 28] [--rows 17] [--seed 21] [--no-validate]
 """
