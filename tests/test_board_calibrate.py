@@ -160,7 +160,7 @@ def test_the_custom_board_factor_agrees_with_the_native_one():
     from fg_handeye.core.projection import CameraModel
 
     ds, truth = simulate_board(seed=1, n_stations=10, sigma_px=0.5)
-    b = bc._board(ds)
+    b = bc.board_capture(ds)
     est = graph.BoardEstimate(m_T_c=truth.m_T_camera, w_T_t=truth.w_T_target,
                               K=b.model.vector(truth.intrinsics.vector(), make_lens("plumb_bob", truth.distortion)))
     native = graph.board_covariance_at(b.problem(0.5, None), est)
@@ -303,18 +303,18 @@ def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses
 
 
 def test_the_two_stage_covariance_is_the_graphs_where_the_pose_priors_are_the_truth():
-    """The sandwich of board_calibrate._two_stage_covariance, with the working pose priors the true
+    """The sandwich of board_calibrate.two_stage_covariance, with the working pose priors the true
     ones and the camera held at the joint answer, is the graph's own joint covariance."""
     from fg_handeye.solve import board_calibrate as bc
 
     ds, _ = simulate_board(seed=2, n_stations=10, sigma_px=0.3)
-    b = bc._board(ds)
-    W = bc._robot_cov(b, np.radians(0.05), 0.3e-3)
-    ref = bc.refine_board(b.problem(0.3, W), bc._start(b))
+    b = bc.board_capture(ds)
+    W = bc.robot_covariance_white(b, np.radians(0.05), 0.3e-3)
+    ref = bc.refine_board(b.problem(0.3, W), bc.board_start(b))
     S = np.zeros((6 * len(b.idx),) * 2)
     for i in range(len(b.idx)):
         S[6 * i:6 * i + 6, 6 * i:6 * i + 6] = W[i]
-    cov = bc._two_stage_covariance(b, ref.estimate, ref.estimate, 0.3, S, W)
+    cov = bc.two_stage_covariance(b, ref.estimate, ref.estimate, 0.3, S, W)
     free = b.free()
     sd = np.sqrt(np.diag(ref.covariance))
     # in units of the graph's sigmas; measured: up to 3.1e-3 on the focal lengths and principal point

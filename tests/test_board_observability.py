@@ -66,8 +66,8 @@ def test_a_singular_graph_names_what_is_missing(monkeypatch):
     from fg_handeye.solve.graph import BoardEstimate
 
     ds, truth = _single_axis()
-    monkeypatch.setattr(bc, "_check_board_motions", lambda b: None)
-    monkeypatch.setattr(bc, "_start", lambda b: BoardEstimate(
+    monkeypatch.setattr(bc, "check_board_motions", lambda b: None)
+    monkeypatch.setattr(bc, "board_start", lambda b: BoardEstimate(
         m_T_c=truth.m_T_camera, w_T_t=truth.w_T_target,
         K=b.model.vector(truth.intrinsics.vector(), make_lens("plumb_bob", truth.distortion))))
     with pytest.raises(DegenerateMotionError) as e:

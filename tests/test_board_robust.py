@@ -100,8 +100,8 @@ def test_exact_poses_under_tiny_pixel_noise_pass_the_pose_test(seed):
     from fg_handeye.solve.graph import Params
 
     ds, _ = simulate_board(seed=seed, setup="eye_to_hand", sigma_px=0.02, write_pixel_sigma=False, n_stations=16)
-    b = bc._board(ds)
-    *_, rej = bc._reject(b, bc._start(b), 1.0, math.radians(0.05), 0.5e-3, Params(), {})
+    b = bc.board_capture(ds)
+    *_, rej = bc.reject_outliers(b, bc.board_start(b), 1.0, math.radians(0.05), 0.5e-3, Params(), {})
     assert rej.stations == {} and rej.pose_spread == 0
     assert calibrate(ds).n_used == 16
 
@@ -122,10 +122,10 @@ def test_an_outlier_corner_does_not_pass_for_a_noisy_image(seed):
     ds, _ = simulate_board(seed=seed, sigma_px=0.3, n_stations=12, write_pixel_sigma=False)
     st = list(ds.stations)
     move_corners(st, np.random.default_rng(seed), [1, 4, 7], px=(20.0, 30.0))
-    b = bc._board(replace(ds, stations=tuple(st)))
-    ls = refine_board(b.problem(1.0, bc._robot_cov(b, math.radians(0.05), 0.5e-3)), bc._start(b), Params(),
+    b = bc.board_capture(replace(ds, stations=tuple(st)))
+    ls = refine_board(b.problem(1.0, bc.robot_covariance_white(b, math.radians(0.05), 0.5e-3)), bc.board_start(b), Params(),
                       covariance=False)
-    assert bc._robust_rel(b, replace(ls.estimate, w_T_m=None)) is None
+    assert bc.robust_residual_scales(b, replace(ls.estimate, w_T_m=None)) is None
 
 
 @pytest.mark.parametrize("seed", [23, 29])

@@ -58,7 +58,7 @@ MIN_SMOOTH_STATIONS = 8
 
 
 @dataclass(frozen=True)
-class _Board:
+class BoardCapture:
     ds: Dataset
     idx: list[int]
     reasons: dict[str, str]
@@ -96,7 +96,7 @@ class _Board:
                             camera_model=self.model)
 
 
-def _board(ds: Dataset) -> _Board:
+def board_capture(ds: Dataset) -> BoardCapture:
     target = ds.target
     idx, reasons = board_stations(ds.stations, target)
     for sid, why in reasons.items():
@@ -127,7 +127,7 @@ def _board(ds: Dataset) -> _Board:
     uv = tuple(np.asarray(ds.stations[i].corners[:, 1:3], float) for i in idx)
     pts = tuple(target.points_target(ds.stations[i].corners[:, 0].astype(int)) for i in idx)
     ids = tuple(np.asarray(ds.stations[i].corners[:, 0], dtype=np.intp) for i in idx)
-    return _Board(ds=ds, idx=idx, reasons=reasons, w_T_m=w_T_m, uv=uv, pts=pts, ids=ids, model=model,
+    return BoardCapture(ds=ds, idx=idx, reasons=reasons, w_T_m=w_T_m, uv=uv, pts=pts, ids=ids, model=model,
                   prior_mean=mean, prior_sigma=sig)
 
 
@@ -139,15 +139,25 @@ def _board(ds: Dataset) -> _Board:
 #: Every station still enters the graph.
 START_CAMERA_MIN_CORNERS = 8
 START_CAMERA_MIN_STATIONS = 3
+#: the start's cv2.calibrateCamera uses at most this many stations, spread evenly over the capture
+#: (it is a start: the graph then fits every corner).  On 30 views of 476 corners it took 2.2 s of
+#: a 26.6 s calibration; 12 such views give a start well inside LM's basin
+START_CAMERA_MAX_STATIONS = 12
 
 
-def _camera_stations(b: _Board) -> list[int]:
-    """The stations the start's camera calibration uses (:data:`START_CAMERA_MIN_CORNERS`)."""
+def _camera_stations(b: BoardCapture) -> list[int]:
+    """The stations the start's camera calibration uses (:data:`START_CAMERA_MIN_CORNERS`, at
+    most :data:`START_CAMERA_MAX_STATIONS` of them, evenly spread)."""
     many = [i for i in b.idx if len(b.ds.stations[i].corners) >= START_CAMERA_MIN_CORNERS]
-    return many if len(many) >= START_CAMERA_MIN_STATIONS else list(b.idx)
+    if len(many) < START_CAMERA_MIN_STATIONS:
+        return list(b.idx)
+    if len(many) > START_CAMERA_MAX_STATIONS:
+        pick = np.unique(np.round(np.linspace(0, len(many) - 1, START_CAMERA_MAX_STATIONS)).astype(int))
+        many = [many[k] for k in pick]
+    return many
 
 
-def _start(b: _Board) -> BoardEstimate:
+def board_start(b: BoardCapture) -> BoardEstimate:
     """Camera from calibrateCamera (or the dataset), PnP per station, Park's AX = XB."""
     from ..vision import opencv_handeye as ocv   # OpenCV lives there
 
@@ -172,7 +182,7 @@ def _start(b: _Board) -> BoardEstimate:
     return BoardEstimate(m_T_c=res.m_T_camera, K=K, w_T_t=res.w_T_target)
 
 
-def _pnp_stations(b: _Board, camera) -> list[int]:  # noqa: ANN001
+def _pnp_stations(b: BoardCapture, camera) -> list[int]:  # noqa: ANN001
     """The stations the start can use: those whose board pose PnP finds (a partial view of a few
     nearly collinear corners may have none; the station still enters the graph, whose pose for it
     is the robot's)."""
@@ -190,11 +200,11 @@ def _pnp_stations(b: _Board, camera) -> list[int]:  # noqa: ANN001
     return good
 
 
-def _robot_cov(b: _Board, rot: float, tra: float) -> Array:
+def robot_covariance_white(b: BoardCapture, rot: float, tra: float) -> Array:
     return pose_covariance(b.ds.setup, b.ds.base_T_flange()[b.idx], rot, tra)
 
 
-def _flange_map(b: _Board) -> Array:
+def _flange_map(b: BoardCapture) -> Array:
     """(6n, 6n) block-diagonal map from the ``w_T_m[i]`` tangents to the flange tangents (right
     perturbation of ``base_T_flange[i]``): the identity for eye-in-hand, ``-Ad(base_T_flange)^-1``
     for eye-to-hand (``inv(T Exp(xi)) = inv(T) Exp(-Ad_T xi)``)."""
@@ -206,20 +216,21 @@ def _flange_map(b: _Board) -> Array:
     return M
 
 
-def _robot_cov_smooth(b: _Board, model: robot_error.RobotErrorModel) -> Array:
+def _robot_cov_smooth(b: BoardCapture, model: robot_error.RobotErrorModel) -> Array:
     """(6n, 6n) joint covariance of the ``w_T_m[i]`` tangents under the smooth model."""
     S = model.covariance(b.ds.base_T_flange()[b.idx])
     Minv = np.linalg.inv(_flange_map(b))
     return Minv @ S @ Minv.T
 
 
-def _pixel_poses(b: _Board, est: BoardEstimate, sigma: float, iterations: int = 6
+def _pixel_poses(b: BoardCapture, est: BoardEstimate, sigma: float, iterations: int = 6
                  ) -> tuple[Array, Array, Array]:
     """(n, 4, 4) each station's ``w_T_m`` as its corners alone give it (hand-eye, camera and board
     at ``est``): Gauss-Newton on the pose only, from the refined (or reported) pose; (n, 6, 6)
     its covariance from the corners' pixel noise ``sigma`` (tangent of ``w_T_m``); and (n, 6, p)
     how it moves with the free unknowns (hand-eye, camera, board): ``-(B^T B)^-1 B^T J``."""
-    poses = np.array(est.w_T_m if est.w_T_m is not None else b.w_T_m, dtype=np.float64)
+    warm = est.w_T_m is not None and len(est.w_T_m) == len(b.idx)
+    poses = np.array(est.w_T_m if warm else b.w_T_m, dtype=np.float64)
     cov = np.empty((len(poses), 6, 6))
     free = b.free()
     moves = np.empty((len(poses), 6, int(free.sum())))
@@ -241,7 +252,7 @@ def _pixel_poses(b: _Board, est: BoardEstimate, sigma: float, iterations: int = 
     return poses, cov, moves
 
 
-def _pose_errors(b: _Board, est: BoardEstimate, sigma: float) -> tuple[Array, Array, Array]:
+def _pose_errors(b: BoardCapture, est: BoardEstimate, sigma: float) -> tuple[Array, Array, Array]:
     """The stations' pose errors as their corners give them, ``d (n, 6)`` (flange tangent:
     reached = reported ``Exp(d)``), their design ``A (6n, p)`` by the free unknowns (hand-eye,
     camera, board: how each station's pose from its corners moves with them), and the covariance
@@ -259,7 +270,7 @@ def _pose_errors(b: _Board, est: BoardEstimate, sigma: float) -> tuple[Array, Ar
     return (M @ d).reshape(n, 6), M @ A, Pf
 
 
-def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: bool, params: Params,
+def _smooth_robot(b: BoardCapture, est: BoardEstimate, sigma: float, estimate_sigma: bool, params: Params,
                   timings: dict[str, float]) -> tuple[robot_error.RobotErrorModel, float, float, float, BoardEstimate] | None:
     """Where the stations' pose errors are better explained as smooth over poses plus independent
     (restricted likelihood ratio at :data:`SMOOTH_TEST_ALPHA`): that model's hyperparameters and
@@ -273,12 +284,15 @@ def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: b
     if not model.smooth or lr <= chi2_quantile(SMOOTH_TEST_ALPHA, 4):
         return None
     r_pix = float(b.n_obs)
+    # the joint prior's first fit from the reported poses (LM took 12 iterations from the
+    # independent fit's poses, 4 from these), its later rounds from the previous round's
+    est = replace(est, w_T_m=None)
     for _ in range(MAX_VCE_ROUNDS):
         S = _robot_cov_smooth(b, model)
         ref = refine_board(b.problem(sigma, S), est, params, covariance=False)
         for k, v in ref.timings_s.items():
             timings[k] = timings.get(k, 0.0) + v
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate
         s_new, _, _, r_pix = _components(b, ref, sigma, 0.0, 0.0, S)
         s_new = s_new if estimate_sigma else sigma
         d, A, P = _pose_errors(b, ref.estimate, s_new)
@@ -293,7 +307,7 @@ def _smooth_robot(b: _Board, est: BoardEstimate, sigma: float, estimate_sigma: b
     return model, sigma, lr, r_pix, est
 
 
-def _constant_transform(b: _Board, ref_gls: BoardRefinement, sigma: float, model: robot_error.RobotErrorModel,
+def _constant_transform(b: BoardCapture, ref_gls: BoardRefinement, sigma: float, model: robot_error.RobotErrorModel,
                         params: Params) -> tuple[BoardRefinement, Array]:
     """The hand-eye and board as the best constant transform at the reported poses, the camera of
     the generalised least squares (``ref_gls``), and their joint covariance under the smooth
@@ -312,33 +326,32 @@ def _constant_transform(b: _Board, ref_gls: BoardRefinement, sigma: float, model
     0.01 px on the UR5 capture; weights nearer the pixels' own, the independent part alone or the
     poses held, predict 0.4 px better there but leave the hand-eye 3.5-6.6x farther from the truth in
     simulation: benchmarks/RESULTS.md, issue 10, helper ur5c.)  Its covariance is that two-stage
-    estimator's sandwich under the full error covariance (:func:`_two_stage_covariance`): it counts
+    estimator's sandwich under the full error covariance (:func:`two_stage_covariance`): it counts
     the smooth error's mean over the capture as error against the true hand-eye, which it is."""
-    W = _robot_cov(b, *model.total)
+    W = robot_covariance_white(b, *model.total)
     K = np.asarray(ref_gls.estimate.K, float)
     prob = replace(b.problem(sigma, W), camera_prior=K, camera_prior_sigma=np.zeros(len(K)))
-    ref = refine_board(prob, replace(ref_gls.estimate, w_T_m=None), params, covariance=False)
-    return ref, _two_stage_covariance(b, ref_gls.estimate, ref.estimate, sigma, _robot_cov_smooth(b, model), W)
+    ref = refine_board(prob, replace(ref_gls.estimate, w_T_m=None), params, covariance=False)   # 3 iterations, 9 warm
+    return ref, two_stage_covariance(b, ref_gls.estimate, ref.estimate, sigma, _robot_cov_smooth(b, model), W)
 
 
-def _pixel_jacobian(b: _Board, est: BoardEstimate) -> tuple[Array, Array]:
-    """The corners' dense Jacobian at ``est`` (its station poses, or the reported ones): by the
-    station poses' tangents ``(m, 6n)`` and by the free unknowns of the board layout ``(m, q)``."""
-    n = len(b.idx)
+def _station_jacobians(b: BoardCapture, est: BoardEstimate) -> tuple[list[Array], list[Array]]:
+    """Per station, its corners' Jacobian at ``est`` (its station poses, or the reported ones) by
+    its own pose's tangent ``(2 k_i, 6)`` and by the free unknowns of the board layout
+    ``(2 k_i, q)``, rows in units of the capture's pixel sigma (``b.rel``): the blocks of
+    the corners' sparse Jacobian."""
     free = b.free()
     poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
-    rows_x, rows_p = [], []
-    for i in range(n):
+    B_st, X_st = [], []
+    for i in range(len(b.idx)):
         Jb, Bp = board_jacobians(poses[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
         w = 1.0 / b.rel[i] if b.rel is not None else 1.0     # per-station sigma: rows in units of the capture's
-        rows_x.append(w * Jb[:, :, free].reshape(-1, int(free.sum())))
-        Bf = np.zeros((2 * len(b.pts[i]), 6 * n))
-        Bf[:, 6 * i:6 * i + 6] = w * Bp.reshape(-1, 6)
-        rows_p.append(Bf)
-    return np.vstack(rows_p), np.vstack(rows_x)
+        X_st.append(w * Jb[:, :, free].reshape(-1, int(free.sum())))
+        B_st.append(w * Bp.reshape(-1, 6))
+    return B_st, X_st
 
 
-def _two_stage_covariance(b: _Board, est_gls: BoardEstimate, est_c: BoardEstimate, sigma: float, S: Array,
+def two_stage_covariance(b: BoardCapture, est_gls: BoardEstimate, est_c: BoardEstimate, sigma: float, S: Array,
                           W: Array) -> Array:
     """The covariance of the reported unknowns when the camera comes from the generalised least
     squares (pose priors ``S (6n, 6n)``, the true covariance of the pose errors) and the hand-eye
@@ -360,32 +373,50 @@ def _two_stage_covariance(b: _Board, est_gls: BoardEstimate, est_c: BoardEstimat
     pi = b.prior_info()
     pi = np.zeros((q, q)) if pi is None else pi
     S_inv = np.linalg.inv(S)
+
+    def normal(Bs: list[Array], Xs: list[Array]) -> Array:
+        """``J^T J / sigma^2`` over [the poses, the columns of ``Xs``], by blocks (station i's
+        rows touch its own pose only)."""
+        r = Xs[0].shape[1]
+        N = np.zeros((6 * n + r, 6 * n + r))
+        for i in range(n):
+            c = np.hstack([Bs[i], Xs[i]]) / sigma
+            cols = np.r_[6 * i:6 * i + 6, 6 * n:6 * n + r]
+            N[np.ix_(cols, cols)] += c.T @ c
+        return N
+
+    def times_rows(G: Array, Bs: list[Array], Xs: list[Array]) -> Array:
+        """``G J^T`` (G's columns over [the poses, the columns of ``Xs``]), by blocks."""
+        r = Xs[0].shape[1]
+        return np.hstack([G[:, np.r_[6 * i:6 * i + 6, 6 * n:6 * n + r]] @ np.hstack([Bs[i], Xs[i]]).T
+                          for i in range(n)])
+
     # stage 1: everything free, the smooth pose priors
-    Jp, Jx = _pixel_jacobian(b, est_gls)
-    J = np.hstack([Jp, Jx])
-    N_g = J.T @ J / sigma ** 2
+    B1, X1 = _station_jacobians(b, est_gls)
+    N_g = normal(B1, X1)
     N_g[:6 * n, :6 * n] += S_inv
     N_g[6 * n:, 6 * n:] += pi
     G = np.linalg.inv(N_g)
     c_rows = 6 * n + np.flatnonzero(cam)
-    g_pix = G[c_rows] @ J.T / sigma ** 2                       # camera error by source
+    g_pix = times_rows(G[c_rows], B1, X1) / sigma ** 2       # camera error by source
     g_pose = G[c_rows, :6 * n] @ S_inv
     g_pr = G[c_rows, 6 * n:]
     # stage 2: the camera held, independent pose priors
-    Jp, Jx = _pixel_jacobian(b, est_c)
-    H = np.hstack([Jp, Jx[:, ~cam]])
+    B2, X2 = _station_jacobians(b, est_c)
+    H2 = [x[:, ~cam] for x in X2]
     W_inv = np.zeros((6 * n, 6 * n))
     for i in range(n):
         W_inv[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(W[i])
-    N_w = H.T @ H / sigma ** 2
+    N_w = normal(B2, H2)
     N_w[:6 * n, :6 * n] += W_inv
     Gw = np.linalg.inv(N_w)[6 * n:]                            # the hand-eye and board rows
-    D = Gw @ H.T @ Jx[:, cam] / sigma ** 2                     # how the held camera's error moves them
-    t_pix = np.zeros((q, J.shape[0]))
+    GwHt = times_rows(Gw, B2, H2) / sigma ** 2
+    D = GwHt @ np.vstack([x[:, cam] for x in X2])              # how the held camera's error moves them
+    t_pix = np.zeros((q, g_pix.shape[1]))
     t_pose = np.zeros((q, 6 * n))
     t_pr = np.zeros((q, q))
     t_pix[cam], t_pose[cam], t_pr[cam] = g_pix, g_pose, g_pr
-    t_pix[~cam] = Gw @ H.T / sigma ** 2 - D @ g_pix
+    t_pix[~cam] = GwHt - D @ g_pix
     t_pose[~cam] = Gw[:, :6 * n] @ W_inv - D @ g_pose
     t_pr[~cam] = -D @ g_pr
     cov_free = sigma ** 2 * t_pix @ t_pix.T + t_pose @ S @ t_pose.T + t_pr @ pi @ t_pr.T
@@ -394,7 +425,7 @@ def _two_stage_covariance(b: _Board, est_gls: BoardEstimate, est_c: BoardEstimat
     return cov
 
 
-def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: float,
+def _components(b: BoardCapture, ref: BoardRefinement, sigma: float, rot: float, tra: float,
                 S_joint: Array | None = None, stations: list[tuple[float, float]] | None = None
                 ) -> tuple[float, ...]:
     """Foerstner's variance components (pixel, robot rotation, robot translation) at a fit: each
@@ -407,28 +438,38 @@ def _components(b: _Board, ref: BoardRefinement, sigma: float, rot: float, tra: 
     est = ref.estimate
     n = len(b.idx)
     poses = est.w_T_m if est.w_T_m is not None else b.w_T_m
-    Jp, Jx = _pixel_jacobian(b, est)
-    N_obs, p = Jx.shape
-    A = np.zeros((N_obs + 6 * n, 6 * n + p))
-    A[:N_obs, :6 * n] = Jp
-    A[:N_obs, 6 * n:] = Jx
-    A[N_obs:, :6 * n] = np.eye(6 * n)
-    # whiten: pixels by 1/sigma, pose rows by S^-1/2 (per station, or jointly)
-    Aw = A.copy()
-    Aw[:N_obs] *= 1.0 / sigma
+    # the system is sparse: station i's corner rows touch its own pose's 6 columns and the p free
+    # unknowns only, the pose rows the poses only; N and each row's leverage are built by blocks
+    B_st, X_st = _station_jacobians(b, est)
+    p = X_st[0].shape[1]
+    N_obs = sum(len(x) for x in X_st)
+    q = 6 * n + p
     if S_joint is not None:
-        Aw[N_obs:] = np.linalg.solve(np.linalg.cholesky(S_joint), A[N_obs:])
+        W = np.linalg.solve(np.linalg.cholesky(S_joint), np.eye(6 * n))     # pose rows whitened: L^-1
     else:
-        S = _robot_cov(b, rot, tra)
+        S = robot_covariance_white(b, rot, tra)
+        W = np.zeros((6 * n, 6 * n))
         for i in range(n):
-            Linv = np.linalg.inv(np.linalg.cholesky(S[i]))
-            Aw[N_obs + 6 * i:N_obs + 6 * i + 6] = Linv @ A[N_obs + 6 * i:N_obs + 6 * i + 6]
-    N = Aw.T @ Aw
+            W[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(np.linalg.cholesky(S[i]))
+    N = np.zeros((q, q))
+    N[:6 * n, :6 * n] = W.T @ W
+    for i in range(n):
+        Bw, Xw = B_st[i] / sigma, X_st[i] / sigma
+        N[6 * i:6 * i + 6, 6 * i:6 * i + 6] += Bw.T @ Bw
+        N[6 * i:6 * i + 6, 6 * n:] += Bw.T @ Xw
+        N[6 * n:, 6 * n:] += Xw.T @ Xw
+    N[6 * n:, :6 * n] = N[:6 * n, 6 * n:].T
     pi = b.prior_info()
     if pi is not None:
         N[6 * n:, 6 * n:] += pi
     Ninv = np.linalg.inv(N)
-    h = np.sum((Aw @ Ninv) * Aw, axis=1)          # diag(Aw Ninv Aw^T), through BLAS
+    # diag(Aw Ninv Aw^T): a corner row [B_i | X_i] / sigma against Ninv's (pose i, free) sub-block
+    h_pix = []
+    for i in range(n):
+        cols = np.r_[6 * i:6 * i + 6, 6 * n:q]
+        c = np.hstack([B_st[i], X_st[i]]) / sigma
+        h_pix.append(np.sum((c @ Ninv[np.ix_(cols, cols)]) * c, axis=1))
+    h = np.concatenate(h_pix + [np.sum((W @ Ninv[:6 * n, :6 * n]) * W, axis=1)])
     r_pix = N_obs - h[:N_obs].sum()
     rel = b.rel if b.rel is not None else np.ones(n)
     v_pix = np.concatenate([r.ravel() / rel[i] for i, r in enumerate(ref.residuals_px)])
@@ -455,20 +496,20 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     """Calibrate from a board dataset (stations with ``corners``).
 
     With ``robust`` (the default), corners and stations that disagree with the rest are set aside
-    by the robust rounds (:func:`_reject`) and named in the result and its notes.
+    by the robust rounds (:func:`reject_outliers`) and named in the result and its notes.
 
     Raises
     ------
     DegenerateMotionError
         Fewer than 3 stations with a usable board, or a capture that does not determine the answer.
     """
-    b = _board(ds)
+    b = board_capture(ds)
     if len(b.idx) < 3:
         raise DegenerateMotionError(f"{ds.name}: {len(b.idx)} stations with 4 or more board corners; a board "
                                     f"calibration needs at least 3 (with rotations about two axes)")
-    _check_board_motions(b)
+    check_board_motions(b)
     try:
-        start = _start(b)
+        start = board_start(b)
     except np.linalg.LinAlgError as e:   # Park's AX = XB on motions that do not determine it
         raise DegenerateMotionError(f"{ds.name}: the start (calibrateCamera, PnP, Park's AX = XB) failed: {e}; "
                                     f"add stations rotated by 20-40 deg about two non-parallel axes") from e
@@ -484,13 +525,13 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     b_fit, est = b, start
     try:
         if robust:
-            b_fit, est, sigma, rot, tra, rejection = _reject(b, start, sigma, rot, tra, params, timings)
+            b_fit, est, sigma, rot, tra, rejection = reject_outliers(b, start, sigma, rot, tra, params, timings)
         fit_stations: list[tuple[float, float]] = []
         ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, rot, tra, estimate_sigma, estimate_robot, params,
                                                timings, stations=fit_stations)
         robot_raised = False
         if not estimate_robot:
-            fitted_est = replace(ref.estimate, w_T_m=None)
+            fitted_est = ref.estimate
             low = _understated_robot(b_fit, fitted_est, sigma, rot, tra, estimate_sigma, params, timings)
             if low is not None:     # the stated robot noise is too small: the error bars use the data's
                 notes.append(low[0])
@@ -511,12 +552,12 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                 ref, sigma, rot, tra, r_pix = fit
                 estimate_sigma = True
                 notes.append(understated)
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate
         unseen = _robot_unseen(b_fit, est, sigma) if estimate_robot else None
         if unseen is not None:        # the poses agree with their corners: no robot noise to estimate
             ref, sigma, rot, tra, r_pix = _vce_fit(b_fit, est, sigma, *ROBOT_FLOOR, estimate_sigma, False, params,
                                                    timings)
-            est = replace(ref.estimate, w_T_m=None)
+            est = ref.estimate
         smooth = None
         if estimate_robot and unseen is None and len(b_fit.idx) >= MIN_SMOOTH_STATIONS:
             try:
@@ -537,7 +578,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                 notes.append("the smooth robot error model could not be fitted (a singular covariance): the robot's "
                              "noise is modelled as independent per station")
         if smooth is None:
-            ref = refine_board(b_fit.problem(sigma, _robot_cov(b_fit, rot, tra)), est, params)
+            ref = refine_board(b_fit.problem(sigma, robot_covariance_white(b_fit, rot, tra)), est, params)
         else:
             model, sigma, lr, r_pix, est = smooth
             ref = ref_c
@@ -597,7 +638,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
     return _judge_board(cal, b_fit)
 
 
-def _assemble(b: _Board, start: BoardEstimate, ref: BoardRefinement, cov: Array, sigma: float, estimated: bool,
+def _assemble(b: BoardCapture, start: BoardEstimate, ref: BoardRefinement, cov: Array, sigma: float, estimated: bool,
               notes: list[str], timings: dict[str, float], robot: tuple[float, float], robot_estimated: bool,
               robot_fit: robot_error.RobotErrorFit | None = None) -> Calibration:
     ds, est = b.ds, ref.estimate
@@ -663,12 +704,12 @@ def bound_at(ds: Dataset, m_T_camera: Array, K5: Array, lens_coefficients: Array
     linearised there, of the model the calibration estimates (board layout: hand-eye 6, camera,
     target 6), with the pixel sigma given and the robot's poses exact (or, with ``robot`` =
     (rotation rad, translation m) per axis, off by that noise, as variables)."""
-    b = _board(ds)
+    b = board_capture(ds)
     K = b.model.vector(np.asarray(K5, float), make_lens("plumb_bob", lens_coefficients))
     est = BoardEstimate(m_T_c=m_T_camera, K=K, w_T_t=w_T_target)
     from .graph import board_covariance_at
 
-    return board_covariance_at(b.problem(pixel_sigma, None if robot is None else _robot_cov(b, *robot)), est)
+    return board_covariance_at(b.problem(pixel_sigma, None if robot is None else robot_covariance_white(b, *robot)), est)
 
 
 # --------------------------------------------------------------------------- robust rejection
@@ -732,7 +773,7 @@ class BoardRejection:
     pose_spread: int = 0
 
 
-def _subset(b: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDArray[np.bool_], ...]) -> _Board:
+def _subset(b: BoardCapture, keep_st: NDArray[np.bool_], keep_c: tuple[NDArray[np.bool_], ...]) -> BoardCapture:
     """The board data of the kept stations (positions in ``b.idx``) and their kept corners."""
     pos = [k for k in np.flatnonzero(keep_st)]
     return replace(b, idx=[b.idx[k] for k in pos], w_T_m=b.w_T_m[pos],
@@ -750,7 +791,7 @@ class _Tests:
     z2_tra: Array
 
 
-def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDArray[np.bool_], ...],
+def _deleted_tests(b_all: BoardCapture, keep_st: NDArray[np.bool_], keep_c: tuple[NDArray[np.bool_], ...],
                    est: BoardEstimate, sigma: float, rot: float, tra: float) -> _Tests:
     r"""The deleted-residual statistics at a fit on the kept data, from the linearised, whitened
     system of the fit (unknowns: every kept station's pose tangent, then the free camera,
@@ -769,26 +810,26 @@ def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDAr
     q = 6 * n + p
     poses = est.w_T_m if est.w_T_m is not None else b_all.w_T_m[pos]
     b_in = _subset(b_all, keep_st, keep_c)
-    S = _robot_cov(b_in, rot, tra)
+    S = robot_covariance_white(b_in, rot, tra)
     L = np.linalg.cholesky(S)
     Linv = np.linalg.inv(L)
     rows, res = [], []
     s_k = b_all.station_sigma(sigma)          # per station where the images' noise differs
+    # the system is sparse: a corner's row touches its station's pose (6 columns) and the p free
+    # unknowns only: each station's rows (k, 2, 6 + p) on those columns, N built by blocks
     for j, k in enumerate(pos):
         Jb, Bp = board_jacobians(poses[j], est.m_T_c, est.K, est.w_T_t, b_all.pts[k], b_all.model)
-        A = np.zeros((len(Jb), 2, q))
-        A[:, :, 6 * j:6 * j + 6] = Bp / s_k[k]
-        A[:, :, 6 * n:] = Jb[:, :, free] / s_k[k]
-        rows.append(A)
+        rows.append(np.concatenate([Bp, Jb[:, :, free]], axis=2) / s_k[k])
     every = _subset(b_all, keep_st, tuple(np.ones(len(u), dtype=bool) for u in b_all.uv))
     uv_hat = board_reproject(every.problem(sigma, None), replace(est, w_T_m=poses))
     for j, k in enumerate(pos):
         res.append((b_all.uv[k] - uv_hat[j]) / s_k[k])
-    P = np.zeros((n, 6, q))
-    for j in range(n):
-        P[j, :, 6 * j:6 * j + 6] = Linv[j]
-    A_in = np.concatenate([r[keep_c[k]].reshape(-1, q) for r, k in zip(rows, pos)] + [P.reshape(-1, q)])
-    N = A_in.T @ A_in
+    N = np.zeros((q, q))
+    for j, k in enumerate(pos):
+        c = rows[j][keep_c[k]].reshape(-1, 6 + p)
+        cols = np.r_[6 * j:6 * j + 6, 6 * n:q]
+        N[np.ix_(cols, cols)] += c.T @ c
+        N[6 * j:6 * j + 6, 6 * j:6 * j + 6] += Linv[j].T @ Linv[j]     # the pose prior's rows
     pi = b_all.prior_info()
     if pi is not None:
         N[6 * n:, 6 * n:] += pi
@@ -796,7 +837,8 @@ def _deleted_tests(b_all: _Board, keep_st: NDArray[np.bool_], keep_c: tuple[NDAr
     eye2 = np.eye(2)
     corner, inside, z2_pix = [], [], []
     for j, k in enumerate(pos):
-        H = np.einsum("kaq,kbq->kab", rows[j] @ Ninv, rows[j])
+        cols = np.r_[6 * j:6 * j + 6, 6 * n:q]
+        H = np.einsum("kaq,kbq->kab", rows[j] @ Ninv[np.ix_(cols, cols)], rows[j])
         inn = keep_c[k]
         G = eye2[None] + np.where(inn, -1.0, 1.0)[:, None, None] * H
         r = res[j]
@@ -833,7 +875,7 @@ def _robust_levels(t: _Tests, sigma: float, rot: float, tra: float) -> tuple[flo
     return s, max(r, ROBOT_FLOOR[0]), max(u, ROBOT_FLOOR[1])
 
 
-def _test_levels(b: _Board, robust: tuple[float, float, float], n_corners: int, n_stations: int
+def _test_levels(b: BoardCapture, robust: tuple[float, float, float], n_corners: int, n_stations: int
                  ) -> tuple[float, float, float]:
     """The levels the tests use: a stated one unless the medians show significantly more
     (:func:`noise.rejection_sigma`), else the medians'."""
@@ -847,7 +889,7 @@ def _test_levels(b: _Board, robust: tuple[float, float, float], n_corners: int, 
     return s, r, u
 
 
-def _pose_bound(b: _Board, n_kept: int) -> tuple[float, str]:
+def _pose_bound(b: BoardCapture, n_kept: int) -> tuple[float, str]:
     """The pose test's bound and its name: chi-square (6 dof) where the dataset states the robot's
     noise; where it is estimated (from the medians of the other stations), ``6 F(6, m)`` with
     ``m`` = :data:`ROBOT_MEDIAN_DOF_SHARE` of the others' 6 (n - 1) pose residuals."""
@@ -857,7 +899,7 @@ def _pose_bound(b: _Board, n_kept: int) -> tuple[float, str]:
     return 6.0 * f_quantile(STATION_REJECT_PROBABILITY, 6, m), f"6 F(6, {m:.0f}), the robot's noise estimated"
 
 
-def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool, max_pose: int = 0
+def _masks(b_all: BoardCapture, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool, max_pose: int = 0
            ) -> tuple[NDArray[np.bool_], tuple[NDArray[np.bool_], ...], dict[str, str], int]:
     """New station and corner masks from the tests; the stations newly set aside and why, and how
     many stations failed the pose test without being set aside.
@@ -892,7 +934,7 @@ def _masks(b_all: _Board, keep_st: NDArray[np.bool_], t: _Tests, pose_test: bool
     return new_st, tuple(new_c), why, len(pose_fail)
 
 
-def _vce_fit(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float, estimate_sigma: bool,
+def _vce_fit(b: BoardCapture, est: BoardEstimate, sigma: float, rot: float, tra: float, estimate_sigma: bool,
              estimate_robot: bool, params: Params, timings: dict[str, float], tol: float = VCE_TOL,
              stations: list[tuple[float, float]] | None = None
              ) -> tuple[BoardRefinement, float, float, float, float]:
@@ -902,10 +944,10 @@ def _vce_fit(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float
     redundancies (as :func:`_components` gives them)."""
     ref, r_pix = None, float(b.n_obs)
     for _ in range(MAX_VCE_ROUNDS):
-        ref = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), est, params, covariance=False)
+        ref = refine_board(b.problem(sigma, robot_covariance_white(b, rot, tra)), est, params, covariance=False)
         for k, v in ref.timings_s.items():
             timings[k] = timings.get(k, 0.0) + v
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate
         if stations is not None:
             stations.clear()
         s_new, rot_new, tra_new, r_pix = _components(b, ref, sigma, rot, tra, stations=stations)
@@ -935,9 +977,9 @@ def _shrunk_rel(var: Array, dof: Array, pooled: float) -> Array:
     return np.sqrt((dof * var + STATION_SIGMA_PRIOR_DOF * pooled) / (dof + STATION_SIGMA_PRIOR_DOF) / pooled)
 
 
-def _station_sigmas(b: _Board, ref: BoardRefinement, fit_stations: list[tuple[float, float]], sigma: float,
+def _station_sigmas(b: BoardCapture, ref: BoardRefinement, fit_stations: list[tuple[float, float]], sigma: float,
                     rot: float, tra: float, estimate_robot: bool, params: Params, timings: dict[str, float]
-                    ) -> tuple[_Board, tuple[BoardRefinement, float, float, float, float], str] | None:
+                    ) -> tuple[BoardCapture, tuple[BoardRefinement, float, float, float, float], str] | None:
     """Where the pixel sigma is estimated and the images' noise differs (blur, focus, distance):
     one pixel sigma per station.  Bartlett's test (each station's residual sum of squares over its
     redundancy, against one pooled sigma; chi-square with n - 1 dof at
@@ -959,17 +1001,17 @@ def _station_sigmas(b: _Board, ref: BoardRefinement, fit_stations: list[tuple[fl
         if b.rel is None:
             return None
         bb = replace(b, rel=None)      # the robust rounds' scales differed; the fit's do not
-        return bb, _vce_fit(bb, replace(ref.estimate, w_T_m=None), sigma, rot, tra, True, estimate_robot, params,
+        return bb, _vce_fit(bb, ref.estimate, sigma, rot, tra, True, estimate_robot, params,
                             timings), ""
     bb, fit = b, (ref, sigma, rot, tra, 0.0)
-    est = replace(ref.estimate, w_T_m=None)
+    est = ref.estimate
     st: list[tuple[float, float]] = []
     for _ in range(MAX_STATION_SIGMA_ROUNDS):
         rel = _shrunk_rel(ss / r, r, float(ss.sum() / r.sum()))
         done = bb.rel is not None and np.max(np.abs(rel / bb.rel - 1.0)) < 1e-2
         bb = replace(b, rel=rel)
         fit = _vce_fit(bb, est, fit[1], fit[2], fit[3], True, estimate_robot, params, timings, stations=st)
-        est = replace(fit[0].estimate, w_T_m=None)
+        est = fit[0].estimate
         if done:
             break
         ss, r = per_station(st)
@@ -982,19 +1024,19 @@ def _station_sigmas(b: _Board, ref: BoardRefinement, fit_stations: list[tuple[fl
 
 #: the test that the stations' poses show robot noise at all, false-alarm probability
 ROBOT_SEEN_ALPHA = 1e-3
-#: :func:`_robust_rel`: a station's own pose is fitted again without its corners beyond this many
+#: :func:`robust_residual_scales`: a station's own pose is fitted again without its corners beyond this many
 #: of its robust scales (5 sigma: a good corner beyond it once in ~3e6)
 OWN_FIT_TRIM = 5.0
 
 
-def _robust_rel(b: _Board, est: BoardEstimate) -> Array | None:
+def robust_residual_scales(b: BoardCapture, est: BoardEstimate) -> Array | None:
     """Each station's pixel scale relative to the capture's, robustly, for the robust rounds: the
     corners' residuals with the station's pose fitted to its own corners (so a wrong robot pose
     does not pass for a noisy image, and fitted again without the corners beyond
     :data:`OWN_FIT_TRIM` robust scales), their median absolute value (so an outlier corner does
     not either), shrunk as :func:`_station_sigmas` does; None where Bartlett's test on them (with a
     median's efficiency, 0.37 of the degrees of freedom) finds one scale for every image."""
-    def own_fit(b_: _Board, start: BoardEstimate) -> tuple[Array, list[Array]]:
+    def own_fit(b_: BoardCapture, start: BoardEstimate) -> tuple[Array, list[Array]]:
         """Each station's pose fitted to its own corners, and their absolute residuals (k, 2)."""
         poses, _, _ = _pixel_poses(b_, start, 1.0)
         uv_hat = board_reproject(b_.problem(1.0, None), replace(est, w_T_m=poses))
@@ -1037,7 +1079,7 @@ def _gls_chi2(d: Array, A: Array, V: Array) -> tuple[float, int]:
     return float(e @ W @ e), 6 * n - int(np.linalg.matrix_rank(N))
 
 
-def _robot_unseen(b: _Board, est: BoardEstimate, sigma: float) -> str | None:
+def _robot_unseen(b: BoardCapture, est: BoardEstimate, sigma: float) -> str | None:
     """Where ``robot_sigma`` is not given: do the stations' poses, as their corners give them,
     disagree with the reported ones beyond the corners' own noise?  Under "no robot noise" the
     pose errors ``d`` (:func:`_pose_errors`) are ``A beta + e`` with ``e_i ~ N(0, P_i)`` (``beta``
@@ -1056,7 +1098,7 @@ def _robot_unseen(b: _Board, est: BoardEstimate, sigma: float) -> str | None:
             f"seen, the poses are taken as reported")
 
 
-def _understated_robot(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float, estimate_sigma: bool,
+def _understated_robot(b: BoardCapture, est: BoardEstimate, sigma: float, rot: float, tra: float, estimate_sigma: bool,
                        params: Params, timings: dict[str, float]) -> tuple[str, tuple[float, float]] | None:
     """Where ``robot_sigma`` is given: do the stations' poses, as their corners give them, disagree
     with the reported ones beyond the corners' noise and the stated robot noise (the chi-square of
@@ -1079,7 +1121,7 @@ def _understated_robot(b: _Board, est: BoardEstimate, sigma: float, rot: float, 
             f"the error bars use {math.degrees(r_use):.3g} deg / {t_use * 1e3:.3g} mm per axis"), (r_use, t_use)
 
 
-def _understated_sigma(b: _Board, ref: BoardRefinement, rot: float, tra: float, estimate_robot: bool,
+def _understated_sigma(b: BoardCapture, ref: BoardRefinement, rot: float, tra: float, estimate_robot: bool,
                        params: Params, timings: dict[str, float]
                        ) -> tuple[str | None, tuple[BoardRefinement, float, float, float, float] | None]:
     """A stated pixel sigma the residuals show too small (as calibrate.py's ``_least_squares``):
@@ -1092,7 +1134,7 @@ def _understated_sigma(b: _Board, ref: BoardRefinement, rot: float, tra: float, 
     chi2 = 2.0 * ref.error
     if fit_test(chi2, dof) != "too_small":
         return None, None
-    est = replace(ref.estimate, w_T_m=None)
+    est = ref.estimate
     fit = _vce_fit(b, est, stated, rot, tra, True, estimate_robot, params, timings)
     if fit[1] <= stated:           # the pixels agree with it: the robot's (stated) noise is what is off
         return None, None
@@ -1102,8 +1144,8 @@ def _understated_sigma(b: _Board, ref: BoardRefinement, rot: float, tra: float, 
             f"bars use {fit[1]:.3g} px"), fit
 
 
-def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: float, params: Params,
-            timings: dict[str, float]) -> tuple[_Board, BoardEstimate, float, float, float, BoardRejection]:
+def reject_outliers(b: BoardCapture, start: BoardEstimate, sigma: float, rot: float, tra: float, params: Params,
+            timings: dict[str, float]) -> tuple[BoardCapture, BoardEstimate, float, float, float, BoardRejection]:
     """The robust rounds (see the section's comment).  Returns the inlier board, an estimate to
     start the final fit from, the noise levels to start its variance components from, and what
     was set aside.
@@ -1121,17 +1163,17 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
     # 1. the robust fit, the levels from medians; from a least-squares fit (as calibrate.py: the
     # Cauchy loss is flat far out, and the start of a capture with a wrong pose can be pixels off
     # everywhere: LM would stop at once)
-    ls = refine_board(b.problem(sigma, _robot_cov(b, rot, tra)), start, params, covariance=False)
+    ls = refine_board(b.problem(sigma, robot_covariance_white(b, rot, tra)), start, params, covariance=False)
     for k, v in ls.timings_s.items():
         timings[k] = timings.get(k, 0.0) + v
     est = replace(ls.estimate, w_T_m=None)
     if ds.pixel_sigma is None:
-        b = replace(b, rel=_robust_rel(b, est))
+        b = replace(b, rel=robust_residual_scales(b, est))
     levels = robust = (sigma, rot, tra)
     t = None
     for _ in range(MAX_ROBUST_ROUNDS):
         s, r, u = levels
-        prob = replace(b.problem(s, _robot_cov(b, r, u)), robust_k=CAUCHY_K, robust_pose_k=CAUCHY_K)
+        prob = replace(b.problem(s, robot_covariance_white(b, r, u)), robust_k=CAUCHY_K, robust_pose_k=CAUCHY_K)
         ref = refine_board(prob, est, params, covariance=False)
         for k, v in ref.timings_s.items():
             timings[k] = timings.get(k, 0.0) + v
@@ -1171,14 +1213,14 @@ def _reject(b: _Board, start: BoardEstimate, sigma: float, rot: float, tra: floa
         b_in = _subset(b, keep_st, keep_c)
         ref, s_ls, r_ls, u_ls, _ = _vce_fit(b_in, est, s_ls, r_ls, u_ls, ds.pixel_sigma is None,
                                             ds.robot_sigma is None, params, timings, tol=ROUND_TOL)
-        est = replace(ref.estimate, w_T_m=None)
+        est = ref.estimate
         t = _deleted_tests(b, keep_st, keep_c, ref.estimate, s_ls, r_ls, u_ls)
         robust = _robust_levels(t, s_ls, r_ls, u_ls)
         tl = _test_levels(b, robust, int(sum(c.sum() for c in keep_c)), int(keep_st.sum()))
         if any(abs(a - c) > 0.01 * c for a, c in zip(tl, (s_ls, r_ls, u_ls))):
             # the deleted residuals are those of a fit weighted as the test: refit at its levels
             # (an outlier station inflates the variance components, not the medians)
-            ref_t = refine_board(b_in.problem(tl[0], _robot_cov(b_in, tl[1], tl[2])), est, params, covariance=False)
+            ref_t = refine_board(b_in.problem(tl[0], robot_covariance_white(b_in, tl[1], tl[2])), est, params, covariance=False)
             t = _deleted_tests(b, keep_st, keep_c, ref_t.estimate, *tl)
         by_pose = sum(1 for w in flagged.values() if w.startswith("its pose"))
         keep_st, keep_c, why, spread = _masks(b, keep_st, t, pose_test and keep_st.sum() >= MIN_STATIONS_FOR_POSE_TEST,
@@ -1198,7 +1240,7 @@ def _short(items: list[str], k: int = 10) -> str:
     return ", ".join(items[:k]) + (f" and {len(items) - k} more" if len(items) > k else "")
 
 
-def _rejection_notes(rej: BoardRejection, b: _Board, poses_agree: bool = False) -> list[str]:
+def _rejection_notes(rej: BoardRejection, b: BoardCapture, poses_agree: bool = False) -> list[str]:
     """The summary's lines on what the robust rounds set aside.  ``poses_agree``: the final fit's
     test found the stations' poses in agreement with their corners (:func:`_robot_unseen`), so
     the rounds' many failed pose tests (at the medians' levels) are not reported as a
@@ -1261,7 +1303,7 @@ def _flag(cal: Calibration, rej: BoardRejection) -> Calibration:
 # not undetermined: the benchmark's checkerboards never reach the corners (the lens' 1 sigma there
 # is 7-130 px, jointly over its coefficients, in 11 scenes of vs_opencv.py's first 22), yet every
 # figure that depends on where the board was seen is determined.
-def _check_board_motions(b: _Board) -> None:
+def check_board_motions(b: BoardCapture) -> None:
     """From the poses alone: the stations must rotate, about two non-parallel axes.
 
     Raises
@@ -1296,14 +1338,14 @@ def _check_board_motions(b: _Board) -> None:
             f"stations rotated by 20-40 deg about an axis perpendicular to it (tilt the camera the other way)")
 
 
-def _information(b: _Board, est: BoardEstimate, sigma: float, rot: float | None = None, tra: float | None = None
+def _information(b: BoardCapture, est: BoardEstimate, sigma: float, rot: float | None = None, tra: float | None = None
                  ) -> tuple[tuple[str, ...], Array]:
     """The free parameters' names and information matrix (absolute units), the station poses as
     commanded (``rot`` None) or eliminated at the robot noise ``rot``, ``tra`` per axis."""
     free = b.free()
     names = tuple(n for n, f in zip(joint_layout(b.model.lens_names, board=True).names, free) if f)
     H = np.zeros((len(names), len(names)))
-    S = _robot_cov(b, rot, tra) if rot is not None else None
+    S = robot_covariance_white(b, rot, tra) if rot is not None else None
     for i in range(len(b.idx)):
         Jb, Bp = board_jacobians(b.w_T_m[i], est.m_T_c, est.K, est.w_T_t, b.pts[i], b.model)
         A = Jb[:, :, free].reshape(-1, len(names))
@@ -1324,7 +1366,7 @@ def _information(b: _Board, est: BoardEstimate, sigma: float, rot: float | None 
 SINGULAR_RATIO = 1e-15
 
 
-def _check_information(b: _Board, est: BoardEstimate, sigma: float) -> None:
+def _check_information(b: BoardCapture, est: BoardEstimate, sigma: float) -> None:
     """At the start, before any fit: a singular information matrix (the poses as commanded) is
     named at once (LM on a singular graph runs to its cap, in every round)."""
     from ..core.unknowns import user_units
@@ -1336,7 +1378,7 @@ def _check_information(b: _Board, est: BoardEstimate, sigma: float) -> None:
         raise _named_degeneracy(b, est, sigma, ROBOT_FLOOR[0], ROBOT_FLOOR[1])
 
 
-def _named_degeneracy(b: _Board, est: BoardEstimate, sigma: float, rot: float, tra: float) -> DegenerateMotionError:
+def _named_degeneracy(b: BoardCapture, est: BoardEstimate, sigma: float, rot: float, tra: float) -> DegenerateMotionError:
     """A singular board graph: name what it does not determine and what to add.  The information of
     the free parameters with the station poses eliminated (each station's corners covariance
     ``sigma^2 I + B S B^T``, the robot noise ``S`` as fitted); the hand-eye first (its marginal's
@@ -1374,7 +1416,7 @@ def _named_degeneracy(b: _Board, est: BoardEstimate, sigma: float, rot: float, t
 _EXPLAINED = ("rx", "ry", "rz", "tx", "ty", "tz", "fx", "fy", "skew", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
 
-def _judge_board(cal: Calibration, b: _Board) -> Calibration:
+def _judge_board(cal: Calibration, b: BoardCapture) -> Calibration:
     """Weak directions become warnings; an undetermined one (observability.weak_blocks) an error."""
     from .observability import weak_blocks
 
