@@ -351,6 +351,18 @@ def _station_jacobians(b: BoardCapture, est: BoardEstimate) -> tuple[list[Array]
     return B_st, X_st
 
 
+def _block_normal(blocks: list[Array]) -> Array:
+    """``sum_i c_i^T c_i`` over [the n station poses' tangents, the free unknowns], where station
+    i's rows ``c_i`` (k_i, 6 + r) touch its own pose (their first 6 columns) and the free unknowns
+    only: the normal matrix of the corners' sparse Jacobian, built by blocks."""
+    n, r = len(blocks), blocks[0].shape[1] - 6
+    N = np.zeros((6 * n + r, 6 * n + r))
+    for i, c in enumerate(blocks):
+        cols = np.r_[6 * i:6 * i + 6, 6 * n:6 * n + r]
+        N[np.ix_(cols, cols)] += c.T @ c
+    return N
+
+
 def two_stage_covariance(b: BoardCapture, est_gls: BoardEstimate, est_c: BoardEstimate, sigma: float, S: Array,
                           W: Array) -> Array:
     """The covariance of the reported unknowns when the camera comes from the generalised least
@@ -375,15 +387,8 @@ def two_stage_covariance(b: BoardCapture, est_gls: BoardEstimate, est_c: BoardEs
     S_inv = np.linalg.inv(S)
 
     def normal(Bs: list[Array], Xs: list[Array]) -> Array:
-        """``J^T J / sigma^2`` over [the poses, the columns of ``Xs``], by blocks (station i's
-        rows touch its own pose only)."""
-        r = Xs[0].shape[1]
-        N = np.zeros((6 * n + r, 6 * n + r))
-        for i in range(n):
-            c = np.hstack([Bs[i], Xs[i]]) / sigma
-            cols = np.r_[6 * i:6 * i + 6, 6 * n:6 * n + r]
-            N[np.ix_(cols, cols)] += c.T @ c
-        return N
+        """``J^T J / sigma^2`` over [the poses, the columns of ``Xs``], by blocks."""
+        return _block_normal([np.hstack([Bs[i], Xs[i]]) / sigma for i in range(n)])
 
     def times_rows(G: Array, Bs: list[Array], Xs: list[Array]) -> Array:
         """``G J^T`` (G's columns over [the poses, the columns of ``Xs``]), by blocks."""
@@ -824,11 +829,8 @@ def _deleted_tests(b_all: BoardCapture, keep_st: NDArray[np.bool_], keep_c: tupl
     uv_hat = board_reproject(every.problem(sigma, None), replace(est, w_T_m=poses))
     for j, k in enumerate(pos):
         res.append((b_all.uv[k] - uv_hat[j]) / s_k[k])
-    N = np.zeros((q, q))
-    for j, k in enumerate(pos):
-        c = rows[j][keep_c[k]].reshape(-1, 6 + p)
-        cols = np.r_[6 * j:6 * j + 6, 6 * n:q]
-        N[np.ix_(cols, cols)] += c.T @ c
+    N = _block_normal([rows[j][keep_c[k]].reshape(-1, 6 + p) for j, k in enumerate(pos)])
+    for j in range(n):
         N[6 * j:6 * j + 6, 6 * j:6 * j + 6] += Linv[j].T @ Linv[j]     # the pose prior's rows
     pi = b_all.prior_info()
     if pi is not None:
