@@ -66,6 +66,8 @@ def _imports(path: Path):
 
 
 FILES = sorted(p for p in PACKAGE.rglob("*.py"))
+#: the package's parts by name: its folders and top-level modules
+PARTS = {p.relative_to(PACKAGE).parts[0].removesuffix(".py") for p in FILES}
 
 
 def _target_part(name: str, imported: list[str]) -> list[str]:
@@ -73,8 +75,7 @@ def _target_part(name: str, imported: list[str]) -> list[str]:
     parts = name.split(".")
     if len(parts) >= 2:
         return [parts[1]]
-    subpackages = {p.relative_to(PACKAGE).parts[0].removesuffix(".py") for p in FILES}
-    return [n if n in subpackages else "__init__" for n in imported]
+    return [n if n in PARTS else "__init__" for n in imported]
 
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(PACKAGE)))
