@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from fg_handeye import calibrate
-from fg_handeye.solve.pipeline import moving_frame
+from fg_handeye.io.dataset import moving_frame
 from fg_handeye.core.geometry import pose_error
 from fg_handeye.solve.graph import Estimate, Problem, covariance_at
 from fg_handeye.sim.point import random_scene

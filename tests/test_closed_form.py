@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from fg_handeye.solve.pipeline import moving_frame
+from fg_handeye.io.dataset import moving_frame
 from fg_handeye.solve.closed_form import MIN_TRANSLATIONS, classify_motions, closed_form
 from fg_handeye.errors import DegenerateMotionError
 from fg_handeye.core.geometry import exp_so3, inv_T, make_T

@@ -15,7 +15,8 @@ import yaml
 
 from fg_handeye import cli
 from fg_handeye import plan as P
-from fg_handeye.solve.pipeline import Options, calibrate, robot_covariance
+from fg_handeye.solve.pipeline import Options, calibrate
+from fg_handeye.solve.point_capture import robot_covariance
 from fg_handeye.core.camera import make_lens
 from fg_handeye.core.camera import project as project_lens
 from fg_handeye.solve.closed_form import check_motions, classify_motions
@@ -691,7 +692,8 @@ def test_the_plans_translations_determine_the_closed_form(seed):
 
 def _calibrates_camera(ds, calibration=None):
     """calibrate's own camera model and prior for a dataset (its private helpers)."""
-    from fg_handeye.solve.pipeline import Capture, requested_model
+    from fg_handeye.solve.lens_choice import requested_model
+    from fg_handeye.solve.point_capture import Capture
 
     if calibration is None:
         model, estimate, _ = requested_model(ds, Options())

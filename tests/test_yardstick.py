@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import yardstick  # noqa: E402
 
-from fg_handeye.solve.pipeline import robot_covariance
+from fg_handeye.solve.point_capture import robot_covariance
 from fg_handeye.io.dataset import RobotSigma, moving_frame
 from fg_handeye.solve.graph import Estimate, Problem, covariance_at
 from fg_handeye.sim.point import random_scene

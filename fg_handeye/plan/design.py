@@ -24,7 +24,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ..solve.pipeline import robot_covariance
+from ..solve.point_capture import robot_covariance
 from ..io.dataset import Dataset, Setup, moving_frame
 from ..core.geometry import exp_so3_many, log_so3
 from ..core.noise import pose_noise_in_pixels, station_covariance

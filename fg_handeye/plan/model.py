@@ -101,7 +101,7 @@ def camera_setup(dataset: Dataset, calibration: object | None = None) -> CameraS
     with the coefficients it estimated estimated again without a prior; else the pinhole with
     free intrinsics.
 
-    The model mirrors ``calibrate.requested_model`` (tests/test_plan.py checks that they agree);
+    The model mirrors ``solve.lens_choice.requested_model`` (tests/test_plan.py checks that they agree);
     the priors are ``projection.camera_prior``, as calibrate's.
     """
     cam = dataset.camera

@@ -19,7 +19,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ..solve.pipeline import robot_covariance
+from ..solve.point_capture import robot_covariance
 from ..solve.closed_form import check_motions, classify_motions
 from ..io.dataset import CameraPrior, Dataset, RobotSigma, Setup, Station, moving_frame
 from ..errors import DegenerateMotionError, InvalidInputError

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..io import files
-from ..solve.pipeline import robot_covariance
+from ..solve.point_capture import robot_covariance
 from ..core.camera import Intrinsics, Lens
 from ..io.dataset import Dataset, Setup, moving_frame, parse_dataset
 from ..errors import InvalidInputError
