@@ -314,7 +314,9 @@ def test_the_two_stage_covariance_is_the_graphs_where_the_pose_priors_are_the_tr
     S = np.zeros((6 * len(b.idx),) * 2)
     for i in range(len(b.idx)):
         S[6 * i:6 * i + 6, 6 * i:6 * i + 6] = W[i]
-    cov = bc.two_stage_covariance(b, ref.estimate, ref.estimate, 0.3, S, W)
+    from fg_handeye.solve.board_noise import two_stage_covariance
+
+    cov = two_stage_covariance(b, ref.estimate, ref.estimate, 0.3, S, W)
     free = b.free()
     sd = np.sqrt(np.diag(ref.covariance))
     # in units of the graph's sigmas; measured: up to 3.1e-3 on the focal lengths and principal point

@@ -125,7 +125,9 @@ def test_an_outlier_corner_does_not_pass_for_a_noisy_image(seed):
     b = bc.board_capture(replace(ds, stations=tuple(st)))
     ls = refine_board(b.problem(1.0, bc.robot_covariance_white(b, math.radians(0.05), 0.5e-3)), bc.board_start(b), Params(),
                       covariance=False)
-    assert bc.robust_residual_scales(b, replace(ls.estimate, w_T_m=None)) is None
+    from fg_handeye.solve.board_robust import robust_residual_scales
+
+    assert robust_residual_scales(b, replace(ls.estimate, w_T_m=None)) is None
 
 
 @pytest.mark.parametrize("seed", [23, 29])

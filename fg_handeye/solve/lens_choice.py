@@ -1,4 +1,7 @@
-"""The fixed point's lens where the dataset gives none: the model --distortion asks for, and under auto the score tests (and the rejections a lens would predict) that choose between a pinhole and a lens."""
+"""The fixed point's lens where the dataset gives none: the model --distortion asks for, and under
+auto the score tests (and the rejections a lens would predict) that choose between a pinhole and a
+lens.
+"""
 
 from __future__ import annotations
 
@@ -59,8 +62,6 @@ def requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[s
 #: because it is not significant (a decentring of a few 1e-4, which the principal point and the
 #: hand-eye rotation nearly absorb) still biases the hand-eye by more than its error bars.
 AUTO_LENS = ("k1", "k2", "p1", "p2")
-
-
 #: the score tests at the pinhole fit, each at half of :data:`LENS_TEST_ALPHA` (Bonferroni)
 AUTO_LENS_TESTS = (("k1", "k2"), AUTO_LENS)
 
@@ -151,7 +152,7 @@ def lens_tests(cap: Capture, pinhole: Calibration) -> tuple[bool, str]:
 
 
 def lens_score(cap: Capture, fit: Calibration, group: tuple[str, ...], alpha: float = LENS_TEST_ALPHA
-                ) -> tuple[float, float]:
+               ) -> tuple[float, float]:
     """Score (Lagrange multiplier) statistic of adding the lens terms ``group`` at ``fit`` (a
     pinhole fit of ``cap``), and its bound at ``alpha``.
 

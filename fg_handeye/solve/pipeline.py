@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, name_list, check_motions, classify_motions, solve,
-                          translation_tolerance)
+from .closed_form import (MIN_ROTATION_RAD, ClosedForm, Motions, name_list, check_motions, classify_motions,
+                          solve, translation_tolerance)
 from ..io.dataset import Dataset
 from .consistency import explain_misfit
 from .free_start import start_without_translations

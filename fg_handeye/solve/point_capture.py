@@ -1,4 +1,6 @@
-"""The fixed point's capture: the used stations of a dataset in the moving-frame formulation, and what every stage asks of them (the problem, residuals, whitening, tests, degrees of freedom)."""
+"""The fixed point's capture: the used stations of a dataset in the moving-frame formulation, and
+what every stage asks of them (the problem, residuals, whitening, tests, degrees of freedom).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,6 @@
-"""The fixed point's least squares with its pixel noise (stated and tested, or estimated as a variance component), and the Calibration a fit gives."""
+"""The fixed point's least squares with its pixel noise (stated and tested, or estimated as a
+variance component), and the Calibration a fit gives.
+"""
 
 from __future__ import annotations
 
@@ -39,7 +41,7 @@ def timed(timings: dict[str, float], ref: Refinement) -> Refinement:
 
 
 def least_squares(cap: Capture, mask: NDArray[np.bool_], start: Estimate, options: Options,
-                   timings: dict[str, float]) -> Final:
+                  timings: dict[str, float]) -> Final:
     """Plain least squares on the stations ``mask``, with an honest covariance.
 
     With ``pixel_sigma`` given, the fit's chi-square (``2 x`` the graph error: pixels, pose priors
@@ -92,13 +94,11 @@ def least_squares(cap: Capture, mask: NDArray[np.bool_], start: Estimate, option
 
 #: the joint estimate of the pixel sigma stops when it changes by less than this (relative)
 SIGMA_TOL = 1e-3
-
-
 MAX_SIGMA_ROUNDS = 8
 
 
 def estimate_sigma(cap: Capture, mask: NDArray[np.bool_], start: Estimate, sigma0: float, options: Options,
-                    timings: dict[str, float]) -> Final:
+                   timings: dict[str, float]) -> Final:
     r"""The pixel sigma estimated jointly with the calibration (a variance component).
 
     Fit at ``sigma``, then ``sigma^2 = sum |v_i|^2 / r_pix`` with the pixel residuals ``v_i`` the
@@ -125,7 +125,7 @@ def estimate_sigma(cap: Capture, mask: NDArray[np.bool_], start: Estimate, sigma
 
 
 def assemble(cap: Capture, cf: ClosedForm, fin: Final, mask: NDArray[np.bool_], notes: list[str],
-              timings: dict[str, float]) -> Calibration:
+             timings: dict[str, float]) -> Calibration:
     ds, est, cov = cap.ds, fin.ref.estimate, fin.cov
     r_all = cap.residuals(est, mask)
     pos = {int(i): k for k, i in enumerate(cap.index)}

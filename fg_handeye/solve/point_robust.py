@@ -1,4 +1,7 @@
-"""The fixed point's robust rounds: each consensus hypothesis refined under a Cauchy loss, outliers rejected by deleted-residual tests until the inliers are stable, outliers that mask each other, and a stated pixel sigma too small for the residuals."""
+"""The fixed point's robust rounds: each consensus hypothesis refined under a Cauchy loss, outliers
+rejected by deleted-residual tests until the inliers are stable, outliers that mask each other,
+and a stated pixel sigma too small for the residuals.
+"""
 
 from __future__ import annotations
 
@@ -55,7 +58,7 @@ def polisher(cap: Capture, options: Options):  # noqa: ANN202
 
 
 def robust_candidate(cap: Capture, cand: ClosedForm, threshold_px: float, options: Options,
-                      timings: dict[str, float]) -> tuple[NDArray[np.bool_], Final, ClosedForm]:
+                     timings: dict[str, float]) -> tuple[NDArray[np.bool_], Final, ClosedForm]:
     """One consensus hypothesis through the robust refinement; returns (inliers, final, start)."""
     ds = cap.ds
     n = len(cap.uv)
@@ -102,7 +105,7 @@ def robust_candidate(cap: Capture, cand: ClosedForm, threshold_px: float, option
 
 
 def rounds(cap: Capture, mask: NDArray[np.bool_], est: Estimate, front: NDArray[np.bool_], options: Options,
-            timings: dict[str, float]) -> tuple[NDArray[np.bool_], Final]:
+           timings: dict[str, float]) -> tuple[NDArray[np.bool_], Final]:
     """Least squares on ``mask`` and the deleted-residual test of every station, until the inliers
     are stable (or cycle: the last fit is kept)."""
     ds = cap.ds
@@ -123,7 +126,7 @@ def rounds(cap: Capture, mask: NDArray[np.bool_], est: Estimate, front: NDArray[
 
 
 def masked_outliers(cap: Capture, mask: NDArray[np.bool_], fin: Final, options: Options,
-                     timings: dict[str, float]) -> NDArray[np.bool_] | None:
+                    timings: dict[str, float]) -> NDArray[np.bool_] | None:
     r"""Outliers that hide each other where the pixel sigma is estimated (masking): each inflates
     the sigma, and the deleted residual, that the test of the others uses, so one at a time none
     is rejected.
@@ -166,7 +169,7 @@ def masked_outliers(cap: Capture, mask: NDArray[np.bool_], fin: Final, options: 
 
 
 def understated(cap: Capture, mask: NDArray[np.bool_], fin: Final, options: Options,
-                 timings: dict[str, float]) -> tuple[NDArray[np.bool_], Final]:
+                timings: dict[str, float]) -> tuple[NDArray[np.bool_], Final]:
     """Stations rejected at a stated pixel_sigma that may be too small: the stated sigma can fit the
     stations it kept (their chi-square passes) only because it rejected the others.  The
     rejections are taken for the too-small sigma's doing, every station kept and the residuals'
