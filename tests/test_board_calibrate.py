@@ -150,10 +150,10 @@ def test_the_real_capture_calibrates(tmp_path, capsys):
     assert bare < 6.0 and gls > 1.5 * bare, (bare, gls)
 
 
-def test_the_custom_board_factor_agrees_with_the_native_one():
-    """The per-corner custom factor (any lens) and GTSAM's C++ path (Cal3DS2 corners tied to the
-    board by ReferenceFrameFactor) give the same bound at the truth: measured 1e-4 relative, the
-    native path's 1 um rigidity."""
+def test_every_camera_model_gives_the_board_the_same_bound():
+    """The board factor projects through numpy for every model: the Cal3DS2 calibration variable
+    and the same lens as a plain vector (the models GTSAM has no class for) give one bound at the
+    truth, to rounding."""
     from fg_handeye.solve import board_calibrate as bc
     from fg_handeye.solve import graph
     from fg_handeye.core.camera import MODELS, make_lens
@@ -167,7 +167,7 @@ def test_the_custom_board_factor_agrees_with_the_native_one():
     custom = CameraModel(MODELS["plumb_bob"], ("k1", "k2", "p1", "p2"), "custom")
     other = graph.board_covariance_at(replace(b.problem(0.5, None), camera_model=custom), est)
     d = np.sqrt(np.diag(native))
-    assert np.max(np.abs(native - other) / np.outer(d, d)) < 1e-3
+    assert np.max(np.abs(native - other) / np.outer(d, d)) < 1e-9
 
 
 def test_a_stated_pixel_sigma_too_small_is_not_believed():

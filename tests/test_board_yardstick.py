@@ -42,12 +42,9 @@ def test_the_plumb_bob_is_opencvs():
 
 
 @pytest.mark.parametrize("setup,robot", [("eye_in_hand", False), ("eye_to_hand", False), ("eye_to_hand", True)])
-def test_the_yardstick_agrees_with_the_graph(setup, robot, monkeypatch):
-    """Two independent routes to one bound (tiny scenes: 8 stations, a 4 x 3 board).  The graph
-    holds each board corner at its place by a prior of BOARD_RIGID_SIGMA (1 um), which lets the
-    board flex by a micrometre and inflates the graph's bound by up to ~3e-3 of a variance; with
-    the prior 30x tighter the two agree to ~1e-6, so the prior is the whole difference."""
-    monkeypatch.setattr(graph, "BOARD_RIGID_SIGMA", 3e-8)
+def test_the_yardstick_agrees_with_the_graph(setup, robot):
+    """Two independent routes to one bound (tiny scenes: 8 stations, a 4 x 3 board): the graph's
+    board is exactly rigid (one factor per station), and the two agree to ~1e-6 of a variance."""
     rot_tra = (np.radians(0.03), 2e-4)
     worst = 0.0
     for seed in range(2):
@@ -64,7 +61,7 @@ def test_the_yardstick_agrees_with_the_graph(setup, robot, monkeypatch):
         d = np.sqrt(np.diag(a))
         worst = max(worst, float(np.max(np.abs(a - b) / np.outer(d, d))))
         assert np.all(own[8] == 0.0)
-    assert worst < 1e-4, worst
+    assert worst < 1e-5, worst
 
 
 def _station_geometry(seed: int, n: int):

@@ -11,6 +11,12 @@ factor and calibration class come from one table, :data:`_CALIBRATIONS`, keyed b
 model's ``graph_class`` (``projection.CameraModel``): GTSAM's PPPC factors for ``Cal3_S2``,
 ``Cal3DS2`` and ``Cal3Fisheye``, and a ``CustomFactor`` with the exact numpy projection of
 ``camera.py`` for the models GTSAM has no class for (plumb_bob with k3, rational_polynomial).
+A capture of more than :data:`BATCH_STATIONS` stations whose poses are held has no pose
+variables: one ``CustomFactor`` for every station (:func:`_point_batch`).  A board has one factor
+per station for all its corners, on the station's pose, the hand-eye, the board's pose ``B =
+w_T_target`` and the camera (:func:`_station_corners`): the board is exactly rigid.  In the
+batched factors a Cauchy loss is applied per observation as GTSAM's robust noise model does it
+(:func:`cauchy_rows`).
 
 Covariances come from ``gtsam.Marginals`` at the estimate, in GTSAM's local coordinates:
 hand-eye ``[rx, ry, rz, tx, ty, tz]`` (rad, m) with right perturbation ``T_true = T_hat Exp(xi)``,
@@ -32,8 +38,7 @@ from numpy.typing import NDArray
 
 from ..errors import DegenerateMotionError, OptimizationError
 from ..core import camera as camera_models
-from ..core.geometry import adjoint, skew
-from ..core.projection import PINHOLE, CameraModel, camera_points, jacobians, project
+from ..core.projection import PINHOLE, CameraModel, board_jacobians, camera_points, jacobians, project
 
 log = logging.getLogger(__name__)
 
@@ -159,6 +164,61 @@ def _custom_projection(uv: Array, noise, kx: int, model: CameraModel):  # noqa: 
     return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_P, KEY_K]), error)
 
 
+def cauchy_rows(e: Array, J: list[Array] | None, k: float | None) -> tuple[Array, list[Array] | None]:
+    """Whitened residuals ``e (m, d)`` (one row per observation) under a Cauchy loss of width ``k``
+    on each row's norm ``r``, as GTSAM's robust noise model (``mEstimator.Cauchy``) treats one factor
+    per row: for the graph's error (``J`` None) rows ``e'_i = s(r_i) e_i`` with ``|e'_i|^2 / 2 =
+    rho(r_i) = k^2 / 2 log(1 + r_i^2 / k^2)``; for its linearisation (``J[j] (m, d, p_j)`` the
+    rows' Jacobians) the rows and Jacobians reweighted by ``sqrt(w(r_i)) = 1 / sqrt(1 + r_i^2 /
+    k^2)`` (iteratively reweighted least squares).  ``k`` None: the rows as given (least squares)."""
+    if k is None:
+        return e, J
+    u = np.sum(e**2, axis=1) / k**2
+    if J is None:
+        small = u < 1e-8
+        s = np.where(small, 1.0 - u / 4.0, np.sqrt(np.log1p(u) / np.where(small, 1.0, u)))   # sqrt(2 rho) / r
+        return s[:, None] * e, None
+    sw = 1.0 / np.sqrt(1.0 + u)
+    return sw[:, None] * e, [sw[:, None, None] * j for j in J]
+
+
+#: captures of more stations than this, their poses held, are one factor (:func:`_point_batch`):
+#: its numpy costs a few milliseconds per linearisation whatever the size, the C++ factors and the
+#: pose variables they need about 0.3 ms per station (measured: at 20 stations through a lens the
+#: C++ factors are 3x faster, at 100 even, at 1,000 the batch is 7-10x faster)
+BATCH_STATIONS = 100
+
+
+def _point_batch(problem: Problem):  # noqa: ANN202
+    """Every station's projection in one factor where the station poses are held (no robot noise):
+    ``project(P in Camera(w_T_m[i] * T)) - uv_i`` whitened by ``pixel_sigma`` (each station under
+    the Cauchy loss where ``robust_k`` is given: :func:`cauchy_rows`), on the hand-eye, the point and
+    the camera only; numpy's projection and analytic Jacobians (:func:`projection.jacobians`) for
+    every camera model.  One factor instead of a pose variable per station: the elimination is
+    that of three variables however many stations there are."""
+    model = problem.camera_model
+    w_T_m, uv, sigma, k = problem.w_T_m, problem.uv_px, float(problem.pixel_sigma), problem.robust_k
+    read_K = _CALIBRATIONS[model.graph_class][2]
+    lay = model.layout
+    he, pt = lay.slice("hand_eye"), lay.slice("point")
+    cam = slice(lay.slice("intrinsics").start, pt.start)
+
+    def error(this, values, H):  # noqa: ANN001, ANN202
+        T, K = values.atPose3(KEY_T).matrix(), read_K(values, KEY_K)
+        P = np.asarray(values.atPoint3(KEY_P), dtype=np.float64)
+        uv_hat, _ = project(w_T_m, T, K, P, model)
+        e = (uv_hat - uv) / sigma
+        if H is None:
+            return cauchy_rows(e, None, k)[0].ravel()
+        J, _ = jacobians(w_T_m, T, K, P, model)
+        e, Js = cauchy_rows(e, [J[:, :, he] / sigma, J[:, :, pt] / sigma, J[:, :, cam] / sigma], k)
+        H[0], H[1], H[2] = (j.reshape(-1, j.shape[2]) for j in Js)
+        return e.ravel()
+
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * len(uv)), gtsam.KeyVector([KEY_T, KEY_P, KEY_K]),
+                              error)
+
+
 def _pixel_noise(sigma_px: float, robust_k: float | None):  # noqa: ANN202
     """Each pixel's noise model: isotropic ``sigma_px``, under a Cauchy loss of width ``robust_k``
     (whitened units) where given."""
@@ -174,18 +234,21 @@ def _build(problem: Problem, est: Estimate) -> tuple[gtsam.NonlinearFactorGraph,
     factor, prior_factor, _ = _CALIBRATIONS[model.graph_class]
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    pix = _pixel_noise(problem.pixel_sigma, problem.robust_k)
-    fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
-    start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
-    for i in range(n):
-        kx = _key_x(i)
-        if factor is None:
-            graph.add(_custom_projection(problem.uv_px[i], pix, kx, model))
-        else:
-            graph.add(factor(problem.uv_px[i], pix, kx, KEY_T, KEY_P, KEY_K))
-        noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
-        graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
-        values.insert(kx, gtsam.Pose3(start_poses[i]))
+    if problem.cov_w_T_m is None and n > BATCH_STATIONS:   # the poses held: one factor for every station
+        graph.add(_point_batch(problem))
+    else:
+        pix = _pixel_noise(problem.pixel_sigma, problem.robust_k)
+        fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
+        start_poses = est.w_T_m if est.w_T_m is not None else problem.w_T_m
+        for i in range(n):
+            kx = _key_x(i)
+            if factor is None:
+                graph.add(_custom_projection(problem.uv_px[i], pix, kx, model))
+            else:
+                graph.add(factor(problem.uv_px[i], pix, kx, KEY_T, KEY_P, KEY_K))
+            noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
+            graph.add(gtsam.PriorFactorPose3(kx, gtsam.Pose3(problem.w_T_m[i]), noise))
+            values.insert(kx, gtsam.Pose3(start_poses[i]))
     sig = camera_sigmas(problem)
     if sig is not None:
         prior = problem.camera_prior if problem.camera_prior is not None else np.zeros(model.size)
@@ -361,7 +424,6 @@ class BoardProblem:
     corners_uv: tuple[Array, ...]     # per station (k_i, 2) observed corners [px]
     corners_target: tuple[Array, ...]  # per station (k_i, 3) the same corners in the target frame [m]
     pixel_sigma: float | Array        # [px]: one for every corner, or (n,) one per station
-    corner_ids: tuple[Array, ...] | None = None   # per station (k_i,) the corners' ids (native factors)
     #: (n, 6, 6) per station, or (6n, 6n) jointly (correlated errors); None = held fixed
     cov_w_T_m: Array | None = None
     camera_prior: Array | None = None
@@ -397,37 +459,37 @@ class BoardRefinement:
     covariance_with_poses: Array | None = None
 
 
-def _board_corner(uv: Array, p_t: Array, noise, kx: int, model: CameraModel):  # noqa: ANN001, ANN202
-    """``project(Camera(X * T), B * p_t) - uv`` (:func:`_pixel`); the board ``B = w_T_target``
-    (right perturbation) moves the world point by ``R_B (-[p_t]x db + db_t)``."""
+def _station_corners(uv: Array, p_t: Array, sigma: float, robust_k: float | None, kx: int,
+                     model: CameraModel):  # noqa: ANN202
+    """One station's corners in one factor: ``project(Camera(X * T), B * p_t) - uv`` whitened by
+    ``sigma`` (each corner under the Cauchy loss where ``robust_k`` is given: :func:`cauchy_rows`),
+    on the station's pose ``X``, the hand-eye ``T``, the board ``B = w_T_target`` (right
+    perturbation) and the camera; numpy's projection and analytic Jacobians
+    (:func:`projection.board_jacobians`) for every camera model.  The board is exactly rigid, and
+    the elimination is that of the station poses and four shared variables."""
     uv = np.asarray(uv, dtype=np.float64)
     p_t = np.asarray(p_t, dtype=np.float64)
+    read_K = _CALIBRATIONS[model.graph_class][2]
+    n_he = model.layout.block("hand_eye").size
+    n_cam = model.size
 
     def error(this, values, H):  # noqa: ANN001, ANN202
-        B = values.atPose3(KEY_B).matrix()
-        w_p = B[:3, :3] @ p_t + B[:3, 3]
-        uv_hat, jac = _pixel(values.atPose3(kx).matrix(), values.atPose3(KEY_T).matrix(),
-                             np.asarray(values.atVector(KEY_K), dtype=np.float64), w_p, model, H is not None)
-        if H is not None:
-            H[0], H[1], J_w, H[3] = jac
-            H[2] = J_w @ B[:3, :3] @ np.hstack([-skew(p_t), np.eye(3)])
-        return uv_hat - uv
+        X, T, B = values.atPose3(kx).matrix(), values.atPose3(KEY_T).matrix(), values.atPose3(KEY_B).matrix()
+        K = read_K(values, KEY_K)
+        w_p = p_t @ B[:3, :3].T + B[:3, 3]
+        c_p = camera_points(np.broadcast_to(X, (len(p_t), 4, 4)), T, w_p)
+        e = (camera_models.project(c_p, K[:5], model.lens(K)) - uv) / sigma
+        if H is None:
+            return cauchy_rows(e, None, robust_k)[0].ravel()
+        Jb, Jx = board_jacobians(X, T, K, B, p_t, model)
+        Jb = Jb / sigma
+        e, Js = cauchy_rows(e, [Jx / sigma, Jb[:, :, :n_he], Jb[:, :, n_he + n_cam:], Jb[:, :, n_he:n_he + n_cam]],
+                            robust_k)
+        H[0], H[1], H[2], H[3] = (j.reshape(-1, j.shape[2]) for j in Js)
+        return e.ravel()
 
-    return gtsam.CustomFactor(noise, gtsam.KeyVector([kx, KEY_T, KEY_B, KEY_K]), error)
-
-
-#: how rigidly a board corner sits at its known place [m]: 1 um moves a pixel by 1e-3 px at 1 m and
-#: f = 1000 px, nothing next to any corner's noise; 1e-8 (FIXED_SIGMA) made the elimination of the
-#: corner points too poorly conditioned for GTSAM (IndeterminateSystemException)
-BOARD_RIGID_SIGMA = 1e-6
-
-
-def _key_l(k: int) -> int:
-    return gtsam.symbol("l", k)
-
-
-def _key_p(k: int) -> int:
-    return gtsam.symbol("p", k)
+    return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(2 * len(uv)), gtsam.KeyVector([kx, KEY_T, KEY_B, KEY_K]),
+                              error)
 
 
 def _correlated_pose_prior(w_T_m: Array, cov: Array):  # noqa: ANN202
@@ -453,41 +515,23 @@ def _correlated_pose_prior(w_T_m: Array, cov: Array):  # noqa: ANN202
 
 
 def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-    """The board graph.  With a GTSAM calibration class (``Cal3_S2``, ``Cal3DS2``, ``Cal3Fisheye``)
-    every corner id is a world point ``p(k)`` tied to the board by a ``ReferenceFrameFactor``
-    (``l(k) = target_T_w * p(k)``, ``l(k)`` its known board coordinates held by a prior) and seen
-    through C++ PPPC factors; the board variable ``B`` is then ``target_T_w``.  Otherwise one
-    custom factor per corner, ``B = w_T_target``."""
+    """The board graph: one factor per station for all its corners (:func:`_station_corners`), a
+    pose variable per station (held by a prior of :data:`FIXED_SIGMA` where the robot's noise is
+    not modelled, else its pose prior), the hand-eye, the board ``B = w_T_target`` and the camera."""
     model = problem.camera_model
-    native = model.graph_class != "custom" and problem.corner_ids is not None
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
     n_st = len(problem.corners_uv)
     sig_st = np.broadcast_to(np.asarray(problem.pixel_sigma, dtype=np.float64), (n_st,))
-    pixs = {float(v): _pixel_noise(float(v), problem.robust_k) for v in np.unique(sig_st)}
     fixed6 = gtsam.noiseModel.Isotropic.Sigma(6, FIXED_SIGMA)
-    rigid = gtsam.noiseModel.Isotropic.Sigma(3, BOARD_RIGID_SIGMA)
     # the start's station poses: a previous fit's (a warm start) where it has one per station, else
     # the commanded ones
     warm = est.w_T_m is not None and len(est.w_T_m) == len(problem.w_T_m)
     start_poses = est.w_T_m if warm else problem.w_T_m
-    factor, prior_factor, _ = _CALIBRATIONS[model.graph_class]
-    seen: set[int] = set()
+    _, prior_factor, _ = _CALIBRATIONS[model.graph_class]
     for i, (uv, pt) in enumerate(zip(problem.corners_uv, problem.corners_target)):
         kx = _key_x(i)
-        pix = pixs[float(sig_st[i])]
-        for k in range(len(uv)):
-            if not native:
-                graph.add(_board_corner(uv[k], pt[k], pix, kx, model))
-                continue
-            cid = int(problem.corner_ids[i][k])
-            if cid not in seen:
-                seen.add(cid)
-                graph.add(gtsam.PriorFactorPoint3(_key_l(cid), np.asarray(pt[k], float), rigid))
-                graph.add(gtsam.ReferenceFrameFactorPoint3Pose3(_key_p(cid), KEY_B, _key_l(cid), rigid))
-                values.insert(_key_l(cid), np.asarray(pt[k], float))
-                values.insert(_key_p(cid), est.w_T_t[:3, :3] @ pt[k] + est.w_T_t[:3, 3])
-            graph.add(factor(uv[k], pix, kx, KEY_T, _key_p(cid), KEY_K))
+        graph.add(_station_corners(uv, pt, float(sig_st[i]), problem.robust_k, kx, model))
         if problem.cov_w_T_m is None or problem.cov_w_T_m.ndim == 3:
             noise = fixed6 if problem.cov_w_T_m is None else gtsam.noiseModel.Gaussian.Covariance(problem.cov_w_T_m[i])
             if problem.cov_w_T_m is not None and problem.robust_pose_k is not None:
@@ -502,21 +546,16 @@ def _build_board(problem: BoardProblem, est: BoardEstimate) -> tuple[gtsam.Nonli
         prior = problem.camera_prior if problem.camera_prior is not None else np.zeros(model.size)
         graph.add(prior_factor(KEY_K, _cal3(model.graph_class, prior), gtsam.noiseModel.Diagonal.Sigmas(sig)))
     values.insert(KEY_T, gtsam.Pose3(est.m_T_c))
-    values.insert(KEY_B, gtsam.Pose3(np.linalg.inv(est.w_T_t) if native else est.w_T_t))
+    values.insert(KEY_B, gtsam.Pose3(est.w_T_t))
     values.insert(KEY_K, _cal3(model.graph_class, np.asarray(est.K, dtype=np.float64)))
     return graph, values
 
 
-def _board_covariance(graph, values, model: CameraModel, native: bool, n_poses: int = 0) -> Array:  # noqa: ANN001
+def _board_covariance(graph, values, model: CameraModel, n_poses: int = 0) -> Array:  # noqa: ANN001
     """The joint covariance of hand-eye, camera and the board's ``w_T_target`` (then, with
     ``n_poses``, the station poses' tangents)."""
     dims = [6, model.size, 6] + [6] * n_poses
-    M = None
-    if native:  # B is target_T_w: w_T_target = inv(B Exp(xi)) = inv(B) Exp(-Ad_B xi)
-        M = np.eye(sum(dims))
-        b = 12 + model.size
-        M[b - 6:b, b - 6:b] = -adjoint(values.atPose3(KEY_B).matrix())
-    return _marginals(graph, values, [KEY_T, KEY_K, KEY_B] + [_key_x(i) for i in range(n_poses)], dims, M)
+    return _marginals(graph, values, [KEY_T, KEY_K, KEY_B] + [_key_x(i) for i in range(n_poses)], dims)
 
 
 def board_reproject(problem: BoardProblem, est: BoardEstimate) -> tuple[Array, ...]:
@@ -541,16 +580,14 @@ def refine_board(problem: BoardProblem, start: BoardEstimate, params: Params = P
     n = len(problem.w_T_m)
     poses = (np.stack([result.atPose3(_key_x(i)).matrix() for i in range(n)])
              if problem.cov_w_T_m is not None else None)
-    native = problem.camera_model.graph_class != "custom" and problem.corner_ids is not None
-    B = result.atPose3(KEY_B).matrix()
     est = BoardEstimate(m_T_c=result.atPose3(KEY_T).matrix(),
                         K=_CALIBRATIONS[problem.camera_model.graph_class][2](result, KEY_K),
-                        w_T_t=np.linalg.inv(B) if native else B, w_T_m=poses)
+                        w_T_t=result.atPose3(KEY_B).matrix(), w_T_m=poses)
     t1 = time.perf_counter()
     lay_size = problem.camera_model.layout.size + 3
-    cov = (_board_covariance(graph, result, problem.camera_model, native) if covariance
+    cov = (_board_covariance(graph, result, problem.camera_model) if covariance
            else np.full((lay_size, lay_size), np.nan))
-    cov_poses = _board_covariance(graph, result, problem.camera_model, native, n) if with_poses else None
+    cov_poses = _board_covariance(graph, result, problem.camera_model, n) if with_poses else None
     t2 = time.perf_counter()
     uv_hat = board_reproject(problem, est)
     return BoardRefinement(estimate=est, covariance=cov,
@@ -563,5 +600,4 @@ def refine_board(problem: BoardProblem, start: BoardEstimate, params: Params = P
 def board_covariance_at(problem: BoardProblem, est: BoardEstimate) -> Array:
     """The board graph's joint covariance linearised at ``est`` (at the truth: the Cramer-Rao bound)."""
     graph, values = _build_board(problem, est)
-    native = problem.camera_model.graph_class != "custom" and problem.corner_ids is not None
-    return _board_covariance(graph, values, problem.camera_model, native)
+    return _board_covariance(graph, values, problem.camera_model)
