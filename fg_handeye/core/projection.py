@@ -115,6 +115,14 @@ def camera_model(lens_model: LensModel | str | None, *, k3: bool = False) -> Cam
     return CameraModel(lm, lm.COEFFICIENTS, "custom")
 
 
+def lens_camera_model(lens: Lens, estimated: NDArray[np.bool_] | None = None) -> CameraModel:
+    """The model that carries a given lens (``estimated``: which coefficients are estimated, the
+    lens' own flags by default): plumb_bob carries k3 only where it is set or estimated."""
+    est = lens.estimated if estimated is None else estimated
+    k3 = lens.name == "plumb_bob" and bool(lens.coefficients[4] != 0 or est[4])
+    return camera_model(lens.model, k3=k3)
+
+
 def camera_points(w_T_m: Array, m_T_c: Array, w_p: Array) -> Array:
     """(n, 3) the point in each station's camera frame [m]."""
     w_T_c = np.asarray(w_T_m) @ m_T_c

@@ -21,7 +21,7 @@ from ..core.camera import Intrinsics, Lens
 from ..core.camera import project as project_camera
 from ..io.dataset import Dataset, Setup, moving_frame
 from ..core.noise import prior_information
-from ..core.projection import PINHOLE, CameraModel, camera_model, camera_points, camera_prior
+from ..core.projection import PINHOLE, CameraModel, camera_points, camera_prior, lens_camera_model
 from ..core.unknowns import Layout
 
 Array = NDArray[np.float64]
@@ -88,12 +88,6 @@ class CameraSetup:
         return f"{self.model.lens_model.name} lens, {how}"
 
 
-def _lens_model(lens: Lens, estimated: NDArray[np.bool_]) -> CameraModel:
-    """``calibrate``'s model for a lens: plumb_bob carries k3 only where it is set or estimated."""
-    k3 = lens.name == "plumb_bob" and bool(lens.coefficients[4] != 0 or estimated[4])
-    return camera_model(lens.model, k3=k3)
-
-
 def camera_setup(dataset: Dataset, calibration: object | None = None) -> CameraSetup:
     """The camera model and priors ``calibrate`` (``--distortion auto``, its default) uses for
     ``dataset``: the dataset's ``camera`` (intrinsics and lens, each held or a prior), else, where
@@ -108,12 +102,12 @@ def camera_setup(dataset: Dataset, calibration: object | None = None) -> CameraS
     lens = cam.lens if cam is not None else None
     estimate: tuple[str, ...] = ()
     if lens is not None:
-        model = _lens_model(lens, lens.estimated)
+        model = lens_camera_model(lens, lens.estimated)
     elif calibration is not None and getattr(calibration, "lens", None) is not None:
         cl: Lens = calibration.lens                             # type: ignore[attr-defined]
         est = getattr(calibration, "lens_estimated", None)
         est = np.zeros(cl.model.n, bool) if est is None else np.asarray(est, bool)
-        model = _lens_model(cl, est)
+        model = lens_camera_model(cl, est)
         estimate = tuple(n for n, e in zip(cl.model.COEFFICIENTS, est) if e)
     else:
         model = PINHOLE

@@ -303,9 +303,9 @@ def _judge_board(cal: Calibration, b: BoardCapture) -> Calibration:
     for d in weak_blocks(cal, b.ds.image_size):
         if d.undetermined:
             raise DegenerateMotionError(f"{b.ds.name}: the capture does not determine {d.description} "
-                                        f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice.replace('the point', 'the board')}")
+                                        f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
         if d.weak:
-            msg = d.message().replace("the point", "the board")    # observability's words are the fixed point's
+            msg = d.message()
             log.warning("%s", msg)
             notes.append(msg)
     return replace(cal, notes=tuple(notes))

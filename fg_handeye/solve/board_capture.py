@@ -18,7 +18,7 @@ from ..errors import DegenerateMotionError
 from ..core.geometry import adjoint
 from .graph import BoardEstimate, BoardProblem
 from ..core.noise import pose_covariance, prior_information
-from ..core.projection import CameraModel, board_jacobians, camera_model
+from ..core.projection import CameraModel, board_jacobians, camera_model, lens_camera_model
 from ..core.target import board_stations
 from ..core.unknowns import joint_layout
 
@@ -64,7 +64,7 @@ class BoardCapture:
         return sigma * (self.rel if self.rel is not None else np.ones(len(self.idx)))
 
     def problem(self, sigma: float, cov_w_T_m: Array | None) -> BoardProblem:
-        return BoardProblem(w_T_m=self.w_T_m, corners_uv=self.uv, corners_target=self.pts, corner_ids=self.ids,
+        return BoardProblem(w_T_m=self.w_T_m, corners_uv=self.uv, corners_target=self.pts,
                             pixel_sigma=sigma if self.rel is None else self.station_sigma(sigma),
                             cov_w_T_m=cov_w_T_m, camera_prior=self.prior_mean, camera_prior_sigma=self.prior_sigma,
                             camera_model=self.model)
@@ -80,8 +80,7 @@ def board_capture(ds: Dataset) -> BoardCapture:
     if lens is None:
         model = camera_model("plumb_bob")                  # Cal3DS2: k1 k2 p1 p2, C++ factors
     else:
-        k3 = lens.name == "plumb_bob" and (lens.coefficients[4] != 0 or lens.estimated[4])
-        model = camera_model(lens.model, k3=k3)
+        model = lens_camera_model(lens)
     mean = np.zeros(model.size)
     sig = np.zeros(model.size)
     if cam is None:
@@ -310,7 +309,7 @@ def named_degeneracy(b: BoardCapture, est: BoardEstimate, sigma: float, rot: flo
         D = np.diag(user_units(names))
         v = np.linalg.eigh(D @ H @ D)[1][:, 0]
         dom = [(names[j], float(v[j])) for j in np.argsort(-np.abs(v))[:3] if abs(v[j]) > 0.3 and names[j] in _EXPLAINED]
-    advice = explain(dom, b.ds.setup)[1][0] if dom else "add stations rotated by 20-40 deg about two non-parallel axes"
+    advice = explain(dom, b.ds.setup, "the board")[1][0] if dom else "add stations rotated by 20-40 deg about two non-parallel axes"
     return DegenerateMotionError(f"{b.ds.name}: the capture does not determine every unknown: the least-determined "
                                  f"direction is {what} (the information matrix is singular); "
-                                 f"{advice.replace('the point', 'the board')}")
+                                 f"{advice}")

@@ -14,7 +14,7 @@ import numpy as np
 from .closed_form import name_list
 from ..io.dataset import Dataset
 from ..errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
-from ..core.projection import PINHOLE, CameraModel, camera_model
+from ..core.projection import PINHOLE, CameraModel, camera_model, lens_camera_model
 from .graph import Estimate
 from ..core.noise import chi2_quantile, f_quantile, station_covariance, whiten
 from ..io.result import Calibration
@@ -45,8 +45,7 @@ def requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[s
         if mode != "auto":
             raise InvalidInputError(f"{ds.name}: --distortion {mode}: the dataset gives its lens (camera.distortion "
                                     f"or camera_info, {lens.name}); give its sigma to estimate it, or remove it")
-        k3 = lens.name == "plumb_bob" and (lens.coefficients[4] != 0 or lens.estimated[4])
-        model = camera_model(lens.model, k3=k3)
+        model = lens_camera_model(lens)
         held = "held fixed" if not lens.estimated.any() else "estimated from its prior"
         return model, (), f"lens model: {lens.name} from the dataset ({held})"
     if mode == "auto":

@@ -89,13 +89,19 @@ def _couplings(corr: Array, idx: list[int], v: Array, exclude: set[int], names: 
     return tuple(cand[:k])
 
 
-def _advice(main: list[tuple[str, float]], coupled: tuple[tuple[str, float], ...], setup: Setup) -> str:
+def _advice(main: list[tuple[str, float]], coupled: tuple[tuple[str, float], ...], setup: Setup, target: str) -> str:
     """The first piece of the report's advice (:func:`explain`) for a direction and its partners."""
-    return explain(main + [(p, c) for p, c in coupled], Setup(setup))[1][0].capitalize() + "."
+    return explain(main + [(p, c) for p, c in coupled], Setup(setup), target)[1][0].capitalize() + "."
+
+
+def target_noun(cal: Calibration) -> str:
+    """What the calibration's camera saw, as the advice names it: "the board" or "the point"."""
+    return "the board" if cal.w_T_target is not None else "the point"
 
 
 def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction]:
     """The least-determined direction of each block, weak or not (sorted: weakest first)."""
+    target = target_noun(cal)
     if cal.covariance is None or not np.all(np.isfinite(cal.covariance)):
         return []
     C = cal.covariance
@@ -127,7 +133,7 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
         coupled = _couplings(corr, idx, v, set(idx), order)
         main = [(names[k], float(v[k])) for k in np.argsort(-np.abs(v)) if abs(v[k]) > 0.45]
         out.append(Direction(block=block, description=desc, sigma=sigma, unit=unit, vector=vec,
-                             coupled=coupled, advice=_advice(main, coupled, cal.setup), weak=sigma > weak,
+                             coupled=coupled, advice=_advice(main, coupled, cal.setup, target), weak=sigma > weak,
                              undetermined=undetermined is not None and sigma > undetermined))
     # intrinsics, per parameter (relative to the focal length / the image size)
     w_img, h_img = image_size
@@ -141,7 +147,7 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
         vec[j] = 1.0
         coupled = _couplings(corr, [j], np.ones(1), {j}, order)
         out.append(Direction(block="intrinsics", description=name, sigma=float(sd[j]), unit="px", vector=vec,
-                             coupled=coupled, advice=_advice([(name, 1.0)], coupled, cal.setup),
+                             coupled=coupled, advice=_advice([(name, 1.0)], coupled, cal.setup, target),
                              weak=bool(rel > lim)))
     # the lens, per estimated coefficient: its 1-sigma as a displacement at the image corner
     if cal.lens is not None:
@@ -158,7 +164,7 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
             out.append(Direction(
                 block="lens", description=f"the lens coefficient {name} (1 sigma {sd[j]:.3g}; at the image corner)",
                 sigma=px, unit="px", vector=vec, coupled=coupled,
-                advice=_advice([(name, 1.0)], coupled, cal.setup), weak=px > WEAK["lens_corner_px"]))
+                advice=_advice([(name, 1.0)], coupled, cal.setup, target), weak=px > WEAK["lens_corner_px"]))
     out.sort(key=lambda d: (not d.undetermined, not d.weak, -d.sigma))
     return out
 
@@ -308,8 +314,9 @@ def _dominant(v: Array, names: tuple[str, ...], energy: float = 0.9, max_n: int 
 _PERP = {"tx": "y (pan) and z (roll)", "ty": "x (tilt) and z (roll)", "tz": "x (tilt) and y (pan)"}
 
 
-def explain(dominant: list[tuple[str, float]], setup: Setup) -> tuple[str, list[str]]:
-    """Words for a weak direction from its dominant components, and rule-based capture advice."""
+def explain(dominant: list[tuple[str, float]], setup: Setup, target: str = "the point") -> tuple[str, list[str]]:
+    """Words for a weak direction from its dominant components, and rule-based capture advice
+    (``target``: what the camera sees, "the point" or "the board")."""
     ph = _phrases(setup)
     names = [n for n, _ in dominant]
     sign = {n: c for n, c in dominant}
@@ -325,25 +332,25 @@ def explain(dominant: list[tuple[str, float]], setup: Setup) -> tuple[str, list[
     why, advice = [], []
     focal, depth = s & {"fx", "fy"}, s & {"tz", "px", "py", "pz"}
     if focal and depth:
-        why.append("a longer focal length with the camera farther from the point gives nearly the same "
+        why.append(f"a longer focal length with the camera farther from {target} gives nearly the same "
                    "pixels: the capture has too little motion along the viewing direction")
         advice.append("add translation stations along the viewing direction (towards and away from the "
                       "point, by 20-30 % of the distance or more), and vary the distance of the rotation stations")
     elif focal:
-        why.append("the focal length is fixed only by how far the point moves in the image per millimetre of "
+        why.append(f"the focal length is fixed only by how far {target} moves in the image per millimetre of "
                    "motion")
-        advice.append("add translation stations that move the point across a large part of the image, "
+        advice.append(f"add translation stations that move {target} across a large part of the image, "
                       "and along the viewing direction")
     if "rz" in s and s & {"cx", "cy"}:
         why.append("a roll about the optical axis moves the image like a shift of the principal point "
-                   "when the point stays near one place in the image")
-        advice.append("place the point at many image positions, the corners included, and add rotations "
+                   f"when {target} stays near one place in the image")
+        advice.append(f"place {target} at many image positions, the corners included, and add rotations "
                       "about the optical axis (roll) of 30 deg or more")
     if ("rx" in s and "cy" in s) or ("ry" in s and "cx" in s):
         why.append("tilting the camera moves the image like a shift of the principal point: "
                    "the principal point and the hand-eye rotation are nearly confounded")
-        advice.append("add rotation stations about axes perpendicular to the optical axis that view the point "
-                      "from directions 30-40 deg apart, and spread the point over the whole image")
+        advice.append(f"add rotation stations about axes perpendicular to the optical axis that view {target} "
+                      f"from directions 30-40 deg apart, and spread {target} over the whole image")
     if s & {"rx", "ry"} and s & {"tx", "ty"}:
         why.append("a small tilt of the camera is confused with a small sideways shift")
         advice.append("use larger rotations and more depth variation")
@@ -354,12 +361,12 @@ def explain(dominant: list[tuple[str, float]], setup: Setup) -> tuple[str, list[
             advice.append(f"add rotation stations about the camera {_PERP[t]} axes, with larger angles "
                           f"(30 deg or more)")
     if s & {"px", "py", "pz"} and not (focal and depth):
-        why.append("the point is triangulated from a narrow spread of viewing directions")
-        advice.append("view the point from more widely spread directions")
+        why.append(f"{target} is triangulated from a narrow spread of viewing directions")
+        advice.append(f"view {target} from more widely spread directions")
     if s & {"k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"}:
-        why.append("the lens shows only where the point lands far from the image centre: a point that stays "
+        why.append(f"the lens shows only where {target} lands far from the image centre: a point that stays "
                    "near the centre says nothing of the distortion")
-        advice.append("spread the point over the whole image, the corners and edges included")
+        advice.append(f"spread {target} over the whole image, the corners and edges included")
     if "skew" in s:
         why.append("skew is weakly observable from a single point")
         advice.append("most cameras have zero skew: give a camera prior (camera: skew 0, sigma ~0.1 px)")
@@ -442,7 +449,7 @@ def weak_directions(cal: Calibration, n: int = 3, *, depth_m: float | None = Non
         full[idx] = v
         sigma = float(1.0 / math.sqrt(info_vals[j]))
         dom = _dominant(v, names)
-        meaning, advice = explain(dom, Setup(cal.setup))
+        meaning, advice = explain(dom, Setup(cal.setup), target_noun(cal))
         # one sigma along the direction, back in deg / mm / px
         moves = tuple((nm, float(c * sigma / scale[pnames.index(nm)] * ref_scale[pnames.index(nm)]))
                       for nm, c in dom)
