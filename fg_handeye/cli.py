@@ -13,6 +13,8 @@ import sys
 from importlib import resources
 from pathlib import Path
 
+from threadpoolctl import threadpool_limits
+
 from .errors import HandEyeError, InvalidInputError
 
 log = logging.getLogger("fg_handeye")
@@ -648,6 +650,14 @@ class _OneLine(logging.Formatter):
         return f"fg-handeye: {record.levelname.lower()}: {record.getMessage()}"
 
 
+#: BLAS threads for a command: the estimator's dense matrices are small (a few hundred rows), and
+#: on a machine shared with other work OpenBLAS' waiting threads cost more than they give
+#: (benchmarks/speed_board.py's 30-station board capture, 2026-12-21: the process' CPU 28.6 s at 2
+#: threads, load average 8, and 9.9 s at 1, load 5.5; the same calibration at 1 and 2 threads:
+#: tests/test_blas_threads.py)
+BLAS_THREADS = 1
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``fg-handeye``; returns the exit code."""
     parser = build_parser()
@@ -661,7 +671,8 @@ def main(argv: list[str] | None = None) -> int:
     log.setLevel(logging.ERROR if args.quiet else logging.INFO if args.verbose else logging.WARNING)
     log.propagate = False
     try:
-        return args.func(args)
+        with threadpool_limits(limits=BLAS_THREADS, user_api="blas"):
+            return args.func(args)
     except HandEyeError as e:
         print(f"fg-handeye: error: {e}", file=sys.stderr)
         return e.exit_code
