@@ -68,12 +68,15 @@ class CameraModel:
 PINHOLE = CameraModel()
 
 
-def camera_prior(model: CameraModel, cam, estimate_lens: tuple[str, ...] = ()) -> tuple[Array | None, Array | None]:
+def camera_prior(model: CameraModel, cam, estimate_lens: tuple[str, ...] = (),
+                 lens_prior: dict[str, float] | None = None) -> tuple[Array | None, Array | None]:
     """The camera vector's prior mean and std-devs for the graph, from a dataset's ``camera``
     (``dataset.CameraPrior`` or None): its intrinsics and lens, each held (std 0) or a prior (its
     ``sigma``); ``inf`` where an entry is estimated without a prior (the intrinsics where there is
-    no camera, the lens coefficients named in ``estimate_lens``), ``0`` where the model carries a
-    coefficient it does not estimate (held at 0).  ``(None, None)``: no camera and no lens."""
+    no camera, the lens coefficients named in ``estimate_lens``); a zero-mean prior of the std-dev
+    ``lens_prior[name]`` for a coefficient the dataset does not give (the lens as a nuisance);
+    ``0`` where the model carries a coefficient it does not estimate (held at 0).  ``(None,
+    None)``: no camera and no lens."""
     if cam is None and not model.lens_names:
         return None, None
     mean = np.zeros(model.size)
@@ -92,6 +95,8 @@ def camera_prior(model: CameraModel, cam, estimate_lens: tuple[str, ...] = ()) -
             sig[j] = 0.0 if lens.sigma is None else lens.sigma[c]
         elif name in estimate_lens:
             sig[j] = np.inf
+        elif lens_prior is not None and name in lens_prior:
+            sig[j] = lens_prior[name]
     return mean, sig
 
 

@@ -1,24 +1,22 @@
-"""The fixed point's lens where the dataset gives none: the model --distortion asks for, and under auto the score tests (and the rejections a lens would predict) that choose between a pinhole and a lens."""
+"""The fixed point's lens where the dataset gives none: the model --distortion asks for, and under
+auto (the default) a plumb_bob lens (k1 k2 p1 p2) carried as a nuisance with a prior that spans
+real lenses, so that the hand-eye's error bars hold what the lens could be; where the capture
+cannot determine the lens and it matters to the hand-eye, one note says so and how to fix it."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Callable
-
-import math
 
 import numpy as np
 
-from .closed_form import name_list
 from ..io.dataset import Dataset
-from ..errors import DegenerateMotionError, HandEyeError, InvalidInputError, OptimizationError
+from ..errors import InvalidInputError
 from ..core.projection import PINHOLE, CameraModel, camera_model
-from .graph import Estimate
-from ..core.noise import chi2_quantile, f_quantile, station_covariance, whiten
 from ..io.result import Calibration
-from .robust import REJECT_PROBABILITY
+from .observability import NUISANCE_LENS
 from .options import Options
 from .point_capture import Capture
-from .point_fit import least_squares
 
 
 #: where a dataset gives no lens, ``--distortion`` estimates these coefficients (GTSAM's Cal3DS2)
@@ -26,14 +24,9 @@ DISTORTION_MODES = {"none": (), "k1": ("k1",), "k1k2": ("k1", "k2"), "plumb_bob"
                     "auto": ()}
 
 
-#: the level of the tests that choose the lens under ``--distortion auto`` (at 1e-2 auto chose a
-#: lens in 2-4 % of pinhole scenes and the pinhole benchmark's error / bound rose to 1.11)
-LENS_TEST_ALPHA = 1e-3
-
-
 def requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[str, ...], str]:
     """The camera model to fit, the lens coefficients to estimate without a prior, and how it was
-    chosen (``"auto"``: decided after a pinhole fit)."""
+    chosen (``"auto"``: the nuisance lens of :func:`auto_lens`, after the start)."""
     mode = options.distortion
     if mode not in DISTORTION_MODES:
         raise InvalidInputError(f"--distortion: expected one of {', '.join(DISTORTION_MODES)}, got {mode!r}")
@@ -54,139 +47,87 @@ def requested_model(ds: Dataset, options: Options) -> tuple[CameraModel, tuple[s
     return camera_model("plumb_bob"), est, f"lens model: plumb_bob, estimating {' '.join(est)} (--distortion {mode})"
 
 
-#: the lens ``--distortion auto`` fits where the pinhole's residuals show one: OpenCV's default
-#: terms without k3 (radial k1 k2, tangential p1 p2).  All four are estimated: a term left out
-#: because it is not significant (a decentring of a few 1e-4, which the principal point and the
-#: hand-eye rotation nearly absorb) still biases the hand-eye by more than its error bars.
+#: the lens ``--distortion auto`` carries where the dataset gives none: OpenCV's default terms
+#: without k3 (radial k1 k2, tangential p1 p2), GTSAM's Cal3DS2
 AUTO_LENS = ("k1", "k2", "p1", "p2")
 
+#: the nuisance prior of :data:`AUTO_LENS` (zero mean, these std-devs): wide enough for the lenses
+#: of nine published plumb_bob calibrations of real cameras (eight ROS camera_info files in public
+#: repositories, 640x480 to 1920x1080, and this project's UR5 capture): k1 from -0.42 to +0.17
+#: (-0.415, -0.373, -0.362, -0.283, -0.280, -0.271, -0.257, -0.074, +0.170), k2 from -0.70 to +0.32 (+0.319,
+#: +0.238, +0.181, +0.111, +0.104, +0.074, +0.052, +0.045, -0.697), p1 p2 up to 5e-3 in
+#: magnitude (-5.05e-3, -4.96e-3, +3.96e-3, +2.98e-3, -2.94e-3, -2.83e-3); the strongest of them
+#: within 1.7 (k1), 2.3 (k2) and 1.7 (p) sigma.  Not the simulator's draw range.
+LENS_PRIOR_SIGMA = {"k1": 0.25, "k2": 0.3, "p1": 3e-3, "p2": 3e-3}
 
-#: the score tests at the pinhole fit, each at half of :data:`LENS_TEST_ALPHA` (Bonferroni)
-AUTO_LENS_TESTS = (("k1", "k2"), AUTO_LENS)
+#: the capture determines the lens poorly where a radial coefficient's posterior 1-sigma is more
+#: than this share of its prior's (the data hold less than about 3x the prior's information)
+POORLY_DETERMINED = 0.5
+#: and the lens matters to the hand-eye where what it could be widens the hand-eye's rotation or
+#: translation 1-sigma by more than this factor (against the lens held at its estimate)
+MATTERS = 1.25
+
+#: the one line of advice where the capture cannot determine the lens and it matters
+LENS_ADVICE = ("spread the point to the image's corners, give camera_info, or calibrate the camera on a board")
 
 
 def auto_lens(cap: Capture, fit: Callable[[Capture], Calibration], options: Options) -> tuple[Calibration, str]:
-    """``--distortion auto`` where the dataset gives no lens: fit the pinhole, and fit the lens
-    :data:`AUTO_LENS` where its residuals show one: a score test at the pinhole fit of the radial
-    terms (2 dof) or of all four (4 dof) is significant (each at half of
-    :data:`LENS_TEST_ALPHA`).  Where the pinhole fit rejected more stations than its false alarms
-    give (a strong lens makes the image's border look like outliers), a lens is fitted on the
-    pinhole's inliers: where it predicts at least half of the rejected stations, and two or more,
-    the lens is chosen (a gross outlier is not predicted by a lens that never saw it; on a small
-    capture the lens' prediction is wide enough to take one in).  ``fit(cap)`` refines a camera model
-    from the capture's start."""
-    lens_cap = cap.with_model(camera_model("plumb_bob"), AUTO_LENS)
-    names = " ".join(AUTO_LENS)
-    try:
-        pinhole: Calibration | None = fit(cap)
-    except (DegenerateMotionError, OptimizationError) as e:  # a strongly distorted capture may not fit a pinhole
-        pinhole, why = None, f"the pinhole fit failed ({e})"
-    if pinhole is not None:
-        significant, said = lens_tests(cap, pinhole)
-        rejected = [s.id for s in pinhole.stations if s.outlier]
-        if not more_than_false_alarms(len(rejected), int(sum(s.used or s.outlier for s in pinhole.stations))):
-            rejected = []   # what the test's false alarms give: no sign of a lens
-        if significant:
-            why = f"a lens explains the residuals significantly better than a pinhole, at {LENS_TEST_ALPHA:g}: {said}"
-        elif not rejected:
-            return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
-                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said})")
-        else:
-            back = predicted_by_a_lens(lens_cap, pinhole, options)
-            if len(back) >= max(2, (len(rejected) + 1) // 2):
-                return fit(lens_cap), (
-                    f"lens model: plumb_bob, estimating {names} (--distortion auto: the pinhole fit rejected "
-                    f"{len(rejected)} station(s), and a lens fitted on the others predicts {name_list(back)} within "
-                    f"their error (a strong lens: the image's border looks like outliers to a pinhole); the "
-                    f"pinhole's score tests at {LENS_TEST_ALPHA:g}: {said})")
-            return pinhole, (f"lens model: pinhole (--distortion auto: a lens does not explain the residuals "
-                             f"significantly better, at {LENS_TEST_ALPHA:g}: {said}; nor does a lens fitted on "
-                             f"the other stations predict the {len(rejected)} the pinhole rejected)")
-    return fit(lens_cap), f"lens model: plumb_bob, estimating {names} (--distortion auto: {why})"
+    """``--distortion auto`` where the dataset gives no lens: fit the plumb_bob lens
+    :data:`AUTO_LENS` with the nuisance prior :data:`LENS_PRIOR_SIGMA` (never a pinhole on the
+    strength of a test that cannot see the lens: a point that stays near the image centre hides a
+    strong lens in the intrinsics and the hand-eye).  Returns the calibration, with a note where
+    the capture cannot determine the lens and that widens the hand-eye's error bars
+    (:func:`lens_advice`), and how the lens was chosen.  ``fit(cap)`` refines a camera model from
+    the capture's start."""
+    del options   # the policy needs none; the signature is the pipeline's
+    cal = fit(cap.with_model(camera_model("plumb_bob"), (), dict(LENS_PRIOR_SIGMA)))
+    prior = ", ".join(f"{k} {v:g}" for k, v in LENS_PRIOR_SIGMA.items())
+    how = (f"lens model: plumb_bob, estimating {' '.join(AUTO_LENS)} {NUISANCE_LENS} (zero "
+           f"mean, 1 sigma {prior}; --distortion auto, the default where the dataset gives no lens: "
+           f"--distortion none for a pinhole)")
+    advice = lens_advice(cal)
+    if advice:
+        cal = replace(cal, notes=(*cal.notes, advice))
+    return cal, how
 
 
-def predicted_by_a_lens(lens_cap: Capture, pinhole: Calibration, options: Options) -> list[str]:
-    """The stations the pinhole rejected that a lens fitted on the pinhole's inliers predicts
-    (the deleted-residual test of a station outside the fit: its residual against the prediction's
-    covariance).  A lens that never saw them cannot bend towards a gross outlier, so an outlier is
-    not predicted; the border of a strongly distorted image is."""
-    idx = lens_cap.index
-    was = np.array([s.used for s in pinhole.stations])[idx]
-    out = np.array([s.outlier for s in pinhole.stations])[idx]
-    start = Estimate(m_T_c=pinhole.m_T_camera, K=lens_cap.model.vector(pinhole.intrinsics.vector(), None),
-                     w_p=pinhole.w_p_point)
-    try:
-        fin = least_squares(lens_cap, was, start, options, {})
-    except HandEyeError:
-        return []
-    # at the pinhole's pixel sigma: a lens fit free to widen its own (a stated sigma too small for
-    # the residuals) would predict anything
-    ok = lens_cap.inlier_test(fin.ref.estimate, was, pinhole.pixel_sigma, False)
-    return [lens_cap.ids[i] for i in np.flatnonzero(out & ok)]
+def lens_widening(cal: Calibration) -> tuple[float, float]:
+    """How much what the lens could be widens the hand-eye's 1-sigma: ``sqrt(trace)`` of the
+    rotation's and the translation's marginal covariance over that with the estimated lens
+    coefficients held at their estimate (the conditional covariance).  ``(1, 1)`` without an
+    estimated lens."""
+    if cal.covariance is None or cal.lens is None or cal.lens_estimated is None:
+        return 1.0, 1.0
+    order = list(cal.joint_order)
+    lens_idx = [order.index(n) for n, e in zip(cal.lens.model.COEFFICIENTS, cal.lens_estimated)
+                if e and n in order]
+    if not lens_idx:
+        return 1.0, 1.0
+    P = np.asarray(cal.covariance, dtype=np.float64)
+    he = list(range(6))
+    P_hl = P[np.ix_(he, lens_idx)]
+    cond = P[np.ix_(he, he)] - P_hl @ np.linalg.solve(P[np.ix_(lens_idx, lens_idx)], P_hl.T)
+    out = []
+    for b in (slice(0, 3), slice(3, 6)):
+        marg = float(np.trace(P[b, b]))
+        out.append(float(np.sqrt(marg / max(float(np.trace(cond[b, b])), 1e-300 * max(marg, 1e-300)))))
+    return out[0], out[1]
 
 
-def more_than_false_alarms(r: int, n: int, alpha: float = LENS_TEST_ALPHA) -> bool:
-    """Whether ``r`` rejections among ``n`` stations are more than the outlier test's false alarms
-    (:data:`REJECT_PROBABILITY` each) give, at ``alpha``: a Poisson tail ``P(X >= r) < alpha``.
-    Ten rejections of 10,000 good stations are the test's size, not a lens."""
-    if r == 0:
-        return False
-    lam = n * REJECT_PROBABILITY
-    term = math.exp(-lam)
-    below = 0.0
-    for k in range(r):          # P(X <= r - 1)
-        below += term
-        term *= lam / (k + 1)
-    return 1.0 - below < alpha
-
-
-def lens_tests(cap: Capture, pinhole: Calibration) -> tuple[bool, str]:
-    """The score tests of :data:`AUTO_LENS_TESTS` at a pinhole fit: (any significant, what they said)."""
-    tests = []
-    for group in AUTO_LENS_TESTS:
-        score, bound = lens_score(cap, pinhole, group, LENS_TEST_ALPHA / len(AUTO_LENS_TESTS))
-        tests.append((group, score, bound))
-    said = "; ".join(f"{' '.join(g)}: score statistic {sc:.3g} {'>' if sc > b else '<='} {b:.3g}" for g, sc, b in tests)
-    return any(sc > b for _, sc, b in tests), said
-
-
-def lens_score(cap: Capture, fit: Calibration, group: tuple[str, ...], alpha: float = LENS_TEST_ALPHA
-                ) -> tuple[float, float]:
-    """Score (Lagrange multiplier) statistic of adding the lens terms ``group`` at ``fit`` (a
-    pinhole fit of ``cap``), and its bound at ``alpha``.
-
-    At the fit's optimum on its inliers, with the residuals and Jacobians whitened by each
-    station's covariance (pixel sigma of the fit, robot noise): ``S = g_k^T [N^-1]_kk g_k`` with
-    ``g = A^T r`` and ``N = A^T A`` (+ priors) over the fit's free parameters and ``group``;
-    chi-square with ``len(group)`` dof where the terms are not there.  Where the pixel sigma was
-    estimated from the fit's residuals (which hold the terms' misfit too), ``S`` is measured
-    against the variance the residuals keep with them, ``(RSS0 - S) / (nu0 - k)`` (k F(k, nu0 - k),
-    for which chi-square k is the large-sample bound)."""
-    model = camera_model("plumb_bob")
-    test_cap = cap.with_model(model, group)
-    mask = np.array([s.used for s in fit.stations])[cap.index]
-    K = model.vector(fit.intrinsics.vector(), fit.lens)
-    est = Estimate(m_T_c=fit.m_T_camera, K=K, w_p=fit.w_p_point)
-    J, R = test_cap.linearise(est)
-    C = station_covariance(fit.pixel_sigma, R, len(cap.uv))
-    Jw, rw = whiten(J[mask], test_cap.commanded_residuals(est)[mask], C[mask])
-    A = Jw.reshape(-1, Jw.shape[2])
-    N = A.T @ A
-    pi = test_cap.prior_info()
-    if pi is not None:
-        N = N + pi
-    g = A.T @ rw.ravel()
-    free = list(test_cap.free)
-    k = [free.index(test_cap.layout.index(name)) for name in group]
-    Ninv = np.linalg.pinv(N)
-    score = float(g[k] @ Ninv[np.ix_(k, k)] @ g[k])
-    if fit.pixel_sigma_estimated:
-        # the fit's sigma includes what the terms would explain: measure the score against the
-        # residual variance left with them (to first order: RSS1 = RSS0 - S sigma0^2); the
-        # statistic is then k F(k, nu0 - k), whose bound is F's, not chi-square's
-        q = len(group)
-        rss0, dof0 = max(float(np.sum(rw**2)), 1e-300), max(cap.residual_dof(mask), q + 1)
-        rss1 = max(rss0 - score, 1e-12 * rss0)
-        score = score / (rss1 / (dof0 - q))
-        return score, q * f_quantile(alpha, q, dof0 - q)
-    return score, chi2_quantile(alpha, len(group))
+def lens_advice(cal: Calibration) -> str | None:
+    """The one note where the capture cannot determine the nuisance lens (a radial coefficient's
+    posterior 1-sigma above :data:`POORLY_DETERMINED` of its prior's) and the lens matters to
+    the hand-eye (:func:`lens_widening` above :data:`MATTERS`), with the advice that fixes it;
+    None otherwise."""
+    if cal.lens is None or cal.cov_lens is None or cal.lens_estimated is None:
+        return None
+    names = [n for n, e in zip(cal.lens.model.COEFFICIENTS, cal.lens_estimated) if e]
+    sd = np.sqrt(np.maximum(np.diag(cal.cov_lens), 0.0))
+    poor = [(n, s) for n, s in zip(names, sd) if n in ("k1", "k2") and n in LENS_PRIOR_SIGMA
+            and s > POORLY_DETERMINED * LENS_PRIOR_SIGMA[n]]
+    rot, tra = lens_widening(cal)
+    if not poor or max(rot, tra) <= MATTERS:
+        return None
+    said = ", ".join(f"{n} 1 sigma {s:.3g} of the prior's {LENS_PRIOR_SIGMA[n]:g}" for n, s in poor)
+    return (f"the capture cannot determine the lens ({said}), and what it could be widens the hand-eye's error "
+            f"bars {rot:.1f}x (rotation) / {tra:.1f}x (translation): {LENS_ADVICE}")

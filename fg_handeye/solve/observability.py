@@ -31,6 +31,10 @@ WEAK = {"rotation_deg": 1.0, "translation_mm": 10.0, "focal_rel": 0.02, "princip
 #: is never "undetermined" here: a poorly known one is named as weak, and its uncertainty is in
 #: every other error bar; a singular one fails in the graph.)
 UNDETERMINED = {"rotation_deg": 30.0, "translation_mm": 1000.0}
+#: the words of a result's ``lens_choice`` where the lens is a nuisance carried with a prior
+#: spanning real lenses (``lens_choice.auto_lens``): its coefficients are not named one by one as
+#: weak; one note says where the capture cannot determine the lens and that matters
+NUISANCE_LENS = "with a prior spanning real lenses"
 
 _AXES = ("x", "y", "z")
 _PRETTY = {"rx": "hand-eye rotation about camera x", "ry": "hand-eye rotation about camera y",
@@ -144,7 +148,7 @@ def weak_blocks(cal: Calibration, image_size: tuple[int, int]) -> list[Direction
                              coupled=coupled, advice=_advice([(name, 1.0)], coupled, cal.setup),
                              weak=bool(rel > lim)))
     # the lens, per estimated coefficient: its 1-sigma as a displacement at the image corner
-    if cal.lens is not None:
+    if cal.lens is not None and NUISANCE_LENS not in (cal.lens_choice or ""):
         est = cal.lens_estimated if cal.lens_estimated is not None else np.zeros(cal.lens.model.n, bool)
         corner = _corner_sensitivity(cal, image_size)
         for k, (name, e) in enumerate(zip(cal.lens.model.COEFFICIENTS, est)):

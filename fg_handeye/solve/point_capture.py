@@ -29,13 +29,16 @@ class Capture:
     """The used stations of a dataset, in the moving-frame formulation."""
 
     def __init__(self, ds: Dataset, used: NDArray[np.bool_], reasons: dict[str, str],
-                 model: CameraModel = PINHOLE, estimate_lens: tuple[str, ...] = ()) -> None:
+                 model: CameraModel = PINHOLE, estimate_lens: tuple[str, ...] = (),
+                 lens_prior: dict[str, float] | None = None) -> None:
         self.ds = ds
         self.model = model                                 # the camera model being fitted
         self.layout = model.layout
         #: lens coefficients estimated without a prior (``--distortion``); the others held at their
         #: prior, or at 0
         self.estimate_lens = estimate_lens
+        #: zero-mean prior std-devs of lens coefficients the dataset does not give (a nuisance lens)
+        self.lens_prior = lens_prior
         self.reasons = reasons                            # why a station has no pixel, by id
         self.index = np.flatnonzero(used)                 # dataset index of each used station
         self.ids = [ds.stations[i].id for i in self.index]
@@ -50,18 +53,20 @@ class Capture:
             ideal, _ = undistort_pixels(self.uv, cam.intrinsics.vector(), cam.lens)
             self.uv_start = np.where(np.isfinite(ideal), ideal, self.uv)
 
-    def with_model(self, model: CameraModel, estimate_lens: tuple[str, ...]) -> "Capture":
-        """The same stations, fitted with another camera model."""
+    def with_model(self, model: CameraModel, estimate_lens: tuple[str, ...],
+                   lens_prior: dict[str, float] | None = None) -> "Capture":
+        """The same stations, fitted with another camera model (and a nuisance lens prior)."""
         out = object.__new__(Capture)
         out.__dict__.update(self.__dict__)
-        out.model, out.layout, out.estimate_lens = model, model.layout, estimate_lens
+        out.model, out.layout, out.estimate_lens, out.lens_prior = model, model.layout, estimate_lens, lens_prior
         return out
 
     def camera_prior(self) -> tuple[Array | None, Array | None]:
         """The camera vector's prior mean and std-devs for the graph (``graph.Problem``): the
         dataset's camera (and lens); ``inf`` where an entry is estimated without a prior, ``0``
-        where it is held (a coefficient the model carries but does not estimate: at 0)."""
-        return camera_prior(self.model, self.ds.camera, self.estimate_lens)
+        where it is held (a coefficient the model carries but does not estimate: at 0); the
+        nuisance lens prior's std-devs where the capture carries one."""
+        return camera_prior(self.model, self.ds.camera, self.estimate_lens, self.lens_prior)
 
     def start_camera(self, K5: Array) -> Array:
         """The camera vector to start from: the dataset's camera where it gives one (else ``K5``,
