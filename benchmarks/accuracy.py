@@ -23,12 +23,15 @@ what the robot did:
   with `--distortion plumb_bob` (k1 k2 p1 p2, no prior);
 - lens_auto (with --lens): the same scenes calibrated with the default `--distortion auto`.
 
-Every case without a lens runs with the default `--distortion auto`: the column "lens" is the
-share of scenes where auto chose a lens (on pinhole scenes: false alarms).
+Every case without a lens runs with the default `--distortion auto`, which (issue 20) carries a
+plumb_bob lens as a nuisance with a prior spanning real lenses wherever the dataset gives none:
+the column "lens" is the share of scenes with an estimated lens (100 % under the default).
 
 Each scene is written to a file and calibrated from it as a user would. The bound is
 benchmarks/yardstick.py (numpy only, no estimator code) at the TRUE values with the true pixel
-sigma, the case's priors and robot noise. Prints one row per case: scenes, exits (failed), RMS
+sigma, the case's priors and robot noise, of the model the result says it estimated (its
+estimated lens coefficients, with the zero-mean prior its ``lens_model`` states; on the pinhole
+cases "pin" is the ratio against the pinhole bound, what the default's nuisance lens costs). Prints one row per case: scenes, exits (failed), RMS
 over scenes of error / bound for the hand-eye rotation and translation (1 = efficient), mean
 NEES of the reported hand-eye (6 dof) and intrinsics (5 dof) covariances (median in brackets),
 the share of good stations flagged as outliers and of scenes whose summary warns about
@@ -51,6 +54,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import yardstick  # noqa: E402
+from lens_default import prior_of  # noqa: E402
 
 from fg_handeye import calibrate, load_dataset  # noqa: E402
 from fg_handeye.solve.pipeline import Options  # noqa: E402
@@ -141,17 +145,24 @@ def run_case(case: str, n_scenes: int, seed: int, tmp: Path) -> dict:
         except Exception as e:  # a failure is a result of the benchmark, not a crash
             failures.append(f"{case} scene {k}: {type(e).__name__}: {e}")
             continue
+        est = cal.lens_estimated if cal.lens is not None else np.zeros(5, bool)
+        pin_kw = dict(bkw)
+        if "lens" not in bkw and est.any():   # the default's nuisance lens on a pinhole scene
+            bkw = dict(bkw, lens=np.zeros(5), lens_free="estimated")
         if bkw.get("lens_free") == "estimated":
-            est = cal.lens_estimated if cal.lens is not None else np.zeros(5, bool)
-            bkw = dict(bkw, lens_free=est)
-        crb = yardstick.bound(ds.setup.value, ds.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(),
-                              truth.w_p_point, truth.pixel_sigma, **bkw)
+            names = [c for c, e in zip(("k1", "k2", "p1", "p2", "k3"), est) if e]
+            bkw = dict(bkw, lens_free=est, lens_sigma=prior_of(cal.lens_choice, names) if names else None)
+        args = (ds.setup.value, ds.base_T_flange(), truth.m_T_camera, truth.intrinsics.vector(), truth.w_p_point,
+                truth.pixel_sigma)
+        crb = yardstick.bound(*args, **bkw)
+        pin = yardstick.bound(*args, **pin_kw) if "lens" not in pin_kw else crb
         xi1 = pose_error(cal.m_T_camera, truth.m_T_camera)
         xi0 = pose_error(cal.initial.m_T_camera, truth.m_T_camera)
         dk = cal.intrinsics.vector() - truth.intrinsics.vector()
         flagged = sum(s.outlier for s in cal.stations)
         rows.append(dict(
             rot_bound=np.trace(crb[:3, :3]), tra_bound=np.trace(crb[3:6, 3:6]),
+            rot_pin=np.trace(pin[:3, :3]), tra_pin=np.trace(pin[3:6, 3:6]),
             rot0=xi0[:3] @ xi0[:3], tra0=xi0[3:] @ xi0[3:], rot1=xi1[:3] @ xi1[:3], tra1=xi1[3:] @ xi1[3:],
             nees_he=xi1 @ np.linalg.solve(cal.cov_m_T_camera, xi1),
             nees_k=dk @ np.linalg.solve(cal.cov_intrinsics, dk),
@@ -164,6 +175,8 @@ def run_case(case: str, n_scenes: int, seed: int, tmp: Path) -> dict:
         out.update(
             ratio_rot=float(np.sqrt(np.mean(col("rot1") / col("rot_bound")))),
             ratio_tra=float(np.sqrt(np.mean(col("tra1") / col("tra_bound")))),
+            ratio_rot_pin=float(np.sqrt(np.mean(col("rot1") / col("rot_pin")))),
+            ratio_tra_pin=float(np.sqrt(np.mean(col("tra1") / col("tra_pin")))),
             ratio_rot0=float(np.sqrt(np.mean(col("rot0") / col("rot_bound")))),
             ratio_tra0=float(np.sqrt(np.mean(col("tra0") / col("tra_bound")))),
             nees_he=float(np.mean(col("nees_he"))), nees_k=float(np.mean(col("nees_k"))),
@@ -196,8 +209,6 @@ def judge(r: dict) -> list[str]:
         miss.append("warning")
     if r["not_converged"]:
         miss.append("LM cap")
-    if r["case"] in CASES and r["lens_share"] > 0.02:
-        miss.append("auto chose a lens")
     return miss
 
 
@@ -219,7 +230,8 @@ def main() -> int:
     print(f"fg_handeye accuracy benchmark: {a.scenes} random scenes per case (seed {a.seed}); "
           f"bound: benchmarks/yardstick.py at the truth")
     print(f"{'case':16s}{'ok':>8s}{'rot/CRB':>9s}{'tra/CRB':>9s}{'(closed form)':>15s}"
-          f"{'NEES he (med)':>16s}{'NEES K (med)':>15s}{'flagged':>9s}{'warned':>8s}{'lens':>6s}{'s':>6s}  verdict")
+          f"{'NEES he (med)':>16s}{'NEES K (med)':>15s}{'flagged':>9s}{'warned':>8s}{'lens':>6s}{'s':>6s}"
+          f"{'pin rot/tra':>13s}  verdict")
     all_ok = True
     for r in results:
         miss = judge(r)
@@ -230,14 +242,16 @@ def main() -> int:
         print(f"{r['case']:16s}{r['ok']:>4d}/{r['scenes']:<3d}{r['ratio_rot']:9.3f}{r['ratio_tra']:9.3f}"
               f"{r['ratio_rot0']:7.2f}/{r['ratio_tra0']:<7.2f}"
               f"{r['nees_he']:8.2f} ({r['med_he']:5.2f}){r['nees_k']:8.2f} ({r['med_k']:4.2f})"
-              f"{100 * r['flagged']:8.2f}%{100 * r['warned']:7.0f}%{100 * r['lens_share']:5.0f}%{r['seconds']:6.0f}  "
+              f"{100 * r['flagged']:8.2f}%{100 * r['warned']:7.0f}%{100 * r['lens_share']:5.0f}%{r['seconds']:6.0f}"
+              f"{r['ratio_rot_pin']:7.2f}/{r['ratio_tra_pin']:<5.2f}  "
               f"{'ok' if not miss else 'MISSED: ' + ', '.join(miss)}")
     for r in results:
         for f in r["failures"][:5]:
             print("  FAILED", f)
-    print("targets: rot/CRB, tra/CRB <= 1.1 (bound of the model estimated; for lens_auto the lens_estimated bound); "
+    print("targets: rot/CRB, tra/CRB <= 1.1 (bound of the model the result estimated, with the prior it states); "
           "NEES hand-eye 4.5-8, intrinsics 3.5-7 (not for large_sigma, which keeps the stated larger sigma); "
-          "flagged <= 1 %; no exits; small/large_sigma warn in every scene; auto chooses a lens in <= 2 % of pinhole scenes")
+          "flagged <= 1 %; no exits; small/large_sigma warn in every scene; 'pin': against the pinhole bound "
+          "(no target: the cost of the default's nuisance lens, issue 20)")
     print("targets met" if all_ok else "TARGETS MISSED")
     return 0 if all_ok else 1
 

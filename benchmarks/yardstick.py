@@ -82,14 +82,16 @@ def pixels(setup: str, base_T_flange: np.ndarray, hand_eye: np.ndarray, K: np.nd
 def bound(setup: str, base_T_flange: np.ndarray, hand_eye: np.ndarray, K: np.ndarray, point: np.ndarray,
           sigma_px: float, *, camera_sigma: np.ndarray | str | None = None,
           robot_sigma: tuple[float, float] | None = None, lens: np.ndarray | None = None,
-          lens_free: np.ndarray | None = None) -> np.ndarray:
+          lens_free: np.ndarray | None = None, lens_sigma: np.ndarray | None = None) -> np.ndarray:
     """The Cramer-Rao bound of [hand-eye 6, intrinsics 5, point 3] (14, 14), or with estimated
     lens coefficients [hand-eye 6, intrinsics 5, lens (the free ones), point 3].
 
     camera_sigma: None (no prior), ``"fixed"`` (intrinsics known), or (5,) prior std-devs [px].
     robot_sigma: None (poses exact) or (rotation rad, translation m) per axis of base_T_flange.
     lens: the true plumb_bob coefficients (k1 k2 p1 p2 k3), None = pinhole; lens_free: which of
-    them are estimated (without a prior), the rest known."""
+    them are estimated (without a prior), the rest known; lens_sigma: (m,) zero-mean prior std-devs
+    of the free coefficients, in order (a Bayesian bound: the prior's information is added), None =
+    no prior."""
     n = len(base_T_flange)
     lens_free = np.zeros(5, bool) if lens_free is None else np.asarray(lens_free, bool)
     m = int(lens_free.sum())
@@ -130,6 +132,8 @@ def bound(setup: str, base_T_flange: np.ndarray, hand_eye: np.ndarray, K: np.nda
         sig = np.asarray(camera_sigma, float)
         free[6:11] = sig > 0
         N[6:11, 6:11] += np.diag(np.where(sig > 0, 1.0 / np.maximum(sig, 1e-300) ** 2, 0.0))
+    if lens_sigma is not None:
+        N[11:11 + m, 11:11 + m] += np.diag(1.0 / np.asarray(lens_sigma, float) ** 2)
     out = np.zeros((L, L))
     out[np.ix_(free, free)] = np.linalg.inv(N[np.ix_(free, free)])
     return 0.5 * (out + out.T)
