@@ -69,13 +69,14 @@ PINHOLE = CameraModel()
 
 
 def camera_prior(model: CameraModel, cam, estimate_lens: tuple[str, ...] = (),
-                 lens_prior: dict[str, float] | None = None) -> tuple[Array | None, Array | None]:
+                 lens_prior: dict[str, float] | None = None, lens_hold: dict[str, float] | None = None
+                 ) -> tuple[Array | None, Array | None]:
     """The camera vector's prior mean and std-devs for the graph, from a dataset's ``camera``
     (``dataset.CameraPrior`` or None): its intrinsics and lens, each held (std 0) or a prior (its
     ``sigma``); ``inf`` where an entry is estimated without a prior (the intrinsics where there is
     no camera, the lens coefficients named in ``estimate_lens``); a zero-mean prior of the std-dev
-    ``lens_prior[name]`` for a coefficient the dataset does not give (the lens as a nuisance);
-    ``0`` where the model carries a coefficient it does not estimate (held at 0).  ``(None,
+    ``lens_prior[name]`` for a coefficient the dataset does not give (the lens as a nuisance), or
+    that coefficient held at ``lens_hold[name]``; ``0`` where the model carries a coefficient it does not estimate (held at 0).  ``(None,
     None)``: no camera and no lens."""
     if cam is None and not model.lens_names:
         return None, None
@@ -95,6 +96,8 @@ def camera_prior(model: CameraModel, cam, estimate_lens: tuple[str, ...] = (),
             sig[j] = 0.0 if lens.sigma is None else lens.sigma[c]
         elif name in estimate_lens:
             sig[j] = np.inf
+        elif lens_hold is not None and name in lens_hold:
+            mean[j] = lens_hold[name]
         elif lens_prior is not None and name in lens_prior:
             sig[j] = lens_prior[name]
     return mean, sig

@@ -39,6 +39,8 @@ class Capture:
         self.estimate_lens = estimate_lens
         #: zero-mean prior std-devs of lens coefficients the dataset does not give (a nuisance lens)
         self.lens_prior = lens_prior
+        #: nuisance lens coefficients held at these values (a stage of ``lens_choice.auto_lens``)
+        self.lens_hold: dict[str, float] = {}
         self.reasons = reasons                            # why a station has no pixel, by id
         self.index = np.flatnonzero(used)                 # dataset index of each used station
         self.ids = [ds.stations[i].id for i in self.index]
@@ -54,11 +56,14 @@ class Capture:
             self.uv_start = np.where(np.isfinite(ideal), ideal, self.uv)
 
     def with_model(self, model: CameraModel, estimate_lens: tuple[str, ...],
-                   lens_prior: dict[str, float] | None = None) -> "Capture":
-        """The same stations, fitted with another camera model (and a nuisance lens prior)."""
+                   lens_prior: dict[str, float] | None = None, lens_hold: dict[str, float] | None = None
+                   ) -> "Capture":
+        """The same stations, fitted with another camera model (and a nuisance lens prior, and
+        nuisance coefficients held at given values)."""
         out = object.__new__(Capture)
         out.__dict__.update(self.__dict__)
         out.model, out.layout, out.estimate_lens, out.lens_prior = model, model.layout, estimate_lens, lens_prior
+        out.lens_hold = dict(lens_hold or {})
         return out
 
     def camera_prior(self) -> tuple[Array | None, Array | None]:
@@ -66,7 +71,7 @@ class Capture:
         dataset's camera (and lens); ``inf`` where an entry is estimated without a prior, ``0``
         where it is held (a coefficient the model carries but does not estimate: at 0); the
         nuisance lens prior's std-devs where the capture carries one."""
-        return camera_prior(self.model, self.ds.camera, self.estimate_lens, self.lens_prior)
+        return camera_prior(self.model, self.ds.camera, self.estimate_lens, self.lens_prior, self.lens_hold)
 
     def start_camera(self, K5: Array) -> Array:
         """The camera vector to start from: the dataset's camera where it gives one (else ``K5``,
