@@ -65,7 +65,7 @@ def robust_candidate(cap: Capture, cand: ClosedForm, threshold_px: float, option
     own[:5] = cand.intrinsics.vector()     # the hypothesis with its own intrinsics
     r0 = cap.residuals(replace(est, K=own), front)
     mask = front & (np.linalg.norm(r0, axis=1) < threshold_px)
-    if cap.residual_dof(mask) < 1 and cap.estimate_lens:
+    if cap.residual_dof(mask) < 1 and cap.model.lens_names and (cap.estimate_lens or cap.lens_prior):
         # a strong lens that the pinhole start does not know puts most stations beyond the
         # threshold, too few to fit the lens on: every station in front starts it instead (the
         # robust loss and the rounds below then judge them)
