@@ -121,7 +121,7 @@ def run(kind: str, n: int, seed: int, tmp: Path, options: Options) -> list[dict]
         xi = pose_error(cal.m_T_camera, truth.m_T_camera)
         dk = cal.intrinsics.vector() - truth.intrinsics.vector()
         rows.append(dict(
-            row, failed=None, rot=xi[:3] @ xi[:3], tra=xi[3:] @ xi[3:],
+            row, failed=None, bound_ratio=np.nan if pin is None else np.trace(crb[:3, :3]) / np.trace(pin[:3, :3]), rot=xi[:3] @ xi[:3], tra=xi[3:] @ xi[3:],
             rot_b=np.trace(crb[:3, :3]), tra_b=np.trace(crb[3:6, 3:6]),
             rot_p=np.nan if pin is None else np.trace(pin[:3, :3]), tra_p=np.nan if pin is None else np.trace(pin[3:6, 3:6]),
             nees_he=float(xi @ np.linalg.solve(cal.cov_m_T_camera, xi)),
@@ -157,13 +157,14 @@ def main() -> int:
     p.add_argument("--scenes", type=int, default=200, help="scenes per kind (lens, pinhole)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--distortion", default="auto", help="--distortion (default: the default, auto)")
+    p.add_argument("--kinds", default="lens,pinhole", help="which scenes: lens, pinhole or both")
     a = p.parse_args()
     sim.MARGIN = MARGIN
     options = Options(distortion=a.distortion)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        rows = {kind: run(kind, a.scenes, a.seed, Path(tmp), options) for kind in ("lens", "pinhole")}
-    print(f"fg_handeye lens_default benchmark: {a.scenes} lens and {a.scenes} pinhole scenes (seed {a.seed}), "
+        rows = {kind: run(kind, a.scenes, a.seed, Path(tmp), options) for kind in a.kinds.split(",")}
+    print(f"fg_handeye lens_default benchmark: {a.scenes} scenes of each of {a.kinds} (seed {a.seed}), "
           f"no camera in the dataset, --distortion {a.distortion}; {time.perf_counter() - t0:.0f} s")
     print(f"{'scenes':28s}{'n':>5s}{'exits':>6s}{'err/bound':>14s}{'err/pinhole b.':>15s}{'NEES he':>8s}"
           f"{'NEES K':>8s}{'>99.9%':>10s}{'LMcap':>6s}{'advice':>7s}{'lens':>6s}")
@@ -197,7 +198,17 @@ def main() -> int:
                 verdict.append(f"{kind}: LM cap")
     ranges = [r["radius"] for rs in rows.values() for r in rs]
     print(f"measured farthest radius: {min(ranges):.2f} to {max(ranges):.2f}")
-    for rs in rows.values():
+    for kind, rs in rows.items():
+        if kind == "pinhole":
+            b = [r["bound_ratio"] for r in rs if r["failed"] is None]
+            if b:
+                print(f"pinhole scenes: the bound of the model estimated over the pinhole bound (rotation, RMS of the "
+                      f"1-sigma ratio): {math.sqrt(np.mean(b)):.2f}")
+        for r in rs:
+            if r["failed"] is None and (r["nees_he"] > CHI2_999[6] or r["nees_k"] > CHI2_999[5]):
+                print(f"  beyond 99.9 %: {kind} scene {r['k']} (radius {r['radius']:.2f}, k1 {r['k1']:+.3f}, pixel_sigma "
+                      f"{'stated' if r['stated'] else 'estimated'}): NEES hand-eye {r['nees_he']:.1f}, intrinsics "
+                      f"{r['nees_k']:.1f}")
         for r in rs:
             if r["failed"]:
                 print(f"  EXIT scene {r['k']} (radius {r['radius']:.2f}, k1 {r['k1']:+.3f}): {r['failed'][:300]}")
