@@ -139,6 +139,7 @@ def summarise(rows: list[dict]) -> dict:
                    rot_p=math.sqrt(np.mean(col("rot") / col("rot_p"))), tra_p=math.sqrt(np.mean(col("tra") / col("tra_p"))),
                    nees_he=float(np.mean(col("nees_he"))), nees_k=float(np.mean(col("nees_k"))),
                    beyond_he=int(np.sum(col("nees_he") > CHI2_999[6])), beyond_k=int(np.sum(col("nees_k") > CHI2_999[5])),
+                   beyond=int(np.sum((col("nees_he") > CHI2_999[6]) | (col("nees_k") > CHI2_999[5]))),
                    not_converged=int(np.sum(~col("converged").astype(bool))), advice=int(np.sum(col("advice"))),
                    lens=int(np.sum(col("lens"))))
     return out
@@ -192,7 +193,7 @@ def main() -> int:
                 verdict.append(f"{kind}: error/bound")
             if pinhole and max(s["rot_p"], s["tra_p"]) > RATIO_PINHOLE:
                 verdict.append(f"{kind}: error/pinhole bound")
-            if max(s["beyond_he"], s["beyond_k"]) > max(1, s["ok"] // 200):
+            if s["beyond"] > max(1, s["ok"] // 200):   # scenes beyond on the hand-eye or the intrinsics
                 verdict.append(f"{kind}: beyond 99.9 %")
             if s["not_converged"]:
                 verdict.append(f"{kind}: LM cap")
