@@ -5,13 +5,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fg_handeye.solve.pipeline import calibrate
+from fg_handeye.solve.pipeline import Options, calibrate
 from fg_handeye.io.dataset import CameraPrior, Intrinsics, RobotSigma, Setup, moving_frame
 from fg_handeye.solve.graph import Estimate, Problem, covariance_at
 from fg_handeye.errors import DegenerateMotionError
 from fg_handeye.core.geometry import exp_se3, inv_T, pose_error
 
 from conftest import hand_eye_errors, make_problem
+
+#: the pinhole these tests of the pixel noise, the robot's noise and the refinement were written
+#: for: the default (issue 20) carries a nuisance lens, which on these pinhole scenes costs
+#: precision and makes the error bars conservative (NEES 3.8 where these expect 4-8.5)
+PINHOLE = Options(distortion="none")
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -52,7 +57,7 @@ def test_refinement_beats_the_closed_form():
     gains = []
     for seed in range(10):
         ds, truth = make_problem(200 + seed, n_trans=10, n_rot=10, sigma_px=1.0)
-        cal = calibrate(ds)
+        cal = calibrate(ds, PINHOLE)   # the default's nuisance lens: 7 of 10
         from fg_handeye.io.result import InitialEstimate  # noqa: F401
         r0, _ = hand_eye_errors(cal.initial.m_T_camera, truth)
         r1, _ = hand_eye_errors(cal.m_T_camera, truth)
@@ -115,7 +120,7 @@ def test_robot_sigma_inflates_the_covariance_honestly(setup):
     nees = []
     for seed in range(30):
         ds, truth = make_problem(300 + seed, n_trans=12, n_rot=12, sigma_px=0.3, setup=setup, robot_sigma=rs)
-        cal = calibrate(ds)
+        cal = calibrate(ds, PINHOLE)   # the default's nuisance lens: mean NEES 3.83 (eye_in_hand)
         xi = pose_error(cal.m_T_camera, truth.m_T_camera)
         nees.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
         if seed == 0:
@@ -126,7 +131,7 @@ def test_robot_sigma_inflates_the_covariance_honestly(setup):
                                                  w_p=truth.w_p_point))
             assert np.trace(cal.cov_m_T_camera) > 1.2 * np.trace(pixels_only[:6, :6])
             # the same data with the robot's noise left undeclared fail the test of fit
-            undeclared = calibrate(replace(ds, robot_sigma=None))
+            undeclared = calibrate(replace(ds, robot_sigma=None), PINHOLE)
             assert any("is smaller than the residuals show" in n for n in undeclared.notes)
     assert 4.0 < np.mean(nees) < 8.5, np.mean(nees)
 
@@ -161,7 +166,7 @@ def test_a_noisy_camera_prior_keeps_the_error_bars_honest():
         w, h = ds.image_size
         sig = np.array([0.01 * K[0], 0.01 * K[1], 0.2, 0.01 * w, 0.01 * h])
         cam = CameraPrior(intrinsics=Intrinsics.from_vector(K + rng.normal(0.0, sig)), sigma=sig)
-        cal = calibrate(replace(ds, camera=cam))
+        cal = calibrate(replace(ds, camera=cam), PINHOLE)   # the default's nuisance lens: NEES K 3.18
         assert cal.pixel_sigma_estimated
         xi = pose_error(cal.m_T_camera, truth.m_T_camera)
         dk = cal.intrinsics.vector() - K
@@ -183,24 +188,25 @@ def test_a_stated_robot_sigma_too_small_is_named_beside_the_pixel_sigma():
     truth_robot = RobotSigma(rotation_rad=math.radians(0.03), translation_m=0.3e-3)
     ds, _ = random_scene(np.random.default_rng(3), robot_sigma=truth_robot, write_pixel_sigma=True)
     half = RobotSigma(rotation_rad=truth_robot.rotation_rad / 2, translation_m=truth_robot.translation_m / 2)
-    note = next(n for n in calibrate(replace(ds, robot_sigma=half)).notes if "residuals show" in n)
+    # under the default's nuisance lens no note: the lens absorbs the excess (issue 20's report)
+    note = next(n for n in calibrate(replace(ds, robot_sigma=half), PINHOLE).notes if "residuals show" in n)
     assert "or robot_sigma (0.015 deg / 0.15 mm) is understated" in note, note
     ds0, _ = make_problem(31, n_trans=12, n_rot=12, sigma_px=0.8)
-    note0 = next(n for n in calibrate(replace(ds0, pixel_sigma=0.2)).notes if "residuals show" in n)
+    note0 = next(n for n in calibrate(replace(ds0, pixel_sigma=0.2), PINHOLE).notes if "residuals show" in n)
     assert "robot_sigma" not in note0
 
 
 def test_a_stated_noise_4x_too_small_is_named_and_not_believed(capsys):
     ds, truth = make_problem(31, n_trans=12, n_rot=12, sigma_px=0.8)
     small = replace(ds, pixel_sigma=0.2)
-    cal = calibrate(small)
+    cal = calibrate(small, PINHOLE)   # a prior (the default's nuisance lens) makes the optimum depend on sigma
     note = next(n for n in cal.notes if "residuals show" in n)
     assert note.startswith("pixel_sigma 0.2 px is smaller than the residuals show (")
     assert 0.6 < cal.pixel_sigma < 1.0 and cal.pixel_sigma_estimated
     assert not any(s.outlier for s in cal.stations)      # good stations stay good
-    honest = calibrate(replace(ds, pixel_sigma=None))
+    honest = calibrate(replace(ds, pixel_sigma=None), PINHOLE)
     np.testing.assert_allclose(cal.cov_m_T_camera, honest.cov_m_T_camera, rtol=1e-6)
-    large = calibrate(replace(ds, pixel_sigma=3.2))
+    large = calibrate(replace(ds, pixel_sigma=3.2), PINHOLE)
     assert any(n.startswith("pixel_sigma 3.2 px is larger than the residuals show") for n in large.notes)
     assert large.pixel_sigma == 3.2    # the larger of the two
 

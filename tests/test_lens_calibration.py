@@ -17,6 +17,12 @@ from fg_handeye.errors import InvalidInputError
 from fg_handeye.core.geometry import pose_error
 from fg_handeye.io.result import load_result
 from fg_handeye.sim.point import random_lens, simulate
+from fg_handeye.solve import lens_choice
+from fg_handeye.solve.lens_choice import (LENS_ADVICE, LENS_PRIOR_SIGMA, lens_advice, lens_widening,
+                                          marginalise_lens, refit_from)
+from fg_handeye.solve.point_capture import Capture
+from fg_handeye.core.projection import camera_model
+from fg_handeye.errors import OptimizationError
 
 STRONG = make_lens("plumb_bob", [-0.28, 0.19, 5e-4, -3e-4, 0.0])
 
@@ -51,19 +57,107 @@ def test_a_lens_estimated_without_a_prior_recovers_the_truth_exactly():
     assert cal.cov_lens.shape == (4, 4)
 
 
-def test_auto_keeps_a_pinhole_for_a_pinhole_and_finds_a_strong_lens():
-    ds, truth = simulate(seed=7, n_translations=15, n_rotations=15, sigma_px=0.5)
-    cal = calibrate(ds)
-    assert cal.lens is None and "lens model: pinhole (--distortion auto" in cal.lens_choice
+def test_the_default_carries_a_lens_and_none_is_an_explicit_pinhole():
+    """No lens in the dataset: the default estimates k1 k2 p1 p2 with the nuisance prior (a strong
+    lens over the image: honest), --distortion none stays a pinhole (and is wrong there)."""
     ds, truth = simulate(seed=7, n_translations=15, n_rotations=15, sigma_px=0.5, lens=STRONG, view_spread=0.9)
     cal = calibrate(ds)
-    assert cal.lens is not None and cal.lens_estimated[0], cal.lens_choice
-    assert "explains the residuals significantly better" in cal.lens_choice
+    assert cal.lens is not None and list(cal.lens_estimated) == [True, True, True, True, False], cal.lens_choice
+    assert "with a prior spanning real lenses" in cal.lens_choice and "k1 0.25" in cal.lens_choice
     xi = pose_error(cal.m_T_camera, truth.m_T_camera)
     assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5   # chi2(6) 99.9 %
+    assert abs(cal.lens.coefficients[0] - STRONG.coefficients[0]) < 4 * np.sqrt(cal.cov_lens[0, 0])
     pin = calibrate(ds, Options(distortion="none"))
+    assert pin.lens is None and pin.lens_choice == "lens model: pinhole (--distortion none)"
     xp = pose_error(pin.m_T_camera, truth.m_T_camera)
     assert xp @ np.linalg.solve(pin.cov_m_T_camera, xp) > 22.5   # the pinhole's error bars are false here
+
+
+def test_a_strong_lens_with_the_point_in_the_middle_gets_honest_error_bars_and_the_advice():
+    """Issue 20: k1 -0.4, the point within 0.46-0.92 of the image's half-size from the centre
+    (small translations, rotation stations aimed at the reference pixel), where a residual test
+    cannot see the lens.  Over 8 scenes the default's hand-eye NEES is honest (the mean of 8
+    chi2(6) draws: 6 +- 1.2; measured 6.9; the pinhole's: hundreds), none beyond the 99.9 % point,
+    and the scenes whose capture cannot determine the lens say so in one line, with the advice
+    (4 of the 8); the nuisance lens' coefficients are not named one by one."""
+    lens = make_lens("plumb_bob", [-0.4, 0.15, 0.0, 0.0, 0.0])
+    nees, nees_pin, advised = [], [], 0
+    for seed in range(8):
+        ds, truth = simulate(seed=60 + seed, n_translations=12, n_rotations=12, sigma_px=0.5, lens=lens,
+                             view_spread=0.1, translation_extent=(0.18, 0.18, 0.25),
+                             setup="eye_in_hand" if seed % 2 else "eye_to_hand")
+        cal = calibrate(ds)
+        xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+        nees.append(xi @ np.linalg.solve(cal.cov_m_T_camera, xi))
+        advice = [n for n in cal.notes if "cannot determine the lens" in n]
+        assert len(advice) <= 1, cal.notes
+        if advice:
+            advised += 1
+            assert advice[0].endswith(LENS_ADVICE) and "widens the hand-eye's error bars" in advice[0]
+        assert not any("weak direction: the lens coefficient" in n for n in cal.notes), cal.notes
+        pin = calibrate(ds, Options(distortion="none"))
+        xp = pose_error(pin.m_T_camera, truth.m_T_camera)
+        nees_pin.append(xp @ np.linalg.solve(pin.cov_m_T_camera, xp))
+    assert 3.0 < np.mean(nees) < 10.0 and max(nees) < 22.5, nees
+    assert np.median(nees_pin) > 50, nees_pin
+    assert advised >= 3
+
+
+def test_a_second_basin_is_found():
+    """Point near the centre, translations of +-0.1 of the distance: from the closed form (no
+    distortion) the refinement stops in an optimum 10.8 deg off (NEES 55); the refit from k1 held at
+    -0.3 finds the better posterior (NEES 4.7)."""
+    lens = make_lens("plumb_bob", [-0.4, 0.15, 0.0, 0.0, 0.0])
+    ds, truth = simulate(seed=60, n_translations=12, n_rotations=12, sigma_px=0.5, lens=lens, view_spread=0.1,
+                         translation_extent=(0.1, 0.1, 0.25), setup="eye_to_hand")
+    cal = calibrate(ds)
+    xi = pose_error(cal.m_T_camera, truth.m_T_camera)
+    assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5
+    assert np.degrees(np.linalg.norm(xi[:3])) < 5.0    # the other optimum: 10.8 deg
+
+
+def test_sigma_points_never_shrink_the_covariance(monkeypatch):
+    """marginalise_lens adds only what the conditional optima spread beyond the linear part; a
+    sigma point the data cannot fit keeps the linear covariance; refit_from gives None where a
+    stage fails."""
+    ds, _ = simulate(seed=15, n_translations=12, n_rotations=12, sigma_px=0.5, lens=STRONG, view_spread=0.3)
+    cal = calibrate(ds)
+    free = Capture(ds, np.ones(len(ds.stations), bool), {}, camera_model("plumb_bob"), (), dict(LENS_PRIOR_SIGMA))
+    again = marginalise_lens(free, cal, Options())
+    assert np.linalg.eigvalsh(again.covariance - cal.covariance).min() > -1e-12 * np.abs(cal.covariance).max()
+    np.testing.assert_allclose(again.cov_m_T_camera, again.covariance[:6, :6])
+    pin = calibrate(ds, Options(distortion="none"))
+    assert marginalise_lens(free, pin, Options()) is pin
+    assert marginalise_lens(free, replace(cal, covariance=None), Options()).covariance is None
+
+    def fails(*args, **kwargs):
+        raise OptimizationError("test: the refinement diverged")
+
+    monkeypatch.setattr(lens_choice, "least_squares", fails)
+    assert marginalise_lens(free, cal, Options()) is cal
+    assert refit_from(free, cal, -0.3, Options()) is None
+
+
+def test_no_advice_where_the_point_covers_the_image():
+    """The point spread to the corners determines the lens: no advice note."""
+    ds, _ = simulate(seed=13, n_translations=15, n_rotations=25, sigma_px=0.3, lens=STRONG, view_spread=0.9)
+    cal = calibrate(ds)
+    assert not any("cannot determine the lens" in n for n in cal.notes), cal.notes
+
+
+def test_lens_advice_needs_an_estimated_lens_and_a_covariance():
+    """lens_advice and lens_widening on results without a lens, without a joint covariance, or
+    with the lens held: no advice, no widening."""
+    ds, _ = simulate(seed=14, n_translations=10, n_rotations=10, sigma_px=0.5)
+    pin = calibrate(ds, Options(distortion="none"))
+    assert lens_advice(pin) is None and lens_widening(pin) == (1.0, 1.0)
+    cal = calibrate(ds)
+    assert lens_advice(replace(cal, covariance=None)) is None
+    assert lens_widening(replace(cal, covariance=None)) == (1.0, 1.0)
+    held = replace(cal, lens_estimated=np.zeros(5, bool))
+    assert lens_widening(held) == (1.0, 1.0)
+    rot, tra = lens_widening(cal)
+    assert rot >= 1.0 and tra >= 1.0
 
 
 def test_an_estimated_lens_keeps_its_error_bars_honest():

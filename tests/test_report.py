@@ -16,6 +16,7 @@ import pytest
 pytest.importorskip("matplotlib")
 
 from fg_handeye import calibrate, load_result, simulate  # noqa: E402
+from fg_handeye.solve.options import Options  # noqa: E402
 from fg_handeye.io.dataset import CameraPrior, Setup, Station  # noqa: E402
 from fg_handeye.errors import InvalidInputError  # noqa: E402
 from fg_handeye.core.geometry import inv_T, project_point  # noqa: E402
@@ -35,7 +36,7 @@ def scene():
     st = list(ds.stations)
     st[3] = replace(st[3], uv_px=None)           # skipped: no pixel
     ds = replace(ds, stations=tuple(st))
-    cal = calibrate(ds)
+    cal = calibrate(ds, Options(distortion="none"))   # the pinhole report (the default carries a lens)
     flagged = list(cal.stations)
     flagged[6] = replace(flagged[6], outlier=True)
     return ds, replace(cal, stations=tuple(flagged))
@@ -304,7 +305,7 @@ def test_pinhole_report_says_so(report, scene):
     sec = _lens_section(report.read_text(encoding="utf-8"))
     assert "The ideal pinhole was used (no lens distortion)" in sec
     assert html.escape(cal.lens_choice.removeprefix("lens model: ")) in sec
-    assert "--distortion auto: a lens does not explain" in sec
+    assert "(--distortion none)" in sec
     assert not (report.parent / "lens.png").exists() and "lens.png" not in _img_srcs(sec)
     assert "<td>lens k1" not in report.read_text(encoding="utf-8")
 
@@ -327,10 +328,10 @@ def test_lens_report_from_a_result_file(lens_scene, tmp_path):
     assert "<td>k1</td>" in c and "No dataset was given" in c and (tmp_path / "c" / "lens.png").is_file()
     # a pinhole result read back says it is one
     ds0, _ = simulate(seed=5, n_translations=6, n_rotations=6)
-    cal0 = calibrate(ds0)
+    cal0 = calibrate(ds0, Options(distortion="none"))
     cal0.save(tmp_path / "r0.yaml")
     d = _lens_section(write_report(load_result(tmp_path / "r0.yaml"), tmp_path / "d").read_text())
-    assert "The ideal pinhole was used" in d and "--distortion auto" in d
+    assert "The ideal pinhole was used" in d and "--distortion none" in d
 
 
 def _saved(ds, folder: Path) -> Path:

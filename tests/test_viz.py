@@ -18,6 +18,7 @@ rr = pytest.importorskip("rerun")
 from rerun.chunk import RrdReader  # noqa: E402
 
 from fg_handeye import calibrate, simulate
+from fg_handeye.solve.options import Options
 from fg_handeye.inspect import rerun as viz  # noqa: E402
 from fg_handeye.io.dataset import Setup  # noqa: E402
 from fg_handeye.errors import InvalidInputError  # noqa: E402
@@ -42,7 +43,7 @@ def _scene(setup: Setup, tmp_path: Path):
     st[0] = replace(st[0], image="images/s000.png")
     st[1] = replace(st[1], image="images/missing.png")      # absent: skipped gracefully
     ds = replace(ds, stations=tuple(st), path=tmp_path / "dataset.yaml")
-    cal = calibrate(ds)
+    cal = calibrate(ds, Options(distortion="none"))   # the pinhole recording (the default carries a lens)
     flagged = list(cal.stations)
     flagged[OUTLIER] = replace(flagged[OUTLIER], outlier=True, used=True)
     cal = replace(cal, stations=tuple(flagged))
@@ -393,7 +394,7 @@ def test_pinhole_recording_says_so(logged):
     assert cal.lens is None
     text = _static(cols, P.lens, "TextDocument:text")
     assert "The ideal pinhole was used (no lens distortion)" in text[0]
-    assert "--distortion auto: a lens does not explain" in text[0]
+    assert "(--distortion none)" in text[0]
     assert P.lens_displacement not in set(store.schema().entity_paths())
 
 
