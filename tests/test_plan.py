@@ -228,7 +228,9 @@ def test_predict_cli_with_a_result_and_with_a_hand_eye_guess(tmp_path, capsys):
     from fg_handeye.io.dataset import save_dataset
 
     save_dataset(ds, src)
-    assert run(capsys, "calibrate", src, "-o", tmp_path / "r.yaml")[0] == 0
+    # the plan predicts a pinhole where the dataset gives no lens; calibrate's default now carries
+    # a nuisance lens (issue 20): the pinhole is asked for, as the prediction assumes
+    assert run(capsys, "calibrate", src, "-o", tmp_path / "r.yaml", "--distortion", "none")[0] == 0
     code, out, err = run(capsys, "predict", src, "--result", tmp_path / "r.yaml", "-o", tmp_path / "p.yaml")
     assert code == 0, err
     doc = yaml.safe_load((tmp_path / "p.yaml").read_text())
@@ -443,7 +445,8 @@ def test_add_stations_to_a_weak_capture(tmp_path, capsys):
     from fg_handeye.io.dataset import save_dataset
 
     save_dataset(ds, tmp_path / "d.yaml")
-    assert run(capsys, "calibrate", tmp_path / "d.yaml", "-o", tmp_path / "r.yaml")[0] == 0
+    # a pinhole, as the prediction assumes (calibrate's default carries a nuisance lens: issue 20)
+    assert run(capsys, "calibrate", tmp_path / "d.yaml", "-o", tmp_path / "r.yaml", "--distortion", "none")[0] == 0
     from fg_handeye.io.result import load_result
 
     cal = load_result(tmp_path / "r.yaml")
@@ -737,7 +740,10 @@ def test_camera_setup_is_calibrates_model(case):
         np.testing.assert_array_equal(cs.prior_sigma, sig)
 
 
-@pytest.mark.parametrize("case", ["free", "prior", "lens_fixed", "lens_prior"])
+@pytest.mark.parametrize("case", ["free", "prior", "lens_fixed", "lens_prior",
+                                  pytest.param("free_default", marks=pytest.mark.xfail(strict=True, reason=(
+                                      "issue 20: without a lens in the dataset the plan predicts a pinhole, "
+                                      "calibrate's default carries a nuisance lens")))])
 def test_the_prediction_at_the_estimate_is_calibrates_covariance(case):
     """Linearised at calibrate's estimate (exact pixels, stated sigma), the prediction is
     calibrate's covariance: the plan's model is calibrate's, lens and priors included."""
@@ -746,15 +752,17 @@ def test_the_prediction_at_the_estimate_is_calibrates_covariance(case):
 
     lens = make_lens("plumb_bob", [-0.25, 0.08, 0.0, 0.0, 0.0])
     kw = {"free": {}, "prior": {}, "lens_fixed": {"lens": lens, "lens_in_file": "fixed"},
-          "lens_prior": {"lens": lens, "lens_in_file": "prior"}}[case]
+          "lens_prior": {"lens": lens, "lens_in_file": "prior"}, "free_default": {}}[case]
     ds, truth = simulate(seed=8, n_translations=8, n_rotations=10, sigma_px=0.0, **kw)
     ds = replace(ds, pixel_sigma=0.5)
     if case == "prior":
         ds = replace(ds, camera=CameraPrior(intrinsics=truth.intrinsics, sigma=np.array([8.0, 8.0, 0.5, 5.0, 5.0])))
-    cal = calibrate(ds, Options(robust=False))
+    # the pinhole cases ask for the pinhole the plan predicts; free_default: the default's nuisance lens
+    mode = "none" if case in ("free", "prior") else "auto"
+    cal = calibrate(ds, Options(robust=False, distortion=mode))
     guess = P.Guess(m_T_camera=cal.m_T_camera, intrinsics=cal.intrinsics, w_p_point=cal.w_p_point, lens=cal.lens)
     pred = P.predict_capture(ds, guess)
-    assert (pred.camera.model.lens_model is None) == (case in ("free", "prior"))
+    assert (pred.camera.model.lens_model is None) == (case in ("free", "prior", "free_default"))
     np.testing.assert_allclose(cal.cov_m_T_camera, pred.block("hand_eye"), rtol=1e-5, atol=1e-16)
     np.testing.assert_allclose(cal.cov_intrinsics, pred.block("intrinsics"), rtol=1e-5, atol=1e-16)
     if case == "lens_prior":
