@@ -539,9 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     c.add_argument("--workers", type=int, default=2, help="processes for marker detection (default 2)")
     c.add_argument("--distortion", choices=["auto", "none", "k1", "k1k2", "plumb_bob"], default="auto",
-                   help="the lens where the dataset gives none: auto (default: a pinhole unless a radial lens "
-                        "explains the residuals significantly better), none (pinhole), or estimate k1, k1 k2, "
-                        "or k1 k2 p1 p2 (plumb_bob)")
+                   help="the lens where the dataset gives none: auto (default: k1 k2 p1 p2 estimated with a "
+                        "prior spanning real lenses), none (pinhole), or estimate k1, k1 k2, or k1 k2 p1 p2 "
+                        "(plumb_bob) without a prior")
     c.add_argument("--camera-info", metavar="FILE", help="a ROS camera_info YAML: the camera and lens, held fixed")
     c.add_argument("--translation-tol-deg", type=float, default=None, metavar="DEG",
                    help="stations whose flange orientation is within DEG of the reference's are translations "

@@ -18,6 +18,7 @@ class Options:
     #: orientations closer than this count as the same (translation stations); None: from the
     #: robot's noise (closed_form.translation_tolerance)
     translation_tol_deg: float | None = None
-    #: the lens where the dataset gives none: auto (test whether a radial lens explains the
-    #: residuals), none (pinhole), or estimate k1, k1k2 or plumb_bob (k1 k2 p1 p2)
+    #: the lens where the dataset gives none: auto (k1 k2 p1 p2 as a nuisance with a prior spanning
+    #: real lenses, ``lens_choice.auto_lens``), none (pinhole), or estimate k1, k1k2 or plumb_bob
+    #: (k1 k2 p1 p2) without a prior
     distortion: str = "auto"
