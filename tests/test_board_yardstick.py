@@ -14,7 +14,6 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import board_yardstick as by  # noqa: E402
 
-from fg_handeye.solve import graph
 from fg_handeye.solve.board_calibrate import bound_at
 from fg_handeye.sim.board import simulate_board
 from fg_handeye.core.target import Checkerboard

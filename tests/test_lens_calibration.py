@@ -222,3 +222,21 @@ def test_unknown_distortion_mode_in_the_api():
     ds, _ = simulate(seed=12)
     with pytest.raises(InvalidInputError, match="--distortion: expected one of"):
         calibrate(ds, Options(distortion="fisheye"))
+
+
+def test_a_lens_the_data_determine_is_fitted_once_and_a_poorly_determined_one_is_marginalised():
+    """Where every radial coefficient's posterior 1-sigma is below WELL_DETERMINED of its prior's
+    (the point over the whole image, 200 stations), neither the second start nor the sigma points
+    run (they would not move the fit); near the image centre (the second-basin scene) both do."""
+    from fg_handeye.solve.lens_choice import WELL_DETERMINED, well_determined
+
+    ds, _ = simulate(seed=14, n_translations=100, n_rotations=100, sigma_px=0.5, lens=STRONG, view_spread=0.9)
+    cal = calibrate(ds)
+    sd = np.sqrt(np.diag(cal.cov_lens))[:2]
+    assert np.all(sd / np.array([LENS_PRIOR_SIGMA["k1"], LENS_PRIOR_SIGMA["k2"]]) < WELL_DETERMINED), sd
+    assert well_determined(cal) and "lens_sigma_points" not in cal.timings_s
+    lens = make_lens("plumb_bob", [-0.4, 0.15, 0.0, 0.0, 0.0])
+    ds, _ = simulate(seed=60, n_translations=12, n_rotations=12, sigma_px=0.5, lens=lens, view_spread=0.1,
+                     translation_extent=(0.1, 0.1, 0.25), setup="eye_to_hand")
+    cal = calibrate(ds)
+    assert not well_determined(cal) and "lens_sigma_points" in cal.timings_s

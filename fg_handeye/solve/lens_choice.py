@@ -6,6 +6,7 @@ cannot determine the lens and it matters to the hand-eye, one note says so and h
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 from typing import Callable
 
@@ -92,16 +93,20 @@ def auto_lens(cap: Capture, fit: Callable[[Capture], Calibration], options: Opti
     free = cap.with_model(model, (), dict(LENS_PRIOR_SIGMA))
     first = fit(free)
     fits = [first]
-    for k1 in LENS_STARTS:
-        other = refit_from(free, first, k1, options)
-        if other is not None:
-            fits.append(other)
+    if not well_determined(first):
+        for k1 in LENS_STARTS:
+            other = refit_from(free, first, k1, options)
+            if other is not None:
+                fits.append(other)
     # the optima compared at one pixel sigma (the smallest they found), as the robust rounds compare
     # their hypotheses: the posterior of each (every station's mixture likelihood, the lens prior)
     sigma = min(f.pixel_sigma for f in fits)
     cal = max(fits, key=lambda f: posterior_score(free, f, sigma))
     fitted = cal
-    cal = marginalise_lens(free, cal, options)
+    if not well_determined(cal):
+        t0 = time.perf_counter()
+        cal = marginalise_lens(free, cal, options)
+        cal = replace(cal, timings_s={**cal.timings_s, "lens_sigma_points": time.perf_counter() - t0})
     prior = ", ".join(f"{k} {v:g}" for k, v in LENS_PRIOR_SIGMA.items())
     how = (f"lens model: plumb_bob, estimating {' '.join(AUTO_LENS)} {NUISANCE_LENS} (zero "
            f"mean, 1 sigma {prior}; --distortion auto, the default where the dataset gives no lens: "
@@ -112,6 +117,23 @@ def auto_lens(cap: Capture, fit: Callable[[Capture], Calibration], options: Opti
     return cal, how
 
 
+#: the data determine the lens where every radial coefficient's posterior 1-sigma is below this
+#: share of its prior's (the data hold 100x the prior's information): its posterior is then
+#: Gaussian to first order, and neither another start nor the sigma points change the fit (a
+#: 10,000-station capture would otherwise refit the lens ten times)
+WELL_DETERMINED = 0.1
+
+
+def well_determined(cal: Calibration) -> bool:
+    """Whether the capture determines the nuisance lens of ``cal`` (:data:`WELL_DETERMINED`)."""
+    if cal.lens is None or cal.cov_lens is None or cal.lens_estimated is None:
+        return False
+    names = [n for n, e in zip(cal.lens.model.COEFFICIENTS, cal.lens_estimated) if e]
+    sd = np.sqrt(np.maximum(np.diag(cal.cov_lens), 0.0))
+    radial = [s / LENS_PRIOR_SIGMA[n] for n, s in zip(names, sd) if n in ("k1", "k2")]
+    return bool(radial) and max(radial) < WELL_DETERMINED
+
+
 def refit_from(free: Capture, first: Calibration, k1: float, options: Options) -> Calibration | None:
     """The nuisance-lens fit from another basin: from ``first`` (a fit of ``free``) with k1 held at
     ``k1``, then released, by least squares on ``first``'s inliers (its robust notes kept); None
@@ -120,7 +142,7 @@ def refit_from(free: Capture, first: Calibration, k1: float, options: Options) -
     K = free.model.vector(first.intrinsics.vector(), first.lens)
     K[5 + free.model.lens_names.index("k1")] = k1
     start = Estimate(m_T_c=first.m_T_camera, K=K, w_p=first.w_p_point)
-    timings: dict[str, float] = {}
+    timings = dict(first.timings_s)
     try:
         held = least_squares(free.with_model(free.model, (), free.lens_prior, {"k1": k1}), mask, start, options,
                              timings)
