@@ -124,32 +124,49 @@ def smooth_robot(b: BoardCapture, est: BoardEstimate, sigma: float, estimate_sig
     return model, sigma, lr, r_pix, est
 
 
+#: the metric of the best constant transform (:func:`constant_transform`): "pixels" (the poses
+#: held as reported, every corner at its pixel sigma: the transform that reprojects best at the
+#: reported poses) or "robot" (each station's pose a variable under the model's per-station
+#: covariance, its correlation dropped: the pose errors in the robot error's metric)
+CONSTANT_METRIC = "pixels"
+#: its camera: "gls" (held at the generalised least squares' value) or "free" (fitted with it)
+CONSTANT_CAMERA = "free"
+#: in the pixels' metric, every corner alike (the held-out RMS's own weights) rather than each
+#: station's pixel sigma (``b.rel``): at the reported poses the robot's error, not the pixel
+#: noise, makes the residuals, so a station's pixel sigma says nothing about its weight there
+CONSTANT_EQUAL_WEIGHTS = True
+
+
 def constant_transform(b: BoardCapture, ref_gls: BoardRefinement, sigma: float, model: robot_error.RobotErrorModel,
                        params: Params) -> tuple[BoardRefinement, Array]:
-    """The hand-eye and board as the best constant transform at the reported poses, the camera of
-    the generalised least squares (``ref_gls``), and their joint covariance under the smooth
-    robot error (tangents of the board layout, zero where an entry is held).
+    """The hand-eye, board and camera as the best constant transform at the reported poses, and
+    their joint covariance under the smooth robot error (tangents of the board layout, zero where
+    an entry is held).
 
-    The generalised least squares under the smooth model is the efficient estimate of the true
-    hand-eye, but its weights trade the capture's mean pose error (the smooth error's
-    near-constant component where the correlation length exceeds the workspace) against the
-    hand-eye: used at the robot's bare reported poses, without the error model, it is off by that
-    mean.  Here the graph is fitted again with each station's pose prior the model's own
-    per-station covariance, its correlation between stations dropped (working independence), and
-    the camera held at its generalised least squares value (a lens and focal length are the
-    images' own, and the error model's predictions pair with them): the hand-eye and board that
-    leave the smallest robot error at the reported poses, in the robot error's metric.  (Projecting
-    the hand-eye and board columns out of the smooth covariance instead gives the same answer to
-    0.01 px on the UR5 capture; weights nearer the pixels' own, the independent part alone or the
-    poses held, predict 0.4 px better there but leave the hand-eye 3.5-6.6x farther from the truth in
-    simulation: benchmarks/RESULTS.md, issue 10, helper ur5c.)  Its covariance is that two-stage
-    estimator's sandwich under the full error covariance (:func:`two_stage_covariance`): it counts
-    the smooth error's mean over the capture as error against the true hand-eye, which it is."""
-    W = robot_covariance_white(b, *model.total)
+    The generalised least squares under the smooth model (``ref_gls``) is the efficient estimate
+    of the true hand-eye, but used at the robot's bare reported poses, without the error model,
+    it is off by the capture's mean pose error (the smooth error's near-constant component where
+    the correlation length exceeds the workspace), which belongs to the static transform a user
+    applies there.  Here the graph is fitted again with the poses held as reported and every
+    corner alike (:data:`CONSTANT_METRIC` "pixels", :data:`CONSTANT_EQUAL_WEIGHTS`), the camera
+    free (:data:`CONSTANT_CAMERA`): the least squares of the very figure a user judges a static
+    transform by, the corners' pixel error at the reported poses.  At the reported poses the
+    residuals are the robot's error seen through each station's corners, not pixel noise, so
+    neither the robot error's metric (each pose a variable under the model's per-station
+    covariance: the estimate before issue 19, 1.25-1.5x the plain fit's held-out error on the
+    real captures) nor each station's pixel sigma (1.09x on the KUKA capture) weighs them as the
+    held-out error does (benchmarks/RESULTS.md, issue 19, helper real19).  Its covariance is that
+    two-stage estimator's sandwich under the full error covariance (:func:`two_stage_covariance`):
+    it counts the smooth error's mean over the capture as error against the true hand-eye."""
+    W = robot_covariance_white(b, *model.total) if CONSTANT_METRIC == "robot" else None
     K = np.asarray(ref_gls.estimate.K, float)
-    prob = replace(b.problem(sigma, W), camera_prior=K, camera_prior_sigma=np.zeros(len(K)))
+    hold = CONSTANT_CAMERA == "gls"
+    b2 = replace(b, rel=None) if W is None and CONSTANT_EQUAL_WEIGHTS else b
+    prob = replace(b2.problem(sigma, W), camera_prior=K, camera_prior_sigma=np.zeros(len(K))) if hold else \
+        b2.problem(sigma, W)
     ref = refine_board(prob, replace(ref_gls.estimate, w_T_m=None), params, covariance=False)   # 3 iterations, 9 warm
-    return ref, two_stage_covariance(b, ref_gls.estimate, ref.estimate, sigma, robot_cov_smooth(b, model), W)
+    return ref, two_stage_covariance(b, ref_gls.estimate, ref.estimate, sigma, robot_cov_smooth(b, model), W,
+                                     camera_held=hold)
 
 
 def _station_jacobians(b: BoardCapture, est: BoardEstimate) -> tuple[list[Array], list[Array]]:
@@ -181,10 +198,11 @@ def block_normal(blocks: list[Array]) -> Array:
 
 
 def two_stage_covariance(b: BoardCapture, est_gls: BoardEstimate, est_c: BoardEstimate, sigma: float, S: Array,
-                          W: Array) -> Array:
+                          W: Array | None, camera_held: bool = True) -> Array:
     """The covariance of the reported unknowns when the camera comes from the generalised least
     squares (pose priors ``S (6n, 6n)``, the true covariance of the pose errors) and the hand-eye
-    and board from a second fit with that camera held and independent pose priors ``W (n, 6, 6)``.
+    and board from a second fit with that camera held and independent pose priors ``W (n, 6, 6)``
+    (None: the poses held as reported).
 
     Each estimate is linear in the noise (pixels ``e ~ sigma^2 I``, the robot's pose errors
     ``r ~ S``, the camera prior's ``z ~ Pi`` in information units): the first is
@@ -199,6 +217,8 @@ def two_stage_covariance(b: BoardCapture, est_gls: BoardEstimate, est_c: BoardEs
     cam_full = np.zeros(lay.size, dtype=bool)
     cam_full[np.r_[lay.indices("intrinsics"), lay.indices("lens")]] = True
     cam = cam_full[free]                                       # over the free unknowns
+    if not camera_held:      # the second fit estimates the camera too: the first one's plays no part
+        cam = np.zeros_like(cam)
     pi = b.prior_info()
     pi = np.zeros((q, q)) if pi is None else pi
     S_inv = np.linalg.inv(S)
@@ -224,23 +244,38 @@ def two_stage_covariance(b: BoardCapture, est_gls: BoardEstimate, est_c: BoardEs
     g_pose = G[c_rows, :6 * n] @ S_inv
     g_pr = G[c_rows, 6 * n:]
     # stage 2: the camera held, independent pose priors
-    B2, X2 = _station_jacobians(b, est_c)
+    equal = W is None and CONSTANT_EQUAL_WEIGHTS and b.rel is not None
+    B2, X2 = _station_jacobians(replace(b, rel=None) if equal else b, est_c)
     H2 = [x[:, ~cam] for x in X2]
-    W_inv = np.zeros((6 * n, 6 * n))
-    for i in range(n):
-        W_inv[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(W[i])
-    N_w = normal(B2, H2)
-    N_w[:6 * n, :6 * n] += W_inv
-    Gw = np.linalg.inv(N_w)[6 * n:]                            # the hand-eye and board rows
-    GwHt = times_rows(Gw, B2, H2) / sigma ** 2
+    pi2 = pi[np.ix_(~cam, ~cam)]       # the camera prior, where the second fit estimates the camera
+    if W is None:      # the poses held as reported: a pose error moves the corners by B_i r_i
+        Hs = np.vstack(H2)
+        Gw = np.linalg.inv(Hs.T @ Hs / sigma ** 2 + pi2)
+        GwHt = Gw @ Hs.T / sigma ** 2
+        pose_gain = -np.hstack([GwHt[:, s:s + len(B2[i])] @ B2[i]
+                                for i, s in enumerate(np.r_[0, np.cumsum([len(x) for x in B2])[:-1]])])
+        if equal:      # rows unweighted: a corner of station i has the pixel noise sigma rel_i
+            GwHt = GwHt * np.repeat(b.rel, [len(x) for x in B2])[None]
+    else:
+        W_inv = np.zeros((6 * n, 6 * n))
+        for i in range(n):
+            W_inv[6 * i:6 * i + 6, 6 * i:6 * i + 6] = np.linalg.inv(W[i])
+        N_w = normal(B2, H2)
+        N_w[:6 * n, :6 * n] += W_inv
+        N_w[6 * n:, 6 * n:] += pi2
+        Gw = np.linalg.inv(N_w)[6 * n:]                            # the hand-eye and board rows
+        GwHt = times_rows(Gw, B2, H2) / sigma ** 2
+        pose_gain = Gw[:, :6 * n] @ W_inv
+        Gw = Gw[:, 6 * n:]
     D = GwHt @ np.vstack([x[:, cam] for x in X2])              # how the held camera's error moves them
     t_pix = np.zeros((q, g_pix.shape[1]))
     t_pose = np.zeros((q, 6 * n))
     t_pr = np.zeros((q, q))
     t_pix[cam], t_pose[cam], t_pr[cam] = g_pix, g_pose, g_pr
     t_pix[~cam] = GwHt - D @ g_pix
-    t_pose[~cam] = Gw[:, :6 * n] @ W_inv - D @ g_pose
+    t_pose[~cam] = pose_gain - D @ g_pose
     t_pr[~cam] = -D @ g_pr
+    t_pr[np.ix_(~cam, ~cam)] += Gw       # the prior's own information units, where the second fit has it
     cov_free = sigma ** 2 * t_pix @ t_pix.T + t_pose @ S @ t_pose.T + t_pr @ pi @ t_pr.T
     cov = np.zeros((lay.size, lay.size))
     cov[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
