@@ -174,7 +174,7 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                      f"{lr:.1f} against independent noise; the robot errs alike at nearby poses, as a kinematic "
                      f"model's errors do): {model.describe()}; predictions at other poses follow the stations' errors")
         notes.append("the hand-eye and board given are the best constant transform at the reported poses (fitted "
-                     "with each station's robot noise as independent, so the smooth error's mean over the capture "
+                     "to every corner at the reported poses, the camera the error model's, so the smooth error's mean over the capture "
                      "goes into them: use them at the robot's reported poses); their error bars include that "
                      "mean's spread (a sandwich covariance under the smooth model)")
     if ds.pixel_sigma is not None and understated is None:
