@@ -253,30 +253,27 @@ def test_the_reported_hand_eye_predicts_at_the_bare_poses_better_than_the_gls_on
 
 
 def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses():
-    """The reported hand-eye, board and camera against a direct Gauss-Newton written here (numpy,
-    numeric Jacobians) on the corners at the reported poses, every corner alike: the hand-eye, the
-    board, fx fy cx cy and k1 k2 p1 p2 as unknowns (skew and k3 at 0), from the joint estimate
-    under the error model.  They agree to 1 % of the hand-eye's 1 sigma."""
-    from fg_handeye.core.camera import make_lens, project
+    """The reported hand-eye and board against a direct Gauss-Newton written here (numpy, numeric
+    Jacobians) on the corners at the reported poses, every corner alike, the camera the joint
+    estimate's under the error model (which the result gives).  They agree to 1 % of the
+    hand-eye's 1 sigma."""
+    from fg_handeye.core.camera import project
     from fg_handeye.core.geometry import inv_T
     from fg_handeye.core.robot_error import RobotErrorModel
 
     ds, _ = simulate_board(seed=5, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
     cal = calibrate(replace(ds, pixel_sigma=None))
     assert cal.robot_error is not None
+    np.testing.assert_allclose(cal.intrinsics.vector(), cal.robot_error.camera[:5], rtol=1e-12)
+    K5, lens = cal.intrinsics.vector(), cal.lens
     n = len(ds.stations)
     T = np.stack([s.base_T_flange for s in ds.stations])
     pts = [ds.target.points_target(s.corners[:, 0].astype(int)) for s in ds.stations]
     uv = np.concatenate([s.corners[:, 1:3] for s in ds.stations])
     X0, B0 = cal.robot_error.m_T_camera, cal.robot_error.w_T_target      # start from the GLS answer
-    c0 = np.asarray(cal.robot_error.camera, float)
-
-    def unpack(x: np.ndarray):  # noqa: ANN202
-        K5 = np.array([x[12], x[13], 0.0, x[14], x[15]])
-        return X0 @ exp_se3(x[:6]), B0 @ exp_se3(x[6:12]), K5, make_lens("plumb_bob", [*x[16:20], 0.0])
 
     def residuals(x: np.ndarray) -> np.ndarray:
-        X, B, K5, lens = unpack(x)
+        X, B = X0 @ exp_se3(x[:6]), B0 @ exp_se3(x[6:12])
         out = []
         for i in range(n):
             c_T_w = inv_T(T[i] @ X)
@@ -284,26 +281,23 @@ def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses
             out.append(project(w_p @ c_T_w[:3, :3].T + c_T_w[:3, 3], K5, lens))
         return (np.concatenate(out) - uv).ravel()
 
-    x = np.r_[np.zeros(12), c0[[0, 1, 3, 4]], c0[5:9]]
-    h = np.r_[[1e-7] * 12, [1e-4] * 4, [1e-7] * 4]
+    x = np.zeros(12)
     for _ in range(10):
         r = residuals(x)
         J = np.empty((len(r), len(x)))
         for k in range(len(x)):
-            e = np.zeros(len(x))
-            e[k] = h[k]
-            J[:, k] = (residuals(x + e) - residuals(x - e)) / (2 * h[k])
+            h = np.zeros(len(x))
+            h[k] = 1e-7
+            J[:, k] = (residuals(x + h) - residuals(x - h)) / 2e-7
         step = np.linalg.lstsq(J, -r, rcond=None)[0]
         x = x + step
-        if np.abs(step[:12]).max() < 1e-10:
+        if np.abs(step).max() < 1e-10:
             break
-    X, B, K5, _ = unpack(x)
-    xi = pose_error(cal.m_T_camera, X)
+    xi = pose_error(cal.m_T_camera, X0 @ exp_se3(x[:6]))
     sd = np.sqrt(np.diag(cal.cov_m_T_camera))
     assert np.abs(xi / sd).max() < 0.01, xi / sd
-    xb = pose_error(cal.w_T_target, B)
+    xb = pose_error(cal.w_T_target, B0 @ exp_se3(x[6:12]))
     assert np.abs(xb / np.sqrt(np.diag(cal.cov_w_T_target))).max() < 0.01
-    np.testing.assert_allclose(cal.intrinsics.vector(), K5, rtol=1e-6, atol=1e-6)
     # and it is not the GLS answer it started from
     assert np.abs(pose_error(X0, cal.m_T_camera) / sd).max() > 0.1
 

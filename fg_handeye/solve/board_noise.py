@@ -129,8 +129,9 @@ def smooth_robot(b: BoardCapture, est: BoardEstimate, sigma: float, estimate_sig
 #: reported poses) or "robot" (each station's pose a variable under the model's per-station
 #: covariance, its correlation dropped: the pose errors in the robot error's metric)
 CONSTANT_METRIC = "pixels"
-#: its camera: "gls" (held at the generalised least squares' value) or "free" (fitted with it)
-CONSTANT_CAMERA = "free"
+#: its camera: "gls" (held at the generalised least squares' value) or "free" (fitted with it:
+#: a diagnostic; the error model's predictions pair with the first)
+CONSTANT_CAMERA = "gls"
 #: in the pixels' metric, every corner alike (the held-out RMS's own weights) rather than each
 #: station's pixel sigma (``b.rel``): at the reported poses the robot's error, not the pixel
 #: noise, makes the residuals, so a station's pixel sigma says nothing about its weight there
@@ -149,14 +150,18 @@ def constant_transform(b: BoardCapture, ref_gls: BoardRefinement, sigma: float, 
     the correlation length exceeds the workspace), which belongs to the static transform a user
     applies there.  Here the graph is fitted again with the poses held as reported and every
     corner alike (:data:`CONSTANT_METRIC` "pixels", :data:`CONSTANT_EQUAL_WEIGHTS`), the camera
-    free (:data:`CONSTANT_CAMERA`): the least squares of the very figure a user judges a static
-    transform by, the corners' pixel error at the reported poses.  At the reported poses the
-    residuals are the robot's error seen through each station's corners, not pixel noise, so
-    neither the robot error's metric (each pose a variable under the model's per-station
-    covariance: the estimate before issue 19, 1.25-1.5x the plain fit's held-out error on the
-    real captures) nor each station's pixel sigma (1.09x on the KUKA capture) weighs them as the
-    held-out error does (benchmarks/RESULTS.md, issue 19, helper real19).  Its covariance is that
-    two-stage estimator's sandwich under the full error covariance (:func:`two_stage_covariance`):
+    held at the generalised least squares' (:data:`CONSTANT_CAMERA`: the error model's
+    predictions, ``reached_pose``, pair with it; fitted at the reported poses instead, the camera
+    absorbs the capture's mean pose error, its principal point correlated 0.95-0.99 with the
+    hand-eye's rotation, 2.9 deg RMS from the truth in simulation against the joint estimate's
+    0.36): the least squares of the very figure a user judges a static transform by, the corners'
+    pixel error at the reported poses.  There the residuals are the robot's error seen through
+    each station's corners, not pixel noise, so neither the robot error's metric (each pose a
+    variable under the model's per-station covariance: the estimate before issue 19, 1.3-1.5x the
+    plain joint fit's held-out error on the real captures) nor each station's pixel sigma (1.09x
+    on one KUKA fold, the camera free) weighs them as the held-out error does (benchmarks/RESULTS.md, issue 19,
+    helper real19).  Its covariance is that two-stage estimator's sandwich under the full error
+    covariance (:func:`two_stage_covariance`):
     it counts the smooth error's mean over the capture as error against the true hand-eye."""
     W = robot_covariance_white(b, *model.total) if CONSTANT_METRIC == "robot" else None
     K = np.asarray(ref_gls.estimate.K, float)
