@@ -174,9 +174,9 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                      f"{lr:.1f} against independent noise; the robot errs alike at nearby poses, as a kinematic "
                      f"model's errors do): {model.describe()}; predictions at other poses follow the stations' errors")
         notes.append("the hand-eye and board given are the best constant transform at the reported poses (fitted "
-                     "to every corner at the reported poses, the camera the error model's, so the smooth error's mean over the capture "
-                     "goes into them: use them at the robot's reported poses); their error bars include that "
-                     "mean's spread (a sandwich covariance under the smooth model)")
+                     "to every corner at the reported poses, the camera the error model's, so the smooth error's "
+                     "mean over the capture goes into them: use them at the robot's reported poses); their error "
+                     "bars include that mean's spread (a sandwich covariance under the smooth model)")
     if ds.pixel_sigma is not None and understated is None:
         verdict = fit_test(2.0 * fitted.error, b_fit.n_obs - int(b_fit.free().sum()))
         if verdict != "ok":
