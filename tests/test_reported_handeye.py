@@ -78,7 +78,8 @@ def test_the_reported_hand_eyes_error_bars_cover_a_smooth_robot_error(setup):
     for _ in range(30):
         d = (L @ rng.normal(size=len(L))).reshape(-1, 6)
         st = tuple(replace(s, base_T_flange=s.base_T_flange @ exp_se3(-d[i]),
-                           corners=np.column_stack([c[:, 0], c[:, 1:3] + rng.normal(scale=sig * rel[i], size=c[:, 1:3].shape)]))
+                           corners=np.column_stack([c[:, 0],
+                                                    c[:, 1:3] + sig * rel[i] * rng.normal(size=c[:, 1:3].shape)]))
                    for i, (s, c) in enumerate(zip(ds0.stations, truth.corners_true)))
         b = replace(board_capture(replace(ds0, stations=st)), rel=rel)
         K = b.model.vector(truth.intrinsics.vector(), make_lens("plumb_bob", truth.distortion))
