@@ -63,12 +63,11 @@ def test_the_reported_hand_eyes_error_bars_cover_a_smooth_robot_error(setup):
     over 0.3 m and 60 deg) and the pixel noise (0.18 and 0.42 px, alternate stations: one sigma per
     station) drawn again 30 times: the best constant
     transform (board_noise.constant_transform, the model and sigmas known) against the true
-    hand-eye under its sandwich covariance.  The mean of 30 chi-square(6) is 6 +- 1.9 (3 sigma)
-    where the estimate is linear in the errors; the camera fitted at the reported poses makes it
-    less so: measured 7.02 (eye-in-hand) and 7.75 (eye-to-hand) over 120 draws, 6.42 with the
-    robot's error a tenth; with the camera held at the joint estimate's, 5.74 and 5.88 (150 draws,
-    one sigma per capture).  The bound is the issue's 4.5-8 with the 30 draws' spread.  The
-    pixels' own covariance misses the robot's error (mean NEES in the thousands)."""
+    hand-eye under its sandwich covariance.  The mean of 30 chi-square(6) is 6 +- 1.9 (3 sigma);
+    measured 5.46 in both setups on these 30 draws, 5.70 and 5.97 on 150.  (With the camera fitted
+    at the reported poses instead, board_noise.CONSTANT_CAMERA "free", the estimate is less linear
+    in the errors: 7.02 and 7.75 on 120 draws.)  The pixels' own covariance misses the robot's
+    error (mean NEES in the thousands)."""
     ds0, truth = simulate_board(setup=setup, seed=3, n_stations=10, sigma_px=0.0)
     L = np.linalg.cholesky(SMOOTH.covariance(ds0.base_T_flange()))
     rng = np.random.default_rng(1)
@@ -90,5 +89,5 @@ def test_the_reported_hand_eyes_error_bars_cover_a_smooth_robot_error(setup):
         nees.append(xi @ np.linalg.solve(cov[:6, :6], xi))
         pixels = refine_board(b.problem(sig, None), est, Params())
         nees_pixels.append(xi @ np.linalg.solve(pixels.covariance[:6, :6], xi))
-    assert 4.5 < np.mean(nees) < 9.0, nees
+    assert 6 - 1.9 < np.mean(nees) < 6 + 1.9, nees
     assert np.mean(nees_pixels) > 100
