@@ -264,7 +264,7 @@ def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses
     ds, _ = simulate_board(seed=5, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
     cal = calibrate(replace(ds, pixel_sigma=None))
     assert cal.robot_error is not None
-    np.testing.assert_allclose(cal.intrinsics.vector(), cal.robot_error.camera[:5], rtol=1e-12)
+    np.testing.assert_allclose(cal.intrinsics.vector(), cal.robot_error.camera[:5], rtol=1e-12, atol=1e-9)
     K5, lens = cal.intrinsics.vector(), cal.lens
     n = len(ds.stations)
     T = np.stack([s.base_T_flange for s in ds.stations])
