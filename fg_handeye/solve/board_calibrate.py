@@ -145,7 +145,9 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
             ref = refine_board(b_fit.problem(sigma, robot_covariance_white(b_fit, rot, tra)), est, params)
         else:
             model, sigma, lr, r_pix, est = smooth
-            ref = ref_c
+            # the corners' residuals as the joint fit leaves them (the robot's error accounted for):
+            # at the reported poses they hold the robot's error too (KUKA capture 0.79 px, not 0.10)
+            ref = replace(ref_c, residuals_px=ref_gls.residuals_px)
             rot, tra = model.total
     except (np.linalg.LinAlgError, DegenerateMotionError) as e:
         if isinstance(e, DegenerateMotionError) and "singular" not in str(e) and "positive definite" not in str(e):
