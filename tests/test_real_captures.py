@@ -30,7 +30,9 @@ EXPECT = {
     # the hand-eye translation [mm] the capture's SOURCE.txt reports for OpenCV's Tsai
     "ur5_checkerboard_chjohnkim": dict(images=20, spread_deg=0.5, spread_mm=6.0, rms_px=0.2,   # (0.33, 4.04, 0.120)
                                        tsai_mm=None),
-    "kuka_checkerboard_rwhe": dict(images=28, spread_deg=0.1, spread_mm=1.0, rms_px=0.2,       # (0.050, 0.65, 0.103)
+    # the KUKA's rotation spread 0.178 deg since issue 19's constant transform (fitted in the pixels'
+    # metric at the reported poses; 0.050 in the robot error's): a wrong order at one station gives tens
+    "kuka_checkerboard_rwhe": dict(images=28, spread_deg=0.3, spread_mm=1.5, rms_px=0.2,       # (0.178, 0.92, 0.103)
                                    tsai_mm=(14.5, -108.0, -82.0)),                              # (0.4 mm away)
 }
 
