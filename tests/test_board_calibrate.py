@@ -254,35 +254,35 @@ def test_the_reported_hand_eye_predicts_at_the_bare_poses_better_than_the_gls_on
 
 def test_the_reported_hand_eye_is_the_direct_least_squares_at_the_reported_poses():
     """The reported hand-eye and board against a direct Gauss-Newton written here (numpy, numeric
-    Jacobians) on the corners: the hand-eye, the board and each station's pose as unknowns, the
-    pose held to the reported one by the robot error model's per-station covariance (its
-    correlation between stations dropped), the camera at the calibration's.  They agree to 1 % of the hand-eye's 1 sigma."""
+    Jacobians) on the corners at the reported poses, every corner alike, the camera the joint
+    estimate's under the error model (which the result gives).  They agree to 1 % of the
+    hand-eye's 1 sigma."""
     from fg_handeye.core.camera import project
     from fg_handeye.core.geometry import inv_T
     from fg_handeye.core.robot_error import RobotErrorModel
 
     ds, _ = simulate_board(seed=5, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
     cal = calibrate(replace(ds, pixel_sigma=None))
-    model = cal.robot_error.model
-    K5, lens, sigma = cal.intrinsics.vector(), cal.lens, cal.pixel_sigma
+    assert cal.robot_error is not None
+    np.testing.assert_allclose(cal.intrinsics.vector(), cal.robot_error.camera[:5], rtol=1e-12, atol=1e-9)
+    K5, lens = cal.intrinsics.vector(), cal.lens
     n = len(ds.stations)
     T = np.stack([s.base_T_flange for s in ds.stations])
     pts = [ds.target.points_target(s.corners[:, 0].astype(int)) for s in ds.stations]
     uv = np.concatenate([s.corners[:, 1:3] for s in ds.stations])
-    w = np.r_[[model.total[0]] * 3, [model.total[1]] * 3]
     X0, B0 = cal.robot_error.m_T_camera, cal.robot_error.w_T_target      # start from the GLS answer
 
     def residuals(x: np.ndarray) -> np.ndarray:
         X, B = X0 @ exp_se3(x[:6]), B0 @ exp_se3(x[6:12])
         out = []
         for i in range(n):
-            c_T_w = inv_T(T[i] @ exp_se3(x[12 + 6 * i:18 + 6 * i]) @ X)
+            c_T_w = inv_T(T[i] @ X)
             w_p = pts[i] @ B[:3, :3].T + B[:3, 3]
             out.append(project(w_p @ c_T_w[:3, :3].T + c_T_w[:3, 3], K5, lens))
-        return np.r_[(np.concatenate(out) - uv).ravel() / sigma, x[12:] / np.tile(w, n)]
+        return (np.concatenate(out) - uv).ravel()
 
-    x = np.zeros(12 + 6 * n)
-    for _ in range(8):
+    x = np.zeros(12)
+    for _ in range(10):
         r = residuals(x)
         J = np.empty((len(r), len(x)))
         for k in range(len(x)):

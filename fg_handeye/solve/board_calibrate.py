@@ -145,7 +145,9 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
             ref = refine_board(b_fit.problem(sigma, robot_covariance_white(b_fit, rot, tra)), est, params)
         else:
             model, sigma, lr, r_pix, est = smooth
-            ref = ref_c
+            # the corners' residuals as the joint fit leaves them (the robot's error accounted for):
+            # at the reported poses they hold the robot's error too (KUKA capture 0.79 px, not 0.10)
+            ref = replace(ref_c, residuals_px=ref_gls.residuals_px)
             rot, tra = model.total
     except (np.linalg.LinAlgError, DegenerateMotionError) as e:
         if isinstance(e, DegenerateMotionError) and "singular" not in str(e) and "positive definite" not in str(e):
@@ -174,9 +176,9 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
                      f"{lr:.1f} against independent noise; the robot errs alike at nearby poses, as a kinematic "
                      f"model's errors do): {model.describe()}; predictions at other poses follow the stations' errors")
         notes.append("the hand-eye and board given are the best constant transform at the reported poses (fitted "
-                     "with each station's robot noise as independent, so the smooth error's mean over the capture "
-                     "goes into them: use them at the robot's reported poses); their error bars include that "
-                     "mean's spread (a sandwich covariance under the smooth model)")
+                     "to every corner at the reported poses, the camera the error model's, so the smooth error's "
+                     "mean over the capture goes into them: use them at the robot's reported poses); their error "
+                     "bars include that mean's spread (a sandwich covariance under the smooth model)")
     if ds.pixel_sigma is not None and understated is None:
         verdict = fit_test(2.0 * fitted.error, b_fit.n_obs - int(b_fit.free().sum()))
         if verdict != "ok":
