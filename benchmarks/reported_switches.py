@@ -15,7 +15,6 @@ and detected into /tmp/r19 once and read back from there.
 """
 import sys, time
 from pathlib import Path
-from pathlib import Path
 from dataclasses import replace
 import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
