@@ -17,7 +17,7 @@ Per method (intrinsics and lens from cv2.calibrateCamera on all 20 stations, k3 
   board-in-base of the OTHER stations (fg_handeye: its own board estimate; both are what a user
   of the result gets); RMS of the 2-D residuals over all corners of all stations;
 - kriged (px): the same at the pose a robot error model expects the robot to reach when it
-  reports station i's pose: fg_handeye's own (``board_calibrate.reached_pose``: the smooth robot
+  reports station i's pose: fg_handeye's own (``Calibration.reached_pose``: the smooth robot
   error found at the other stations, kriged to station i), and, to separate the error model from
   the joint estimate, DANIILIDIS and PARK with the same robot error model fitted to their own
   pose residuals after the fact (``KRIGED``);
@@ -44,7 +44,6 @@ from typing import Callable
 
 import numpy as np
 
-from fg_handeye.solve.board_calibrate import reached_pose
 from fg_handeye.io.dataset import Dataset
 from fg_handeye.io.folder_import import import_folder
 from fg_handeye.core.geometry import make_T, pose_error, quat_xyzw_to_matrix
@@ -237,8 +236,14 @@ def run(data: Path) -> int:
                 st = ds.stations[i]
                 uv = predict_corners(st, ds.target, ds.setup, m_T_c, board, cam_i)
                 loo.setdefault(name, []).append(uv - st.corners[:, 1:])
-                if name.startswith("fg"):   # at the pose its error model expects the robot to reach
-                    st_k = replace(st, base_T_flange=reached_pose(FG[name], st.base_T_flange))
+                if name.startswith("fg"):   # at the pose its error model expects the robot to reach, with the
+                    # hand-eye and board its station errors belong to (Calibration.for_reached_poses)
+                    c = FG[name]
+                    if c.robot_error is not None:
+                        m_T_c, board = c.for_reached_poses().m_T_camera, c.for_reached_poses().w_T_target
+                        st_k = replace(st, base_T_flange=c.reached_pose(st.base_T_flange)[0])
+                    else:
+                        st_k = st
                 elif name in KRIGED:        # the same robot error model fitted to OpenCV's pose residuals
                     st_k = replace(st, base_T_flange=kriged_pose(ds, rest, i, m_T_c, board, w_T_t_rest))
                 else:
@@ -258,8 +263,7 @@ def run(data: Path) -> int:
               f"{np.degrees(np.linalg.norm(xi[:3])):>13.3f} {1e3 * np.linalg.norm(m_T_c[:3, 3] - AUTHOR[:3, 3]):>12.2f}")
     print(f"fg_handeye leave-one-out: {_rms(loo['fg_handeye']):.3f} px at the held-out station's reported pose "
           f"(the result file's hand-eye and board, what a user of the reported poses gets), "
-          f"{_rms(loo['fg_handeye+kriged']):.3f} px with the robot error model kriged to it (in memory only: "
-          f"board_calibrate.reached_pose)")
+          f"{_rms(loo['fg_handeye+kriged']):.3f} px with the robot error model kriged to it (Calibration.reached_pose)")
     for name in KRIGED:
         print(f"{name} with fg_handeye's robot error model fitted to its pose residuals (REML, kriged to the "
               f"held-out pose): LOO {_rms(loo[name + '+kriged']):.3f} px")

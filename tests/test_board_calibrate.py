@@ -68,7 +68,6 @@ def test_a_smooth_robot_error_is_found_and_its_error_bars_are_honest():
     their errors are only partly shared)."""
     import math
 
-    from fg_handeye.solve.board_calibrate import reached_pose
     from fg_handeye.core.robot_error import RobotErrorModel
     from fg_handeye.solve.validate import predict_station
     from fg_handeye.vision.opencv_handeye import CameraModel, predict_corners
@@ -86,11 +85,12 @@ def test_a_smooth_robot_error_is_found_and_its_error_bars_are_honest():
         assert xi @ np.linalg.solve(cal.cov_m_T_camera, xi) < 22.5
         assert abs(cal.pixel_sigma - 0.3) < 0.03
         cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
+        at = cal.for_reached_poses()     # the estimate the model's station errors belong to
         for i in held:
             st = ds.stations[i]
-            for name, T in (("reported", st.base_T_flange), ("expected", reached_pose(cal, st.base_T_flange))):
-                e = predict_corners(replace(st, base_T_flange=T), ds.target, ds.setup, cal.m_T_camera,
-                                    cal.w_T_target, cam) - st.corners[:, 1:]
+            for name, T, c in (("reported", st.base_T_flange, cal), ("expected", cal.reached_pose(st.base_T_flange)[0], at)):
+                e = predict_corners(replace(st, base_T_flange=T), ds.target, ds.setup, c.m_T_camera,
+                                    c.w_T_target, cam) - st.corners[:, 1:]
                 ss[name] += float(np.sum(e ** 2))
             obs, hat, C = predict_station(ds, cal, i)
             e = (obs - hat).ravel()
@@ -323,31 +323,6 @@ def test_the_two_stage_covariance_is_the_graphs_where_the_pose_priors_are_the_tr
                                ref.covariance[np.ix_(free, free)] / np.outer(sd[free], sd[free]), atol=6e-3)
     np.testing.assert_allclose(cov[:6, :6] / np.outer(sd[:6], sd[:6]), ref.covariance[:6, :6] / np.outer(sd[:6], sd[:6]),
                                atol=1e-3)
-
-
-@pytest.mark.parametrize("setup, seed", [("eye_in_hand", 5), ("eye_to_hand", 2)])
-def test_reached_pose_with_the_reported_hand_eye_is_the_joint_estimates_prediction(setup, seed):
-    """The error model's stations' errors belong to the joint estimate under it, not to the
-    constant transform the calibration reports; reached_pose turns its prediction into a pose to
-    use with the reported hand-eye and board: the corners land where the joint estimate puts
-    them at the kriged pose (to 1e-8 px)."""
-    from fg_handeye.solve.board_calibrate import reached_pose
-    from fg_handeye.core.robot_error import RobotErrorModel
-    from fg_handeye.vision.opencv_handeye import CameraModel, predict_corners
-
-    ds, _ = simulate_board(setup=setup, seed=seed, n_stations=20, sigma_px=0.3, robot_error=RobotErrorModel(**_LONG))
-    cal = calibrate(replace(ds, pixel_sigma=None))
-    fit = cal.robot_error
-    assert fit is not None
-    cam = CameraModel(intrinsics=cal.intrinsics, distortion=np.asarray(cal.lens.coefficients, float))
-    for st in ds.stations[:5]:
-        mine = predict_corners(replace(st, base_T_flange=reached_pose(cal, st.base_T_flange)), ds.target, ds.setup,
-                               cal.m_T_camera, cal.w_T_target, cam)
-        kriged = st.base_T_flange @ exp_se3(fit.predict(st.base_T_flange[None])[0][0])
-        joint = predict_corners(replace(st, base_T_flange=kriged), ds.target, ds.setup, fit.m_T_camera,
-                                fit.w_T_target, cam)
-        assert np.abs(mine - joint).max() < 1e-8
-        assert np.abs(pose_error(cal.m_T_camera, fit.m_T_camera)).max() > 1e-4     # they differ
 
 
 def _noisy_per_station(ds, truth, sigmas, rng):

@@ -305,6 +305,8 @@ class RobotErrorFit:
     m_T_camera: Array | None = None
     w_T_target: Array | None = None
     camera: Array | None = None
+    #: the ids of the stations ``base_T_flange`` and ``delta`` belong to (the result file names them)
+    station_ids: tuple[str, ...] = ()
 
     def predict(self, base_T_flange: Array) -> tuple[Array, Array, Array]:
         """At new reported poses ``(m, 4, 4)``: the expected error ``(m, 6)`` (flange tangent: the
@@ -316,6 +318,20 @@ class RobotErrorFit:
         mean = (G @ self.delta.ravel()).reshape(-1, 6)
         cond = self.model.covariance(np.asarray(base_T_flange, float)) - G @ k.T
         return mean, G, 0.5 * (cond + cond.T)
+
+    def error_at(self, base_T_flange: Array) -> tuple[Array, Array]:
+        """The robot's error at new reported poses ``(m, 4, 4)``: its mean ``(m, 6)`` and its
+        covariance ``(6m, 6m)`` given the calibration's data (flange tangent ``[rx ry rz tx ty tz]``,
+        rad and m: reached = reported ``Exp(xi)``).  The covariance is the kriging's own (the error
+        there given the stations' errors) plus what the stations' errors' own uncertainty does
+        there (``G C_delta G^T``, ``C_delta`` the ``delta`` block of ``joint_covariance``; none
+        where that is not known): ``docs/robot_error.md``."""
+        mean, G, cond = self.predict(base_T_flange)
+        if self.joint_covariance is not None:
+            n6 = self.delta.size
+            C = np.asarray(self.joint_covariance, float)[-n6:, -n6:]
+            cond = cond + G @ C @ G.T
+        return mean, 0.5 * (cond + cond.T)
 
 
 __all__ = ["RobotErrorModel", "RobotErrorFit", "fit", "reml", "reml_gradient", "kernel", "distances"]

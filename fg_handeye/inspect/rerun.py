@@ -197,11 +197,14 @@ def _board_corners(dataset: Dataset, cal: Calibration, i: int) -> dict[str, Any]
     st = dataset.stations[i]
     if cal.w_T_target is None or dataset.target is None or st.corners is None or not len(st.corners):
         return None
-    from ..solve.board_calibrate import reached_pose
     from ..core.camera import project
 
     ids = st.corners[:, 0].astype(int)
-    w_T_m = moving_frame(dataset.setup, reached_pose(cal, st.base_T_flange)[None])[0]
+    if cal.robot_error is not None:   # at the kriged reached pose, with the estimate the model's errors belong to
+        cal = cal.for_reached_poses()
+        w_T_m = moving_frame(dataset.setup, cal.reached_pose(st.base_T_flange)[0][None])[0]
+    else:
+        w_T_m = moving_frame(dataset.setup, st.base_T_flange[None])[0]
     c_T_w = inv_T(w_T_m @ cal.m_T_camera)
     w_p = np.asarray(dataset.target.points_target(ids)) @ cal.w_T_target[:3, :3].T + cal.w_T_target[:3, 3]
     c_p = w_p @ c_T_w[:3, :3].T + c_T_w[:3, 3]

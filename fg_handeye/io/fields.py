@@ -88,4 +88,30 @@ def choice(ctx: Ctx, value: Any, name: str, options: tuple[str, ...], station: s
     return value
 
 
-__all__ = ["Ctx", "choice", "mapping", "number", "show", "vector"]
+def symmetric_matrix(ctx: Ctx, value: Any, n: int, name: str) -> NDArray[np.float64]:
+    """An ``n x n`` nested list of finite numbers, symmetric (to 1e-6 relative)."""
+    if not isinstance(value, list) or len(value) != n:
+        raise ctx.fail(f"field {name}: expected a {n}x{n} nested list")
+    M = np.stack([vector(ctx, row, n, f"{name}[{k}]") for k, row in enumerate(value)]) if n else np.zeros((0, 0))
+    if not np.allclose(M, M.T, rtol=1e-6, atol=1e-15):
+        raise ctx.fail(f"field {name}: not symmetric")
+    return M
+
+
+def pose(ctx: Ctx, value: Any, name: str, station: str | None = None) -> NDArray[np.float64]:
+    """A pose ``{translation: [3], quaternion_xyzw: [4]}`` as a (4, 4) matrix (the quaternion's norm
+    within ``QUAT_NORM_TOL`` of 1)."""
+    from ..core.geometry import QUAT_NORM_TOL, make_T, quat_xyzw_to_matrix
+
+    d = mapping(ctx, value, name, station)
+    for key in ("translation", "quaternion_xyzw"):
+        if key not in d:
+            raise ctx.fail(f"field {name}.{key}: missing", station)
+    t = vector(ctx, d["translation"], 3, f"{name}.translation", station)
+    q = vector(ctx, d["quaternion_xyzw"], 4, f"{name}.quaternion_xyzw", station)
+    if abs(np.linalg.norm(q) - 1) > QUAT_NORM_TOL:
+        raise ctx.fail(f"field {name}.quaternion_xyzw: norm {np.linalg.norm(q):.6g}, expected 1", station)
+    return make_T(quat_xyzw_to_matrix(q), t)
+
+
+__all__ = ["Ctx", "choice", "mapping", "number", "pose", "show", "symmetric_matrix", "vector"]

@@ -19,7 +19,9 @@ from . import files
 from ..core.camera import Lens, make_lens
 from .dataset import Intrinsics, Setup
 from .fields import Ctx as _Ctx, format_version as _format_version, mapping as _mapping, number as _number, vector as _vector
-from ..core.geometry import QUAT_NORM_TOL, axis_angle_deg, make_T, matrix_to_quat_xyzw, quat_xyzw_to_matrix
+from .fields import pose as _pose, symmetric_matrix as _matrix
+from .robot_error_file import parse_section, section
+from ..core.geometry import axis_angle_deg, matrix_to_quat_xyzw
 
 Array = NDArray[np.float64]
 
@@ -87,8 +89,8 @@ class Calibration:
     #: a board calibration's robot error where it is smooth over poses (``robot_error.RobotErrorFit``:
     #: the model, the stations' errors, their joint covariance with the unknowns and the joint
     #: estimate they belong to, which is not ``m_T_camera``: that is the best constant transform at
-    #: the reported poses), for predicting at other poses; in memory only (not written to the
-    #: result file: the v1 format has no place for it)
+    #: the reported poses), for predicting at other poses (:meth:`reached_pose`); written to and read
+    #: from the result's ``robot_error`` section (``io/robot_error_file.py``, ``docs/robot_error.md``)
     robot_error: Any = None
 
     # ------------------------------------------------------------------ derived
@@ -135,6 +137,56 @@ class Calibration:
         first order), so the parent-frame covariance is ``R_hat C_vv R_hat^T``."""
         return _parent_frame_std_mm(self.m_T_camera, self.cov_m_T_camera)
 
+    # ------------------------------------------------------------------ the robot's error
+    def reached_pose(self, base_T_flange: Array) -> tuple[Array, Array]:
+        """Where the robot is when it reports ``base_T_flange`` (4, 4) [m], by the result's robot-error
+        model: ``(base_T_flange_reached (4, 4), covariance (6, 6))``.
+
+        ``base_T_flange_reached = base_T_flange_reported Exp(xi)`` with ``xi`` the kriged mean of the
+        robot's error there (flange frame ``[rx ry rz tx ty tz]``, rad and m), and the covariance is
+        that of ``xi`` (the same tangent), given the calibration's data: the kriging's own plus what
+        the stations' estimated errors' uncertainty does there (``docs/robot_error.md``).  Under the
+        independent model (``robot_sigma_estimated`` only) the reached pose is the reported one and
+        the covariance ``diag(rot^2 I, tra^2 I)``.  Pair the reached pose with
+        :meth:`for_reached_poses`'s hand-eye, board and camera (the joint estimate the errors belong
+        to), never with this result's own (the best constant transform at the REPORTED poses).
+
+        Raises
+        ------
+        InvalidInputError
+            The calibration has no robot-error model (it was given the robot's noise, or found none).
+        """
+        from ..core.geometry import exp_se3
+        from ..errors import InvalidInputError
+
+        T = np.asarray(base_T_flange, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise InvalidInputError(f"reached_pose: expected a 4x4 base_T_flange, got shape {T.shape}")
+        if self.robot_error is not None:
+            mean, cov = self.robot_error.error_at(T[None])
+            return T @ exp_se3(mean[0]), cov
+        if self.robot_sigma_estimated is not None:
+            rot, tra = self.robot_sigma_estimated
+            return T.copy(), np.diag([rot ** 2] * 3 + [tra ** 2] * 3)
+        raise InvalidInputError(f"{self.dataset or 'the calibration'}: no robot-error model (the robot's noise was "
+                                f"given, or none was seen): the reached pose is the reported one")
+
+    def for_reached_poses(self) -> "Calibration":
+        """The calibration to use at reached poses (:meth:`reached_pose`): the hand-eye, board and
+        camera of the joint estimate the robot-error model's station errors belong to; itself where
+        there is no smooth model (its covariances stay this result's: the joint estimate's are in
+        ``robot_error.joint_covariance``)."""
+        from dataclasses import replace
+
+        from .robot_error_file import camera_lens
+
+        fit = self.robot_error
+        if fit is None or fit.m_T_camera is None or fit.w_T_target is None or fit.camera is None:
+            return self
+        return replace(self, m_T_camera=fit.m_T_camera, w_T_target=fit.w_T_target,
+                       intrinsics=Intrinsics.from_vector(np.asarray(fit.camera, float)[:5]),
+                       lens=camera_lens(tuple(self.joint_order), fit.camera, self.lens))
+
     # ------------------------------------------------------------------ I/O
     def to_document(self) -> dict[str, Any]:
         """The results v1 document (plus optional extra keys the spec allows)."""
@@ -174,6 +226,10 @@ class Calibration:
         if self.robot_sigma_estimated is not None:
             doc["robot_sigma_estimated"] = {"rotation_deg": float(np.degrees(self.robot_sigma_estimated[0])),
                                             "translation_mm": float(self.robot_sigma_estimated[1] * 1e3)}
+        robot = section(self.robot_error, self.robot_sigma_estimated, hand_eye_frame=self.setup.hand_eye_frame,
+                        target_frame=self.target_frame, joint_order=tuple(self.joint_order))
+        if robot is not None:
+            doc["robot_error"] = robot
         if self.covariance is not None:
             doc["joint_covariance"] = {"order": list(self.joint_order), "matrix": self.covariance.tolist()}
         if self.lens_choice:
@@ -214,27 +270,6 @@ class Calibration:
 
     def summary(self) -> str:
         return summary(self)
-
-
-def _matrix(ctx: _Ctx, value: Any, n: int, name: str) -> Array:
-    if not isinstance(value, list) or len(value) != n:
-        raise ctx.fail(f"field {name}: expected a {n}x{n} nested list")
-    M = np.stack([_vector(ctx, row, n, f"{name}[{k}]") for k, row in enumerate(value)])
-    if not np.allclose(M, M.T, rtol=1e-6, atol=1e-15):
-        raise ctx.fail(f"field {name}: not symmetric")
-    return M
-
-
-def _pose(ctx: _Ctx, value: Any, name: str) -> Array:
-    d = _mapping(ctx, value, name)
-    for key in ("translation", "quaternion_xyzw"):
-        if key not in d:
-            raise ctx.fail(f"field {name}.{key}: missing")
-    t = _vector(ctx, d["translation"], 3, f"{name}.translation")
-    q = _vector(ctx, d["quaternion_xyzw"], 4, f"{name}.quaternion_xyzw")
-    if abs(np.linalg.norm(q) - 1) > QUAT_NORM_TOL:
-        raise ctx.fail(f"field {name}.quaternion_xyzw: norm {np.linalg.norm(q):.6g}, expected 1")
-    return make_T(quat_xyzw_to_matrix(q), t)
 
 
 def _intrinsics(ctx: _Ctx, value: Any, name: str) -> Intrinsics:
@@ -331,6 +366,16 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
         rs = _mapping(ctx, rs, "robot_sigma_estimated")
         robot = (np.radians(_number(ctx, rs.get("rotation_deg"), "robot_sigma_estimated.rotation_deg", nonneg=True)),
                  1e-3 * _number(ctx, rs.get("translation_mm"), "robot_sigma_estimated.translation_mm", nonneg=True))
+    robot_fit = None
+    if doc.get("robot_error") is not None:
+        target_frame = None if w_T_target is None else \
+            ("base_T_target" if setup is Setup.EYE_IN_HAND else "flange_T_target")
+        robot_fit, white = parse_section(ctx, doc["robot_error"], hand_eye_frame=setup.hand_eye_frame,
+                                         target_frame=target_frame, joint_order=order)
+        if robot is None and robot_fit is None:
+            robot = white
+        if robot_fit is not None and robot_fit.m_T_camera is not None and joint is None:
+            raise ctx.fail("field joint_covariance: missing (the robot_error section's covariance is in its order)")
     notes = doc.get("notes") or []
     if not isinstance(notes, list) or not all(isinstance(x, str) for x in notes):
         raise ctx.fail("field notes: expected a list of strings")
@@ -345,6 +390,7 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
                        converged=doc.get("converged") is not False,
                        lens=lens, lens_estimated=lens_est, cov_lens=cov_lens, joint_order=order,
                        w_T_target=w_T_target, cov_w_T_target=cov_target, robot_sigma_estimated=robot,
+                       robot_error=robot_fit,
                        lens_choice=doc.get("lens_model") if isinstance(doc.get("lens_model"), str) else None,
                        dataset=doc.get("dataset") if isinstance(doc.get("dataset"), str) else None)
 

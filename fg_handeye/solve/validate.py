@@ -93,12 +93,9 @@ def predict_station(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array
     """(observed (k, 2), predicted (k, 2), covariance of the difference (2k, 2k)) of station i."""
     st = ds.stations[i]
     robot_fit = cal.robot_error
-    if robot_fit is not None and robot_fit.m_T_camera is not None:
-        # the stations' errors and their joint covariance belong to the estimate under the error
-        # model, not to the best constant transform the calibration reports: predict through it
-        lens = _model_of(cal).lens(robot_fit.camera)
-        cal = replace(cal, m_T_camera=robot_fit.m_T_camera, w_T_target=robot_fit.w_T_target,
-                      intrinsics=Intrinsics.from_vector(robot_fit.camera[:5]), lens=lens)
+    # the stations' errors and their joint covariance belong to the estimate under the error
+    # model, not to the best constant transform the calibration reports: predict through it
+    cal = cal.for_reached_poses()
     model = _model_of(cal)
     K = _camera_vector(cal, model)
     bTf = st.base_T_flange[None]
