@@ -14,7 +14,7 @@ squares over its redundancy, iterated).  Both noise levels are reported.  Where 
 pose errors are smooth over poses (a real arm's kinematic errors: nearby stations err alike;
 a restricted likelihood ratio against independent noise, :data:`SMOOTH_TEST_ALPHA`), the robot's
 error is a Gaussian process over flange poses plus an independent part (``robot_error.py``): one
-joint prior on all poses in the graph, and predictions at other poses (:func:`reached_pose`,
+joint prior on all poses in the graph, and predictions at other poses (``Calibration.reached_pose``,
 ``validate``) follow the stations' errors.
 """
 
@@ -610,7 +610,8 @@ def calibrate_board(ds: Dataset, params: Params = Params(), *, robust: bool = Tr
         g = ref_gls.estimate
         robot_fit = robot_error.RobotErrorFit(model=model, base_T_flange=b_fit.ds.base_T_flange()[b_fit.idx],
                                               delta=delta, joint_covariance=joint, m_T_camera=g.m_T_c,
-                                              w_T_target=g.w_T_t, camera=np.asarray(g.K, float))
+                                              w_T_target=g.w_T_t, camera=np.asarray(g.K, float),
+                                              station_ids=tuple(b_fit.ds.stations[i].id for i in b_fit.idx))
         notes.append(f"robot_sigma not given: the stations' pose errors are smooth over poses (likelihood ratio "
                      f"{lr:.1f} against independent noise; the robot errs alike at nearby poses, as a kinematic "
                      f"model's errors do): {model.describe()}; predictions at other poses follow the stations' errors")
@@ -680,27 +681,6 @@ def _assemble(b: BoardCapture, start: BoardEstimate, ref: BoardRefinement, cov: 
         robot_sigma_estimated=robot if robot_estimated else None, robot_error=robot_fit,
         lens_choice=f"lens model: {lens.name} ({' '.join(b.model.lens_names)}) estimated from the board"
         if b.ds.camera is None or b.ds.camera.lens is None else "lens model: from the dataset")
-
-
-def reached_pose(cal: Calibration, base_T_flange: Array) -> Array:
-    """Where the robot is expected to be when it reports ``base_T_flange`` (4, 4): the reported pose
-    corrected by the smooth robot error the calibration found at its stations (``cal.robot_error``),
-    or the reported pose where it found none.  The correction is the one to use with the
-    calibration's own hand-eye and board (``cal.m_T_camera``, ``cal.w_T_target``: the best constant
-    transform, which holds the capture's mean pose error that the error model kriges)."""
-    if cal.robot_error is None:
-        return np.asarray(base_T_flange, dtype=np.float64)
-    fit = cal.robot_error
-    delta, _, _ = fit.predict(np.asarray(base_T_flange, dtype=np.float64)[None])
-    reached = base_T_flange @ exp_se3(delta[0])
-    if fit.m_T_camera is None or cal.w_T_target is None:
-        return reached
-    # the errors are those of the joint estimate (fit.m_T_camera, fit.w_T_target); the pose at which
-    # the calibration's own hand-eye X and board B see the board as that estimate does at the
-    # corrected pose M: B^-1 M' X = B_g^-1 M X_g, so M' = B B_g^-1 M X_g X^-1 (M the moving frame)
-    M = moving_frame(cal.setup, reached[None])[0]
-    M_c = cal.w_T_target @ inv_T(fit.w_T_target) @ M @ fit.m_T_camera @ inv_T(cal.m_T_camera)
-    return moving_frame(cal.setup, M_c[None])[0]
 
 
 def bound_at(ds: Dataset, m_T_camera: Array, K5: Array, lens_coefficients: Array, w_T_target: Array,
