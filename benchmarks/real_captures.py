@@ -115,6 +115,9 @@ class Answer:
     w_T_target: np.ndarray
     K5: np.ndarray            # fx fy skew cx cy
     lens: object              # fg_handeye.core.camera.Lens or None
+    #: a result read back from its file whose robot-error model is applied: each station is
+    #: predicted at ``cal.reached_pose`` (the kriged reached pose) with ``cal.for_reached_poses()``
+    cal: object = None
 
 
 def camera_answer(cam: CameraModel) -> tuple[np.ndarray, object]:
@@ -124,7 +127,8 @@ def camera_answer(cam: CameraModel) -> tuple[np.ndarray, object]:
 def predict(ds: Dataset, i: int, a: Answer) -> np.ndarray:
     """Station i's corners (k, 2) [px] at its reported pose from an answer."""
     st = ds.stations[i]
-    c_T_t = inv_T(moving_frame(ds.setup, st.base_T_flange) @ a.m_T_camera) @ a.w_T_target
+    T = st.base_T_flange if a.cal is None else a.cal.reached_pose(st.base_T_flange)[0]
+    c_T_t = inv_T(moving_frame(ds.setup, T) @ a.m_T_camera) @ a.w_T_target
     p = ds.target.points_target(st.corners[:, 0].astype(int))
     return project(p @ c_T_t[:3, :3].T + c_T_t[:3, 3], a.K5, a.lens)
 
@@ -182,8 +186,10 @@ def plain_fit(ds: Dataset, idx: list[int], start: Answer, hold_camera: bool) -> 
     return unpack(sol.x)
 
 
-def solve_fg(ds: Dataset, idx: list[int], tmp: Path, camera: CameraModel | None = None) -> Answer:
-    """fg_handeye's calibration on the stations idx (the camera held where given), saved and read back."""
+def solve_fg(ds: Dataset, idx: list[int], tmp: Path, camera: CameraModel | None = None) -> tuple[Answer, Answer | None]:
+    """fg_handeye's calibration on the stations idx (the camera held where given), saved and read
+    back: the answer at the reported poses (the result's hand-eye, board and camera), and the one
+    with the result's robot-error model applied (None where the result has no smooth model)."""
     from fg_handeye.solve.pipeline import calibrate
 
     sub = replace(ds, stations=tuple(ds.stations[i] for i in idx))
@@ -193,7 +199,27 @@ def solve_fg(ds: Dataset, idx: list[int], tmp: Path, camera: CameraModel | None 
     path = tmp / "fold_result.yaml"
     calibrate(sub).save(path)
     cal = load_result(path)
-    return Answer(cal.m_T_camera, cal.w_T_target, cal.intrinsics.vector(), cal.lens)
+    bare = Answer(cal.m_T_camera, cal.w_T_target, cal.intrinsics.vector(), cal.lens)
+    if cal.robot_error is None:
+        return bare, None
+    at = cal.for_reached_poses()
+    return bare, Answer(at.m_T_camera, at.w_T_target, at.intrinsics.vector(), at.lens, cal=cal)
+
+
+def held_out_chi2(ds: Dataset, i: int, a: Answer, with_model: bool) -> tuple[float, int] | None:
+    """Station i's corners against the covariance the result file predicts for them (``validate``'s
+    statistic, ``solve/validate.py``): with the robot-error model (the kriged pose's covariance
+    included), or without it (the result's hand-eye at the reported pose, the model's per-station
+    noise as independent)."""
+    from fg_handeye.solve.validate import predict_station
+
+    cal = a.cal if with_model else replace(a.cal, robot_error=None)
+    got = predict_station(ds, cal, i)
+    if got is None:
+        return None
+    obs, hat, C = got
+    e = (obs - hat).ravel()
+    return float(e @ np.linalg.solve(C, e)), len(e)
 
 
 # --------------------------------------------------------------------------- one capture
@@ -205,7 +231,8 @@ def held_camera_dataset(ds: Dataset, cam: CameraModel) -> Dataset:
 
 
 def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_folds: int | None,
-                lines: list[str], run_validate: bool = True, validate_held: bool = True) -> None:
+                lines: list[str], run_validate: bool = True, validate_held: bool = True, free_only: bool = False
+                ) -> None:
     from fg_handeye.solve.validate import validate
 
     n = len(ds.stations)
@@ -216,6 +243,7 @@ def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_fo
         print(f"  {line.strip()}")
     loo: dict[str, list[np.ndarray]] = {}
     secs: dict[str, list[float]] = {}
+    chi2: dict[tuple[str, bool], list[tuple[float, int]]] = {}
 
     def solvers(idx: list[int]) -> dict[str, tuple[Answer, float]]:
         out, cam = solve_opencv(ds, idx)
@@ -224,8 +252,13 @@ def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_fo
             t0 = time.perf_counter()
             out[label] = (plain_fit(ds, idx, tsai, hold), t_tsai + time.perf_counter() - t0)
         for c, label in ((None, "fg_handeye, camera free"), (cam, "fg_handeye, camera held")):
+            if free_only and c is not None:
+                continue
             t0 = time.perf_counter()
-            out[label] = (solve_fg(ds, idx, tmp, c), time.perf_counter() - t0)
+            bare, kriged = solve_fg(ds, idx, tmp, c)
+            out[label] = (bare, time.perf_counter() - t0)
+            if kriged is not None:
+                out[label.replace("fg_handeye,", "fg + robot model,")] = (kriged, out[label][1])
         return out
 
     t_all = time.perf_counter()
@@ -234,6 +267,11 @@ def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_fo
         for label, (a, t) in solvers(rest).items():
             loo.setdefault(label, []).append(residuals(ds, [i], a))
             secs.setdefault(label, []).append(t)
+            if a.cal is not None:    # the held-out corners against the covariance the file predicts
+                for with_model in (True, False):
+                    got = held_out_chi2(ds, i, a, with_model)
+                    if got is not None:
+                        chi2.setdefault((label, with_model), []).append(got)
         print(f"  fold {k + 1}/{len(folds)} (held out {ds.stations[i].id}) done, {time.perf_counter() - t_all:.0f} s",
               file=sys.stderr, flush=True)
     full = solvers(every)
@@ -246,13 +284,33 @@ def run_capture(name: str, ds: Dataset, folds: list[int], tmp: Path, validate_fo
     print(f"  {'method':<30} {'LOO px':>8} {'in-sample px':>12} {'s per fit':>9}")
     best_cv = min((rms(np.concatenate(loo[m])), m) for m in METHODS)
     for label, rs in loo.items():
-        ins = rms(residuals(ds, every, full[label][0]))
-        print(f"  {label:<30} {rms(np.concatenate(rs)):>8.3f} {ins:>12.3f} {np.mean(secs[label]):>9.2f}")
+        ins = rms(residuals(ds, every, full[label][0])) if label in full else float("nan")
+        print(f"  {label:<30} {rms(np.concatenate(rs)):>8.3f} {ins:>12.3f} {np.mean(secs[label]):>9.2f}"
+              + ("" if len(rs) == len(folds) else f"  ({len(rs)} of {len(folds)} folds had a smooth model)"))
+    for label in [k for k in loo if k.startswith("fg + robot model")]:
+        base = label.replace("fg + robot model,", "fg_handeye,")
+        held = [j for j, r in enumerate(loo[label])]
+        print(f"  {label}: through the result file, at the kriged pose of the held-out station: "
+              f"{rms(np.concatenate(loo[label])) / best_cv[0]:.3f}x the best OpenCV method (target <= 0.5), "
+              f"{rms(np.concatenate(loo[label])) / rms(np.concatenate(loo[base])):.3f}x the bare hand-eye"
+              + ("" if len(held) == len(folds) else " (on all folds where a model was found)"))
+        for with_model in (True, False):
+            got = chi2.get((label, with_model), [])
+            if got:
+                dof = sum(k for _, k in got)
+                half = 3.0 * np.sqrt(2.0 / dof)
+                print(f"    held-out corners' chi-square / dof against the file's predicted covariance, "
+                      f"{'with the model' if with_model else 'bare hand-eye at the reported pose'}: "
+                      f"{sum(d for d, _ in got) / dof:.3f} (3-sigma range {1 - half:.3f}-{1 + half:.3f}; "
+                      f"per fold {', '.join(f'{d / k:.2f}' for d, k in got)})")
+    def ratio(a: str, b: str) -> str:
+        return f"{rms(np.concatenate(loo[a])) / rms(np.concatenate(loo[b])):.3f}x" if a in loo else "-"
+
     print(f"  best OpenCV: {best_cv[1]} {best_cv[0]:.3f} px; fg_handeye / best OpenCV: camera free "
           f"{rms(np.concatenate(loo['fg_handeye, camera free'])) / best_cv[0]:.3f}x, camera held "
-          f"{rms(np.concatenate(loo['fg_handeye, camera held'])) / best_cv[0]:.3f}x; / the plain joint fit "
-          f"(same camera): free {rms(np.concatenate(loo['fg_handeye, camera free'])) / rms(np.concatenate(loo['plain joint fit, camera free'])):.3f}x, "
-          f"held {rms(np.concatenate(loo['fg_handeye, camera held'])) / rms(np.concatenate(loo['plain joint fit, camera held'])):.3f}x")
+          f"{ratio('fg_handeye, camera held', best_cv[1])}; / the plain joint fit "
+          f"(same camera): free {ratio('fg_handeye, camera free', 'plain joint fit, camera free')}, "
+          f"held {ratio('fg_handeye, camera held', 'plain joint fit, camera held')}")
     todo = [("camera free", ds)] + ([("camera held (calibrateCamera on all stations)", held_camera_dataset(ds, cam_all))]
                                     if validate_held else [])
     for label, d in todo if run_validate else ():
@@ -269,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fast", action="store_true", help="3 folds per capture, validate (camera free) on 3 folds")
     p.add_argument("--folds", type=int, help="this many leave-one-out folds per capture (stations spread over it)")
     p.add_argument("--no-validate", action="store_true", help="leave validate out (it refits the capture 2 x its folds)")
+    p.add_argument("--camera-free-only", action="store_true", help="fg_handeye with the camera free only (half "
+                   "its fits)")
     p.add_argument("--validate-folds", type=int, help="validate's folds (default its own: leave-one-out up to 20 "
                    "stations; --fast: 3)")
     args = p.parse_args(argv)
@@ -295,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
             k = args.folds or (3 if args.fast else n)
             folds = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(k, n))})
             run_capture(name, ds, folds, Path(tmp), args.validate_folds or (3 if args.fast else None), lines,
-                        not args.no_validate, validate_held=not args.fast)
+                        not args.no_validate, validate_held=not args.fast, free_only=args.camera_free_only)
     print(f"\n({time.perf_counter() - t0:.0f} s)")
     return 0
 

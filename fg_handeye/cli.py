@@ -114,11 +114,24 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     if args.folds is not None and args.folds < 2:
         raise InvalidInputError(f"--folds: expected at least 2, got {args.folds}")
     ds = load_dataset(args.dataset)
-    res = validate(ds, Options(distortion=args.distortion, workers=args.workers), folds=args.folds)
+    tty = sys.stderr.isatty()
+
+    def progress(done: int, total: int) -> None:   # one line: rewritten in place on a terminal
+        if tty or done == 1:
+            end = "\n" if done == total or not tty else ""
+            print(f"\rvalidate: {done} of {total} calibrations (all stations, then each fold)", end=end,
+                  file=sys.stderr, flush=True)
+
+    res = validate(ds, Options(distortion=args.distortion, workers=args.workers), folds=args.folds,
+                   progress=None if args.quiet else progress)
     print(res.summary())
     if args.verbose:
         for h in res.stations:
-            print(f"  {h.station}: statistic {h.statistic:.2f} over {h.dof} dof, RMS {h.rms_px:.3f} px")
+            print(f"  {h.station}: statistic {h.statistic:.2f} over {h.dof} dof, RMS {h.rms_px:.3f} px"
+                  + ("" if h.rms_bare_px is None else f"; without the robot-error model {h.statistic_bare:.2f}, "
+                     f"RMS {h.rms_bare_px:.3f} px"))
+        for msg, k in res.logged:
+            print(f"  logged {k}x: {msg}")
     return 0
 
 
@@ -640,6 +653,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=_cmd_export)
     _add_plan_parsers(sub)
     _add_board_commands(sub)
+    from .inspect.predict_pose import add_parser
+
+    add_parser(sub)
     return p
 
 

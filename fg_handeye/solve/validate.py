@@ -14,14 +14,17 @@ figure is ``sum d_i / sum 2 k_i``: 1 where the error bars are honest, within
 
 from __future__ import annotations
 
+import logging
 import math
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .pipeline import Options, calibrate
-from ..core.camera import Intrinsics, project
+from ..core.camera import project
 from ..io.dataset import Dataset, Setup, moving_frame
 from ..errors import DegenerateMotionError, HandEyeError
 from ..core.geometry import adjoint, exp_se3
@@ -42,16 +45,30 @@ class HeldOut:
     statistic: float          # d_i
     dof: int                  # 2 k_i
     rms_px: float             # RMS of the prediction error [px]
+    #: where the fold's calibration has a robot-error model (``statistic`` and ``rms_px`` are then
+    #: at the kriged reached pose): the same at the reported pose with the result's own hand-eye
+    #: and board, the model's per-station noise taken as independent (what a user without the
+    #: model gets); None where the fold has no model
+    statistic_bare: float | None = None
+    rms_bare_px: float | None = None
 
 
 @dataclass(frozen=True)
 class Validation:
     stations: tuple[HeldOut, ...]
     skipped: tuple[str, ...]  # held-out stations that could not be predicted (and why)
+    #: what the calibrations logged (the full one's and every fold's), not printed as they ran:
+    #: (message, count) in order of first appearance
+    logged: tuple[tuple[str, int], ...] = ()
 
     @property
     def consistency(self) -> float:
         return sum(h.statistic for h in self.stations) / max(sum(h.dof for h in self.stations), 1)
+
+    @property
+    def with_model(self) -> tuple[HeldOut, ...]:
+        """The held-out stations whose fold had a robot-error model."""
+        return tuple(h for h in self.stations if h.statistic_bare is not None)
 
     @property
     def expected_range(self) -> tuple[float, float]:
@@ -73,8 +90,22 @@ class Validation:
         lines = [f"validation: {len(self.stations)} stations held out one at a time (or by folds)",
                  f"prediction error RMS {rms:.3f} px; consistency {c:.3f} (1 is honest; 3-sigma range "
                  f"{lo:.3f} to {hi:.3f})", verdict]
+        m = self.with_model
+        if m:
+            dof = sum(h.dof for h in m)
+            half = 3.0 * math.sqrt(2.0 / dof)
+            w = math.sqrt(np.mean([h.rms_px ** 2 for h in m]))
+            b = math.sqrt(np.mean([h.rms_bare_px ** 2 for h in m]))
+            lines.append(f"with the robot-error model (kriged to the held-out pose; {len(m)} of {len(self.stations)} "
+                         f"stations' folds had one): RMS {w:.3f} px, consistency {sum(h.statistic for h in m) / dof:.3f}; "
+                         f"without it (the result's hand-eye at the reported pose): RMS {b:.3f} px, consistency "
+                         f"{sum(h.statistic_bare for h in m) / dof:.3f} (3-sigma range {1 - half:.3f} to {1 + half:.3f})")
         for sid in self.skipped:
             lines.append(f"  not predicted: {sid}")
+        if self.logged:
+            n = sum(k for _, k in self.logged)
+            lines.append(f"the calibrations logged {n} message(s), {len(self.logged)} distinct, not shown "
+                         f"(fg-handeye -v validate lists them)")
         return "\n".join(lines)
 
 
@@ -89,9 +120,15 @@ def _camera_vector(cal: Calibration, model: CameraModel) -> Array:
     return model.vector(cal.intrinsics.vector(), cal.lens)
 
 
-def predict_station(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array, Array] | None:
-    """(observed (k, 2), predicted (k, 2), covariance of the difference (2k, 2k)) of station i."""
+def predict_station(ds: Dataset, cal: Calibration, i: int, with_model: bool = True
+                    ) -> tuple[Array, Array, Array] | None:
+    """(observed (k, 2), predicted (k, 2), covariance of the difference (2k, 2k)) of station i: at
+    the kriged reached pose where the calibration has a robot-error model (``with_model=False``:
+    at the reported pose with the result's own hand-eye and board, the model's per-station noise
+    taken as independent)."""
     st = ds.stations[i]
+    if not with_model:
+        cal = replace(cal, robot_error=None)
     robot_fit = cal.robot_error
     # the stations' errors and their joint covariance belong to the estimate under the error
     # model, not to the best constant transform the calibration reports: predict through it
@@ -146,10 +183,45 @@ def predict_station(ds: Dataset, cal: Calibration, i: int) -> tuple[Array, Array
     return uv_obs, uv_hat, C
 
 
-def validate(ds: Dataset, options: Options = Options(), folds: int | None = None) -> Validation:
+class _Collect(logging.Handler):
+    """Keeps the records logged while the calibrations run (validate prints one summary)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.counts: dict[str, int] = {}
+
+    def emit(self, record: logging.LogRecord) -> None:
+        msg = record.getMessage()
+        self.counts[msg] = self.counts.get(msg, 0) + 1
+
+
+@contextmanager
+def _collected() -> Iterator[_Collect]:
+    lg = logging.getLogger("fg_handeye")
+    saved = lg.handlers[:], lg.propagate
+    cap = _Collect()
+    lg.handlers[:] = [cap]
+    lg.propagate = False
+    try:
+        yield cap
+    finally:
+        lg.handlers[:], lg.propagate = saved
+
+
+def validate(ds: Dataset, options: Options = Options(), folds: int | None = None,
+             progress: Callable[[int, int], None] | None = None) -> Validation:
     """Leave-one-out (k-fold beyond :data:`MAX_FOLDS` stations) over the stations with data; the
     stations (and board corners) that the calibration on every station rejects are not held out
-    (they are named in ``skipped``)."""
+    (they are named in ``skipped``).  What the calibrations log is collected in
+    ``Validation.logged``, not passed on; ``progress(done, total)`` is called after each fit (the
+    calibration on every station first, then each fold)."""
+    with _collected() as cap:
+        v = _validate(ds, options, folds, progress)
+    return replace(v, logged=tuple(cap.counts.items()))
+
+
+def _validate(ds: Dataset, options: Options, folds: int | None, progress: Callable[[int, int], None] | None
+              ) -> Validation:
     usable = [i for i, s in enumerate(ds.stations)
               if s.uv_px is not None or (s.corners is not None and len(s.corners) >= 4)]
     if len(usable) < 4:
@@ -174,21 +246,33 @@ def validate(ds: Dataset, options: Options = Options(), folds: int | None = None
         ds_pred = ds
     k = min(len(usable), folds or MAX_FOLDS)
     groups = [usable[j::k] for j in range(k)]
-    for g in groups:
+    if progress is not None:
+        progress(1, k + 1)
+    for n_done, g in enumerate(groups, 2):
         rest = tuple(s for j, s in enumerate(ds.stations) if j not in g)
         try:
             cal = calibrate(replace(ds, stations=rest), options)
         except HandEyeError as e:
             skipped.extend(f"{ds.stations[i].id} (the others do not calibrate: {e})" for i in g)
             continue
+        finally:
+            if progress is not None:
+                progress(n_done, k + 1)
         for i in g:
             got = predict_station(ds_pred, cal, i)
             if got is None:
                 skipped.append(f"{ds.stations[i].id} (no data in view)")
                 continue
-            obs, hat, C = got
-            e = (obs - hat).ravel()
-            d = float(e @ np.linalg.solve(C, e))
+            d, e = _statistic(got)
+            bare = predict_station(ds_pred, cal, i, with_model=False) if cal.robot_error is not None else None
+            d_b, e_b = _statistic(bare) if bare is not None else (None, None)
             held.append(HeldOut(station=ds.stations[i].id, statistic=d, dof=len(e),
-                                rms_px=float(np.sqrt(np.mean(e ** 2)))))
+                                rms_px=float(np.sqrt(np.mean(e ** 2))), statistic_bare=d_b,
+                                rms_bare_px=None if e_b is None else float(np.sqrt(np.mean(e_b ** 2)))))
     return Validation(stations=tuple(held), skipped=tuple(skipped))
+
+
+def _statistic(got: tuple[Array, Array, Array]) -> tuple[float, Array]:
+    obs, hat, C = got
+    e = (obs - hat).ravel()
+    return float(e @ np.linalg.solve(C, e)), e
