@@ -370,12 +370,13 @@ def parse_result(doc: Any, path: str | os.PathLike | None = None) -> Calibration
     if doc.get("robot_error") is not None:
         target_frame = None if w_T_target is None else \
             ("base_T_target" if setup is Setup.EYE_IN_HAND else "flange_T_target")
-        robot_fit, white = parse_section(ctx, doc["robot_error"], hand_eye_frame=setup.hand_eye_frame,
+        sec = doc["robot_error"]
+        if isinstance(sec, dict) and sec.get("joint_estimate") is not None and joint is None:
+            raise ctx.fail("field joint_covariance: missing (the robot_error section's joint estimate is in its order)")
+        robot_fit, white = parse_section(ctx, sec, hand_eye_frame=setup.hand_eye_frame,
                                          target_frame=target_frame, joint_order=order)
         if robot is None and robot_fit is None:
             robot = white
-        if robot_fit is not None and robot_fit.m_T_camera is not None and joint is None:
-            raise ctx.fail("field joint_covariance: missing (the robot_error section's covariance is in its order)")
     notes = doc.get("notes") or []
     if not isinstance(notes, list) or not all(isinstance(x, str) for x in notes):
         raise ctx.fail("field notes: expected a list of strings")
