@@ -52,3 +52,32 @@ def test_an_outlier_station_is_not_held_out():
     assert st[17].id not in {h.station for h in v.stations} and len(v.stations) == len(st) - 1
     lo, hi = v.expected_range
     assert lo < v.consistency < hi, v.consistency
+
+
+def test_validate_shows_the_prediction_with_and_without_the_robot_error_model(tmp_path, capsys):
+    """A board with a smooth robot error (0.3 deg / 1.5 mm, correlated over 0.7 m and 65 deg), 4
+    folds of 5: validate's summary gives the RMS and consistency with the model (at the kriged
+    pose) and without it (the result's hand-eye at the reported pose), the model's under 0.7x the
+    other; its output is one progress line on stderr (not a terminal) and the summary, the
+    calibrations' log lines counted in one line."""
+    import math
+    import re
+
+    from fg_handeye.core.robot_error import RobotErrorModel
+
+    model = RobotErrorModel(white_rot=math.radians(0.01), white_tra=0.05e-3, smooth_rot=math.radians(0.3),
+                            smooth_tra=1.5e-3, length_m=0.7, length_rad=math.radians(65))
+    ds, _ = simulate_board(seed=5, n_stations=20, sigma_px=0.3, robot_error=model)
+    p = tmp_path / "b.yaml"
+    save_dataset(replace(ds, pixel_sigma=None), p)
+    assert cli.main(["validate", str(p), "--folds", "4"]) == 0
+    out, err = capsys.readouterr()
+    assert err.strip().splitlines() == ["validate: 1 of 5 calibrations (all stations, then each fold)"], err
+    m = re.search(r"with the robot-error model \(kriged to the held-out pose; (\d+) of 20 stations' folds had one\): "
+                  r"RMS ([\d.]+) px, consistency ([\d.]+); without it \(the result's hand-eye at the reported pose\): "
+                  r"RMS ([\d.]+) px, consistency ([\d.]+)", out)
+    assert m is not None, out
+    assert int(m.group(1)) == 20 and float(m.group(2)) < 0.7 * float(m.group(4)), out
+    logged = re.search(r"the calibrations logged (\d+) message\(s\), (\d+) distinct, not shown", out)
+    assert logged is not None and int(logged.group(1)) > 5, out
+    assert len(out.strip().splitlines()) == 5, out
