@@ -266,3 +266,25 @@ def test_a_section_that_is_not_a_mapping(smooth, tmp_path):
     doc.pop("joint_covariance")
     with pytest.raises(InvalidInputError, match="field joint_covariance: missing"):
         parse_result(doc, tmp_path / "x.yaml")
+
+
+def test_the_docs_formula_applied_by_hand_is_reached_pose(smooth):
+    """docs/robot_error.md's numpy-only block, run on the result file: the same pose and covariance."""
+    import re
+    from pathlib import Path
+
+    import yaml
+
+    ds, _, path = smooth
+    text = (Path(__file__).resolve().parents[1] / "docs" / "robot_error.md").read_text()
+    code = next(b for b in re.findall(r"```python\n(.*?)```", text, re.S) if "def reached_pose" in b)
+    env: dict = {}
+    exec(code, env)
+    section = yaml.safe_load(Path(path).read_text())["robot_error"]
+    back = load_result(path)
+    for st in ds.stations[:4]:
+        T = st.base_T_flange @ exp_se3(np.r_[0.1, 0.0, -0.05, 0.03, -0.02, 0.01])
+        R, P = env["reached_pose"](section, T)
+        R0, P0 = back.reached_pose(T)
+        assert np.abs(R - R0).max() < 1e-10
+        assert np.abs(P - P0).max() < 1e-8 * np.abs(P0).max()
