@@ -288,3 +288,19 @@ def test_the_docs_formula_applied_by_hand_is_reached_pose(smooth):
         R0, P0 = back.reached_pose(T)
         assert np.abs(R - R0).max() < 1e-10
         assert np.abs(P - P0).max() < 1e-8 * np.abs(P0).max()
+
+
+def test_the_report_shows_the_prediction_with_and_without_the_model(smooth):
+    """In sample (the stations the model was fitted on) the kriged poses fit the corners at the
+    pixel noise (0.3 px), the reported ones do not (the robot's 0.3 deg / 1.5 mm error)."""
+    import re
+
+    from fg_handeye.inspect.report import render_robot_error
+
+    ds, _, path = smooth
+    html = render_robot_error(load_result(path), ds)
+    m = re.search(r"without the model \(the result's hand-eye and board at the reported pose\): RMS ([\d.]+) px; "
+                  r"with it \(at the kriged reached pose\): RMS ([\d.]+) px", html)
+    assert m is not None, html[:2000]
+    assert 0.25 < float(m.group(2)) < 0.4 and float(m.group(1)) > 3 * float(m.group(2)), m.groups()
+    assert html.count("<td>yes</td>") == 20

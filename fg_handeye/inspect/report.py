@@ -292,6 +292,67 @@ def _coefficient_cells(v: float, s: float | None) -> list[str]:
             f"[{format_coefficient(v - Z95 * s)}, {format_coefficient(v + Z95 * s)}]"]
 
 
+def _corner_rms(cal: Calibration, dataset: Dataset, i: int, base_T_flange: Array) -> float | None:
+    """RMS [px, per coordinate] of station i's corners predicted at ``base_T_flange`` by ``cal``."""
+    from ..core.camera import project
+    from ..core.geometry import inv_T
+
+    st = dataset.stations[i]
+    if st.corners is None or len(st.corners) == 0 or dataset.target is None:
+        return None
+    w_T_m = moving_frame(dataset.setup, base_T_flange[None])[0]
+    c_T_t = inv_T(w_T_m @ cal.m_T_camera) @ cal.w_T_target
+    p = np.asarray(dataset.target.points_target(st.corners[:, 0].astype(int)))
+    c_p = p @ c_T_t[:3, :3].T + c_T_t[:3, 3]
+    if np.any(c_p[:, 2] <= 0):
+        return None
+    e = project(c_p, cal.intrinsics.vector(), cal.lens) - st.corners[:, 1:3]
+    return float(np.sqrt(np.mean(e ** 2)))
+
+
+def render_robot_error(cal: Calibration, dataset: Dataset | None) -> str:
+    """The robot-error model (the result's ``robot_error`` section, docs/robot_error.md) and, with
+    the dataset, each board station predicted with it (at the kriged reached pose, the model's
+    joint estimate) and without it (the result's hand-eye at the reported pose)."""
+    fit = cal.robot_error
+    if fit is None:
+        if cal.robot_sigma_estimated is None:
+            return ""
+        rot, tra = cal.robot_sigma_estimated
+        return (f"<h2>The robot's pose error</h2><p>Independent per station: {math.degrees(rot):.3g} deg / "
+                f"{tra * 1e3:.3g} mm per axis (1 sigma), no correlation between poses, so the reached pose is "
+                f"predicted to be the reported one.</p>")
+    at = cal.for_reached_poses()
+    d_rot, d_tra = axis_angle_deg(cal.m_T_camera[:3, :3].T @ at.m_T_camera[:3, :3])[1], \
+        1e3 * float(np.linalg.norm(at.m_T_camera[:3, 3] - cal.m_T_camera[:3, 3]))
+    out = [f"<h2>The robot's pose error</h2><p>{_esc(fit.model.describe()[0].upper() + fit.model.describe()[1:])}"
+           f"; fitted on {len(fit.delta)} stations (docs/robot_error.md gives the formula). A reported pose is "
+           f"corrected to the kriged reached pose (<code>fg-handeye predict-pose</code>, "
+           f"<code>Calibration.reached_pose</code>), to be used with the model's own hand-eye, which differs from "
+           f"the result's (the best constant transform at the reported poses) by {d_rot:.3f} deg and "
+           f"{d_tra:.2f} mm.</p>"]
+    if dataset is None or cal.w_T_target is None:
+        return "\n".join(out)
+    fitted = set(fit.station_ids)
+    rows, bare, model = [], [], []
+    for i, st in enumerate(dataset.stations):
+        b = _corner_rms(cal, dataset, i, st.base_T_flange)
+        m = _corner_rms(at, dataset, i, cal.reached_pose(st.base_T_flange)[0])
+        if b is None or m is None:
+            continue
+        bare.append(b)
+        model.append(m)
+        rows.append([_esc(st.id), f"{b:.3f}", f"{m:.3f}", "yes" if st.id in fitted else "no"])
+    if rows:
+        out.append(f"<p>The stations' corners predicted without the model (the result's hand-eye and board at the "
+                   f"reported pose): RMS {math.sqrt(np.mean(np.square(bare))):.3f} px; with it (at the kriged "
+                   f"reached pose): RMS {math.sqrt(np.mean(np.square(model))):.3f} px. At a station the model was "
+                   f"fitted on, the kriged pose is its own estimate (in sample); <code>fg-handeye validate</code> "
+                   f"gives both at held-out stations.</p>")
+        out.append(_table(["station", "without the model [px]", "with the model [px]", "fitted on"], rows, "num"))
+    return "\n".join(out)
+
+
 def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
                 dirs: list[WeakDirection] | None = None) -> str:
     """The page (figures named in ``figures`` are linked)."""
@@ -368,6 +429,8 @@ def render_html(cal: Calibration, dataset: Dataset | None, figures: set[str],
     if corners:
         parts.append("<p>Corners rejected as outliers (the station kept): " + "; ".join(
             f"{_esc(s.id)}: {', '.join(str(k) for k in s.rejected_corners)}" for s in corners) + ".</p>")
+
+    parts.append(render_robot_error(cal, dataset))
 
     parts.append("<h2>Where the capture is weak</h2>")
     where = (f"the median camera-point distance, {1e3 * depth:.0f} mm" if depth else
