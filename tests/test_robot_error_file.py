@@ -233,6 +233,7 @@ def _broken(path, tmp_path, edit):
     (lambda s: s["fitted_on"][3]["base_T_flange"].update(quaternion_xyzw=[0, 0, 0, 2]),
      "field robot_error.fitted_on[3].base_T_flange.quaternion_xyzw: norm 2"),
     (lambda s: s["fitted_on"][3].pop("base_T_flange"), "field robot_error.fitted_on[3].base_T_flange: expected a mapping"),
+    (lambda s: s.pop("joint_estimate"), "field robot_error.joint_estimate: missing"),
     (lambda s: s["joint_estimate"]["hand_eye"].update(frame="base_T_camera"),
      "field robot_error.joint_estimate.hand_eye.frame: expected flange_T_camera"),
     (lambda s: s["joint_estimate"]["target"].pop("translation"), "field robot_error.joint_estimate.target.translation: missing"),

@@ -18,7 +18,6 @@ and the field (``r.yaml: field robot_error.fitted_on[3].xi: expected a list of 6
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -80,18 +79,18 @@ def section(fit: RobotErrorFit | None, robot_sigma: tuple[float, float] | None, 
         "fitted_on": [{"id": sid, "base_T_flange": _pose_doc(T), "xi": [float(v) for v in d]}
                       for sid, T, d in zip(ids, fit.base_T_flange, fit.delta)],
     }
-    if fit.m_T_camera is not None and fit.w_T_target is not None and fit.camera is not None:
-        names = camera_names(joint_order)
-        if len(names) != len(fit.camera):
-            raise ValueError(f"robot_error: the camera vector has {len(fit.camera)} entries, the joint order "
-                             f"{len(names)} ({', '.join(names)})")
-        out["joint_estimate"] = {"hand_eye": _pose_doc(fit.m_T_camera, hand_eye_frame),
-                                 "target": _pose_doc(fit.w_T_target, target_frame),
-                                 "camera": {"names": list(names), "values": [float(v) for v in fit.camera]}}
-    if fit.joint_covariance is not None:
-        order = covariance_names(joint_order, ids) if fit.m_T_camera is not None else \
-            covariance_names((), ids)[-len(fit.joint_covariance):]
-        out["covariance"] = {"order": order, "matrix": np.asarray(fit.joint_covariance).tolist()}
+    if fit.m_T_camera is None or fit.w_T_target is None or fit.camera is None or fit.joint_covariance is None:
+        raise ValueError("robot_error: a smooth model without its joint estimate and covariance cannot be written "
+                         "(no reader could apply it)")
+    names = camera_names(joint_order)
+    if len(names) != len(fit.camera):
+        raise ValueError(f"robot_error: the camera vector has {len(fit.camera)} entries, the joint order "
+                         f"{len(names)} ({', '.join(names)})")
+    out["joint_estimate"] = {"hand_eye": _pose_doc(fit.m_T_camera, hand_eye_frame),
+                             "target": _pose_doc(fit.w_T_target, target_frame),
+                             "camera": {"names": list(names), "values": [float(v) for v in fit.camera]}}
+    out["covariance"] = {"order": covariance_names(joint_order, ids),
+                         "matrix": np.asarray(fit.joint_covariance, float).tolist()}
     return out
 
 
@@ -146,27 +145,28 @@ def parse_section(ctx: Ctx, value: Any, *, hand_eye_frame: str, target_frame: st
     m = RobotErrorModel(white_rot=white[0], white_tra=white[1], smooth_rot=smooth[0], smooth_tra=smooth[1],
                         length_m=length[0], length_rad=length[1])
     n = len(ids)
-    X = B = K = None
     je = d.get("joint_estimate")
-    if je is not None:
-        je = mapping(ctx, je, "robot_error.joint_estimate")
-        X = pose(ctx, je.get("hand_eye"), "robot_error.joint_estimate.hand_eye")
-        B = pose(ctx, je.get("target"), "robot_error.joint_estimate.target")
-        for key, want in (("hand_eye", hand_eye_frame), ("target", target_frame)):
-            got = je[key].get("frame")
-            if got != want:
-                raise ctx.fail(f"field robot_error.joint_estimate.{key}.frame: expected {want}, got {got!r}")
-        cam = mapping(ctx, je.get("camera"), "robot_error.joint_estimate.camera")
-        names = list(camera_names(joint_order))
-        if cam.get("names") != names:
-            raise ctx.fail(f"field robot_error.joint_estimate.camera.names: expected [{', '.join(names)}] (the "
-                           f"joint_covariance's camera entries), got {cam.get('names')!r}")
-        K = vector(ctx, cam.get("values"), len(names), "robot_error.joint_estimate.camera.values")
+    if je is None:
+        raise ctx.fail("field robot_error.joint_estimate: missing (the hand-eye, board and camera the stations' "
+                       "errors belong to)")
+    je = mapping(ctx, je, "robot_error.joint_estimate")
+    X = pose(ctx, je.get("hand_eye"), "robot_error.joint_estimate.hand_eye")
+    B = pose(ctx, je.get("target"), "robot_error.joint_estimate.target")
+    for key, want in (("hand_eye", hand_eye_frame), ("target", target_frame)):
+        got = je[key].get("frame")
+        if got != want:
+            raise ctx.fail(f"field robot_error.joint_estimate.{key}.frame: expected {want}, got {got!r}")
+    cam = mapping(ctx, je.get("camera"), "robot_error.joint_estimate.camera")
+    names = list(camera_names(joint_order))
+    if cam.get("names") != names:
+        raise ctx.fail(f"field robot_error.joint_estimate.camera.names: expected [{', '.join(names)}] (the "
+                       f"joint_covariance's camera entries), got {cam.get('names')!r}")
+    K = vector(ctx, cam.get("values"), len(names), "robot_error.joint_estimate.camera.values")
     joint = None
     cv = d.get("covariance")
     if cv is not None:
         cv = mapping(ctx, cv, "robot_error.covariance")
-        want = covariance_names(joint_order if X is not None else (), tuple(ids))
+        want = covariance_names(joint_order, tuple(ids))
         if cv.get("order") != want:
             got = cv.get("order")
             bad = next((f"entry {k}: expected {w!r}, got {g!r}" for k, (w, g) in enumerate(zip(want, got)) if w != g),
@@ -177,7 +177,7 @@ def parse_section(ctx: Ctx, value: Any, *, hand_eye_frame: str, target_frame: st
         if np.any(np.diag(joint) < 0):
             raise ctx.fail(f"field robot_error.covariance.matrix: a negative variance on the diagonal "
                            f"({want[int(np.argmin(np.diag(joint)))]})")
-    elif X is not None:
+    else:
         raise ctx.fail("field robot_error.covariance: missing (the joint estimate's covariance with the stations' xi)")
     fit = RobotErrorFit(model=m, base_T_flange=np.stack(poses), delta=np.stack(xis), joint_covariance=joint,
                         m_T_camera=X, w_T_target=B, camera=K, station_ids=tuple(ids))
@@ -186,8 +186,6 @@ def parse_section(ctx: Ctx, value: Any, *, hand_eye_frame: str, target_frame: st
     except np.linalg.LinAlgError:
         raise ctx.fail(f"field robot_error: the model's covariance at the {n} fitted poses is not positive "
                        f"definite (two stations at one pose with a zero independent part?)") from None
-    if not all(math.isfinite(v) for v in (m.length_m, m.length_rad)):
-        raise ctx.fail("field robot_error.length: expected finite numbers")
     return fit, white
 
 
