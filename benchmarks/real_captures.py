@@ -19,7 +19,14 @@ held-out corner of every fold.  The methods:
 - fg_handeye (``calibrate``, the defaults: lens, pixel and robot noise estimated), "camera
   free", and "camera held": calibrateCamera's camera and lens of the training stations given as
   the dataset's ``camera``, held fixed, as a factory camera would be.  Its result is saved and
-  read back (``load_result``) before predicting.
+  read back (``load_result``) before predicting;
+- "fg + robot model": the same result file with its robot-error model applied (the file's
+  ``robot_error`` section, docs/robot_error.md): the held-out station predicted at its kriged
+  reached pose (``Calibration.reached_pose``) with the model's joint estimate
+  (``Calibration.for_reached_poses``), where the fold's calibration found a smooth robot error;
+  and the held-out corners' chi-square per degree of freedom against the covariance the file
+  predicts for them (``validate.predict_station``: 1 is honest), with the model and without it
+  (the result's hand-eye at the reported pose, the model's per-station noise as independent).
 
 Also: each method's in-sample reprojection RMS on every station, the wall time of one fit
 (mean over the folds; the OpenCV methods include calibrateCamera and PnP, the plain fit its
@@ -27,6 +34,7 @@ TSAI start), and ``fg-handeye validate``'s consistency (1 is honest; its 3-sigma
 the camera free and held.
 
     python benchmarks/real_captures.py [--captures ur5_checkerboard_chjohnkim ...] [--fast] [--folds N]
+                                       [--no-validate] [--camera-free-only]
 
 ``--fast``: 3 folds per capture (stations spread over the capture) and validate, camera free
 only, on 3 folds: 12 fg_handeye fits per capture (one took 28-37 s on the UR5 and 86-109 s on
