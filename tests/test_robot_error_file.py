@@ -305,3 +305,22 @@ def test_the_report_shows_the_prediction_with_and_without_the_model(smooth):
     assert m is not None, html[:2000]
     assert 0.25 < float(m.group(2)) < 0.4 and float(m.group(1)) > 3 * float(m.group(2)), m.groups()
     assert html.count("<td>yes</td>") == 20
+
+
+def test_eye_to_hand_predicts_the_same_from_the_file(tmp_path):
+    """Eye-to-hand (base_T_camera, flange_T_target): validate's prediction of a held-out station
+    (its corners at the kriged pose and their covariance) from the file is the in-memory one."""
+    from fg_handeye.solve.validate import predict_station
+
+    ds, _ = simulate_board(setup="eye_to_hand", seed=2, n_stations=20, sigma_px=0.3, robot_error=LONG)
+    cal = calibrate(replace(ds, stations=ds.stations[:18], pixel_sigma=None))
+    assert cal.robot_error is not None
+    path = tmp_path / "r.yaml"
+    cal.save(path)
+    back = load_result(path)
+    assert read_document(path)["robot_error"]["joint_estimate"]["target"]["frame"] == "flange_T_target"
+    for i in (18, 19):
+        obs, hat, C = predict_station(ds, cal, i)
+        obs1, hat1, C1 = predict_station(ds, back, i)
+        assert np.abs(hat1 - hat).max() < 1e-9
+        assert np.abs(C1 - C).max() < 1e-9 * np.abs(C).max()
