@@ -141,7 +141,11 @@ def parse_section(ctx: Ctx, value: Any, *, hand_eye_frame: str, target_frame: st
             raise ctx.fail(f"field {name}.id: station {sid} is listed twice")
         ids.append(sid)
         poses.append(pose(ctx, s.get("base_T_flange"), f"{name}.base_T_flange", sid))
-        xis.append(vector(ctx, s.get("xi"), 6, f"{name}.xi", sid))
+        xi = vector(ctx, s.get("xi"), 6, f"{name}.xi", sid)
+        if np.linalg.norm(xi[:3]) > np.pi or np.abs(xi[3:]).max() > 1e3:
+            raise ctx.fail(f"field {name}.xi: [{', '.join(f'{v:.3g}' for v in xi)}] is not a pose error (a rotation "
+                           f"above pi rad or a translation above 1 km)", sid)
+        xis.append(xi)
     m = RobotErrorModel(white_rot=white[0], white_tra=white[1], smooth_rot=smooth[0], smooth_tra=smooth[1],
                         length_m=length[0], length_rad=length[1])
     n = len(ids)
@@ -182,7 +186,12 @@ def parse_section(ctx: Ctx, value: Any, *, hand_eye_frame: str, target_frame: st
     fit = RobotErrorFit(model=m, base_T_flange=np.stack(poses), delta=np.stack(xis), joint_covariance=joint,
                         m_T_camera=X, w_T_target=B, camera=K, station_ids=tuple(ids))
     try:
-        np.linalg.cholesky(m.covariance(fit.base_T_flange))
+        with np.errstate(all="ignore"):
+            S = m.covariance(fit.base_T_flange)
+        if not np.isfinite(S).all():
+            raise ctx.fail(f"field robot_error.length: {length[0]:g} m, {length[1]:g} rad give a kernel that is not "
+                           f"finite at the fitted poses")
+        np.linalg.cholesky(S)
     except np.linalg.LinAlgError:
         raise ctx.fail(f"field robot_error: the model's covariance at the {n} fitted poses is not positive "
                        f"definite (two stations at one pose with a zero independent part?)") from None
