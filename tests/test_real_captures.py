@@ -60,3 +60,19 @@ def test_shared_capture_imports_and_calibrates(name, tmp_path):
     assert rot_deg < exp["spread_deg"] and tra_mm < exp["spread_mm"], (rot_deg, tra_mm)
     if exp["tsai_mm"] is not None:   # SOURCE.txt's OpenCV run: fg_handeye within a few mm of it
         assert np.linalg.norm(cal.m_T_camera[:3, 3] * 1e3 - exp["tsai_mm"]) < 2.0, cal.m_T_camera[:3, 3]
+    # the robot-error model travels in the result file: read back, its kriged poses (with the
+    # model's joint estimate) fit the capture's corners far better than the reported ones (in
+    # sample; benchmarks/real_captures.py measured 0.391 against 5.434 px on the UR5, 0.485 against
+    # 1.716 on the KUKA, 2-D RMS)
+    from fg_handeye.io.result import load_result
+
+    cal.save(tmp_path / "result.yaml")
+    back = load_result(tmp_path / "result.yaml")
+    assert back.robot_error is not None and len(back.robot_error.station_ids) == cal.n_used
+    at = back.for_reached_poses()
+    every = list(range(len(ds.stations)))
+    bare = real_captures.residuals(ds, every, real_captures.Answer(back.m_T_camera, back.w_T_target,
+                                                                   back.intrinsics.vector(), back.lens))
+    kriged = real_captures.residuals(ds, every, real_captures.Answer(at.m_T_camera, at.w_T_target,
+                                                                     at.intrinsics.vector(), at.lens, cal=back))
+    assert real_captures.rms(kriged) < 0.5 * real_captures.rms(bare), (real_captures.rms(kriged), real_captures.rms(bare))
