@@ -255,7 +255,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    from .plan import load_request, plan, plan_additions, write_plan
+    from .plan import load_request, plan, plan_additions, summary_lines, write_plan
 
     if args.add is None and args.request is None:
         raise InvalidInputError("plan: give a REQUEST, or --add N --from DATASET --result RESULT")
@@ -275,21 +275,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     else:
         p = plan(request, seed=args.seed, criterion=args.criterion)
     written = write_plan(p, args.output, args.csv)
-    what = "new stations to add to the capture" if args.add is not None else "stations"
-    print(f"planned {len(p.dataset.stations)} {what} from {p.pool['candidates']} feasible candidates "
-          f"in {p.timings_s['total']:.2f} s")
-    if p.before is not None:
-        b, a = p.before, p.prediction
-        print(f"the capture now ({b.stations} stations): hand-eye 1 sigma {b.sigma_rotation_deg():.3f} deg, "
-              f"{b.sigma_translation_mm():.2f} mm; with the new stations: {a.sigma_rotation_deg():.3f} deg, "
-              f"{a.sigma_translation_mm():.2f} mm (sqrt of the trace of each block)")
-        print(f"phase gain: rotation 1 sigma x {b.sigma_rotation_deg() / a.sigma_rotation_deg():.2f} smaller, "
-              f"translation x {b.sigma_translation_mm() / a.sigma_translation_mm():.2f} smaller; calibrate the "
-              f"whole capture after it, then plan --add again while a phase still gains much")
-    if p.risk is not None:
-        print(f"the point kept in view with high probability under the guess' error bars: expected "
-              f"stations out of the margin {p.risk[0]:.3f}, out of the image {p.risk[1]:.4f} (first order)")
-    print(p.prediction.summary())
+    print("\n".join(summary_lines(p, added=args.add is not None)))
     print("wrote " + ", ".join(str(w) for w in written))
     return 0
 

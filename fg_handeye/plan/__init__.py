@@ -49,7 +49,7 @@ from .design import (MAX_EXCHANGE_PASSES, REFINE_PASSES, REFINE_SHRINK, REFINE_S
                      criterion_weights, gains, rank2_update, refine_stations, regulariser, select, station_information)
 from .model import (LENS_RADIUS_FRACTION, CameraSetup, Guess, camera_setup, guess_lens, guess_point, pixels,
                     radius_limit, ray_directions)
-from .output import Plan, csv_text, prediction_path, write_plan
+from .output import Plan, csv_text, prediction_path, summary_lines, write_plan
 from .planner import (CRITERIA, FREE_SIGMA_PX, guess_roughness, plan, plan_additions, plan_camera, plan_model,
                       request_guess, request_pool, request_roughness, result_roughness)
 from .pool import (DISTANCE_RANGE, MAX_DRAWS_FACTOR, MIN_TILT_RAD, POOL_ROTATIONS, POOL_TRANSLATIONS, Pool,
@@ -83,4 +83,4 @@ __all__ = ["DEFAULT_GUESS_SIGMA_FOCAL_PERCENT", "DEFAULT_GUESS_SIGMA_ROTATION_DE
            "request_guess", "request_pool", "request_to_document", "REQUEST_VERSION", "ROUGH_DISTANCE",
            "ROUGH_FOCAL", "ROUGH_ROTATION_RAD", "ROUGH_TRANSLATION_M", "Roughness", "select", "SIDES",
            "station_information", "tilt_rad", "triangulate_point", "Workspace", "worst_case",
-           "WORST_CASE_ITERATIONS", "WORST_CASE_PAD", "write_plan"]
+           "WORST_CASE_ITERATIONS", "WORST_CASE_PAD", "summary_lines", "write_plan"]

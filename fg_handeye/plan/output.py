@@ -86,4 +86,25 @@ def write_plan(p: Plan, path: str | os.PathLike, csv: str | os.PathLike | None =
     return out
 
 
-__all__ = ["Plan", "csv_text", "prediction_path", "write_plan"]
+def summary_lines(p: Plan, *, added: bool = False) -> list[str]:
+    """What ``fg-handeye plan`` prints of a plan: how many stations, what a phase gains (``plan
+    --add``), the expected losses of view, and the prediction's summary."""
+    what = "new stations to add to the capture" if added else "stations"
+    out = [f"planned {len(p.dataset.stations)} {what} from {p.pool['candidates']} feasible candidates "
+           f"in {p.timings_s['total']:.2f} s"]
+    if p.before is not None:
+        b, a = p.before, p.prediction
+        out.append(f"the capture now ({b.stations} stations): hand-eye 1 sigma {b.sigma_rotation_deg():.3f} deg, "
+                   f"{b.sigma_translation_mm():.2f} mm; with the new stations: {a.sigma_rotation_deg():.3f} deg, "
+                   f"{a.sigma_translation_mm():.2f} mm (sqrt of the trace of each block)")
+        out.append(f"phase gain: rotation 1 sigma x {b.sigma_rotation_deg() / a.sigma_rotation_deg():.2f} smaller, "
+                   f"translation x {b.sigma_translation_mm() / a.sigma_translation_mm():.2f} smaller; calibrate "
+                   f"the whole capture after it, then plan --add again while a phase still gains much")
+    if p.risk is not None:
+        out.append(f"the point kept in view with high probability under the guess' error bars: expected "
+                   f"stations out of the margin {p.risk[0]:.3f}, out of the image {p.risk[1]:.4f} (first order)")
+    out.append(p.prediction.summary())
+    return out
+
+
+__all__ = ["Plan", "csv_text", "prediction_path", "summary_lines", "write_plan"]
