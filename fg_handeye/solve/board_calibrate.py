@@ -34,9 +34,9 @@ from numpy.typing import NDArray
 
 from ..core import robot_error
 from ..core.camera import Intrinsics, make_lens
-from ..io.dataset import Dataset, moving_frame
+from ..io.dataset import Dataset
 from ..errors import DegenerateMotionError
-from ..core.geometry import exp_se3, inv_T, log_se3
+from ..core.geometry import inv_T, log_se3
 from .graph import BoardEstimate, BoardRefinement, Params, refine_board
 from ..core.noise import fit_test
 from ..io.result import Calibration, InitialEstimate, StationResult
@@ -286,9 +286,7 @@ def _judge_board(cal: Calibration, b: BoardCapture) -> Calibration:
         if d.undetermined:
             raise DegenerateMotionError(f"{b.ds.name}: the capture does not determine {d.description} "
                                         f"(1 sigma {d.sigma:.3g} {d.unit}). {d.advice}")
-        if d.weak:
-            msg = d.message()
-            log.warning("%s", msg)
-            notes.append(msg)
+        if d.weak:    # a note: the caller (pipeline.calibrate) logs every note once
+            notes.append(d.message())
     return replace(cal, notes=tuple(notes))
 
