@@ -57,10 +57,10 @@ def test_one_factor_for_every_station_gives_the_per_station_fit(lensy, robust_k,
     d = np.sqrt(np.diag(each.covariance))
     a = np.r_[each.estimate.K, each.estimate.w_p]
     b = np.r_[one.estimate.K, one.estimate.w_p]
-    # the same optimum, far inside its error bars (the optimiser's tolerance), the same graph
-    # error and the same covariance
-    assert np.max(np.abs(a - b) / d[6:]) < 1e-6
-    assert np.max(np.abs(each.estimate.m_T_c - one.estimate.m_T_c)) < 1e-6 * d[:6].min()
+    # the same optimum to the optimiser's tolerance (measured up to 1e-6 of a sigma; a wrong
+    # Jacobian or loss moves it by a good part of one), the same graph error and covariance
+    assert np.max(np.abs(a - b) / d[6:]) < 1e-5
+    assert np.max(np.abs(each.estimate.m_T_c - one.estimate.m_T_c)) < 1e-5 * d[:6].min()
     assert abs(each.error - one.error) < 1e-8 * max(each.error, 1.0)
     assert np.max(np.abs(each.covariance - one.covariance) / np.outer(d, d)) < 1e-6
     assert one.estimate.w_T_m is None
