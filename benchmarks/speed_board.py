@@ -135,7 +135,8 @@ def main() -> int:
             val, line = timed([py, "-m", "fg_handeye.cli", "validate", str(ds_path)], env)
             print(f"fg-handeye validate (whole process): {val:.2f} s  [{line}]")
             print(f"validate / calibrate = {val / fg:.1f} (target <= 10); CPU time {CPU[3]:.2f} s, "
-                  f"{CPU[3] / CPU[1]:.1f} x calibrate's")
+                  f"{CPU[3] / CPU[1]:.1f} x calibrate's (validate's own process only: its folds run in "
+                  f"worker processes, whose time the wall ratio counts and this does not)")
             ok &= val / fg <= 10
     print("targets met" if ok else "TARGETS MISSED")
     return 0 if ok else 1

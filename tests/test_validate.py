@@ -85,3 +85,21 @@ def test_validate_shows_the_prediction_with_and_without_the_robot_error_model(tm
     logged = re.search(r"the calibrations logged (\d+) message\(s\), (\d+) distinct, not shown", out)
     assert logged is not None and int(logged.group(1)) > 5, out
     assert len(out.strip().splitlines()) == 5, out
+
+
+def test_the_folds_in_two_processes_give_what_they_give_here(monkeypatch):
+    """Where the calibration on every station is slow enough, the folds run in Options.workers
+    processes: the same held-out figures, skipped stations and collected log as one after another."""
+    from fg_handeye.solve import validate as V
+
+    ds, _ = simulate_board(seed=3, n_stations=9, sigma_px=0.5)
+    monkeypatch.setattr(V, "PARALLEL_MIN_S", float("inf"))
+    here = validate(ds, Options(workers=2))
+    monkeypatch.setattr(V, "PARALLEL_MIN_S", 0.0)
+    calls = []
+    two = validate(ds, Options(workers=2), progress=lambda done, total: calls.append((done, total)))
+    assert [h.station for h in two.stations] == [h.station for h in here.stations] and len(here.stations) >= 8
+    np.testing.assert_allclose([h.statistic for h in two.stations], [h.statistic for h in here.stations],
+                               rtol=1e-9)
+    assert two.skipped == here.skipped and dict(two.logged) == dict(here.logged)
+    assert calls == [(n, len(here.stations) + len(here.skipped) + 1) for n in range(1, len(calls) + 1)]

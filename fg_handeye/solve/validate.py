@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import logging
 import math
+import multiprocessing as mp
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -37,6 +39,12 @@ Array = NDArray[np.float64]
 
 #: leave-one-out up to this many stations, else this many folds
 MAX_FOLDS = 20
+#: the folds run in ``Options.workers`` processes where the calibration on every station took at
+#: least this long [s]; a process costs about a second to start, so shorter ones run here, one
+#: after another (the same figures either way: each fold is its own calibration)
+PARALLEL_MIN_S = 2.0
+#: a worker process' BLAS limit (threadpoolctl's, kept for the process' life)
+_BLAS_LIMIT = None
 
 
 @dataclass(frozen=True)
@@ -216,19 +224,51 @@ def validate(ds: Dataset, options: Options = Options(), folds: int | None = None
     ``Validation.logged``, not passed on; ``progress(done, total)`` is called after each fit (the
     calibration on every station first, then each fold)."""
     with _collected() as cap:
-        v = _validate(ds, options, folds, progress)
+        v = _validate(ds, options, folds, progress, cap)
     return replace(v, logged=tuple(cap.counts.items()))
 
 
-def _validate(ds: Dataset, options: Options, folds: int | None, progress: Callable[[int, int], None] | None
-              ) -> Validation:
+def _fold(job: tuple[Dataset, Options]) -> tuple[Calibration | None, str | None, dict[str, int]]:
+    """One fold's calibration (in a worker process): the calibration or why it failed, and what it
+    logged."""
+    ds, options = job
+    with _collected() as cap:
+        try:
+            return calibrate(ds, options), None, cap.counts
+        except HandEyeError as e:
+            return None, str(e), cap.counts
+
+
+def _one_blas_thread() -> None:
+    """A worker's BLAS at one thread (as the CLI's): the workers already share the cores."""
+    from threadpoolctl import threadpool_limits
+
+    global _BLAS_LIMIT
+    _BLAS_LIMIT = threadpool_limits(limits=1, user_api="blas")
+
+
+def _fits(jobs: list[tuple[Dataset, Options]], workers: int) -> Iterator[tuple[Calibration | None, str | None,
+                                                                             dict[str, int]]]:
+    """Each fold's :func:`_fold`, in order: here, or in ``workers`` processes."""
+    if workers <= 1 or len(jobs) <= 1:
+        yield from map(_fold, jobs)
+        return
+    method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+    with mp.get_context(method).Pool(min(workers, len(jobs)), initializer=_one_blas_thread) as pool:
+        yield from pool.imap(_fold, jobs)
+
+
+def _validate(ds: Dataset, options: Options, folds: int | None, progress: Callable[[int, int], None] | None,
+              cap: _Collect) -> Validation:
     usable = [i for i, s in enumerate(ds.stations)
               if s.uv_px is not None or (s.corners is not None and len(s.corners) >= 4)]
     if len(usable) < 4:
         raise DegenerateMotionError(f"{ds.name}: {len(usable)} stations with data: too few to hold one out")
     # what the calibration on every station rejects is not held out: an outlier station (or
     # corner) is not a prediction the error bars promise
+    t0 = time.perf_counter()
     full = calibrate(ds, options)
+    workers = options.workers if time.perf_counter() - t0 >= PARALLEL_MIN_S else 1
     outliers = {s.id for s in full.stations if s.outlier}
     dropped = {s.id: set(s.rejected_corners) for s in full.stations if s.rejected_corners}
     held, skipped = [], []
@@ -248,16 +288,16 @@ def _validate(ds: Dataset, options: Options, folds: int | None, progress: Callab
     groups = [usable[j::k] for j in range(k)]
     if progress is not None:
         progress(1, k + 1)
-    for n_done, g in enumerate(groups, 2):
-        rest = tuple(s for j, s in enumerate(ds.stations) if j not in g)
-        try:
-            cal = calibrate(replace(ds, stations=rest), options)
-        except HandEyeError as e:
-            skipped.extend(f"{ds.stations[i].id} (the others do not calibrate: {e})" for i in g)
+    jobs = [(replace(ds, stations=tuple(s for j, s in enumerate(ds.stations) if j not in g)), options)
+            for g in groups]
+    for n_done, (g, (cal, failed, logged)) in enumerate(zip(groups, _fits(jobs, workers)), 2):
+        for msg, count in logged.items():
+            cap.counts[msg] = cap.counts.get(msg, 0) + count
+        if progress is not None:
+            progress(n_done, k + 1)
+        if cal is None:
+            skipped.extend(f"{ds.stations[i].id} (the others do not calibrate: {failed})" for i in g)
             continue
-        finally:
-            if progress is not None:
-                progress(n_done, k + 1)
         for i in g:
             got = predict_station(ds_pred, cal, i)
             if got is None:
