@@ -124,14 +124,20 @@ def auto_lens(cap: Capture, fit: Callable[[Capture], Calibration], options: Opti
 WELL_DETERMINED = 0.1
 
 
-def well_determined(cal: Calibration) -> bool:
-    """Whether the capture determines the nuisance lens of ``cal`` (:data:`WELL_DETERMINED`)."""
+def radial_sigmas(cal: Calibration) -> list[tuple[str, float]]:
+    """The estimated radial coefficients of ``cal``'s nuisance lens (k1, k2) and their posterior
+    1-sigma; empty without an estimated lens or its covariance."""
     if cal.lens is None or cal.cov_lens is None or cal.lens_estimated is None:
-        return False
+        return []
     names = [n for n, e in zip(cal.lens.model.COEFFICIENTS, cal.lens_estimated) if e]
     sd = np.sqrt(np.maximum(np.diag(cal.cov_lens), 0.0))
-    radial = [s / LENS_PRIOR_SIGMA[n] for n, s in zip(names, sd) if n in ("k1", "k2")]
-    return bool(radial) and max(radial) < WELL_DETERMINED
+    return [(n, float(s)) for n, s in zip(names, sd) if n in ("k1", "k2") and n in LENS_PRIOR_SIGMA]
+
+
+def well_determined(cal: Calibration) -> bool:
+    """Whether the capture determines the nuisance lens of ``cal`` (:data:`WELL_DETERMINED`)."""
+    radial = radial_sigmas(cal)
+    return bool(radial) and max(s / LENS_PRIOR_SIGMA[n] for n, s in radial) < WELL_DETERMINED
 
 
 def refit_from(free: Capture, first: Calibration, k1: float, options: Options) -> Calibration | None:
@@ -253,14 +259,11 @@ def lens_advice(cal: Calibration, fitted: Calibration | None = None) -> str | No
     posterior 1-sigma above :data:`POORLY_DETERMINED` of its prior's) and the lens matters to
     the hand-eye (:func:`lens_widening` of ``cal`` against ``fitted`` above :data:`MATTERS`), with
     the advice that fixes it; None otherwise."""
-    if cal.lens is None or cal.cov_lens is None or cal.lens_estimated is None:
+    poor = [(n, s) for n, s in radial_sigmas(cal) if s > POORLY_DETERMINED * LENS_PRIOR_SIGMA[n]]
+    if not poor:
         return None
-    names = [n for n, e in zip(cal.lens.model.COEFFICIENTS, cal.lens_estimated) if e]
-    sd = np.sqrt(np.maximum(np.diag(cal.cov_lens), 0.0))
-    poor = [(n, s) for n, s in zip(names, sd) if n in ("k1", "k2") and n in LENS_PRIOR_SIGMA
-            and s > POORLY_DETERMINED * LENS_PRIOR_SIGMA[n]]
     rot, tra = lens_widening(cal, fitted)
-    if not poor or max(rot, tra) <= MATTERS:
+    if max(rot, tra) <= MATTERS:
         return None
     said = ", ".join(f"{n} 1 sigma {s:.3g} of the prior's {LENS_PRIOR_SIGMA[n]:g}" for n, s in poor)
     return (f"the capture cannot determine the lens ({said}), and what it could be widens the hand-eye's error "
